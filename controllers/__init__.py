@@ -1,0 +1,1 @@
+"""Step-level policies that choose beta_v: the event-based reference controller and baselines."""

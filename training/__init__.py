@@ -1,0 +1,1 @@
+"""Stable-baselines3 training and evaluation against AsymBiped-v0."""
