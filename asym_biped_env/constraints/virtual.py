@@ -1,0 +1,266 @@
+"""Virtual constraints of one phase and of one step (paper Eq. 13, 18, 23, 24).
+
+On the zero-dynamics manifold of phase v the outputs (Eq. 23)
+
+    y = M13 (q_a - q_a*(theta) - h_c(theta) - h_s(theta, beta)) + M12 (q2 - q2*(theta))
+
+vanish, that is ``q_a + N q2 = phi(theta)`` with ``N = M13^-1 M12`` and
+
+    phi(theta) = q_a*(theta) + h_c(theta) + h_s(theta, beta) + N q2*(theta).
+
+``q_a*`` is the phase's Bezier (Eq. 45-46), ``q2*`` the roll along the nominal orbit,
+``h_s`` the cubic of Eq. 24 and ``h_c`` the correction of Eq. 18. ``h_c`` is rebuilt from
+every post-impact state so that y = 0 and dy/dt = 0 just after impact (``h_s`` included),
+and fades to zero with zero slope and curvature (a quintic) at ``hc_fraction`` of the way
+from the post-impact theta to theta_f. Everything is batch-first: one step per robot.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from asym_biped_env.constraints.bezier import bezier_in_theta
+from asym_biped_env.constraints.outputs import OutputMatrices
+from asym_biped_env.model.biped import N_Q, N_U, Stance
+
+__all__ = ["RollProfile", "PhaseSpec", "StepConstraint", "theta_of", "hs_profile",
+           "HS_ZERO_FRACTION", "OFF_ORBIT_RULES"]
+
+HS_ZERO_FRACTION = 0.9  # Eq. (24): h_s vanishes from 0.1 theta_ini + 0.9 theta_f on
+OFF_ORBIT_RULES = ("hc", "bezier")
+
+
+def theta_of(q: NDArray) -> NDArray:
+    """theta = -q1 - q3 / 2 (Sect. 3.1), increasing during a step."""
+    return -q[..., 0] - 0.5 * q[..., 2]
+
+
+@dataclass(frozen=True)
+class RollProfile:
+    """q2*(theta): the nominal orbit's roll as a Chebyshev series on ``domain``.
+
+    Outside the domain the series is extrapolated; the domain must cover perturbed steps.
+    """
+
+    coefficients: NDArray[np.float64]
+    domain: tuple[float, float]
+
+    def __call__(self, theta):
+        lo, hi = self.domain
+        scale = 2.0 / (hi - lo)
+        x = (np.asarray(theta, dtype=float) - lo) * scale - 1.0
+        c = self.coefficients
+        c1 = np.polynomial.chebyshev.chebder(c)
+        c2 = np.polynomial.chebyshev.chebder(c1)
+        cheb = np.polynomial.chebyshev.chebval
+        return cheb(x, c), cheb(x, c1) * scale, cheb(x, c2) * scale**2
+
+    @classmethod
+    def fit(cls, theta: NDArray, q2: NDArray, degree: int = 24, margin: float = 0.1) -> RollProfile:
+        """Least-squares fit of samples along an orbit; the domain is widened by ``margin``."""
+        lo, hi = float(np.min(theta)), float(np.max(theta))
+        pad = margin * (hi - lo)
+        domain = (lo - pad, hi + pad)
+        x = (np.asarray(theta) - domain[0]) * 2.0 / (domain[1] - domain[0]) - 1.0
+        coef = np.polynomial.chebyshev.chebfit(x, q2, degree)
+        return cls(coef, domain)
+
+
+@dataclass(frozen=True)
+class PhaseSpec:
+    """The nominal virtual constraints of one support phase of the gait."""
+
+    stance: Stance
+    alpha: NDArray[np.float64]  # (M + 1, 6) Bezier coefficients of q3..q8
+    theta_ini: float  # rad, theta at the start of the nominal step
+    theta_f: float  # rad, theta at the nominal impact
+    outputs: OutputMatrices
+    roll: RollProfile | None = None  # q2*(theta); needed when the outputs use q2
+
+    def __post_init__(self):
+        alpha = np.asarray(self.alpha, dtype=float)
+        if alpha.ndim != 2 or alpha.shape[1] != N_U or alpha.shape[0] < 2:
+            raise ValueError(f"alpha must have shape (M + 1, 6) with M >= 1, found {alpha.shape}")
+        if not self.theta_f > self.theta_ini:
+            raise ValueError(f"theta_f must exceed theta_ini, found {self.theta_ini} .. {self.theta_f}")
+        if self.outputs.uses_roll and self.roll is None:
+            raise ValueError(f"outputs {self.outputs.names} depend on q2, so a roll profile q2*(theta) is needed")
+        object.__setattr__(self, "alpha", alpha)
+
+    @property
+    def degree(self) -> int:
+        return self.alpha.shape[0] - 1
+
+    def nominal(self, theta):
+        """phi(theta) of the nominal orbit (no h_c, no h_s) and its two theta derivatives."""
+        return self._target(theta, self.alpha, self.theta_ini, np.zeros(N_U))
+
+    def _target(self, theta, alpha, theta_ini, beta):
+        """q_a*(theta) + h_s(theta, beta) + N q2*(theta), and its theta derivatives."""
+        value, first, second = bezier_in_theta(alpha, theta, theta_ini, self.theta_f)
+        hs, dhs, ddhs = hs_profile(theta, beta, self.theta_ini, self.theta_f)
+        value, first, second = value + hs, first + dhs, second + ddhs
+        if self.outputs.uses_roll:
+            r, dr, ddr = self.roll(theta)
+            n = self.outputs.N
+            value = value + n * np.asarray(r)[..., None]
+            first = first + n * np.asarray(dr)[..., None]
+            second = second + n * np.asarray(ddr)[..., None]
+        return value, first, second
+
+
+def hs_profile(theta, beta, theta_ini: float, theta_f: float):
+    """Eq. (24): h_s(theta, beta), the cubic with h_s(theta_ini) = beta / 2,
+    h_s(theta_mid) = beta, h_s = dh_s/dtheta = 0 at 0.1 theta_ini + 0.9 theta_f; zero after.
+
+    With tau = (theta - theta_ini) / (theta_90 - theta_ini) the cubic is
+    ``beta (1 - tau)^2 (1/2 + b tau)``, and the mid point tau = 5/9 fixes b = 657/80.
+    """
+    beta = np.asarray(beta, dtype=float)
+    span = HS_ZERO_FRACTION * (theta_f - theta_ini)
+    tau = (np.asarray(theta, dtype=float) - theta_ini) / span
+    active = (tau < 1.0)[..., None]
+    tau = tau[..., None]
+    b = 657.0 / 80.0
+    one = 1.0 - tau
+    value = one**2 * (0.5 + b * tau)
+    first = -2.0 * one * (0.5 + b * tau) + one**2 * b
+    second = 2.0 * (0.5 + b * tau) - 4.0 * one * b
+    return (np.where(active, beta * value, 0.0), np.where(active, beta * first / span, 0.0),
+            np.where(active, beta * second / span**2, 0.0))
+
+
+def _fade(tau):
+    """Quintic Hermite basis on [0, 1]: (f, f', f'') with f(0)=1 and (g, g', g'') with g'(0)=1;
+    both vanish with two derivatives at tau = 1 and have zero curvature at tau = 0."""
+    t2, t3 = tau * tau, tau * tau * tau
+    f = 1 - 10 * t3 + 15 * t2 * t2 - 6 * t2 * t3
+    df = -30 * t2 + 60 * t3 - 30 * t2 * t2
+    ddf = -60 * tau + 180 * t2 - 120 * t3
+    g = tau - 6 * t3 + 8 * t2 * t2 - 3 * t2 * t3
+    dg = 1 - 18 * t2 + 32 * t3 - 15 * t2 * t2
+    ddg = -36 * tau + 96 * t2 - 60 * t3
+    return f, df, ddf, g, dg, ddg
+
+
+@dataclass(frozen=True)
+class StepConstraint:
+    """The constraints of one step for a batch of robots, fixed at its post-impact state."""
+
+    phase: PhaseSpec
+    beta: NDArray[np.float64]  # (n, 6) rad, event-based parameter of Eq. 23
+    alpha: NDArray[np.float64]  # (M + 1, 6) or (n, M + 1, 6): the step's Bezier
+    theta_ini: NDArray[np.float64]  # (n,) or scalar: the Bezier's s = 0
+    theta_plus: NDArray[np.float64]  # (n,) theta just after impact
+    hc_value: NDArray[np.float64]  # (n, 6) h_c(theta_plus)
+    hc_slope: NDArray[np.float64]  # (n, 6) dh_c/dtheta at theta_plus
+    hc_span: NDArray[np.float64]  # (n,) theta range over which h_c fades out
+    rule: str = field(default="hc")
+
+    @classmethod
+    def from_post_impact(cls, phase: PhaseSpec, q_plus: NDArray, dq_plus: NDArray,
+                         beta: NDArray | None = None, rule: str = "hc",
+                         hc_fraction: float = 0.5) -> StepConstraint:
+        """Constraints that put the post-impact state (n, 8) on the manifold (y = dy = 0).
+
+        ``rule="hc"`` (the paper's Eq. 18): the polynomial correction h_c.
+        ``rule="bezier"``: instead recompute alpha_0, alpha_1 and theta_ini from the state.
+        A non-positive post-impact theta rate leaves h_c at zero; the step then reports a
+        theta reversal.
+        """
+        if rule not in OFF_ORBIT_RULES:
+            raise ValueError(f"rule must be one of {OFF_ORBIT_RULES}, found {rule!r}")
+        if not 0.0 < hc_fraction <= 1.0:
+            raise ValueError(f"hc_fraction must be in (0, 1], found {hc_fraction}")
+        q_plus = np.atleast_2d(np.asarray(q_plus, dtype=float))
+        dq_plus = np.atleast_2d(np.asarray(dq_plus, dtype=float))
+        n = q_plus.shape[0]
+        beta = np.zeros((n, N_U)) if beta is None else np.broadcast_to(np.asarray(beta, float), (n, N_U)).copy()
+        N = phase.outputs.N
+        theta_p = theta_of(q_plus)
+        dtheta_p = -dq_plus[:, 0] - 0.5 * dq_plus[:, 2]
+        safe_rate = np.where(dtheta_p > 1e-9, dtheta_p, np.inf)
+        lhs = q_plus[:, 2:] + N * q_plus[:, 1:2]  # q_a + N q2 at theta+
+        dlhs = (dq_plus[:, 2:] + N * dq_plus[:, 1:2]) / safe_rate[:, None]  # d/dtheta
+        zeros = np.zeros((n, N_U))
+        if rule == "hc":
+            target, dtarget, _ = phase._target(theta_p, phase.alpha, phase.theta_ini, beta)
+            hc_value = lhs - target
+            hc_slope = np.where(np.isfinite(safe_rate)[:, None], dlhs - dtarget, 0.0)
+            span = hc_fraction * (phase.theta_f - theta_p)
+            return cls(phase, beta, phase.alpha, np.asarray(phase.theta_ini), theta_p,
+                       hc_value, hc_slope, span, rule)
+        # rule == "bezier": alpha_0, alpha_1 and theta_ini from the state; no h_c.
+        alpha = np.broadcast_to(phase.alpha, (n, *phase.alpha.shape)).copy()
+        rest = phase._target(theta_p, np.zeros_like(alpha), theta_p, beta)  # h_s + N q2* only
+        alpha[:, 0] = lhs - rest[0]
+        slope = np.where(np.isfinite(safe_rate)[:, None], dlhs - rest[1], 0.0)
+        alpha[:, 1] = alpha[:, 0] + slope * (phase.theta_f - theta_p)[:, None] / phase.degree
+        return cls(phase, beta, alpha, theta_p, theta_p, zeros, zeros, np.ones(n), rule)
+
+    def take(self, index: NDArray) -> StepConstraint:
+        """The constraints of a subset of the robots."""
+        def pick(a, per_robot_ndim):
+            a = np.asarray(a)
+            return a[index] if a.ndim == per_robot_ndim else a
+        return StepConstraint(self.phase, self.beta[index], pick(self.alpha, 3), pick(self.theta_ini, 1),
+                              self.theta_plus[index], self.hc_value[index], self.hc_slope[index],
+                              self.hc_span[index], self.rule)
+
+    def phi(self, theta: NDArray):
+        """phi(theta) = q_a*(theta) + h_c + h_s + N q2*, and d/dtheta, d^2/dtheta^2: (n, 6) each."""
+        value, first, second = self.phase._target(theta, self.alpha, self.theta_ini, self.beta)
+        tau = (theta - self.theta_plus) / self.hc_span
+        inside = ((tau >= 0.0) & (tau < 1.0))[:, None]
+        tau = np.clip(tau, 0.0, 1.0)[:, None]
+        f, df, ddf, g, dg, ddg = _fade(tau)
+        span = self.hc_span[:, None]
+        v0, s0 = self.hc_value, self.hc_slope * span
+        value = value + np.where(inside, v0 * f + s0 * g, 0.0)
+        first = first + np.where(inside, (v0 * df + s0 * dg) / span, 0.0)
+        second = second + np.where(inside, (v0 * ddf + s0 * ddg) / span**2, 0.0)
+        return value, first, second
+
+    def manifold_state(self, xi: NDArray):
+        """Zero-dynamics state xi = (theta, q2, dtheta, dq2), (n, 4) -> q, dq, Lambda, kappa.
+
+        ``q = Psi [theta, q2, phi(theta) - N q2]``; ``dq = Lambda [dtheta, dq2]``;
+        ``ddq = Lambda [ddtheta, ddq2] + kappa`` with ``kappa`` the dtheta^2 term.
+        """
+        theta, q2, dtheta, dq2 = xi[:, 0], xi[:, 1], xi[:, 2], xi[:, 3]
+        N = self.phase.outputs.N
+        phi, dphi, ddphi = self.phi(theta)
+        n = xi.shape[0]
+        q = np.empty((n, N_Q))
+        q[:, 2:] = phi - N * q2[:, None]
+        q[:, 1] = q2
+        q[:, 0] = -theta - 0.5 * q[:, 2]
+        lam = np.zeros((n, N_Q, 2))
+        lam[:, 2:, 0] = dphi
+        lam[:, 2:, 1] = -N
+        lam[:, 1, 1] = 1.0
+        lam[:, 0, 0] = -1.0 - 0.5 * dphi[:, 0]
+        lam[:, 0, 1] = 0.5 * N[0]
+        dq = lam[:, :, 0] * dtheta[:, None] + lam[:, :, 1] * dq2[:, None]
+        kappa = np.zeros((n, N_Q))
+        kappa[:, 2:] = ddphi * (dtheta**2)[:, None]
+        kappa[:, 0] = -0.5 * kappa[:, 2]
+        return q, dq, lam, kappa
+
+    def outputs(self, q: NDArray, dq: NDArray):
+        """y/M13 = q_a + N q2 - phi(theta) and its rate, and d(y/M13)/dq: (n, 6), (n, 6), (n, 6, 8)."""
+        N = self.phase.outputs.N
+        theta = theta_of(q)
+        dtheta = -dq[:, 0] - 0.5 * dq[:, 2]
+        phi, dphi, ddphi = self.phi(theta)
+        y = q[:, 2:] + N * q[:, 1:2] - phi
+        dy = dq[:, 2:] + N * dq[:, 1:2] - dphi * dtheta[:, None]
+        jac = np.zeros((q.shape[0], N_U, N_Q))
+        jac[:, :, 2:] = np.eye(N_U)
+        jac[:, :, 1] = N
+        jac[:, :, 0] += dphi  # d theta / d q1 = -1
+        jac[:, :, 2] += 0.5 * dphi  # d theta / d q3 = -1/2
+        return y, dy, jac, ddphi * (dtheta**2)[:, None]

@@ -1,0 +1,149 @@
+"""Restricted Poincare maps of the hybrid zero dynamics (paper Eq. 20-22, 27-29, 39).
+
+Chart of ``S_v^{v+1} ∩ Z_v``: ``z = (q2, dtheta, dq2)`` at the pre-impact state that ends
+phase v. On the guard theta follows from q2 (the swing foot is on the ground), and the
+joints follow from the phase's constraints (h_c and h_s have vanished by then), so z
+determines the whole pre-impact state; :func:`pre_impact_state` rebuilds it.
+
+``P_v(z_{v-1}, beta_v)`` (Eq. 27-28): rebuild x_{v-1}^-, apply the impact map, fit h_c to
+the post-impact state, run phase v with parameter beta_v to its guard, return z_v.
+``P = P_2 o P_1`` maps z_2 (end of right support) to itself; ``A = A_2 A_1`` (Eq. 22).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from asym_biped_env.constraints.virtual import PhaseSpec, StepConstraint
+from asym_biped_env.gait.gait import Gait
+from asym_biped_env.hybrid.step import StepOptions, StepResult, simulate_steps
+from asym_biped_env.model.biped import N_U, BipedModel, Stance
+
+__all__ = ["pre_impact_state", "phase_map", "return_map", "fixed_point_residual",
+           "PhaseJacobians", "phase_jacobians", "poincare_jacobian", "spectral_radius"]
+
+
+def pre_impact_state(model: BipedModel, phase: PhaseSpec, z: NDArray, iterations: int = 30):
+    """x^- on the nominal constraint surface of ``phase`` with section coordinate z (n, 3).
+
+    Solves ``z_sw(q(theta, q2)) = 0`` for theta by Newton from theta_f. Returns (q, dq),
+    each (n, 8), and the residual foot height.
+    """
+    z = np.atleast_2d(np.asarray(z, dtype=float))
+    n = z.shape[0]
+    nominal = StepConstraint(phase, np.zeros((n, N_U)), phase.alpha, np.asarray(phase.theta_ini),
+                             np.full(n, -np.inf), np.zeros((n, N_U)), np.zeros((n, N_U)), np.ones(n))
+    theta = np.full(n, phase.theta_f)
+    for _ in range(iterations):
+        xi = np.stack([theta, z[:, 0], np.ones(n), np.zeros(n)], axis=1)
+        q, dq, _, _ = nominal.manifold_state(xi)  # dq = d q / d theta here
+        height = model.swing_foot_position(q, phase.stance)[:, 2]
+        slope = np.einsum("nj,nj->n", model.swing_foot_jacobian(q, phase.stance)[:, 2, :], dq)
+        step = height / slope
+        theta = theta - step
+        if np.all(np.abs(step) < 1e-14):
+            break
+    xi = np.stack([theta, z[:, 0], z[:, 1], z[:, 2]], axis=1)
+    q, dq, _, _ = nominal.manifold_state(xi)
+    return q, dq, model.swing_foot_position(q, phase.stance)[:, 2]
+
+
+def phase_map(gait: Gait, stance, z_prev: NDArray, beta: NDArray | None = None, mode: str = "hzd",
+              options: StepOptions | None = None) -> StepResult:
+    """``P_v(z_{v-1}, beta_v)`` for phase ``stance``, batched over z_prev (n, 3).
+
+    Returns the batched :class:`StepResult` of phase v; its ``z`` is ``P_v``.
+    """
+    stance = Stance(stance)
+    z_prev = np.atleast_2d(np.asarray(z_prev, dtype=float))
+    if z_prev.ndim != 2 or z_prev.shape[1] != 3:
+        raise ValueError(f"z_prev must have shape (3,) or (n, 3), found {np.shape(z_prev)}")
+    if not np.all(np.isfinite(z_prev)):
+        raise ValueError("z_prev must be finite (did the previous step fail?)")
+    model = gait.model
+    prev = gait.phase(stance.other)
+    q_m, dq_m, _ = pre_impact_state(model, prev, z_prev)
+    imp = model.impact(q_m, dq_m, prev.stance)
+    return simulate_steps(model, gait.phase(stance), imp.q_plus, imp.dq_plus, beta, mode, options)
+
+
+def _successful(result: StepResult, what: str) -> NDArray:
+    failed = [f for f in result.failure if f is not None]
+    if failed:
+        raise RuntimeError(f"{what}: {len(failed)} of {len(result.failure)} steps failed ({failed[0]})")
+    return result.z
+
+
+def return_map(gait: Gait, z2: NDArray, beta1: NDArray | None = None, beta2: NDArray | None = None,
+               options: StepOptions | None = None) -> NDArray:
+    """``P(z_2) = P_2(P_1(z_2, beta_1), beta_2)`` (Eq. 20 / 27) in the zero dynamics.
+
+    Raises RuntimeError naming the failure if a step fails (the map is undefined there).
+    """
+    z1 = _successful(phase_map(gait, Stance.LEFT, z2, beta1, options=options), "P_1")
+    return _successful(phase_map(gait, Stance.RIGHT, z1, beta2, options=options), "P_2")
+
+
+def fixed_point_residual(gait: Gait, options: StepOptions | None = None) -> dict:
+    """``P_v(z*_{v-1}) - z*_v`` for both phases, and ``P(z*_2) - z*_2``."""
+    z2 = gait.z_star(Stance.RIGHT)[None]
+    z1 = _successful(phase_map(gait, Stance.LEFT, z2, options=options), "P_1")
+    z2_next = _successful(phase_map(gait, Stance.RIGHT, gait.z_star(Stance.LEFT)[None], options=options), "P_2")
+    z2_ret = _successful(phase_map(gait, Stance.RIGHT, z1, options=options), "P_2")
+    return {Stance.LEFT: z1[0] - gait.z_star(Stance.LEFT), Stance.RIGHT: z2_next[0] - gait.z_star(Stance.RIGHT),
+            "return": z2_ret[0] - z2[0]}
+
+
+@dataclass(frozen=True)
+class PhaseJacobians:
+    """``A_v = dP_v/dz_{v-1}`` (3, 3) and ``F_v = dP_v/dbeta_v`` (3, 6) at the fixed point (Eq. 29, 39)."""
+
+    stance: Stance
+    A: NDArray
+    F: NDArray
+    step_halving_change: float  # max |J(h) - J(h/2)|: the central differences' convergence
+
+
+def _central_jacobian(fun, x0: NDArray, h: NDArray) -> NDArray:
+    """Central differences of a batched function R^k -> R^3, all 2k evaluations in one batch."""
+    k = x0.size
+    pts = np.concatenate([x0 + np.diag(h), x0 - np.diag(h)])
+    vals = fun(pts)
+    return ((vals[:k] - vals[k:]) / (2 * h[:, None])).T
+
+
+def phase_jacobians(gait: Gait, stance, step_z: float = 1e-4, step_beta: float = 1e-4,
+                    options: StepOptions | None = None) -> PhaseJacobians:
+    """A_v and F_v by central differences, with a step-halving convergence figure."""
+    stance = Stance(stance)
+    z_prev = gait.z_star(stance.other)
+
+    def wrt_z(pts):
+        return _successful(phase_map(gait, stance, pts, options=options), f"A_{int(stance)}")
+
+    def wrt_beta(pts):
+        return _successful(phase_map(gait, stance, np.repeat(z_prev[None], len(pts), 0), pts, options=options),
+                           f"F_{int(stance)}")
+
+    result = []
+    for scale in (1.0, 0.5):
+        A = _central_jacobian(wrt_z, z_prev, np.full(3, step_z * scale))
+        F = _central_jacobian(wrt_beta, np.zeros(N_U), np.full(N_U, step_beta * scale))
+        result.append((A, F))
+    (A1, F1), (A2, F2) = result
+    change = float(max(np.max(np.abs(A1 - A2)), np.max(np.abs(F1 - F2))))
+    return PhaseJacobians(stance, A2, F2, change)
+
+
+def poincare_jacobian(gait: Gait, **kwargs) -> tuple[NDArray, PhaseJacobians, PhaseJacobians]:
+    """``A = A_2 A_1`` (Eq. 22) and the phase Jacobians."""
+    j1 = phase_jacobians(gait, Stance.LEFT, **kwargs)
+    j2 = phase_jacobians(gait, Stance.RIGHT, **kwargs)
+    return j2.A @ j1.A, j1, j2
+
+
+def spectral_radius(matrix: NDArray) -> float:
+    return float(np.max(np.abs(np.linalg.eigvals(matrix))))
