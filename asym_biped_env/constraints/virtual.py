@@ -17,7 +17,7 @@ from the post-impact theta to theta_f. Everything is batch-first: one step per r
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -82,17 +82,29 @@ class PhaseSpec:
 
     def __post_init__(self):
         alpha = np.asarray(self.alpha, dtype=float)
-        if alpha.ndim != 2 or alpha.shape[1] != N_U or alpha.shape[0] < 2:
-            raise ValueError(f"alpha must have shape (M + 1, 6) with M >= 1, found {alpha.shape}")
-        if not self.theta_f > self.theta_ini:
+        if alpha.ndim not in (2, 3) or alpha.shape[-1] != N_U or alpha.shape[-2] < 2:
+            raise ValueError(f"alpha must have shape (M + 1, 6) with M >= 1, or (n, M + 1, 6) for a batch "
+                             f"of gaits, found {alpha.shape}")
+        if not np.all(np.asarray(self.theta_f) > np.asarray(self.theta_ini)):
             raise ValueError(f"theta_f must exceed theta_ini, found {self.theta_ini} .. {self.theta_f}")
         if self.outputs.uses_roll and self.roll is None:
             raise ValueError(f"outputs {self.outputs.names} depend on q2, so a roll profile q2*(theta) is needed")
         object.__setattr__(self, "alpha", alpha)
 
     @property
+    def batched(self) -> bool:
+        """True when alpha, theta_ini and theta_f hold one gait per robot (gait design)."""
+        return self.alpha.ndim == 3
+
+    def take(self, index) -> PhaseSpec:
+        if not self.batched:
+            return self
+        pick = lambda a: np.asarray(a)[index] if np.ndim(a) else a  # noqa: E731
+        return replace(self, alpha=self.alpha[index], theta_ini=pick(self.theta_ini), theta_f=pick(self.theta_f))
+
+    @property
     def degree(self) -> int:
-        return self.alpha.shape[0] - 1
+        return self.alpha.shape[-2] - 1
 
     def nominal(self, theta):
         """phi(theta) of the nominal orbit (no h_c, no h_s) and its two theta derivatives."""
@@ -120,10 +132,11 @@ def hs_profile(theta, beta, theta_ini: float, theta_f: float):
     ``beta (1 - tau)^2 (1/2 + b tau)``, and the mid point tau = 5/9 fixes b = 657/80.
     """
     beta = np.asarray(beta, dtype=float)
-    span = HS_ZERO_FRACTION * (theta_f - theta_ini)
+    span = HS_ZERO_FRACTION * (np.asarray(theta_f) - theta_ini)
     tau = (np.asarray(theta, dtype=float) - theta_ini) / span
     active = (tau < 1.0)[..., None]
     tau = tau[..., None]
+    span = span[..., None] if span.ndim else span
     b = 657.0 / 80.0
     one = 1.0 - tau
     value = one**2 * (0.5 + b * tau)
@@ -194,7 +207,7 @@ class StepConstraint:
             return cls(phase, beta, phase.alpha, np.asarray(phase.theta_ini), theta_p,
                        hc_value, hc_slope, span, rule)
         # rule == "bezier": alpha_0, alpha_1 and theta_ini from the state; no h_c.
-        alpha = np.broadcast_to(phase.alpha, (n, *phase.alpha.shape)).copy()
+        alpha = np.broadcast_to(phase.alpha, (n, *phase.alpha.shape[-2:])).copy()
         rest = phase._target(theta_p, np.zeros_like(alpha), theta_p, beta)  # h_s + N q2* only
         alpha[:, 0] = lhs - rest[0]
         slope = np.where(np.isfinite(safe_rate)[:, None], dlhs - rest[1], 0.0)
@@ -206,7 +219,7 @@ class StepConstraint:
         def pick(a, per_robot_ndim):
             a = np.asarray(a)
             return a[index] if a.ndim == per_robot_ndim else a
-        return StepConstraint(self.phase, self.beta[index], pick(self.alpha, 3), pick(self.theta_ini, 1),
+        return StepConstraint(self.phase.take(index), self.beta[index], pick(self.alpha, 3), pick(self.theta_ini, 1),
                               self.theta_plus[index], self.hc_value[index], self.hc_slope[index],
                               self.hc_span[index], self.rule)
 

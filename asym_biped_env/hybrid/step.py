@@ -227,7 +227,6 @@ def simulate_steps(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus
     stance = phase.stance
     full = StepConstraint.from_post_impact(phase, q_plus, dq_plus, beta, options.rule, options.hc_fraction)
     h = options.step_size(mode)
-    span = phase.theta_f - phase.theta_ini
 
     if mode == "hzd":
         x = np.stack([theta_of(q_plus), q_plus[:, 1], -dq_plus[:, 0] - 0.5 * dq_plus[:, 2], dq_plus[:, 1]], axis=1)
@@ -282,7 +281,8 @@ def simulate_steps(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus
             continue
 
         theta = x[:, 0] if mode == "hzd" else theta_of(x[:, :N_Q])
-        s = (theta - phase.theta_ini) / span
+        ph = constraint.phase
+        s = (theta - ph.theta_ini) / (ph.theta_f - ph.theta_ini)
         armed = s >= options.guard_fraction
 
         # Guard crossing between the previous grid point and this one.
