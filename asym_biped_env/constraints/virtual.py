@@ -21,6 +21,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.interpolate import CubicSpline
 
 from asym_biped_env.constraints.bezier import bezier_in_theta
 from asym_biped_env.constraints.outputs import OutputMatrices
@@ -40,33 +41,49 @@ def theta_of(q: NDArray) -> NDArray:
 
 @dataclass(frozen=True)
 class RollProfile:
-    """q2*(theta): the nominal orbit's roll as a Chebyshev series on ``domain``.
+    """q2*(theta): the nominal orbit's roll as a C2 cubic spline through orbit samples.
 
-    Outside the domain the series is extrapolated; the domain must cover perturbed steps.
+    Low-degree polynomial fits break periodicity (model-conventions); a spline through the
+    integrator's samples is exact to the integrator's accuracy. Outside the knots the
+    profile continues linearly with the end slope, so perturbed steps stay defined.
     """
 
-    coefficients: NDArray[np.float64]
-    domain: tuple[float, float]
+    theta: NDArray[np.float64]  # rad, increasing knots
+    q2: NDArray[np.float64]  # rad, the orbit's roll at the knots
+
+    def __post_init__(self):
+        theta = np.asarray(self.theta, dtype=float)
+        q2 = np.asarray(self.q2, dtype=float)
+        if theta.ndim != 1 or theta.shape != q2.shape or theta.size < 4:
+            raise ValueError(f"RollProfile needs >= 4 knots with matching shapes, found {theta.shape}, {q2.shape}")
+        if not np.all(np.diff(theta) > 0):
+            raise ValueError("RollProfile knots must be strictly increasing in theta")
+        object.__setattr__(self, "theta", theta)
+        object.__setattr__(self, "q2", q2)
+        spline = CubicSpline(theta, q2, bc_type="not-a-knot")
+        object.__setattr__(self, "_spline", spline)
+        object.__setattr__(self, "_ends", (theta[0], theta[-1], q2[0], q2[-1],
+                                           float(spline(theta[0], 1)), float(spline(theta[-1], 1))))
 
     def __call__(self, theta):
-        lo, hi = self.domain
-        scale = 2.0 / (hi - lo)
-        x = (np.asarray(theta, dtype=float) - lo) * scale - 1.0
-        c = self.coefficients
-        c1 = np.polynomial.chebyshev.chebder(c)
-        c2 = np.polynomial.chebyshev.chebder(c1)
-        cheb = np.polynomial.chebyshev.chebval
-        return cheb(x, c), cheb(x, c1) * scale, cheb(x, c2) * scale**2
+        """(q2*, dq2*/dtheta, d^2q2*/dtheta^2) at theta."""
+        theta = np.asarray(theta, dtype=float)
+        lo, hi, v_lo, v_hi, s_lo, s_hi = self._ends
+        sp = self._spline
+        inside = np.clip(theta, lo, hi)
+        value, first, second = sp(inside), sp(inside, 1), sp(inside, 2)
+        below, above = theta < lo, theta > hi
+        value = np.where(below, v_lo + s_lo * (theta - lo), np.where(above, v_hi + s_hi * (theta - hi), value))
+        first = np.where(below, s_lo, np.where(above, s_hi, first))
+        second = np.where(below | above, 0.0, second)
+        return value, first, second
+
+    def to_dict(self) -> dict:
+        return {"theta": self.theta.tolist(), "q2": self.q2.tolist()}
 
     @classmethod
-    def fit(cls, theta: NDArray, q2: NDArray, degree: int = 24, margin: float = 0.1) -> RollProfile:
-        """Least-squares fit of samples along an orbit; the domain is widened by ``margin``."""
-        lo, hi = float(np.min(theta)), float(np.max(theta))
-        pad = margin * (hi - lo)
-        domain = (lo - pad, hi + pad)
-        x = (np.asarray(theta) - domain[0]) * 2.0 / (domain[1] - domain[0]) - 1.0
-        coef = np.polynomial.chebyshev.chebfit(x, q2, degree)
-        return cls(coef, domain)
+    def from_dict(cls, data: dict) -> RollProfile:
+        return cls(np.array(data["theta"]), np.array(data["q2"]))
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,7 @@ from asym_biped_env.constraints.virtual import PhaseSpec, RollProfile
 from asym_biped_env.model.biped import BipedModel, Stance
 from asym_biped_env.params import BipedParams
 
-__all__ = ["Gait", "gait_from_reference_orbit"]
+__all__ = ["Gait", "gait_from_reference_orbit", "orbit_roll_profiles"]
 
 
 @dataclass(frozen=True)
@@ -76,3 +76,30 @@ def gait_from_reference_orbit(path: str | pathlib.Path, params: BipedParams | No
         lo, hi = data["theta_range"][rng]
         phases[stance] = PhaseSpec(stance, np.array(data[key]), float(lo), float(hi), outputs, roll)
     return Gait(params, phases, q_minus, dq_minus, (left, right), source=str(path))
+
+
+def orbit_roll_profiles(gait: Gait, options=None) -> dict:
+    """q2*(theta) of each phase from the gait's own nominal steps (exact to the integrator).
+
+    Each phase is run from the impact of the previous phase's nominal pre-impact state with
+    the actuated outputs (on the orbit every selection gives the same motion).
+    """
+    from dataclasses import replace as _replace
+
+    from asym_biped_env.constraints.virtual import theta_of
+    from asym_biped_env.hybrid.step import StepOptions, simulate_step
+
+    base = gait.with_outputs("actuated")
+    options = _replace(options or StepOptions(), record=True)
+    model = gait.model
+    rolls = {}
+    for stance in (Stance.LEFT, Stance.RIGHT):
+        prev = stance.other
+        imp = model.impact(base.q_minus[prev], base.dq_minus[prev], prev)
+        result = simulate_step(model, base.phase(stance), imp.q_plus, imp.dq_plus, options=options)
+        q = result.trajectory["q"]
+        theta = np.append(theta_of(q), theta_of(result.q_minus))
+        q2 = np.append(q[:, 1], result.q_minus[1])
+        keep = np.concatenate([np.diff(theta) > 1e-9, [True]])
+        rolls[stance] = RollProfile(theta[keep], q2[keep])
+    return rolls
