@@ -28,8 +28,8 @@ from asym_biped_env.constraints.virtual import PhaseSpec, StepConstraint, theta_
 from asym_biped_env.model.biped import N_Q, N_U, BipedModel, ImpactResult, Stance
 from asym_biped_env.motion import MotionGains, decoupling_sigma_min, motion_control
 
-__all__ = ["FAILURE_REASONS", "StepOptions", "StepResult", "simulate_step", "simulate_steps",
-           "section_coordinates", "MODES"]
+__all__ = ["FAILURE_REASONS", "StepOptions", "StepResult", "MonitoredOutputs", "simulate_step",
+           "simulate_steps", "section_coordinates", "MODES"]
 
 MODES = ("hzd", "full")
 
@@ -99,11 +99,17 @@ class StepResult:
     step_time: NDArray  # s, simulated duration of the step
     max_friction_ratio: NDArray  # max |F_t| / F_n over the step
     min_normal_force: NDArray  # N
-    min_clearance: NDArray  # m, lowest swing-foot height for s in [0.2, 0.8]
+    min_clearance: NDArray  # m, lowest swing-foot height for s in [0.1, 0.9]
+    mid_clearance: NDArray  # m, swing-foot height at mid-step (first sample with s >= 0.5)
+    min_lateral_gap: NDArray  # m, smallest lateral distance swing foot - stance foot (legs cross if < 0)
+    min_dtheta: NDArray  # rad/s, smallest theta rate over the step
     peak_torque: NDArray  # N m, max |u| over the step
+    effort: NDArray  # N^2 m^2 s, integral of |u|^2 dt
     min_decoupling_sigma: NDArray  # smallest singular value of (dy/dq) D^-1 B seen
+    monitor_decoupling_sigma: NDArray  # the same for the monitored outputs (nan if none)
+    step_length: NDArray  # m, distance between the feet at impact along the walking axis
     impact: ImpactResult | None  # impact map at x^- (the next step's x+), None if failed earlier
-    trajectory: dict | None = None  # t, q, dq, u, grf when recorded
+    trajectory: dict | None = None  # t, q, dq, ddq, u, grf when recorded
 
     @property
     def ok(self):
@@ -120,11 +126,46 @@ def section_coordinates(q: NDArray, dq: NDArray) -> NDArray:
 class _Evaluation:
     """Everything computed at one state of a batch: derivative and the validity figures."""
 
-    __slots__ = ("dx", "q", "dq", "u", "grf", "z_sw", "dz_sw", "hip_z", "sigma")
+    __slots__ = ("dx", "q", "dq", "ddq", "u", "grf", "z_sw", "dz_sw", "foot_y", "hip_z", "sigma",
+                 "monitor_sigma")
+
+
+@dataclass(frozen=True)
+class MonitoredOutputs:
+    """A second output selection whose decoupling matrix is watched along the step.
+
+    On the nominal orbit every selection yields the same motion, so a gait designed with the
+    actuated outputs can be checked for another selection's decoupling: its ``q2*'(theta)``
+    is the step's own ``dq2 / dtheta``. ``M13`` (6, 6) or (n, 6, 6), ``N`` (6,) or (n, 6).
+    """
+
+    M13: NDArray
+    N: NDArray
+
+    def take(self, index):
+        pick = lambda a, nd: a[index] if a.ndim == nd else a  # noqa: E731
+        return MonitoredOutputs(pick(self.M13, 3), pick(self.N, 2))
+
+
+def _monitor_sigma(monitor: MonitoredOutputs, constraint: StepConstraint, q, dq, dinv_b):
+    theta_rate = -dq[:, 0] - 0.5 * dq[:, 2]
+    roll_slope = dq[:, 1] / theta_rate
+    _, dphi, _ = constraint.phi(-q[:, 0] - 0.5 * q[:, 2])
+    N0 = constraint.phase.outputs.N
+    N = np.broadcast_to(monitor.N, (len(q), N_U))
+    # dphi of the monitored selection: its own N times q2*' replaces the step's.
+    dphi = dphi - N0 * roll_slope[:, None] + N * roll_slope[:, None]
+    jac = np.zeros((len(q), N_U, N_Q))
+    jac[:, :, 2:] = np.eye(N_U)
+    jac[:, :, 1] = N
+    jac[:, :, 0] += dphi
+    jac[:, :, 2] += 0.5 * dphi
+    return np.linalg.svd(monitor.M13 @ (jac @ dinv_b), compute_uv=False)[..., -1]
 
 
 def _evaluate(model: BipedModel, stance: Stance, constraint: StepConstraint, x: NDArray,
-              mode: str, options: StepOptions, with_checks: bool) -> _Evaluation:
+              mode: str, options: StepOptions, with_checks: bool,
+              monitor: MonitoredOutputs | None = None) -> _Evaluation:
     ev = _Evaluation()
     if mode == "hzd":
         q, dq, lam, kappa = constraint.manifold_state(x)
@@ -138,12 +179,12 @@ def _evaluate(model: BipedModel, stance: Stance, constraint: StepConstraint, x: 
         ev.dx = np.concatenate([x[:, 2:], ddxi], axis=1)
         if with_checks:
             ev.u = (np.einsum("nij,nj->ni", D, ddq) + H)[:, 2:]
+            ev.sigma = np.full(len(x), np.inf)
+            if options.check_decoupling or monitor is not None:
+                dinv_b = np.linalg.solve(D, np.broadcast_to(model.actuation_matrix, (len(x), N_Q, N_U)))
             if options.check_decoupling:
                 _, _, jac, _ = constraint.outputs(q, dq)
-                dinv_b = np.linalg.solve(D, np.broadcast_to(model.actuation_matrix, (len(x), N_Q, N_U)))
                 ev.sigma = decoupling_sigma_min(constraint, jac @ dinv_b)
-            else:
-                ev.sigma = np.full(len(x), np.inf)
     else:
         q, dq = x[:, :N_Q], x[:, N_Q:]
         D, H = model.dynamics(q, dq, stance)
@@ -153,12 +194,17 @@ def _evaluate(model: BipedModel, stance: Stance, constraint: StepConstraint, x: 
         if with_checks:
             ev.u = ctrl["u"]
             ev.sigma = ctrl["decoupling_sigma_min"]
-    ev.q, ev.dq = q, dq
+            if monitor is not None:
+                dinv_b = np.linalg.solve(D, np.broadcast_to(model.actuation_matrix, (len(x), N_Q, N_U)))
+    ev.q, ev.dq, ev.ddq = q, dq, ddq
     if with_checks:
+        ev.monitor_sigma = (np.full(len(x), np.nan) if monitor is None
+                            else _monitor_sigma(monitor, constraint, q, dq, dinv_b))
         ev.grf = model.ground_reaction_force(q, dq, ddq, stance)
         skeleton = model.skeleton(q, stance)
         ev.hip_z = skeleton[:, 2, 2]
         ev.z_sw = skeleton[:, 5, 2]
+        ev.foot_y = skeleton[:, 5, 1]
         ev.dz_sw = model.swing_foot_velocity(q, dq, stance)[:, 2]
     return ev
 
@@ -199,12 +245,52 @@ def _locate_guard(model, stance, constraint, mode, x0, f0, x1, f1, h, z0, z1, it
     return tau
 
 
+class _Statistics:
+    """Per-robot running figures of a batch of steps."""
+
+    def __init__(self, n: int):
+        self.max_friction_ratio = np.zeros(n)
+        self.min_normal_force = np.full(n, np.inf)
+        self.min_clearance = np.full(n, np.inf)
+        self.mid_clearance = np.full(n, np.nan)
+        self.min_lateral_gap = np.full(n, np.inf)
+        self.min_dtheta = np.full(n, np.inf)
+        self.peak_torque = np.zeros(n)
+        self.effort = np.zeros(n)
+        self.min_decoupling_sigma = np.full(n, np.inf)
+        self.monitor_decoupling_sigma = np.full(n, np.inf)
+
+    def update(self, idx, ev, live, s, fn, ratio, dtheta, side, h):
+        i = idx[live]
+        self.min_normal_force[i] = np.minimum(self.min_normal_force[i], fn[live])
+        self.max_friction_ratio[i] = np.fmax(self.max_friction_ratio[i], ratio[live])
+        self.peak_torque[i] = np.maximum(self.peak_torque[i], np.max(np.abs(ev.u[live]), axis=1))
+        self.effort[i] += h * np.sum(ev.u[live] ** 2, axis=1)
+        self.min_decoupling_sigma[i] = np.minimum(self.min_decoupling_sigma[i], ev.sigma[live])
+        self.monitor_decoupling_sigma[i] = np.fmin(self.monitor_decoupling_sigma[i], ev.monitor_sigma[live])
+        self.min_dtheta[i] = np.minimum(self.min_dtheta[i], dtheta[live])
+        self.min_lateral_gap[i] = np.minimum(self.min_lateral_gap[i], side * ev.foot_y[live])
+        interior = live & (s >= 0.1) & (s <= 0.9)
+        j = idx[interior]
+        self.min_clearance[j] = np.minimum(self.min_clearance[j], ev.z_sw[interior])
+        first_mid = live & (s >= 0.5) & np.isnan(self.mid_clearance[idx])
+        self.mid_clearance[idx[first_mid]] = ev.z_sw[first_mid]
+
+    def finish(self):
+        for name in ("min_normal_force", "min_clearance", "min_lateral_gap", "min_dtheta",
+                     "min_decoupling_sigma", "monitor_decoupling_sigma"):
+            value = getattr(self, name)
+            setattr(self, name, np.where(np.isfinite(value), value, np.nan))
+
+
 def simulate_steps(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus: NDArray,
                    beta: NDArray | None = None, mode: str = "hzd",
-                   options: StepOptions | None = None) -> StepResult:
+                   options: StepOptions | None = None,
+                   monitor: MonitoredOutputs | None = None) -> StepResult:
     """Simulate one step for a batch of robots from post-impact states (n, 8) of ``phase``.
 
     ``beta`` (n, 6) or (6,) is the event-based parameter of Eq. 23 (default zero).
+    ``monitor`` watches a second output selection's decoupling matrix (gait design).
     Returns a batched :class:`StepResult` (``failure`` a list of reasons or None).
     """
     if mode not in MODES:
@@ -225,6 +311,7 @@ def simulate_steps(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus
     if options.record and n != 1:
         raise ValueError("StepOptions.record needs a single robot")
     stance = phase.stance
+    side = 1.0 if stance == Stance.LEFT else -1.0  # the swing foot is at +y in left support
     full = StepConstraint.from_post_impact(phase, q_plus, dq_plus, beta, options.rule, options.hc_fraction)
     h = options.step_size(mode)
 
@@ -237,15 +324,12 @@ def simulate_steps(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus
     done = np.zeros(n, dtype=bool)
     t_end = np.zeros(n)
     x_minus = np.full((n, x.shape[1]), np.nan)
-    max_ratio = np.zeros(n)
-    min_fn = np.full(n, np.inf)
-    min_clear = np.full(n, np.inf)
-    peak_u = np.zeros(n)
-    min_sigma = np.full(n, np.inf)
-    traj = {"t": [], "q": [], "dq": [], "u": [], "grf": []} if options.record else None
+    stats = _Statistics(n)
+    traj = {"t": [], "q": [], "dq": [], "ddq": [], "u": [], "grf": []} if options.record else None
 
     active = np.arange(n)
     constraint = full
+    mon = monitor
     prev = None  # (x, f, z_sw) at the previous grid point of the active robots
     t = 0.0
     mu = options.friction_coefficient
@@ -257,10 +341,13 @@ def simulate_steps(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus
                 done[i] = True
                 t_end[i] = t
 
+    def evaluate(x_, constraint_, mon_, checks):
+        return _evaluate(model, stance, constraint_, x_, mode, options, checks, mon_)
+
     while active.size:
         try:
             with np.errstate(all="ignore"):
-                ev = _evaluate(model, stance, constraint, x, mode, options, with_checks=True)
+                ev = evaluate(x, constraint, mon, True)
         except np.linalg.LinAlgError:
             ev = None
         if ev is None or not np.all(np.isfinite(ev.dx)):
@@ -268,7 +355,8 @@ def simulate_steps(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus
             bad = []
             for k in range(active.size):
                 try:
-                    e1 = _evaluate(model, stance, constraint.take([k]), x[k:k + 1], mode, options, True)
+                    with np.errstate(all="ignore"):
+                        e1 = evaluate(x[k:k + 1], constraint.take([k]), None if mon is None else mon.take([k]), True)
                     if not np.all(np.isfinite(e1.dx)):
                         bad.append(k)
                 except np.linalg.LinAlgError:
@@ -277,11 +365,12 @@ def simulate_steps(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus
             fail(active[bad], reason)
             keep = np.setdiff1d(np.arange(active.size), bad)
             active, x, constraint = active[keep], x[keep], constraint.take(keep)
+            mon = None if mon is None else mon.take(keep)
             prev = None if prev is None else tuple(p[keep] for p in prev)
             continue
 
-        theta = x[:, 0] if mode == "hzd" else theta_of(x[:, :N_Q])
         ph = constraint.phase
+        theta = x[:, 0] if mode == "hzd" else theta_of(x[:, :N_Q])
         s = (theta - ph.theta_ini) / (ph.theta_f - ph.theta_ini)
         armed = s >= options.guard_fraction
 
@@ -301,20 +390,15 @@ def simulate_steps(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus
         # Validity checks at this grid point (robots still stepping).
         live = ~crossed
         fn = ev.grf[:, 2]
-        ratio = np.hypot(ev.grf[:, 0], ev.grf[:, 1]) / np.where(fn > 0, fn, np.nan)
-        umax = np.max(np.abs(ev.u), axis=1)
-        idx = active[live]
-        min_fn[idx] = np.minimum(min_fn[idx], fn[live])
-        max_ratio[idx] = np.fmax(max_ratio[idx], ratio[live])
-        peak_u[idx] = np.maximum(peak_u[idx], umax[live])
-        min_sigma[idx] = np.minimum(min_sigma[idx], ev.sigma[live])
-        interior = live & (s >= 0.2) & (s <= 0.8)
-        min_clear[active[interior]] = np.minimum(min_clear[active[interior]], ev.z_sw[interior])
+        with np.errstate(all="ignore"):
+            ratio = np.hypot(ev.grf[:, 0], ev.grf[:, 1]) / np.where(fn > 0, fn, np.nan)
+        dtheta = x[:, 2] if mode == "hzd" else -x[:, N_Q] - 0.5 * x[:, N_Q + 2]
+        stats.update(active, ev, live, s, fn, ratio, dtheta, side, h)
         if traj is not None and live[0]:
-            for key, val in (("t", t), ("q", ev.q[0]), ("dq", ev.dq[0]), ("u", ev.u[0]), ("grf", ev.grf[0])):
+            for key, val in (("t", t), ("q", ev.q[0]), ("dq", ev.dq[0]), ("ddq", ev.ddq[0]),
+                             ("u", ev.u[0]), ("grf", ev.grf[0])):
                 traj[key].append(np.copy(val))
 
-        dtheta = x[:, 2] if mode == "hzd" else -x[:, N_Q] - 0.5 * x[:, N_Q + 2]
         checks = [
             (~np.all(np.isfinite(x), axis=1), SOLVER_FAILURE),
             (dtheta <= 0, THETA_REVERSAL),
@@ -325,7 +409,7 @@ def simulate_steps(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus
             (ev.sigma < options.decoupling_tolerance, SINGULAR_DECOUPLING),
         ]
         if mode == "full" and options.torque_limit is not None:
-            checks.append((umax > options.torque_limit, TORQUE_LIMIT))
+            checks.append((np.max(np.abs(ev.u), axis=1) > options.torque_limit, TORQUE_LIMIT))
         for mask, reason in checks:
             fail(active[mask & live], reason)
         if t + h > options.t_max + 1e-12:
@@ -334,6 +418,7 @@ def simulate_steps(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus
         keep = np.flatnonzero(~done[active])
         if keep.size < active.size:
             active, x, constraint = active[keep], x[keep], constraint.take(keep)
+            mon = None if mon is None else mon.take(keep)
             ev_dx, ev_z = ev.dx[keep], ev.z_sw[keep]
         else:
             ev_dx, ev_z = ev.dx, ev.z_sw
@@ -344,9 +429,9 @@ def simulate_steps(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus
         with np.errstate(all="ignore"):
             try:
                 k1 = ev_dx
-                k2 = _evaluate(model, stance, constraint, x + 0.5 * h * k1, mode, options, False).dx
-                k3 = _evaluate(model, stance, constraint, x + 0.5 * h * k2, mode, options, False).dx
-                k4 = _evaluate(model, stance, constraint, x + h * k3, mode, options, False).dx
+                k2 = evaluate(x + 0.5 * h * k1, constraint, None, False).dx
+                k3 = evaluate(x + 0.5 * h * k2, constraint, None, False).dx
+                k4 = evaluate(x + h * k3, constraint, None, False).dx
                 x_new = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
             except np.linalg.LinAlgError:
                 x_new = np.full_like(x, np.nan)
@@ -358,6 +443,7 @@ def simulate_steps(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus
     ok = np.array([f is None for f in failure])
     q_minus = np.full((n, N_Q), np.nan)
     dq_minus = np.full((n, N_Q), np.nan)
+    step_length = np.full(n, np.nan)
     impact = None
     if np.any(ok):
         k = np.flatnonzero(ok)
@@ -366,6 +452,7 @@ def simulate_steps(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus
         else:
             qm, dqm = x_minus[k, :N_Q], x_minus[k, N_Q:]
         q_minus[k], dq_minus[k] = qm, dqm
+        step_length[k] = -model.swing_foot_position(qm, stance)[:, 0]  # the robot walks toward -x
         imp = model.impact(qm, dqm, stance)
         impulse = imp.impulse
         tangential = np.hypot(impulse[:, 0], impulse[:, 1])
@@ -378,11 +465,13 @@ def simulate_steps(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus
                 failure[i] = NO_LIFT_OFF
         impact = _scatter_impact(imp, k, n)
     z = section_coordinates(q_minus, dq_minus)
-    min_clear = np.where(np.isfinite(min_clear), min_clear, np.nan)
+    stats.finish()
     if traj is not None:
         traj = {key: np.array(val) for key, val in traj.items()}
-    return StepResult(stance, failure, q_minus, dq_minus, z, t_end, max_ratio, min_fn, min_clear,
-                      peak_u, min_sigma, impact, traj)
+    return StepResult(stance, failure, q_minus, dq_minus, z, t_end, stats.max_friction_ratio,
+                      stats.min_normal_force, stats.min_clearance, stats.mid_clearance, stats.min_lateral_gap,
+                      stats.min_dtheta, stats.peak_torque, stats.effort, stats.min_decoupling_sigma,
+                      stats.monitor_decoupling_sigma, step_length, impact, traj)
 
 
 def _scatter_impact(imp: ImpactResult, k: NDArray, n: int) -> ImpactResult:
@@ -409,9 +498,25 @@ def simulate_step(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus:
         raise ValueError(f"beta must have shape (6,), found {np.shape(beta)}")
     r = simulate_steps(model, phase, q_plus[None], dq_plus[None], None if beta is None else np.asarray(beta)[None],
                        mode, options)
+    return _first(r)
+
+
+def _first(r: StepResult) -> StepResult:
+    """The single-robot view of a batched result."""
     impact = None
     if r.impact is not None:
         impact = ImpactResult(*(v if name == "stance_plus" else v[0] for name, v in zip(r.impact._fields, r.impact)))
-    return StepResult(r.stance, r.failure[0], r.q_minus[0], r.dq_minus[0], r.z[0], float(r.step_time[0]),
-                      float(r.max_friction_ratio[0]), float(r.min_normal_force[0]), float(r.min_clearance[0]),
-                      float(r.peak_torque[0]), float(r.min_decoupling_sigma[0]), impact, r.trajectory)
+    values = {}
+    for name in StepResult.__dataclass_fields__:
+        value = getattr(r, name)
+        if name in ("stance", "trajectory"):
+            values[name] = value
+        elif name == "impact":
+            values[name] = impact
+        elif name == "failure":
+            values[name] = value[0]
+        elif np.ndim(value) == 1:
+            values[name] = float(value[0])
+        else:
+            values[name] = value[0]
+    return StepResult(**values)
