@@ -28,6 +28,67 @@ def _add_demo(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_demo)
 
 
+def _cmd_gait_design(args: argparse.Namespace) -> int:
+    import json
+    import time
+
+    from asym_biped_env.gait.pipeline import design_default_gait
+    from asym_biped_env.gait.io import save_gait
+    from asym_biped_env.params import BipedParams
+
+    params = BipedParams()
+    if args.params:
+        params = BipedParams.from_dict(json.loads(open(args.params).read()))
+    t0 = time.perf_counter()
+    data = design_default_gait(params, iterations=args.iterations, verbose=not args.quiet)
+    save_gait(args.out, data)
+    print(f"wrote {args.out} in {time.perf_counter() - t0:.0f} s")
+    return 0
+
+
+def _cmd_gait_plot(args: argparse.Namespace) -> int:
+    from asym_biped_env.gait.io import load_gait
+    from asym_biped_env.gait.plots import plot_gait
+
+    for path in plot_gait(load_gait(args.gait), args.out):
+        print(f"wrote {path}")
+    return 0
+
+
+def _cmd_gait_rank(args: argparse.Namespace) -> int:
+    from asym_biped_env.gait.io import load_gait
+    from asym_biped_env.gait.selection import format_ranking, rank_output_selections
+
+    print(format_ranking(rank_output_selections(load_gait(args.gait))))
+    return 0
+
+
+def _add_gait(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("gait", help="design, plot or rank output selections on a gait",
+                              description="Design a periodic gait, plot it, or rank output selections on it.")
+    sub = p.add_subparsers(dest="gait_command", metavar="GAIT_COMMAND")
+    d = sub.add_parser("design", help="design a periodic asymmetric gait (deterministic)")
+    d.add_argument("--out", required=True, help="gait JSON file to write")
+    d.add_argument("--params", help="JSON file of BipedParams fields (default: the paper's Fig. 1 robot)")
+    d.add_argument("--iterations", type=int, default=150, help="SLSQP iterations (default 150)")
+    d.add_argument("--quiet", action="store_true")
+    d.set_defaults(func=_cmd_gait_design)
+    pl = sub.add_parser("plot", help="write the Fig. 3-5 analogues as PNGs")
+    pl.add_argument("--gait", help="gait JSON file (default: the shipped gait)")
+    pl.add_argument("--out", default="results", help="output directory (default ./results)")
+    pl.set_defaults(func=_cmd_gait_plot)
+    r = sub.add_parser("rank", help="rank output selections by decoupling margin and spectral radius")
+    r.add_argument("--gait", help="gait JSON file (default: the shipped gait)")
+    r.set_defaults(func=_cmd_gait_rank)
+
+    def _no_sub(args):
+        p.print_usage(sys.stderr)
+        print("asym-biped gait: error: choose design, plot or rank", file=sys.stderr)
+        return 2
+
+    p.set_defaults(func=_no_sub)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="asym-biped",
@@ -36,6 +97,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     _add_demo(subparsers)
+    _add_gait(subparsers)
     return parser
 
 

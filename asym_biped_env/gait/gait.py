@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 import pathlib
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -27,6 +27,7 @@ class Gait:
     dq_minus: dict  # Stance -> (8,) nominal pre-impact velocities
     selection: tuple  # (left names, right names)
     source: str = ""
+    design: dict = field(default_factory=dict, compare=False)  # the design record of a gait file
 
     @property
     def model(self) -> BipedModel:
