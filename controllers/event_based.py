@@ -1,0 +1,172 @@
+"""The event-based feedback controller (paper Sect. 3.2, Eq. 30-44) and the open-loop baseline.
+
+Once per step, at the impact that starts phase v, the parameter of the constraints
+``y_{v,beta}`` (Eq. 23) is set from the section coordinate of the step that just ended:
+
+    beta_v = -K_v (z_{v-1} - z*_{v-1})                                  (Eq. 30)
+
+With ``A_v = dP_v/dz_{v-1}`` and ``F_v = dP_v/dbeta_v`` at the fixed point (Eq. 29, 39), the
+closed-loop Jacobian is ``A_e = (A_2 - F_2 K_2)(A_1 - F_1 K_1)`` (Eq. 40). Two gain designs:
+
+* ``design="paper"``: Eq. 42 as printed, ``K_v = (1 - 1/m_v) F_v^+ A_v``. When F_v has full
+  row rank, ``F_v F_v^+ = I`` and ``A_e = A / (m_1 m_2)`` exactly (Eq. 43). With a badly
+  conditioned F_v the gains are large and the nonlinear loop can leave the region where
+  the linearisation holds.
+* ``design="robust"`` (default): Eq. 42 with a Tikhonov-regularised pseudo-inverse
+  ``F^T (F F^T + lambda^2 I)^-1``, ``lambda = regularization * sigma_max(F_v)``, and beta
+  clipped to ``max_beta``. It trades the exact ``rho(A)/(m1 m2)`` for bounded gains.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from asym_biped_env.gait.gait import Gait
+from asym_biped_env.model.biped import N_U, Stance
+from asym_biped_env.poincare import PhaseJacobians, phase_jacobians, spectral_radius
+
+__all__ = ["EventBasedController", "ZeroAction", "DESIGNS", "RankDeficientError"]
+
+DESIGNS = ("paper", "robust")
+
+
+class RankDeficientError(ValueError):
+    """F_v lacks full row rank (3): the identity F F^+ = I of Eq. 43 fails."""
+
+
+@dataclass(frozen=True)
+class _PhaseGain:
+    stance: Stance
+    K: NDArray  # (6, 3)
+    A: NDArray  # (3, 3)
+    F: NDArray  # (3, 6)
+    m: float
+
+
+class EventBasedController:
+    """``beta_v = -K_v (z_{v-1} - z*_{v-1})`` with the gains of Eq. 42.
+
+    Parameters
+    ----------
+    gait: the gait (with its output selection) the controller is designed on.
+    m: (m_1, m_2) of Eq. 42, default (4, 4); or ``target_rho`` in [0.3, 0.8] to solve
+        ``m_1 = m_2 = sqrt(rho(A) / target_rho)`` (paper, end of Sect. 3.2).
+    design: ``"paper"`` or ``"robust"``.
+    regularization: the robust design's lambda as a fraction of sigma_max(F_v).
+    max_beta: rad, the robust design's bound on every beta component (None: unbounded).
+    beta_scale: rad per unit of action, for :meth:`predict` (the env's ``beta_scale``).
+    jacobians: precomputed phase Jacobians (left, right), to skip the differentiation.
+    options: the StepOptions of the steps that are differentiated.
+    """
+
+    def __init__(self, gait: Gait, m: tuple[float, float] = (4.0, 4.0), target_rho: float | None = None,
+                 design: str = "robust", regularization: float = 0.05, max_beta: float | None = 0.3,
+                 beta_scale: float = 0.3, jacobians: tuple[PhaseJacobians, PhaseJacobians] | None = None,
+                 observation_scale: NDArray | None = None, options=None):
+        if design not in DESIGNS:
+            raise ValueError(f"design must be one of {DESIGNS}, found {design!r}")
+        if not (np.isfinite(beta_scale) and beta_scale > 0):
+            raise ValueError(f"beta_scale must be positive, found {beta_scale}")
+        if max_beta is not None and not (np.isfinite(max_beta) and max_beta > 0):
+            raise ValueError(f"max_beta must be None or positive, found {max_beta}")
+        if not (np.isfinite(regularization) and regularization >= 0):
+            raise ValueError(f"regularization must be >= 0, found {regularization}")
+        self.gait = gait
+        self.design = design
+        self.beta_scale = float(beta_scale)
+        self.max_beta = None if design == "paper" else max_beta
+        self.regularization = regularization if design == "robust" else 0.0
+        self.observation_scale = None if observation_scale is None else np.asarray(observation_scale, float)
+        if jacobians is None:
+            jacobians = (phase_jacobians(gait, Stance.LEFT, options=options),
+                         phase_jacobians(gait, Stance.RIGHT, options=options))
+        j1, j2 = jacobians
+        self.A_open = j2.A @ j1.A  # Eq. (22)
+        self.rho_open = spectral_radius(self.A_open)
+        if target_rho is not None:
+            if not 0.3 <= target_rho <= 0.8:
+                raise ValueError(f"target_rho must be in [0.3, 0.8] (paper Sect. 3.2), found {target_rho}")
+            m_value = float(np.sqrt(self.rho_open / target_rho))
+            m = (m_value, m_value)
+        m = tuple(float(v) for v in m)
+        if len(m) != 2 or not all(np.isfinite(v) and v > 0 for v in m):
+            raise ValueError(f"m must be two positive numbers (m_1, m_2), found {m}")
+        self.m = m
+        self.gains = {j.stance: self._gain(j, mv) for j, mv in zip((j1, j2), m)}
+        g1, g2 = self.gains[Stance.LEFT], self.gains[Stance.RIGHT]
+        self.A_closed = (g2.A - g2.F @ g2.K) @ (g1.A - g1.F @ g1.K)  # Eq. (40)
+        self.rho_closed = spectral_radius(self.A_closed)
+        self.z_star = {s: gait.z_star(s) for s in (Stance.LEFT, Stance.RIGHT)}
+
+    def _gain(self, jac: PhaseJacobians, m: float) -> _PhaseGain:
+        F, A = jac.F, jac.A
+        sv = np.linalg.svd(F, compute_uv=False)
+        rank = int(np.sum(sv > 1e-10 * max(sv[0], 1e-300)))
+        if rank < 3:
+            raise RankDeficientError(
+                f"F_{int(jac.stance)} has rank {rank} < 3 (singular values {sv}); Eq. 42-43 need full row rank")
+        if self.design == "paper":
+            pinv = np.linalg.pinv(F)  # Eq. (42): F^+
+        else:
+            lam = self.regularization * sv[0]
+            pinv = F.T @ np.linalg.inv(F @ F.T + lam**2 * np.eye(3))
+        K = (1.0 - 1.0 / m) * pinv @ A  # Eq. (42)
+        return _PhaseGain(jac.stance, K, A, F, m)
+
+    # ------------------------------------------------------------------ law
+    def beta(self, stance, z_prev: NDArray) -> NDArray:
+        """Eq. (30): beta for the phase ``stance`` that starts now, from z of the phase that ended."""
+        stance = Stance(stance)
+        z_prev = np.asarray(z_prev, dtype=float)
+        dz = z_prev - self.z_star[stance.other]
+        beta = -dz @ self.gains[stance].K.T
+        if self.max_beta is not None:
+            beta = np.clip(beta, -self.max_beta, self.max_beta)
+        return beta
+
+    def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
+        """SB3-style: observations (obs_dim,) or (n, obs_dim) of AsymBiped-v0 -> (actions, None).
+
+        The observation holds the scaled section deviation ``(z - z*) / observation_scale``
+        and a one-hot of the stance leg of the phase that starts (see the env docstring).
+        """
+        obs = np.asarray(observation, dtype=float)
+        single = obs.ndim == 1
+        obs = np.atleast_2d(obs)
+        if obs.shape[1] < 5:
+            raise ValueError(f"observations must have at least 5 entries (dz, one-hot), found {obs.shape}")
+        scale = np.ones(3) if self.observation_scale is None else self.observation_scale
+        dz = obs[:, :3] * scale
+        left = obs[:, 3] > obs[:, 4]
+        betas = np.empty((len(obs), N_U))
+        for stance in (Stance.LEFT, Stance.RIGHT):
+            k = left if stance == Stance.LEFT else ~left
+            betas[k] = -dz[k] @ self.gains[stance].K.T
+        if self.max_beta is not None:
+            betas = np.clip(betas, -self.max_beta, self.max_beta)
+        actions = np.clip(betas / self.beta_scale, -1.0, 1.0).astype(np.float32)
+        return (actions[0] if single else actions), None
+
+    def summary(self) -> dict:
+        return {"design": self.design, "m": list(self.m), "rho_A": self.rho_open, "rho_Ae": self.rho_closed,
+                "K_max": float(max(np.max(np.abs(g.K)) for g in self.gains.values())),
+                "F_singular_values": {s.name.lower(): np.linalg.svd(g.F, compute_uv=False).tolist()
+                                      for s, g in self.gains.items()}}
+
+
+class ZeroAction:
+    """The open-loop baseline: beta = 0 at every step."""
+
+    def __init__(self, action_dim: int = N_U):
+        self.action_dim = action_dim
+
+    def beta(self, stance, z_prev):
+        return np.zeros(N_U)
+
+    def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
+        obs = np.asarray(observation)
+        shape = (self.action_dim,) if obs.ndim == 1 else (obs.shape[0], self.action_dim)
+        return np.zeros(shape, dtype=np.float32), None
