@@ -351,7 +351,8 @@ def simulate_steps(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus
         except np.linalg.LinAlgError:
             ev = None
         if ev is None or not np.all(np.isfinite(ev.dx)):
-            # Find the robots whose evaluation failed, one by one.
+            # Find the robots whose evaluation failed, one by one: a singular linear system is
+            # the decoupling matrix in full mode (D is positive definite), else the solver.
             bad = []
             for k in range(active.size):
                 try:
@@ -359,10 +360,11 @@ def simulate_steps(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus
                         e1 = evaluate(x[k:k + 1], constraint.take([k]), None if mon is None else mon.take([k]), True)
                     if not np.all(np.isfinite(e1.dx)):
                         bad.append(k)
+                        fail(active[[k]], SOLVER_FAILURE)
                 except np.linalg.LinAlgError:
                     bad.append(k)
-            reason = SINGULAR_DECOUPLING if mode == "full" else SOLVER_FAILURE
-            fail(active[bad], reason)
+                    fail(active[[k]], SINGULAR_DECOUPLING if mode == "full" and np.all(np.isfinite(x[k]))
+                         else SOLVER_FAILURE)
             keep = np.setdiff1d(np.arange(active.size), bad)
             active, x, constraint = active[keep], x[keep], constraint.take(keep)
             mon = None if mon is None else mon.take(keep)
