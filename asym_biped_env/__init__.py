@@ -1,7 +1,18 @@
 """asym-biped: the underactuated asymmetric 3-D five-link biped as a Gymnasium environment."""
 
+from gymnasium.envs.registration import register, registry
+
+from asym_biped_env.gait.io import load_gait
 from asym_biped_env.model import BipedModel, ImpactResult, Stance
 from asym_biped_env.params import BipedParams
 
-__all__ = ["BipedParams", "BipedModel", "ImpactResult", "Stance"]
+__all__ = ["BipedParams", "BipedModel", "ImpactResult", "Stance", "load_gait"]
 __version__ = "0.1.0"
+
+if "AsymBiped-v0" not in registry:
+    register(
+        id="AsymBiped-v0",
+        entry_point="asym_biped_env.envs.asym_biped:AsymBipedEnv",
+        vector_entry_point="asym_biped_env.envs.vector:AsymBipedVectorEnv",
+        max_episode_steps=50,  # 25 walking cycles, as in the paper's Figs. 6-7
+    )

@@ -1,0 +1,144 @@
+"""AsymBiped-v0: one env step is one walking step of the asymmetric 3-D biped."""
+
+from __future__ import annotations
+
+import numpy as np
+import gymnasium as gym
+from gymnasium import spaces
+
+from asym_biped_env.envs.config import EnvConfig
+from asym_biped_env.envs.core import OBS_DIM, Walkers, reward_terms, validate_actions
+from asym_biped_env.model.biped import N_U, Stance
+
+__all__ = ["AsymBipedEnv"]
+
+
+class AsymBipedEnv(gym.Env):
+    """
+    ## Description
+
+    The underactuated 3-D five-link biped with asymmetric legs of "A Novel Hybrid Control
+    Strategy for an Underactuated 3-D Biped with Asymmetric Structure", walking on a shipped
+    period-2 gait under its heuristic motion controller (the inner loop). The agent is the
+    paper's *event-based* controller: once per walking step, at the impact, it chooses the
+    6-D parameter ``beta_v`` that shifts the virtual constraints of the coming step (Eq. 23-24).
+    One ``step`` integrates a whole walking step, to the next impact. The dynamics are pure
+    numpy/scipy (no physics engine).
+
+    ## Action Space
+
+    ``Box(-1, 1, (6,), float32)``; ``beta_v = beta_scale * action`` (rad), one entry per actuated
+    joint q3..q8. Out-of-range actions are clipped (``info["action_clipped"]``); NaN, inf or a
+    wrong shape raise ``ValueError``.
+
+    ## Observation Space
+
+    ``Box(-clip, clip, (5,), float32)``, ``clip = observation_clip`` (default 10):
+
+    | index | observation | unit (before scaling) | scale (default) |
+    |---|---|---|---|
+    | 0 | ``q2 - q2*``: stance-shin roll at the last impact, minus the fixed point | rad | 0.05 |
+    | 1 | ``dtheta - dtheta*``: rate of theta = -q1 - q3/2 at the last impact | rad/s | 0.25 |
+    | 2 | ``dq2 - dq2*``: roll rate at the last impact | rad/s | 0.25 |
+    | 3 | 1 if the coming step is in left support | - | - |
+    | 4 | 1 if the coming step is in right support | - | - |
+
+    Entries 0-2 are the section deviation ``z_{v-1} - z*_{v-1}`` of the step that just ended,
+    divided by ``observation_scale`` and clipped. The reference policy needs nothing else.
+
+    ## Rewards
+
+    ``reward = reward_alive + reward_deviation + reward_beta + reward_fall`` with
+    ``reward_alive = alive_bonus`` (0 on a failed step), ``reward_deviation =
+    -deviation_weight * ||(z - z*) / observation_scale||^2`` of the step just taken,
+    ``reward_beta = -beta_weight * ||beta||^2`` (rad^2), ``reward_fall = -fall_penalty`` on a
+    failed step. The ``info["reward_*"]`` terms sum to the reward.
+
+    ## Starting State
+
+    The end of right support at ``z_2* + U(-reset_noise, reset_noise)``, by default the
+    paper's perturbation (±0.01 rad on q2, ±0.05 rad/s on dtheta and dq2). ``reset(options=
+    {"perturbation": (dq2, ddtheta, ddq2)})`` sets an exact deviation; ``options={"state": (q,
+    dq)}`` an exact pre-impact state of right support. Randomness comes from ``np_random``.
+
+    ## Episode End
+
+    ``terminated`` when a step fails (``info["failure"]``: fall, slip, negative normal force,
+    scuffing, theta reversal, missed impact, singular decoupling matrix, torque limit, invalid
+    impact, solver failure). ``truncated`` only by the registered TimeLimit (50 steps, 25 cycles).
+
+    ## Arguments
+
+    ``gym.make("AsymBiped-v0", mode="hzd"|"full", params=BipedParams(...), gait=path or Gait,
+    beta_scale=0.3, reset_noise=(0.01, 0.05, 0.05), outputs="heuristic"|"paper"|"actuated"|
+    (left names, right names), param_noise=0.0, friction_coefficient=0.6, torque_limit=None,
+    alive_bonus=1.0, deviation_weight=0.1, beta_weight=0.1, fall_penalty=10.0,
+    observation_scale=(0.05, 0.25, 0.25), observation_clip=10.0, dt=None, render_mode=None)``.
+
+    ## Version History
+
+    * v0: initial version.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+
+    def __init__(self, render_mode: str | None = None, **kwargs):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, "
+                             f"found {render_mode!r}")
+        self.config = EnvConfig.from_kwargs(**kwargs)
+        self.render_mode = render_mode
+        self._walkers = Walkers(self.config, 1)
+        clip = self.config.observation_clip
+        self.observation_space = spaces.Box(-clip, clip, (OBS_DIM,), np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, (N_U,), np.float32)
+        self._needs_reset = True
+
+    @property
+    def gait(self):
+        return self.config.loaded_gait
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        options = options or {}
+        unknown = sorted(set(options) - {"perturbation", "state"})
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {unknown}; expected 'perturbation' or 'state'")
+        self._walkers.reset([0], self.np_random, options.get("perturbation"), options.get("state"))
+        self._needs_reset = False
+        return self._walkers.observation()[0].copy(), self._info_reset()
+
+    def _info_reset(self) -> dict:
+        w = self._walkers
+        return {"z": w.z_prev[0].copy(), "stance": int(w.stance_prev[0])}
+
+    def step(self, action):
+        if self._needs_reset:
+            raise RuntimeError("call reset() before step()")
+        clipped, was_clipped = validate_actions(action, (N_U,))
+        beta = self.config.beta_scale * clipped
+        w = self._walkers
+        res = w.step(beta[None])
+        failure = res["failure"][0]
+        failed = failure is not None
+        dz = w.scaled_deviation()  # unchanged on failure: the last valid state
+        terms = reward_terms(self.config, dz, beta[None], np.array([failed]))
+        reward = float(sum(t[0] for t in terms.values()))
+        info = {key: float(t[0]) for key, t in terms.items()}
+        info.update(step_time=float(res["step_time"][0]), stance=int(res["stance"][0]), z=res["z"][0].copy(),
+                    max_friction_ratio=float(res["max_friction_ratio"][0]),
+                    min_normal_force=float(res["min_normal_force"][0]), beta=beta.copy(),
+                    action_clipped=bool(was_clipped), failure=failure)
+        if self.config.mode == "full":
+            info["peak_torque"] = float(res["peak_torque"][0])
+        if failed:
+            self._needs_reset = True
+        return w.observation()[0].copy(), reward, bool(failed), False, info
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        from asym_biped_env.envs.rendering import render_stick_figure
+
+        w = self._walkers
+        return render_stick_figure(w.models[0], w.q_minus[0], Stance(int(w.stance_prev[0])))

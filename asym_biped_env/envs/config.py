@@ -1,0 +1,129 @@
+"""Validated settings of AsymBiped-v0, shared by the single and the vector environment."""
+
+from __future__ import annotations
+
+import pathlib
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from asym_biped_env.gait.gait import Gait
+from asym_biped_env.hybrid.step import MODES, StepOptions
+from asym_biped_env.params import BipedParams
+
+__all__ = ["EnvConfig", "OUTPUT_CHOICES", "DEFAULT_OBSERVATION_SCALE"]
+
+OUTPUT_CHOICES = ("heuristic", "paper", "actuated")
+# Units of the scaled observation: rad, rad/s, rad/s (about 5x the paper's perturbation).
+DEFAULT_OBSERVATION_SCALE = (0.05, 0.25, 0.25)
+
+
+def _positive(name, value, allow_none=False):
+    if value is None and allow_none:
+        return None
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a positive number, found {value!r}") from None
+    if not np.isfinite(v) or v <= 0:
+        raise ValueError(f"{name} must be a finite positive number, found {value!r}")
+    return v
+
+
+def _non_negative(name, value):
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number >= 0, found {value!r}") from None
+    if not np.isfinite(v) or v < 0:
+        raise ValueError(f"{name} must be a finite number >= 0, found {value!r}")
+    return v
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """All AsymBiped-v0 keyword arguments, validated (see the env docstring for their meaning)."""
+
+    mode: str = "hzd"
+    params: BipedParams | None = None
+    gait: Gait | str | pathlib.Path | None = None
+    beta_scale: float = 0.3
+    reset_noise: tuple = (0.01, 0.05, 0.05)
+    outputs: object = "heuristic"
+    param_noise: float = 0.0
+    friction_coefficient: float = 0.6
+    torque_limit: float | None = None
+    alive_bonus: float = 1.0
+    deviation_weight: float = 0.1
+    beta_weight: float = 0.1
+    fall_penalty: float = 10.0
+    observation_scale: tuple = DEFAULT_OBSERVATION_SCALE
+    observation_clip: float = 10.0
+    dt: float | None = None
+    loaded_gait: Gait = field(default=None, init=False, repr=False, compare=False)
+
+    @classmethod
+    def from_kwargs(cls, **kwargs) -> EnvConfig:
+        known = set(cls.__dataclass_fields__) - {"loaded_gait"}
+        unknown = sorted(set(kwargs) - known)
+        if unknown:
+            raise ValueError(f"unknown AsymBiped-v0 argument(s) {unknown}; expected some of {sorted(known)}")
+        return cls(**kwargs)
+
+    def __post_init__(self):
+        from asym_biped_env.gait.io import load_gait
+
+        if self.mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, found {self.mode!r}")
+        if self.params is not None and not isinstance(self.params, BipedParams):
+            raise ValueError(f"params must be a BipedParams, found {type(self.params).__name__}")
+        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
+        set_("beta_scale", _positive("beta_scale", self.beta_scale))
+        noise = np.broadcast_to(np.asarray(self.reset_noise, dtype=float), (3,)) if np.ndim(self.reset_noise) <= 1 \
+            else None
+        if noise is None or not np.all(np.isfinite(noise)) or np.any(noise < 0):
+            raise ValueError(f"reset_noise must be a number or 3 numbers >= 0 (rad, rad/s, rad/s), found "
+                             f"{self.reset_noise!r}")
+        set_("reset_noise", tuple(float(v) for v in noise))
+        set_("param_noise", _non_negative("param_noise", self.param_noise))
+        if self.param_noise >= 0.5:
+            raise ValueError(f"param_noise is a relative spread and must be < 0.5, found {self.param_noise}")
+        set_("friction_coefficient", _positive("friction_coefficient", self.friction_coefficient))
+        set_("torque_limit", _positive("torque_limit", self.torque_limit, allow_none=True))
+        if self.torque_limit is not None and self.mode != "full":
+            raise ValueError("torque_limit needs mode='full' (the zero dynamics has no torque saturation)")
+        for name in ("alive_bonus", "deviation_weight", "beta_weight", "fall_penalty"):
+            set_(name, _non_negative(name, getattr(self, name)))
+        scale = np.broadcast_to(np.asarray(self.observation_scale, dtype=float), (3,))
+        if not np.all(np.isfinite(scale)) or np.any(scale <= 0):
+            raise ValueError(f"observation_scale must be 3 positive numbers, found {self.observation_scale!r}")
+        set_("observation_scale", tuple(float(v) for v in scale))
+        set_("observation_clip", _positive("observation_clip", self.observation_clip))
+        if self.dt is not None:
+            set_("dt", _positive("dt", self.dt))
+        outputs = self.outputs
+        if isinstance(outputs, str) and outputs not in OUTPUT_CHOICES:
+            raise ValueError(f"outputs must be one of {OUTPUT_CHOICES} or (left names, right names), "
+                             f"found {outputs!r}")
+        gait = self.gait
+        try:
+            if isinstance(gait, Gait):  # "heuristic" keeps the gait's own selection
+                loaded = gait if outputs == "heuristic" else gait.with_outputs(outputs)
+            else:
+                loaded = load_gait(gait, params=self.params, outputs=outputs)
+        except FileNotFoundError as exc:
+            raise ValueError(f"gait: {exc}") from None
+        if self.params is not None and loaded.params != self.params:
+            raise ValueError(f"params differ from the gait's design parameters; design a gait for them with "
+                             f"`asym-biped gait design --params ...`, or use param_noise for mismatch studies")
+        if outputs == "paper":
+            from asym_biped_env.gait.selection import decoupling_along_orbit
+
+            margins = decoupling_along_orbit(loaded)
+            if min(margins.values()) < 1e-3:
+                raise ValueError(f"outputs='paper' (C1/C2) has no zero dynamics on this gait: the decoupling "
+                                 f"matrix is singular along the orbit (smallest singular values {margins})")
+        set_("loaded_gait", loaded)
+
+    def step_options(self) -> StepOptions:
+        return StepOptions(dt=self.dt, friction_coefficient=self.friction_coefficient, torque_limit=self.torque_limit)

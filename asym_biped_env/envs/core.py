@@ -1,0 +1,161 @@
+"""Batched walking-step logic shared by AsymBipedEnv and AsymBipedVectorEnv.
+
+The state between two env steps is the pre-impact state ``x^-`` of the phase that just ended
+(and its stance). One env step is: impact and relabeling, then phase v with
+``beta_v = beta_scale * action`` to its guard, then the validity checks.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from asym_biped_env.envs.config import EnvConfig
+from asym_biped_env.hybrid.step import simulate_steps
+from asym_biped_env.model.biped import N_Q, N_U, BipedModel, Stance
+from asym_biped_env.params import BipedParams
+from asym_biped_env.poincare import pre_impact_state
+
+__all__ = ["Walkers", "OBS_DIM", "reward_terms", "validate_actions"]
+
+OBS_DIM = 5  # (z - z*) / scale (3), one-hot of the stance that starts (2)
+_RANDOMISED = ("L1", "L2", "L3", "L4", "L5", "W", "m1", "m2", "m3", "m4", "m5")
+
+
+def validate_actions(actions, shape: tuple) -> tuple[NDArray, NDArray]:
+    """Refuse NaN/inf/wrong shapes; clip to [-1, 1]. Returns (clipped, was_clipped per row)."""
+    a = np.asarray(actions, dtype=np.float64)
+    if a.shape != shape:
+        raise ValueError(f"action must have shape {shape}, found {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"action must be finite, found {a}")
+    clipped = np.clip(a, -1.0, 1.0)
+    return clipped, np.any(clipped != a, axis=-1)
+
+
+def reward_terms(config: EnvConfig, dz_scaled: NDArray, beta: NDArray, failed: NDArray) -> dict:
+    """The reward's terms (n,) each: they sum to the reward."""
+    alive = np.where(failed, 0.0, config.alive_bonus)
+    deviation = -config.deviation_weight * np.sum(dz_scaled**2, axis=-1)
+    effort = -config.beta_weight * np.sum(beta**2, axis=-1)
+    fall = np.where(failed, -config.fall_penalty, 0.0)
+    return {"reward_alive": alive, "reward_deviation": deviation, "reward_beta": effort, "reward_fall": fall}
+
+
+class Walkers:
+    """n robots between steps, all in numpy. Every random draw comes from the rng passed in."""
+
+    def __init__(self, config: EnvConfig, n: int):
+        self.config = config
+        self.gait = config.loaded_gait
+        self.n = n
+        self.options = config.step_options()
+        self.nominal = self.gait.model
+        self.models = [self.nominal] * n
+        self.stance_prev = np.full(n, int(Stance.RIGHT))
+        self.q_minus = np.zeros((n, N_Q))
+        self.dq_minus = np.zeros((n, N_Q))
+        self.z_prev = np.zeros((n, 3))
+        self.scale = np.asarray(config.observation_scale)
+        self.z_star = {s: self.gait.z_star(s) for s in (Stance.LEFT, Stance.RIGHT)}
+
+    # ---------------------------------------------------------------- reset
+    def _sample_params(self, rng: np.random.Generator) -> BipedParams:
+        p = self.gait.params
+        spread = self.config.param_noise
+        values = {f: getattr(p, f) * (1.0 + rng.uniform(-spread, spread)) for f in _RANDOMISED}
+        return replace(p, **values)
+
+    def reset(self, idx, rng: np.random.Generator, perturbation: NDArray | None = None,
+              state: tuple | None = None) -> None:
+        """Start robots ``idx`` at the end of right support, ``z_2* + perturbation``.
+
+        ``perturbation`` (3,) overrides the uniform draw; ``state`` = (q, dq) sets an exact
+        pre-impact state of right support.
+        """
+        idx = np.atleast_1d(idx)
+        for i in idx:
+            if self.config.param_noise > 0:
+                self.models[i] = BipedModel(self._sample_params(rng))
+        if state is not None:
+            q, dq = (np.asarray(v, dtype=float) for v in state)
+            if q.shape != (N_Q,) or dq.shape != (N_Q,) or not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
+                raise ValueError(f"options['state'] must be finite (q, dq) of shape (8,) each, found "
+                                 f"{q.shape}, {dq.shape}")
+            self.q_minus[idx], self.dq_minus[idx] = q, dq
+            self.z_prev[idx] = np.array([q[1], -dq[0] - 0.5 * dq[2], dq[1]])
+        else:
+            if perturbation is not None:
+                dev = np.asarray(perturbation, dtype=float)
+                if dev.shape != (3,) or not np.all(np.isfinite(dev)):
+                    raise ValueError(f"options['perturbation'] must be 3 finite numbers (q2 rad, dtheta rad/s, "
+                                     f"dq2 rad/s), found {perturbation!r}")
+                devs = np.broadcast_to(dev, (len(idx), 3))
+            else:
+                noise = np.asarray(self.config.reset_noise)
+                devs = rng.uniform(-noise, noise, size=(len(idx), 3))
+            z = self.z_star[Stance.RIGHT] + devs
+            for group in self._groups(idx, by_stance=False):
+                model = self.models[group[0]]
+                q, dq, _ = pre_impact_state(model, self.gait.phase(Stance.RIGHT), z[np.searchsorted(idx, group)])
+                self.q_minus[group], self.dq_minus[group] = q, dq
+            self.z_prev[idx] = z
+        self.stance_prev[idx] = int(Stance.RIGHT)
+
+    def _groups(self, idx, by_stance=True):
+        """Robots that can be simulated in one batch: same model (and same next stance)."""
+        idx = np.asarray(idx)
+        if self.config.param_noise > 0:
+            return [np.array([i]) for i in idx]
+        if not by_stance:
+            return [idx] if len(idx) else []
+        return [idx[self.stance_prev[idx] == s] for s in (1, 2) if np.any(self.stance_prev[idx] == s)]
+
+    # ---------------------------------------------------------- observation
+    def scaled_deviation(self, idx=None) -> NDArray:
+        idx = np.arange(self.n) if idx is None else idx
+        z_star = np.where((self.stance_prev[idx] == 1)[:, None], self.z_star[Stance.LEFT], self.z_star[Stance.RIGHT])
+        return (self.z_prev[idx] - z_star) / self.scale
+
+    def observation(self) -> NDArray:
+        clip = self.config.observation_clip
+        obs = np.empty((self.n, OBS_DIM), dtype=np.float32)
+        obs[:, :3] = np.clip(self.scaled_deviation(), -clip, clip)
+        next_left = self.stance_prev == 2
+        obs[:, 3] = next_left
+        obs[:, 4] = ~next_left
+        return obs
+
+    # ----------------------------------------------------------------- step
+    def step(self, beta: NDArray, idx=None) -> dict:
+        """One walking step of robots ``idx`` (default all) with beta (len(idx), 6)."""
+        idx = np.arange(self.n) if idx is None else np.asarray(idx)
+        n = len(idx)
+        out = {"failure": [None] * n, "step_time": np.zeros(n), "max_friction_ratio": np.zeros(n),
+               "min_normal_force": np.zeros(n), "peak_torque": np.zeros(n), "stance": np.zeros(n, dtype=int),
+               "z": np.full((n, 3), np.nan)}
+        pos = {int(i): k for k, i in enumerate(idx)}
+        for group in self._groups(idx):
+            model = self.models[group[0]]
+            prev = Stance(int(self.stance_prev[group[0]]))
+            stance = prev.other
+            imp = model.impact(self.q_minus[group], self.dq_minus[group], prev)
+            rows = [pos[int(i)] for i in group]
+            r = simulate_steps(model, self.gait.phase(stance), imp.q_plus, imp.dq_plus, beta[rows],
+                               self.config.mode, self.options)
+            for k, i in enumerate(group):
+                j = pos[int(i)]
+                out["failure"][j] = r.failure[k]
+                out["step_time"][j] = r.step_time[k]
+                out["max_friction_ratio"][j] = r.max_friction_ratio[k]
+                out["min_normal_force"][j] = r.min_normal_force[k]
+                out["peak_torque"][j] = r.peak_torque[k]
+                out["stance"][j] = int(stance)
+                if r.failure[k] is None:
+                    self.q_minus[i], self.dq_minus[i] = r.q_minus[k], r.dq_minus[k]
+                    self.z_prev[i] = r.z[k]
+                    self.stance_prev[i] = int(stance)
+                out["z"][j] = r.z[k]
+        return out

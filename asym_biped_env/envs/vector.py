@@ -1,0 +1,131 @@
+"""AsymBipedVectorEnv: ``num_envs`` robots batched in numpy (not a loop over single envs).
+
+Per-env semantics equal :class:`AsymBipedEnv`'s; robots whose coming step has the same stance
+are integrated as one batch. Autoreset is ``NEXT_STEP``: after an env terminates or is
+truncated, its next ``step`` ignores the action, resets it and returns the reset observation
+with reward 0. With ``param_noise > 0`` every robot has its own model and is stepped alone.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from asym_biped_env.envs.config import EnvConfig
+from asym_biped_env.envs.core import OBS_DIM, Walkers, reward_terms, validate_actions
+from asym_biped_env.model.biped import N_U
+
+__all__ = ["AsymBipedVectorEnv"]
+
+
+class AsymBipedVectorEnv(VectorEnv):
+    metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(self, num_envs: int = 1, max_episode_steps: int | None = 50, **kwargs):
+        if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive integer, found {num_envs!r}")
+        if max_episode_steps is not None and (not isinstance(max_episode_steps, (int, np.integer))
+                                              or max_episode_steps < 1):
+            raise ValueError(f"max_episode_steps must be None or a positive integer, found {max_episode_steps!r}")
+        kwargs.pop("render_mode", None)
+        self.config = EnvConfig.from_kwargs(**kwargs)
+        self.num_envs = int(num_envs)
+        self.max_episode_steps = max_episode_steps
+        clip = self.config.observation_clip
+        self.single_observation_space = spaces.Box(-clip, clip, (OBS_DIM,), np.float32)
+        self.single_action_space = spaces.Box(-1.0, 1.0, (N_U,), np.float32)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self._walkers = Walkers(self.config, self.num_envs)
+        self._elapsed = np.zeros(self.num_envs, dtype=int)
+        self._autoreset = np.zeros(self.num_envs, dtype=bool)
+        self._rngs: list[np.random.Generator] = []
+
+    @property
+    def gait(self):
+        return self.config.loaded_gait
+
+    def reset(self, *, seed: int | list | None = None, options: dict | None = None):
+        super().reset(seed=seed if isinstance(seed, int) or seed is None else None)
+        if seed is None:
+            seeds = [None] * self.num_envs
+        elif isinstance(seed, (int, np.integer)):
+            seeds = [int(seed) + i for i in range(self.num_envs)]
+        else:
+            if len(seed) != self.num_envs:
+                raise ValueError(f"seed must be an int or a list of {self.num_envs} seeds, found {len(seed)}")
+            seeds = list(seed)
+        if seed is not None or not self._rngs:
+            # One generator per env, seeded like a single env with seed + i.
+            self._rngs = [np.random.default_rng(s) if s is not None else np.random.default_rng(
+                self.np_random.integers(2**63)) for s in seeds]
+        options = options or {}
+        unknown = sorted(set(options) - {"perturbation", "state"})
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {unknown}; expected 'perturbation' or 'state'")
+        for i in range(self.num_envs):
+            self._walkers.reset([i], self._rngs[i], options.get("perturbation"), options.get("state"))
+        self._elapsed[:] = 0
+        self._autoreset[:] = False
+        obs = self._walkers.observation()
+        return obs, {"z": self._walkers.z_prev.copy(), "stance": self._walkers.stance_prev.copy()}
+
+    def step(self, actions):
+        clipped, was_clipped = validate_actions(actions, (self.num_envs, N_U))
+        beta = self.config.beta_scale * clipped
+        n = self.num_envs
+        resetting = np.flatnonzero(self._autoreset)
+        stepping = np.flatnonzero(~self._autoreset)
+        w = self._walkers
+        rewards = np.zeros(n)
+        terminated = np.zeros(n, dtype=bool)
+        truncated = np.zeros(n, dtype=bool)
+        failure = np.full(n, None, dtype=object)
+        terms = {k: np.zeros(n) for k in ("reward_alive", "reward_deviation", "reward_beta", "reward_fall")}
+        info_arrays = {k: np.zeros(n) for k in ("step_time", "max_friction_ratio", "min_normal_force", "peak_torque")}
+        stance = w.stance_prev.copy()
+        z = np.full((n, 3), np.nan)
+        if stepping.size:
+            res = w.step(beta[stepping], stepping)
+            failed = np.array([f is not None for f in res["failure"]])
+            t = reward_terms(self.config, w.scaled_deviation(stepping), beta[stepping], failed)
+            for k, v in t.items():
+                terms[k][stepping] = v
+            rewards[stepping] = sum(t.values())
+            terminated[stepping] = failed
+            failure[stepping] = res["failure"]
+            for k in info_arrays:
+                info_arrays[k][stepping] = res[k]
+            stance[stepping] = res["stance"]
+            z[stepping] = res["z"]
+            self._elapsed[stepping] += 1
+            if self.max_episode_steps is not None:
+                truncated[stepping] = ~failed & (self._elapsed[stepping] >= self.max_episode_steps)
+        for i in resetting:
+            w.reset([i], self._rngs[i])
+            self._elapsed[i] = 0
+        self._autoreset = terminated | truncated
+        infos = {
+            **terms, **info_arrays, "stance": stance, "z": z, "failure": failure,
+            "action_clipped": was_clipped & ~self._mask(resetting),
+            "beta": beta, "_failure": terminated.copy(), "autoreset": self._mask(resetting),
+        }
+        if self.config.mode != "full":
+            infos.pop("peak_torque")
+        return w.observation(), rewards, terminated, truncated, infos
+
+    def reset_envs(self, idx) -> np.ndarray:
+        """Reset envs ``idx`` now (same-step autoreset, for the SB3 adapter); their observations."""
+        idx = np.atleast_1d(idx)
+        for i in idx:
+            self._walkers.reset([i], self._rngs[i])
+        self._elapsed[idx] = 0
+        self._autoreset[idx] = False
+        return self._walkers.observation()[idx]
+
+    def _mask(self, idx):
+        m = np.zeros(self.num_envs, dtype=bool)
+        m[idx] = True
+        return m

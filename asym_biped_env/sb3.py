@@ -1,0 +1,86 @@
+"""Stable-baselines3 adapter: SB3 trains on the native batched vector env.
+
+SB3 does not accept Gymnasium ``VectorEnv`` objects. :func:`make_vec_env` returns an SB3
+``VecEnv`` over :class:`~asym_biped_env.envs.vector.AsymBipedVectorEnv` with SB3's own
+semantics: same-step autoreset, ``infos[i]["terminal_observation"]`` and
+``infos[i]["TimeLimit.truncated"]``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from asym_biped_env.envs.vector import AsymBipedVectorEnv
+
+__all__ = ["make_vec_env", "SB3VecEnv"]
+
+
+def _vec_env_base():
+    try:
+        from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+    except ImportError as exc:
+        raise ImportError('the SB3 adapter needs stable-baselines3: install it with '
+                          '`pip install "asym-biped[train]"`') from exc
+    return VecEnv
+
+
+def make_vec_env(n_envs: int = 8, max_episode_steps: int | None = 50, seed: int | None = None, **kwargs):
+    """An SB3 ``VecEnv`` of ``n_envs`` robots batched in numpy; kwargs as for AsymBiped-v0."""
+    VecEnv = _vec_env_base()
+
+    class _SB3VecEnv(VecEnv):
+        def __init__(self):
+            self.native = AsymBipedVectorEnv(n_envs, max_episode_steps, **kwargs)
+            super().__init__(n_envs, self.native.single_observation_space, self.native.single_action_space)
+            self._seed = seed
+            self._actions = None
+
+        def reset(self):
+            obs, _ = self.native.reset(seed=self._seed)
+            self._seed = None  # later resets continue the env's generators
+            self.reset_infos = [{} for _ in range(self.num_envs)]
+            return obs
+
+        def step_async(self, actions):
+            self._actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, -1)
+
+        def step_wait(self):
+            obs, rewards, terminated, truncated, infos = self.native.step(self._actions)
+            dones = terminated | truncated
+            out_infos = []
+            for i in range(self.num_envs):
+                info = {k: (v[i] if isinstance(v, np.ndarray) and v.shape[:1] == (self.num_envs,) else v)
+                        for k, v in infos.items() if not k.startswith("_")}
+                info["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
+                out_infos.append(info)
+            done_idx = np.flatnonzero(dones)
+            if done_idx.size:
+                for i in done_idx:
+                    out_infos[i]["terminal_observation"] = obs[i].copy()
+                obs = obs.copy()
+                obs[done_idx] = self.native.reset_envs(done_idx)
+            return obs, rewards.astype(np.float32), dones, out_infos
+
+        def close(self):
+            self.native.close()
+
+        def get_attr(self, attr_name, indices=None):
+            return [getattr(self.native, attr_name) for _ in self._get_indices(indices)]
+
+        def set_attr(self, attr_name, value, indices=None):
+            setattr(self.native, attr_name, value)
+
+        def env_method(self, method_name, *args, indices=None, **kw):
+            return [getattr(self.native, method_name)(*args, **kw) for _ in self._get_indices(indices)]
+
+        def env_is_wrapped(self, wrapper_class, indices=None):
+            return [False for _ in self._get_indices(indices)]
+
+        def seed(self, seed=None):
+            self._seed = seed
+            return [None if seed is None else seed + i for i in range(self.num_envs)]
+
+    return _SB3VecEnv()
+
+
+SB3VecEnv = make_vec_env  # the factory is the public name; the class needs SB3 at import time
