@@ -4,7 +4,7 @@ Coordinates ``q = [q1, ..., q8]`` (paper Sect. 2.1): q1, q2 are the stance-shin 
 roll (unactuated), q3 the stance knee, (q4, q5) the stance hip pitch and roll, (q6, q7) the
 swing hip roll and pitch, q8 the swing knee. The stance foot is at the origin and the stance
 heading q0 is dropped (it is fixed in single support). Frames and signs are documented in
-``_generate.py``; the robot walks toward -x.
+``kinematics.py``; the robot walks toward -x.
 
 Every method is batch-first: ``q`` of shape (8,) or (..., 8). ``stance`` is a
 :class:`Stance` (or 1 / 2), or an integer array of the batch shape for mixed phases.
@@ -19,7 +19,8 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from asym_biped_env.model.kinematics import FOOT, N_POINTS, evaluate
+from asym_biped_env.model.kinematics import (FOOT, N_POINTS, Single, batch, dynamics_batch,
+                                             mass_matrix_and_bias)
 from asym_biped_env.params import BipedParams
 
 __all__ = ["Stance", "ImpactResult", "BipedModel", "N_Q", "N_U"]
@@ -54,8 +55,14 @@ class ImpactResult(NamedTuple):
 
 @dataclass(frozen=True)
 class _PhaseGeometry:
-    lengths: tuple  # l_st_shin, l_st_thigh, w, l_torso, l_sw_thigh, l_sw_shin (floats or (N,) arrays)
+    lengths: tuple | None  # l_st_shin, l_st_thigh, w, l_torso, l_sw_thigh, l_sw_shin (None if mixed)
     masses: NDArray[np.float64]  # (5,) or (N, 5): stance shin, stance thigh, torso, swing thigh, swing shin
+    stance: Stance | NDArray[np.int64] = Stance.LEFT  # one phase, or the flat (N,) stance array
+    kin: dict | None = None  # kinematics function name -> Single (one robot; .K: batch constants)
+
+
+_KIN_FUNCTIONS = ("mass_rows", "mass_jac_rows", "points_jacobians", "dynamics_terms", "skeleton")
+_SHIN = Single("shin")
 
 
 class BipedModel:
@@ -68,11 +75,18 @@ class BipedModel:
             raise TypeError(f"params must be a BipedParams, found {type(params).__name__}")
         self.params = params
         p = params
+
+        def geometry(stance, lengths, masses):
+            kin = {name: Single(name, lengths, masses, p.g) for name in _KIN_FUNCTIONS}
+            masses = np.array(masses)
+            masses.setflags(write=False)
+            return _PhaseGeometry(lengths, masses, stance, kin)
+
         self._geometry = {
-            Stance.LEFT: _PhaseGeometry((p.L1, p.L2, p.W, p.L3, p.L4, p.L5),
-                                        np.array([p.m1, p.m2, p.m3, p.m4, p.m5])),
-            Stance.RIGHT: _PhaseGeometry((p.L5, p.L4, -p.W, p.L3, p.L2, p.L1),
-                                         np.array([p.m5, p.m4, p.m3, p.m2, p.m1])),
+            Stance.LEFT: geometry(Stance.LEFT, (p.L1, p.L2, p.W, p.L3, p.L4, p.L5),
+                                  [p.m1, p.m2, p.m3, p.m4, p.m5]),
+            Stance.RIGHT: geometry(Stance.RIGHT, (p.L5, p.L4, -p.W, p.L3, p.L2, p.L1),
+                                   [p.m5, p.m4, p.m3, p.m2, p.m1]),
         }
         B = np.zeros((N_Q, N_U))
         B[2:, :] = np.eye(N_U)
@@ -91,6 +105,8 @@ class BipedModel:
         return arr
 
     def _phase(self, stance, batch_shape: tuple) -> _PhaseGeometry:
+        if type(stance) is Stance:
+            return self._geometry[stance]
         s = np.asarray(stance)
         if s.ndim == 0:
             try:
@@ -101,12 +117,34 @@ class BipedModel:
             raise ValueError(f"stance array must have the batch shape {batch_shape}, found {s.shape}")
         if not np.all((s == 1) | (s == 2)):
             raise ValueError(f"stance values must be 1 (left) or 2 (right), found {np.unique(s)}")
-        flat = s.reshape(-1)
+        flat = s.reshape(-1).astype(np.int64)
         left, right = self._geometry[Stance.LEFT], self._geometry[Stance.RIGHT]
-        is_left = flat == 1
-        lengths = tuple(np.where(is_left, a, b) for a, b in zip(left.lengths, right.lengths))
-        masses = np.where(is_left[:, None], left.masses, right.masses)
-        return _PhaseGeometry(lengths, masses)
+        masses = np.where((flat == 1)[:, None], left.masses, right.masses)
+        return _PhaseGeometry(None, masses, flat)
+
+    def _by_stance(self, geom, fn, *arrays):
+        """``fn(phase_geometry, *arrays)`` for a batch, split by stance when mixed.
+
+        ``arrays`` have the flat batch as leading axis; ``fn`` returns a tuple of arrays
+        with that leading axis (or None entries), which are reassembled in batch order.
+        """
+        if geom.lengths is not None:
+            return fn(geom, *arrays)
+        stance = geom.stance
+        if stance.size == 0:
+            return fn(self._geometry[Stance.LEFT], *arrays)
+        out = None
+        for st in (Stance.LEFT, Stance.RIGHT):
+            idx = np.flatnonzero(stance == st)
+            if idx.size == 0:
+                continue
+            res = fn(self._geometry[st], *(a[idx] for a in arrays))
+            if out is None:
+                out = tuple(None if r is None else np.empty((stance.size, *r.shape[1:])) for r in res)
+            for o, r in zip(out, res):
+                if o is not None:
+                    o[idx] = r
+        return out
 
     @staticmethod
     def _columns(x: NDArray[np.float64]) -> list:
@@ -127,22 +165,25 @@ class BipedModel:
         return qf, dq, batch_shape
 
     # ------------------------------------------------------------ kinematics
+    # One robot (q of shape (8,)) runs the generated straight-line code on Python floats; a
+    # batch runs the vectorised code it was recorded from (kinematics.batch), split by stance
+    # when the phases are mixed. Both give bitwise the same numbers.
     def _points_jacobians(self, qf, geom):
-        flat = evaluate("points_jacobians", self._columns(qf) + list(geom.lengths))
-        lead = flat.shape[:-1]
-        points = flat[..., : 3 * N_POINTS].reshape(*lead, N_POINTS, 3)
-        jac = flat[..., 3 * N_POINTS:].reshape(*lead, N_POINTS, 3, N_Q)
-        return points, jac
+        if qf.ndim == 1:
+            flat = geom.kin["points_jacobians"](qf.tolist())
+            return flat[: 3 * N_POINTS].reshape(N_POINTS, 3), flat[3 * N_POINTS:].reshape(N_POINTS, 3, N_Q)
+        return self._by_stance(geom, lambda g, q: batch("points_jacobians", q, None, g.kin["points_jacobians"].K), qf)
 
     def _terms(self, qf, dqf, geom):
         """Points (.., 6, 3), Jacobians (.., 6, 3, 8), velocity-product accelerations (.., 6, 3)."""
-        flat = evaluate("dynamics_terms", self._columns(qf) + self._columns(dqf) + list(geom.lengths))
-        lead = flat.shape[:-1]
-        n_pj = 3 * N_POINTS * (1 + N_Q)
-        points = flat[..., : 3 * N_POINTS].reshape(*lead, N_POINTS, 3)
-        jac = flat[..., 3 * N_POINTS: n_pj].reshape(*lead, N_POINTS, 3, N_Q)
-        bias = flat[..., n_pj:].reshape(*lead, N_POINTS, 3)
-        return points, jac, bias
+        if qf.ndim == 1:
+            flat = geom.kin["dynamics_terms"](qf.tolist(), dqf.tolist())
+            n_pj = 3 * N_POINTS * (1 + N_Q)
+            points = flat[: 3 * N_POINTS].reshape(N_POINTS, 3)
+            jac = flat[3 * N_POINTS: n_pj].reshape(N_POINTS, 3, N_Q)
+            return points, jac, flat[n_pj:].reshape(N_POINTS, 3)
+        return self._by_stance(geom, lambda g, q, dq: batch("dynamics_terms", q, dq, g.kin["dynamics_terms"].K),
+                               qf, dqf)
 
     @staticmethod
     def _gram(weighted, jac):
@@ -212,8 +253,10 @@ class BipedModel:
         """(..., 7, 3) m: stance foot, knee, hip, swing hip, swing knee, swing foot, torso end."""
         qf, _, bs = self._flatten(q)
         geom = self._phase(stance, bs)
-        flat = evaluate("skeleton", self._columns(qf) + list(geom.lengths))
-        pts = flat.reshape(*flat.shape[:-1], 6, 3)
+        if qf.ndim == 1:
+            pts = geom.kin["skeleton"](qf.tolist()).reshape(6, 3)
+        else:
+            pts, = self._by_stance(geom, lambda g, q: batch("skeleton", q, None, g.kin["skeleton"].K), qf)
         foot = np.zeros((*pts.shape[:-2], 1, 3))
         return self._unflatten(np.concatenate([foot, pts], axis=-2), bs, (7, 3))
 
@@ -230,23 +273,21 @@ class BipedModel:
         """
         qf, dqf, bs = self._flatten(q, dq)
         geom = self._phase(stance, bs)
-        _, jac, bias = self._terms(qf, dqf, geom)
-        acc = bias[..., :5, :]
-        acc[..., 2] += self.params.g
-        jm = jac[..., :5, :, :]
-        mj = geom.masses[..., :, None, None] * jm
-        D = self._gram(mj, jm)
-        H = (np.swapaxes(mj.reshape(*mj.shape[:-3], 15, N_Q), -1, -2)
-             @ acc.reshape(*acc.shape[:-2], 15, 1))[..., 0]
+        if qf.ndim == 1:
+            rows = geom.kin["mass_rows"](qf.tolist(), dqf.tolist()).reshape(1, 15, N_Q + 1)
+            D, H = mass_matrix_and_bias(rows)
+            return D[0], H[0]
+        D, H = self._by_stance(geom, lambda g, q, dq: dynamics_batch(q, dq, g.kin["mass_rows"].K), qf, dqf)
         return self._unflatten(D, bs, (N_Q, N_Q)), self._unflatten(H, bs, (N_Q,))
 
     def mass_matrix(self, q: ArrayLike, stance) -> NDArray[np.float64]:
         """(..., 8, 8) D(q) of Eq. 3, symmetric positive definite."""
         qf, _, bs = self._flatten(q)
         geom = self._phase(stance, bs)
-        _, jac = self._points_jacobians(qf, geom)
-        jm = jac[..., :5, :, :]
-        D = self._gram(geom.masses[..., :, None, None] * jm, jm)
+        if qf.ndim == 1:
+            rows = geom.kin["mass_jac_rows"](qf.tolist()).reshape(1, 15, N_Q + 1)
+            return mass_matrix_and_bias(rows, want_h=False)[0][0]
+        D, _ = self._by_stance(geom, lambda g, q: dynamics_batch(q, None, g.kin["mass_jac_rows"].K), qf)
         return self._unflatten(D, bs, (N_Q, N_Q))
 
     def bias_forces(self, q: ArrayLike, dq: ArrayLike, stance) -> NDArray[np.float64]:
@@ -287,9 +328,10 @@ class BipedModel:
 
     # ------------------------------------------------------- swing-shin angles
     def _shin(self, qf):
-        flat = evaluate("shin", self._columns(qf))
-        rot = flat[..., :9].reshape(*flat.shape[:-1], 3, 3)
-        jac_w = flat[..., 9:].reshape(*flat.shape[:-1], 3, N_Q)
+        if qf.ndim == 1:
+            flat = _SHIN(qf.tolist())
+            return flat[:9].reshape(3, 3), flat[9:].reshape(3, N_Q)
+        rot, jac_w = batch("shin", qf, None, {})
         return rot, jac_w
 
     @staticmethod
