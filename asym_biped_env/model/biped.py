@@ -118,6 +118,8 @@ class BipedModel:
         if not np.all((s == 1) | (s == 2)):
             raise ValueError(f"stance values must be 1 (left) or 2 (right), found {np.unique(s)}")
         flat = s.reshape(-1).astype(np.int64)
+        if flat.size == 1:  # one robot: the single-phase geometry (see _flatten)
+            return self._geometry[Stance(int(flat[0]))]
         left, right = self._geometry[Stance.LEFT], self._geometry[Stance.RIGHT]
         masses = np.where((flat == 1)[:, None], left.masses, right.masses)
         return _PhaseGeometry(None, masses, flat)
@@ -162,6 +164,9 @@ class BipedModel:
                 raise ValueError(f"dq must have the shape of q {q.shape}, found {dq.shape}")
             dq = dq.reshape(-1, N_Q) if batch_shape else dq
         qf = q.reshape(-1, N_Q) if batch_shape else q
+        if batch_shape and qf.shape[0] == 1:  # one robot in a batch: the faster plain-float path
+            qf = qf[0]
+            dq = None if dq is None else dq[0]
         return qf, dq, batch_shape
 
     # ------------------------------------------------------------ kinematics
