@@ -89,6 +89,32 @@ def _add_gait(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_no_sub)
 
 
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    import json
+
+    from asym_biped_env.reproduce import reproduce
+
+    results = reproduce(args.out, gait_path=args.gait, n_cycles=args.cycles, plots=not args.no_plots,
+                        basins=not args.no_basins, verbose=not args.quiet)
+    summary = {k: v for k, v in results.items() if not isinstance(v, list)}
+    print(json.dumps(summary, indent=1))
+    print(f"wrote {args.out}/paper_results.json and details.json")
+    return 0
+
+
+def _add_reproduce(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("reproduce", help="the paper's closed-loop results on this model (Figs. 6-7)",
+                              description="Spectral radii, event-based designs and 25-cycle walks from the "
+                              "paper's perturbation; writes DIR/paper_results.json, DIR/details.json and PNGs.")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--gait", help="gait JSON file (default: the shipped gait)")
+    p.add_argument("--cycles", type=int, default=25, help="cycles per walk (default 25, i.e. 50 steps)")
+    p.add_argument("--no-plots", action="store_true", help="skip the phase-portrait PNGs")
+    p.add_argument("--no-basins", action="store_true", help="skip the basin sweeps (the slowest part)")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=_cmd_reproduce)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="asym-biped",
@@ -98,6 +124,7 @@ def build_parser() -> argparse.ArgumentParser:
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     _add_demo(subparsers)
     _add_gait(subparsers)
+    _add_reproduce(subparsers)
     return parser
 
 

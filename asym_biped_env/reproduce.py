@@ -1,0 +1,184 @@
+"""``asym-biped reproduce``: the paper's closed-loop results on this model (Sect. 4, Figs. 6-7).
+
+Every walk starts at the end of right support at ``z_2* + d`` with the paper's perturbation
+``d = (0.01 rad, 0.05 rad/s, 0.05 rad/s)`` and runs 25 cycles (50 steps):
+
+* ``closed_loop``: the default reference controller (robust design) on the heuristic outputs;
+* ``paper_design_closed_loop``: Eq. 42 as printed;
+* ``open_loop``: beta = 0 on the heuristic outputs;
+* ``actuated_closed_loop``: the actuated outputs with no event feedback (Fig. 7);
+* ``full_order_closed_loop``: the reference controller on the full-order model (finite epsilon).
+
+``paper_results.json`` holds exactly :data:`RESULT_KEYS`; ``details.json`` adds what the
+issue asks to report beside them (largest |beta|, basins, eigenvalues, gains).
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import time
+
+import numpy as np
+
+from asym_biped_env.hybrid.walk import PAPER_PERTURBATION, WalkResult, walk
+from asym_biped_env.model.biped import Stance
+
+__all__ = ["RESULT_KEYS", "PAPER_VALUES", "reproduce", "basin_scale", "plot_phase_portraits"]
+
+RESULT_KEYS = ("rho_A_heuristic", "rho_A_actuated", "A", "A_actuated", "m1", "m2", "Ae", "rho_Ae", "Ae_default",
+               "rho_Ae_default", "closed_loop", "paper_design_closed_loop", "open_loop", "actuated_closed_loop",
+               "full_order_closed_loop")
+
+# The paper's figures (Sect. 4) for the README comparison.
+PAPER_VALUES = {"rho_A_heuristic": 5.264, "rho_A_actuated": 26.217, "m1": 4.0, "m2": 4.0,
+                "rho_Ae": 5.264 / 16.0}
+
+N_CYCLES = 25
+BASIN_SCALES = (0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0)
+
+
+def _converging(result: WalkResult) -> dict:
+    return {"cycles": result.completed // 2, "initial_deviation": result.initial_deviation,
+            "final_deviation": result.final_deviation}
+
+
+def basin_scale(gait, policy, n_steps: int = 2 * N_CYCLES, scales=BASIN_SCALES, mode: str = "hzd",
+                tolerance: float = 1e-3) -> float:
+    """The largest scale s of the paper's perturbation (over ``scales``, increasing) from which
+    the walk completes ``n_steps`` steps and ends within ``tolerance`` of the fixed point,
+    with every smaller scale recovering too; 0 if none does."""
+    best = 0.0
+    for s in scales:
+        r = walk(gait, policy, deviation=s * PAPER_PERTURBATION, n_steps=n_steps, mode=mode)
+        if r.failure is not None or not r.final_deviation < tolerance:
+            break
+        best = s
+    return best
+
+
+def reproduce(out_dir: str | pathlib.Path, gait_path=None, n_cycles: int = N_CYCLES, plots: bool = True,
+              basins: bool = True, verbose: bool = False) -> dict:
+    """Run every experiment and write ``paper_results.json``, ``details.json`` and the figures."""
+    from controllers.event_based import EventBasedController
+    from asym_biped_env.gait.io import load_gait
+    from asym_biped_env.poincare import phase_jacobians, spectral_radius
+
+    t0 = time.perf_counter()
+    out = pathlib.Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    n_steps = 2 * n_cycles
+
+    def log(msg):
+        if verbose:
+            print(f"[{time.perf_counter() - t0:6.0f} s] {msg}", flush=True)
+
+    heuristic = load_gait(gait_path, outputs="heuristic")
+    actuated = load_gait(gait_path, outputs="actuated")
+    jac_h = tuple(phase_jacobians(heuristic, s) for s in (Stance.LEFT, Stance.RIGHT))
+    jac_a = tuple(phase_jacobians(actuated, s) for s in (Stance.LEFT, Stance.RIGHT))
+    A = jac_h[1].A @ jac_h[0].A  # Eq. (22)
+    A_act = jac_a[1].A @ jac_a[0].A
+    paper = EventBasedController(heuristic, design="paper", jacobians=jac_h)
+    default = EventBasedController(heuristic, jacobians=jac_h)
+    log(f"rho(A) heuristic {spectral_radius(A):.4f}, actuated {spectral_radius(A_act):.4f}")
+
+    walks = {
+        "closed_loop": walk(heuristic, default.beta, n_steps=n_steps, record=plots),
+        "paper_design_closed_loop": walk(heuristic, paper.beta, n_steps=n_steps),
+        "open_loop": walk(heuristic, None, n_steps=n_steps, record=plots),
+        "actuated_closed_loop": walk(actuated, None, n_steps=n_steps, record=plots),
+    }
+    log("HZD walks done")
+    walks["full_order_closed_loop"] = walk(heuristic, default.beta, n_steps=n_steps, mode="full")
+    log("full-order walk done")
+
+    results = {
+        "rho_A_heuristic": spectral_radius(A),
+        "rho_A_actuated": spectral_radius(A_act),
+        "A": A.tolist(),
+        "A_actuated": A_act.tolist(),
+        "m1": paper.m[0],
+        "m2": paper.m[1],
+        "Ae": paper.A_closed.tolist(),
+        "rho_Ae": paper.rho_closed,
+        "Ae_default": default.A_closed.tolist(),
+        "rho_Ae_default": default.rho_closed,
+        "closed_loop": _converging(walks["closed_loop"]),
+        "paper_design_closed_loop": {**_converging(walks["paper_design_closed_loop"]),
+                                     "steps_before_fall": walks["paper_design_closed_loop"].steps_before_fall},
+        "open_loop": {"steps_before_fall": walks["open_loop"].steps_before_fall},
+        "actuated_closed_loop": {"steps_before_fall": walks["actuated_closed_loop"].steps_before_fall},
+        "full_order_closed_loop": _converging(walks["full_order_closed_loop"]),
+    }
+    assert tuple(results) == RESULT_KEYS
+    details = {
+        "gait": str(heuristic.source),
+        "heuristic_outputs": [list(s) for s in heuristic.selection],
+        "eigenvalues_A": [[e.real, e.imag] for e in np.linalg.eigvals(A)],
+        "eigenvalues_A_actuated": [[e.real, e.imag] for e in np.linalg.eigvals(A_act)],
+        "F_singular_values": {s.name.lower(): np.linalg.svd(j.F, compute_uv=False).tolist()
+                              for s, j in zip((Stance.LEFT, Stance.RIGHT), jac_h)},
+        "designs": {"paper": paper.summary(), "default": default.summary()},
+        "max_abs_beta": {"paper": walks["paper_design_closed_loop"].max_abs_beta,
+                         "default": walks["closed_loop"].max_abs_beta},
+        "failures": {k: w.failure for k, w in walks.items()},
+        "perturbation": PAPER_PERTURBATION.tolist(),
+    }
+    if basins:
+        details["basin_scale"] = {"paper": basin_scale(heuristic, paper.beta, n_steps),
+                                  "default": basin_scale(heuristic, default.beta, n_steps),
+                                  "open_loop": basin_scale(heuristic, None, n_steps),
+                                  "basin_scales_tried": list(BASIN_SCALES)}
+        log(f"basins {details['basin_scale']}")
+    details["runtime_s"] = time.perf_counter() - t0
+    (out / "paper_results.json").write_text(json.dumps(results, indent=1, default=_json) + "\n")
+    (out / "details.json").write_text(json.dumps(details, indent=1, default=_json) + "\n")
+    if plots:
+        nominal = walk(heuristic, None, deviation=np.zeros(3), n_steps=2, record=True)
+        plot_phase_portraits(walks["closed_loop"], nominal, out / "fig6_closed_loop_heuristic.png",
+                             "Heuristic outputs, event-based controller (default design)")
+        plot_phase_portraits(walks["open_loop"], nominal, out / "fig6_open_loop_heuristic.png",
+                             "Heuristic outputs, beta = 0")
+        nominal_a = walk(actuated, None, deviation=np.zeros(3), n_steps=2, record=True)
+        plot_phase_portraits(walks["actuated_closed_loop"], nominal_a, out / "fig7_actuated_no_feedback.png",
+                             "Actuated outputs, no event feedback")
+    return results
+
+
+def _json(value):
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"not serialisable: {type(value).__name__}")
+
+
+def plot_phase_portraits(result: WalkResult, nominal: WalkResult, path, title: str) -> pathlib.Path:
+    """theta-dtheta and q2-dq2 portraits of a recorded walk (Fig. 6/7 analogues): impacts as
+    thin lines joining the pre- and post-impact points, the nominal orbit in red."""
+    from asym_biped_env.gait.plots import require_matplotlib
+
+    plt = require_matplotlib()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.2))
+    for ax, (x, y, xl, yl) in zip(axes, (("theta", "dtheta", "θ (rad)", "θ̇ (rad/s)"),
+                                         ("q2", "dq2", "q2 (rad)", "q̇2 (rad/s)"))):
+        prev = None
+        for tr in result.trajectories:
+            ax.plot(tr[x], tr[y], color="tab:blue", lw=0.8)
+            if prev is not None:
+                ax.plot([prev[0], tr[x][0]], [prev[1], tr[y][0]], color="0.6", lw=0.5)
+            prev = (tr[x][-1], tr[y][-1])
+        for tr in nominal.trajectories:
+            ax.plot(tr[x], tr[y], color="red", lw=1.6)
+        ax.set_xlabel(xl)
+        ax.set_ylabel(yl)
+        ax.grid(alpha=0.3)
+    n = result.completed
+    status = f"{n} steps" + (f", fell: {result.failure}" if result.failure else "")
+    fig.suptitle(f"{title} ({status})")
+    fig.tight_layout()
+    path = pathlib.Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
