@@ -24,15 +24,11 @@ import numpy as np
 from asym_biped_env.hybrid.walk import PAPER_PERTURBATION, WalkResult, walk
 from asym_biped_env.model.biped import Stance
 
-__all__ = ["RESULT_KEYS", "PAPER_VALUES", "reproduce", "basin_scale", "plot_phase_portraits"]
+__all__ = ["RESULT_KEYS", "reproduce", "basin_scale", "plot_phase_portraits"]
 
 RESULT_KEYS = ("rho_A_heuristic", "rho_A_actuated", "A", "A_actuated", "m1", "m2", "Ae", "rho_Ae", "Ae_default",
                "rho_Ae_default", "closed_loop", "paper_design_closed_loop", "open_loop", "actuated_closed_loop",
                "full_order_closed_loop")
-
-# The paper's figures (Sect. 4) for the README comparison.
-PAPER_VALUES = {"rho_A_heuristic": 5.264, "rho_A_actuated": 26.217, "m1": 4.0, "m2": 4.0,
-                "rho_Ae": 5.264 / 16.0}
 
 N_CYCLES = 25
 BASIN_SCALES = (0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0)

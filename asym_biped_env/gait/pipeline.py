@@ -24,12 +24,19 @@ from asym_biped_env.gait.io import gait_to_dict
 from asym_biped_env.hybrid.step import StepOptions
 from asym_biped_env.model.biped import BipedModel, Stance
 from asym_biped_env.params import BipedParams
+from asym_biped_env.published import ALPHA_LEFT_MIDDLE, PRE_IMPACT
 
-__all__ = ["PUBLISHED_X1_MINUS", "SEED", "TIGHT", "FAST", "design_default_gait"]
+__all__ = ["PUBLISHED_X1_MINUS", "PUBLISHED_GUESS", "SEED", "TIGHT", "FAST", "design_default_gait"]
 
-# Paper Sect. 4: x1^- (end of left support), the design's fixed boundary state.
-PUBLISHED_X1_MINUS = (np.array([-0.333, -0.027, 0.360, -0.293, 0.064, 0.038, -0.506, 0.212]),
-                      np.array([-1.184, -0.477, 0.099, 0.278, -0.100, 0.099, 1.398, 0.0]))
+# Paper Sect. 4: x1^- (end of left support), the design's fixed boundary state, and the
+# published values of the free variables (x2^-, alpha_{1,2}, alpha_{1,3}).
+PUBLISHED_X1_MINUS = PRE_IMPACT[Stance.LEFT]
+PUBLISHED_GUESS = {
+    "x2_minus_q": PRE_IMPACT[Stance.RIGHT][0].tolist(),
+    "x2_minus_dq": PRE_IMPACT[Stance.RIGHT][1].tolist(),
+    "alpha_1_2": ALPHA_LEFT_MIDDLE[0].tolist(),
+    "alpha_1_3": ALPHA_LEFT_MIDDLE[1].tolist(),
+}
 
 # Starting point of the free variables: a periodic orbit near the published guess, found by
 # an independent implementation of this model (reference_orbit.json of the design notes):

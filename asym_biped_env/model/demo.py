@@ -6,26 +6,15 @@ import numpy as np
 
 from asym_biped_env.model.biped import BipedModel, Stance
 from asym_biped_env.params import BipedParams
+from asym_biped_env.published import PRE_IMPACT
 
-# Paper Sect. 4: nominal pre-impact states x1^- (end of left support) and x2^- (end of right
-# support). The paper prints the right-support velocity under the label q2^- (a typo).
-PUBLISHED_PRE_IMPACT = {
-    Stance.LEFT: (
-        np.array([-0.333, -0.027, 0.360, -0.293, 0.064, 0.038, -0.506, 0.212]),
-        np.array([-1.184, -0.477, 0.099, 0.278, -0.100, 0.099, 1.398, 0.0]),
-    ),
-    Stance.RIGHT: (
-        np.array([-0.365, 0.041, 0.229, -0.391, -0.055, -0.009, -0.881, 0.167]),
-        np.array([-0.420, 0.487, -1.941, -1.128, 0.861, 0.407, -2.477, -1.674]),
-    ),
-}
 
 
 def run_demo() -> int:
     model = BipedModel(BipedParams())
     print("asym-biped model demo: the paper's published pre-impact states")
     print(f"parameters: {model.params}")
-    for stance, (q, dq) in PUBLISHED_PRE_IMPACT.items():
+    for stance, (q, dq) in PRE_IMPACT.items():
         foot = model.swing_foot_position(q, stance)
         foot_v = model.swing_foot_velocity(q, dq, stance)
         D = model.mass_matrix(q, stance)
