@@ -1,0 +1,591 @@
+"""Evaluation of step-level policies on AsymBiped-v0: the reference, beta = 0 and SB3 agents.
+
+Every method of a condition is run on the **same seeds** (episode ``i`` of a condition is the
+native vector env's robot ``i``, reset with seed ``seed + i``), batched in numpy through
+:class:`~asym_biped_env.envs.vector.AsymBipedVectorEnv`. Robots that fall are removed from the
+batch, so a fall costs no further simulation.
+
+Metrics of one method on one condition (``episodes`` seeded episodes of ``max_steps`` = 50
+walking steps, the registered time limit):
+
+* ``success_rate``: fraction of episodes that take all ``max_steps`` steps without a failure;
+* ``convergence_rate``: fraction of episodes that succeed *and* end with a scaled section
+  deviation ``||(z - z*) / observation_scale||_2`` below :data:`CONVERGENCE_THRESHOLD`
+  (0.05: about 2.5 mrad on q2 and 12.5 mrad/s on the rates with the default scale; the
+  paper's perturbation is up to 0.35 in these units);
+* ``contraction_per_cycle``: median over the successful episodes of
+  ``(|dz_end| / |dz_0|)^(1 / cycles)``, measured until the deviation first falls below
+  :data:`CONTRACTION_FLOOR` (integration accuracy stops the decay there);
+* ``mean_abs_beta``: rad, mean of ``|beta|`` over every component of every step taken;
+* ``mean_steps``: mean number of successful steps (the steps before a fall);
+* ``failures``: counts of ``StepResult.failure`` reasons.
+
+Conditions (issue 7, section 2): the paper's perturbation (``x1``), the basin sweep (the
+reset noise scaled x1, x2, x5, x10, x20), model mismatch (torso mass +-20 %, leg lengths
++-5 %, left and right legs swapped; the reference gains stay designed on the nominal model),
+the full-order mode, each for the heuristic and the actuated output sets.
+
+Suites: ``"paper"`` (the default of ``asym-biped evaluate``: x1, heuristic outputs),
+``"quick"`` (the basin sweep, heuristic outputs) and ``"full"`` (everything).
+
+Nothing here imports stable-baselines3 or matplotlib at module level: they are imported when
+an agent is loaded or a plot is written.
+"""
+
+from __future__ import annotations
+
+import ast
+import collections
+import json
+import pathlib
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+__all__ = ["CONVERGENCE_THRESHOLD", "CONTRACTION_FLOOR", "SUITES", "BASIN_SCALES", "MISMATCHES", "Condition",
+           "suite_conditions", "run_condition", "run_suite", "load_agent", "AgentPolicy", "reference_policy",
+           "format_table", "write_results", "parse_env_kwargs", "evaluate_main"]
+
+CONVERGENCE_THRESHOLD = 0.05  # scaled deviation norm, see the module docstring
+CONTRACTION_FLOOR = 1e-3  # scaled deviation norm below which the per-cycle contraction is not measured
+BASIN_SCALES = (1, 2, 5, 10, 20)
+SUITES = ("paper", "quick", "full")
+OUTPUT_SETS = ("heuristic", "actuated")
+# name -> (description, function BipedParams -> BipedParams)
+MISMATCHES = {
+    "torso_mass+20%": lambda p: replace(p, m3=1.2 * p.m3),
+    "torso_mass-20%": lambda p: replace(p, m3=0.8 * p.m3),
+    "leg_lengths+5%": lambda p: replace(p, L1=1.05 * p.L1, L2=1.05 * p.L2, L4=1.05 * p.L4, L5=1.05 * p.L5),
+    "leg_lengths-5%": lambda p: replace(p, L1=0.95 * p.L1, L2=0.95 * p.L2, L4=0.95 * p.L4, L5=0.95 * p.L5),
+    "swapped_asymmetry": lambda p: p.mirrored(),
+}
+PAPER_RESET_NOISE = (0.01, 0.05, 0.05)  # rad, rad/s, rad/s: the paper's perturbation
+
+
+# ------------------------------------------------------------------ conditions
+@dataclass(frozen=True)
+class Condition:
+    """One evaluation setting: output set, perturbation scale, plant mismatch, mode."""
+
+    group: str  # "paper", "basin", "mismatch" or "full_order"
+    outputs: str = "heuristic"
+    scale: float = 1.0
+    mismatch: str | None = None
+    mode: str = "hzd"
+
+    @property
+    def name(self) -> str:
+        parts = [self.outputs, f"x{self.scale:g}"]
+        if self.mismatch:
+            parts.append(self.mismatch)
+        if self.mode != "hzd":
+            parts.append(self.mode)
+        return "/".join(parts)
+
+
+def suite_conditions(suite: str = "paper", scales=BASIN_SCALES, output_sets=OUTPUT_SETS,
+                     mismatches=tuple(MISMATCHES)) -> list[Condition]:
+    """The conditions of a suite (``scales``, ``output_sets``, ``mismatches`` trim the full one)."""
+    if suite not in SUITES:
+        raise ValueError(f"suite must be one of {SUITES}, found {suite!r}")
+    if suite == "paper":
+        return [Condition("paper")]
+    if suite == "quick":
+        return [Condition("paper" if s == 1 else "basin", "heuristic", float(s)) for s in scales]
+    out = []
+    for outputs in output_sets:
+        out += [Condition("paper" if s == 1 else "basin", outputs, float(s)) for s in scales]
+        out += [Condition("mismatch", outputs, 1.0, m) for m in mismatches]
+        out.append(Condition("full_order", outputs, 1.0, None, "full"))
+    return out
+
+
+# -------------------------------------------------------------------- policies
+def reference_policy(gait, config):
+    """The event-based controller (robust design) for a gait, in the env's action units."""
+    from controllers import EventBasedController
+
+    return EventBasedController(gait, beta_scale=config.beta_scale, observation_scale=config.observation_scale,
+                                options=config.step_options())
+
+
+class AgentPolicy:
+    """An SB3 model as a policy on the evaluation env's observation and action units.
+
+    If the agent was trained with another ``observation_scale`` or ``beta_scale`` (read from
+    the run's ``config.yml``), observations and actions are converted, so beta means the
+    same in radians. VecNormalize statistics are applied when the run saved them.
+    """
+
+    def __init__(self, model, obs_rms=None, train_env_kwargs: dict | None = None, path: str = "", algo: str = ""):
+        self.model = model
+        self.vecnormalize = obs_rms
+        self.train_env_kwargs = dict(train_env_kwargs or {})
+        self.path = path
+        self.algo = algo
+        self._eval_scale = None
+        self._eval_beta = None
+
+    def bind(self, config) -> AgentPolicy:
+        """Set the evaluation env's units (an EnvConfig)."""
+        self._eval_scale = np.asarray(config.observation_scale, float)
+        self._eval_beta = float(config.beta_scale)
+        self._eval_clip = float(config.observation_clip)
+        return self
+
+    def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
+        obs = np.array(observation, dtype=np.float32, copy=True)
+        if self._eval_scale is not None:
+            train_scale = np.broadcast_to(np.asarray(self.train_env_kwargs.get("observation_scale", self._eval_scale),
+                                                     float), (3,))
+            clip = float(self.train_env_kwargs.get("observation_clip", self._eval_clip))
+            obs[..., :3] = np.clip(obs[..., :3] * self._eval_scale / train_scale, -clip, clip)
+        if self.vecnormalize is not None:
+            obs = self.vecnormalize.normalize_obs(obs)
+        actions, state = self.model.predict(obs, state=state, episode_start=episode_start,
+                                            deterministic=deterministic)
+        actions = np.asarray(actions, dtype=np.float64)
+        if self._eval_beta is not None:
+            actions = actions * float(self.train_env_kwargs.get("beta_scale", self._eval_beta)) / self._eval_beta
+        return np.clip(actions, -1.0, 1.0).astype(np.float32), state
+
+
+def _read_run_config(directory: pathlib.Path) -> dict:
+    cfg = directory / "config.yml"
+    if not cfg.exists():
+        return {}
+    try:
+        import yaml
+    except ImportError:
+        return {}
+    return yaml.safe_load(cfg.read_text()) or {}
+
+
+def load_agent(path: str | pathlib.Path, algo: str | None = None) -> AgentPolicy:
+    """Load an SB3 agent: a ``model.zip`` (or a run directory holding one), ``[algo:]PATH``.
+
+    The algorithm comes from ``algo``, a ``ppo:`` prefix, the run's ``config.yml``, or else
+    each of PPO, SAC, TD3, A2C is tried. ``vecnormalize.pkl`` next to the model is applied.
+    """
+    try:
+        import stable_baselines3 as sb3
+    except ImportError as exc:
+        raise ImportError('evaluating an SB3 agent needs stable-baselines3: install it with '
+                          '`pip install "asym-biped[train]"`') from exc
+
+    text = str(path)
+    if algo is None and ":" in text and text.split(":", 1)[0].lower() in ("ppo", "sac", "td3", "a2c"):
+        algo, text = text.split(":", 1)
+    p = pathlib.Path(text)
+    if p.is_dir():
+        p = p / "model.zip"
+    if not p.exists():
+        raise FileNotFoundError(f"no SB3 model at {p}")
+    run_dir = p.parent if p.parent.name != "checkpoints" else p.parent.parent
+    run_cfg = _read_run_config(run_dir)
+    algo = (algo or run_cfg.get("algo") or "").lower() or None
+    classes = {"ppo": sb3.PPO, "sac": sb3.SAC, "td3": sb3.TD3, "a2c": sb3.A2C}
+    tried = [algo] if algo else list(classes)
+    model, errors = None, []
+    for name in tried:
+        if name not in classes:
+            raise ValueError(f"unknown algorithm {name!r}; expected one of {sorted(classes)}")
+        try:
+            model = classes[name].load(str(p), device="cpu")
+            algo = name
+            break
+        except Exception as exc:  # noqa: BLE001 - try the next algorithm
+            errors.append(f"{name}: {exc}")
+    if model is None:
+        raise ValueError(f"could not load {p} as any of {tried}: {errors}")
+    obs_rms = None
+    for cand in (p.with_name(p.stem + "_vecnormalize.pkl"), p.parent / "vecnormalize.pkl",
+                 run_dir / "vecnormalize.pkl"):
+        if cand.exists():
+            import pickle
+
+            with open(cand, "rb") as fh:
+                obs_rms = pickle.load(fh)  # a VecNormalize without its venv: normalize_obs works
+            break
+    return AgentPolicy(model, obs_rms, run_cfg.get("env_kwargs") or {}, str(p), algo)
+
+
+# --------------------------------------------------------------------- running
+class _Batch:
+    """``n`` robots of the native vector env, stepped only while they walk.
+
+    The single place that touches the vector env's walkers (the batched core it shares with
+    the single env): it steps a subset of robots and sets the plant model for mismatch runs.
+    """
+
+    def __init__(self, n: int, max_steps: int, env_kwargs: dict, plant_params=None):
+        from asym_biped_env.envs.vector import AsymBipedVectorEnv
+
+        self.env = AsymBipedVectorEnv(n, max_steps, **env_kwargs)
+        self.config = self.env.config
+        self.walkers = self.env._walkers
+        if plant_params is not None:
+            from asym_biped_env.model.biped import BipedModel
+
+            if self.config.param_noise > 0:
+                raise ValueError("model-mismatch conditions need param_noise=0")
+            self.walkers.models = [BipedModel(plant_params)] * n
+
+    def reset(self, seeds: list[int]) -> np.ndarray:
+        obs, _ = self.env.reset(seed=list(seeds))
+        return obs
+
+    def observation(self, idx) -> np.ndarray:
+        return self.walkers.observation()[idx]
+
+    def deviation(self, idx) -> np.ndarray:
+        return self.walkers.scaled_deviation(idx)
+
+    def step(self, actions: np.ndarray, idx: np.ndarray) -> list:
+        from asym_biped_env.envs.core import validate_actions
+
+        clipped, _ = validate_actions(actions, (len(idx), actions.shape[-1]))
+        beta = self.config.beta_scale * clipped
+        res = self.walkers.step(beta, idx)
+        return res["failure"], beta
+
+
+def run_policy(policy, batch: _Batch, seeds: list[int], max_steps: int, record: int = 0) -> dict:
+    """Run one policy on ``seeds`` (one robot each) for up to ``max_steps`` walking steps."""
+    n = len(seeds)
+    batch.reset(seeds)
+    if hasattr(policy, "bind"):
+        policy.bind(batch.config)
+    dev0 = batch.deviation(np.arange(n)).copy()
+    active = np.ones(n, dtype=bool)
+    steps = np.zeros(n, dtype=int)
+    failures = [None] * n
+    abs_beta_sum, beta_count = 0.0, 0
+    norms = [[float(np.linalg.norm(dev0[i]))] for i in range(n)]
+    traj = [[dev0[i].tolist()] for i in range(min(record, n))]
+    for _ in range(max_steps):
+        idx = np.flatnonzero(active)
+        if not idx.size:
+            break
+        actions, _ = policy.predict(batch.observation(idx), deterministic=True)
+        actions = np.asarray(actions, dtype=np.float64).reshape(len(idx), -1)
+        failure, beta = batch.step(actions, idx)
+        abs_beta_sum += float(np.abs(beta).sum())
+        beta_count += beta.size
+        dev = batch.deviation(idx)
+        for k, i in enumerate(idx):
+            if failure[k] is not None:
+                active[i] = False
+                failures[i] = failure[k]
+            else:
+                steps[i] += 1
+                norms[i].append(float(np.linalg.norm(dev[k])))
+                if i < len(traj):
+                    traj[i].append(dev[k].tolist())
+    success = steps >= max_steps
+    final = np.array([nm[-1] for nm in norms])
+    converged = success & (final < CONVERGENCE_THRESHOLD)
+    contraction = []
+    for i in np.flatnonzero(success):
+        nm = np.asarray(norms[i])
+        if nm[0] <= CONTRACTION_FLOOR:
+            continue
+        below = np.flatnonzero(nm < CONTRACTION_FLOOR)
+        k = int(below[0]) if below.size else len(nm) - 1
+        if k >= 2:
+            contraction.append(float((max(nm[k], 1e-300) / nm[0]) ** (2.0 / k)))  # 2 steps per cycle
+    counts = collections.Counter(f for f in failures if f is not None)
+    return {
+        "success_rate": float(success.mean()),
+        "convergence_rate": float(converged.mean()),
+        "contraction_per_cycle": float(np.median(contraction)) if contraction else None,
+        "mean_abs_beta": abs_beta_sum / beta_count if beta_count else 0.0,
+        "mean_steps": float(steps.mean()),
+        "final_deviation": float(np.median(final[success])) if success.any() else None,
+        "failures": dict(sorted(counts.items())),
+        "seeds": [int(s) for s in seeds],
+        "initial_deviation": dev0.tolist(),
+        "steps": steps.tolist(),
+        "episode_failure": failures,
+        "trajectories": traj,
+    }
+
+
+def run_condition(cond: Condition, policies: dict, episodes: int, seed: int, env_kwargs: dict | None = None,
+                  max_steps: int = 50, record: int = 0, reference_cache: dict | None = None) -> dict:
+    """All methods on one condition, on the same seeds ``seed .. seed + episodes - 1``.
+
+    ``policies`` maps a method name to a policy, or to ``"reference"`` (the event-based
+    controller designed on the nominal model of this condition's output set, in hzd mode).
+    """
+    from asym_biped_env.envs.config import EnvConfig
+
+    kw = dict(env_kwargs or {})
+    base_noise = np.broadcast_to(np.asarray(kw.pop("reset_noise", PAPER_RESET_NOISE), float), (3,))
+    kw.update(outputs=cond.outputs, mode=cond.mode, reset_noise=tuple(cond.scale * base_noise))
+    seeds = [seed + i for i in range(episodes)]
+    plant = None
+    if cond.mismatch:
+        nominal = EnvConfig.from_kwargs(**{**kw, "mode": "hzd"}).loaded_gait.params
+        plant = MISMATCHES[cond.mismatch](nominal)
+    batch = _Batch(episodes, max_steps, kw, plant)
+    out = {}
+    for name, policy in policies.items():
+        if isinstance(policy, str) and policy == "reference":
+            cache = reference_cache if reference_cache is not None else {}
+            key = (cond.outputs, tuple(sorted((k, repr(v)) for k, v in kw.items() if k not in ("mode", "reset_noise"))))
+            if key not in cache:
+                nominal_cfg = EnvConfig.from_kwargs(**{**kw, "mode": "hzd"})
+                cache[key] = reference_policy(nominal_cfg.loaded_gait, nominal_cfg)
+            policy = cache[key]
+        t0 = time.perf_counter()
+        out[name] = run_policy(policy, batch, seeds, max_steps, record)
+        out[name]["wall_time"] = time.perf_counter() - t0
+    return out
+
+
+def default_policies(agents=()) -> dict:
+    from controllers import ZeroAction
+
+    policies = {"reference": "reference", "beta0": ZeroAction()}
+    for a in agents:
+        name = a.algo or "agent"
+        base, k = name, 2
+        while name in policies:
+            name, k = f"{base}_{k}", k + 1
+        policies[name] = a
+    return policies
+
+
+def run_suite(suite: str = "paper", agents=(), episodes: int = 20, seed: int = 0, env_kwargs: dict | None = None,
+              max_steps: int = 50, conditions: list[Condition] | None = None, record: int = 5,
+              progress=None) -> dict:
+    """Run the reference, beta = 0 and each agent on every condition of a suite."""
+    conditions = suite_conditions(suite) if conditions is None else conditions
+    policies = default_policies(agents)
+    cache: dict = {}
+    results = {
+        "suite": suite, "episodes": episodes, "seed": seed, "max_steps": max_steps,
+        "seeds": [seed + i for i in range(episodes)],
+        "convergence_threshold": CONVERGENCE_THRESHOLD, "contraction_floor": CONTRACTION_FLOOR,
+        "env_kwargs": {k: _jsonable(v) for k, v in (env_kwargs or {}).items()},
+        "methods": {n: _describe(p) for n, p in policies.items()},
+        "conditions": [],
+    }
+    t0 = time.perf_counter()
+    for k, cond in enumerate(conditions):
+        if progress:
+            progress(f"[{k + 1}/{len(conditions)}] {cond.name}")
+        res = run_condition(cond, policies, episodes, seed, env_kwargs, max_steps,
+                            record if cond.group == "paper" else 0, cache)
+        results["conditions"].append({"name": cond.name, "group": cond.group, "outputs": cond.outputs,
+                                      "scale": cond.scale, "mismatch": cond.mismatch, "mode": cond.mode,
+                                      "results": res})
+    for ref in cache.values():
+        results["methods"]["reference"].setdefault("designs", []).append(_jsonable(ref.summary()))
+    results["wall_time"] = time.perf_counter() - t0
+    return results
+
+
+def _describe(policy) -> dict:
+    if isinstance(policy, str):
+        return {"kind": "EventBasedController", "design": "robust", "gains": "designed on the nominal model, hzd"}
+    if isinstance(policy, AgentPolicy):
+        return {"kind": "sb3", "algo": policy.algo, "path": policy.path,
+                "train_env_kwargs": _jsonable(policy.train_env_kwargs)}
+    return {"kind": type(policy).__name__}
+
+
+def _jsonable(v):
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, (np.floating, np.integer)):
+        return v.item()
+    if isinstance(v, (str, int, float, bool)) or v is None:
+        return v
+    return str(v)
+
+
+# --------------------------------------------------------------------- output
+def _fmt(v, pct=False):
+    if v is None:
+        return "-"
+    return f"{100 * v:.0f} %" if pct else f"{v:.3g}"
+
+
+def format_table(results: dict) -> str:
+    """A markdown table: one row per condition and method."""
+    lines = [f"Suite `{results['suite']}`: {results['episodes']} episodes of {results['max_steps']} steps, "
+             f"seeds {results['seed']}..{results['seed'] + results['episodes'] - 1}; converged = success and final "
+             f"scaled deviation < {results['convergence_threshold']}.", "",
+             "| condition | method | success | converged | contraction / cycle | mean abs(beta) (rad) | "
+             "mean steps | failures |",
+             "|---|---|---|---|---|---|---|---|"]
+    for c in results["conditions"]:
+        for m, r in c["results"].items():
+            fails = ", ".join(f"{k}: {v}" for k, v in r["failures"].items()) or "-"
+            lines.append(f"| {c['name']} | {m} | {_fmt(r['success_rate'], True)} | "
+                         f"{_fmt(r['convergence_rate'], True)} | {_fmt(r['contraction_per_cycle'])} | "
+                         f"{_fmt(r['mean_abs_beta'])} | {r['mean_steps']:.1f} | {fails} |")
+    return "\n".join(lines) + "\n"
+
+
+def _pyplot():
+    try:
+        import matplotlib
+    except ImportError:
+        return None
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def write_plots(results: dict, out: pathlib.Path, training_logs: dict | None = None) -> list[pathlib.Path]:
+    """Success rate vs perturbation scale, section portraits, training curves (if matplotlib)."""
+    plt = _pyplot()
+    if plt is None:
+        print('matplotlib is missing, no plots written: install it with `pip install "asym-biped[plot]"`')
+        return []
+    written = []
+    by_outputs = collections.defaultdict(list)
+    for c in results["conditions"]:
+        if c["group"] in ("paper", "basin") and c["mode"] == "hzd" and not c["mismatch"]:
+            by_outputs[c["outputs"]].append(c)
+    if any(len(v) > 1 for v in by_outputs.values()):
+        fig, axes = plt.subplots(1, len(by_outputs), figsize=(5 * len(by_outputs), 3.6), squeeze=False)
+        for ax, (outputs, conds) in zip(axes[0], sorted(by_outputs.items())):
+            conds = sorted(conds, key=lambda c: c["scale"])
+            for m in conds[0]["results"]:
+                ax.plot([c["scale"] for c in conds], [100 * c["results"][m]["success_rate"] for c in conds],
+                        marker="o", label=m)
+            ax.set_xscale("log")
+            ax.set_xticks([c["scale"] for c in conds], [f"x{c['scale']:g}" for c in conds])
+            ax.set_xlabel("perturbation scale (x paper's)")
+            ax.set_ylabel(f"success over {results['max_steps']} steps (%)")
+            ax.set_ylim(-5, 105)
+            ax.set_title(f"outputs = {outputs}")
+            ax.grid(alpha=0.3)
+            ax.legend()
+        fig.tight_layout()
+        path = out / "success_vs_scale.png"
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        written.append(path)
+    for c in results["conditions"]:
+        if c["group"] != "paper":
+            continue
+        fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.6))
+        for k, (m, r) in enumerate(c["results"].items()):
+            color = f"C{k}"
+            for j, tr in enumerate(r["trajectories"]):
+                tr = np.asarray(tr)
+                a1.plot(tr[:, 0], tr[:, 2], ".-", color=color, alpha=0.6, lw=0.8, label=m if j == 0 else None)
+                a2.semilogy(np.linalg.norm(tr, axis=1) + 1e-12, color=color, alpha=0.6, label=m if j == 0 else None)
+        a1.set_xlabel("(q2 - q2*) / scale")
+        a1.set_ylabel("(dq2 - dq2*) / scale")
+        a1.set_title(f"section portrait ({c['outputs']})")
+        a2.set_xlabel("walking step")
+        a2.set_ylabel("|z - z*| (scaled)")
+        a2.axhline(results["convergence_threshold"], color="k", ls=":", lw=0.8)
+        for a in (a1, a2):
+            a.grid(alpha=0.3)
+            a.legend()
+        fig.tight_layout()
+        path = out / f"phase_portrait_{c['outputs']}.png"
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        written.append(path)
+    logs = {k: v for k, v in (training_logs or {}).items() if pathlib.Path(v).exists()}
+    if logs:
+        fig, ax = plt.subplots(figsize=(6, 3.6))
+        for name, npz in logs.items():
+            d = np.load(npz)
+            res = np.asarray(d["results"])
+            mean = res.mean(axis=1)
+            ax.plot(d["timesteps"], mean, marker=".", label=name)
+            ax.fill_between(d["timesteps"], res.min(axis=1), res.max(axis=1), alpha=0.15)
+        ax.set_xlabel("timesteps (walking steps)")
+        ax.set_ylabel("evaluation return")
+        ax.set_title("training curves (EvalCallback)")
+        ax.grid(alpha=0.3)
+        ax.legend()
+        fig.tight_layout()
+        path = out / "training_curve.png"
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        written.append(path)
+    return written
+
+
+def write_results(results: dict, out: str | pathlib.Path, agents=(), plots: bool = True) -> dict:
+    """Write ``results.json``, ``results.md`` and the plots into ``out``; their paths."""
+    out = pathlib.Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"json": out / "results.json", "table": out / "results.md"}
+    paths["json"].write_text(json.dumps(_jsonable(results), indent=1) + "\n")
+    paths["table"].write_text(format_table(results))
+    if plots:
+        logs = {}
+        for a in agents:
+            run_dir = pathlib.Path(a.path).parent
+            if run_dir.name == "checkpoints":
+                run_dir = run_dir.parent
+            logs[a.algo or run_dir.name] = run_dir / "evaluations.npz"
+        paths["plots"] = write_plots(results, out, logs)
+    return paths
+
+
+# ------------------------------------------------------------------------ CLI
+def parse_env_kwargs(items) -> dict:
+    """``["k=v", ...]`` -> dict; values are Python/JSON literals when they parse, else strings."""
+    out = {}
+    for item in items or ():
+        if "=" not in item:
+            raise ValueError(f"--env-kwargs entries must be key=value, found {item!r}")
+        k, v = item.split("=", 1)
+        try:
+            val = ast.literal_eval(v)
+        except (ValueError, SyntaxError):
+            low = v.strip().lower()
+            val = {"true": True, "false": False, "none": None, "null": None}.get(low, v)
+        out[k.strip()] = val
+    return out
+
+
+def short_table(results: dict) -> str:
+    """The printed summary: one line per condition and method."""
+    rows = [f"{'condition':<28} {'method':<10} {'success':>8} {'mean steps':>10} {'final dev':>10} "
+            f"{'conv/cycle':>10} {'converged':>9} {'|beta|':>8}"]
+    for c in results["conditions"]:
+        for m, r in c["results"].items():
+            rows.append(f"{c['name']:<28} {m:<10} {100 * r['success_rate']:>7.0f}% {r['mean_steps']:>10.1f} "
+                        f"{_fmt(r['final_deviation']):>10} {_fmt(r['contraction_per_cycle']):>10} "
+                        f"{100 * r['convergence_rate']:>8.0f}% {r['mean_abs_beta']:>8.3g}")
+    return "\n".join(rows)
+
+
+def evaluate_main(agent_paths=(), suite: str | None = None, out: str = "results", episodes: int | None = None,
+                  seed: int = 0, env_kwargs: dict | None = None, max_steps: int = 50, plots: bool = True,
+                  conditions: list[Condition] | None = None, verbose: bool = True) -> dict:
+    """``asym-biped evaluate``: run the suite, print the short table, write results; the results."""
+    suite = suite or "paper"
+    if episodes is None:
+        episodes = {"paper": 20, "quick": 20, "full": 20}[suite]
+    if episodes < 1:
+        raise ValueError(f"--episodes must be >= 1, found {episodes}")
+    agents = [load_agent(p) for p in agent_paths]
+    say = print if verbose else None
+    results = run_suite(suite, agents, episodes, seed, env_kwargs, max_steps, conditions,
+                        progress=say)
+    paths = write_results(results, out, agents, plots)
+    if verbose:
+        print(short_table(results))
+        print(f"wrote {paths['json']}, {paths['table']}" +
+              "".join(f", {p}" for p in paths.get("plots", [])) + f" ({results['wall_time']:.0f} s)")
+    return results

@@ -1,0 +1,180 @@
+"""asym_biped_env.evaluation and ``asym-biped evaluate``: same seeds, metrics, suites, outputs.
+
+Gait: the shipped default gait; without it the tests that simulate are skipped.
+``ASYM_BIPED_TEST_GAIT=PATH`` (with ``ASYM_BIPED_TEST_MU``, default 2.0) points them at another
+gait file for development, as in tests/test_env.py. Walking steps cost ~0.1 s per robot, so the
+fast tests take 1-2 steps of 2 robots; the full suite on a tiny budget is ``slow``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from asym_biped_env.evaluation import (BASIN_SCALES, CONVERGENCE_THRESHOLD, MISMATCHES, Condition, evaluate_main,
+                                       format_table, parse_env_kwargs, suite_conditions)
+from asym_biped_env.gait.io import DEFAULT_GAIT
+
+
+def _gait_kwargs() -> dict | None:
+    path = os.environ.get("ASYM_BIPED_TEST_GAIT")
+    if path:
+        return {"gait": path, "friction_coefficient": float(os.environ.get("ASYM_BIPED_TEST_MU", "2.0"))}
+    return {} if DEFAULT_GAIT.exists() else None
+
+
+@pytest.fixture(scope="session")
+def env_kwargs() -> dict:
+    kwargs = _gait_kwargs()
+    if kwargs is None:
+        pytest.skip(f"no gait for the evaluation tests: the shipped gait {DEFAULT_GAIT} is missing "
+                    f"(set ASYM_BIPED_TEST_GAIT=PATH to use another gait file)")
+    return kwargs
+
+
+# ------------------------------------------------------------ no simulation
+def test_suites_cover_issue_7_section_2():
+    assert suite_conditions() == [Condition("paper")]
+    quick = suite_conditions("quick")
+    assert [c.scale for c in quick] == list(map(float, BASIN_SCALES)) == [1, 2, 5, 10, 20]
+    full = suite_conditions("full")
+    for outputs in ("heuristic", "actuated"):
+        mine = [c for c in full if c.outputs == outputs]
+        assert sorted(c.scale for c in mine if c.group in ("paper", "basin")) == [1, 2, 5, 10, 20]
+        assert {c.mismatch for c in mine if c.group == "mismatch"} == set(MISMATCHES)
+        assert [c.mode for c in mine if c.group == "full_order"] == ["full"]
+    assert len({c.name for c in full}) == len(full)
+    with pytest.raises(ValueError, match="suite must be one of"):
+        suite_conditions("huge")
+
+
+def test_mismatch_parameters_are_the_stated_ones():
+    from asym_biped_env.params import BipedParams
+
+    p = BipedParams()
+    assert MISMATCHES["torso_mass+20%"](p).m3 == pytest.approx(1.2 * p.m3)
+    assert MISMATCHES["torso_mass-20%"](p).m3 == pytest.approx(0.8 * p.m3)
+    for k in ("L1", "L2", "L4", "L5"):
+        assert getattr(MISMATCHES["leg_lengths+5%"](p), k) == pytest.approx(1.05 * getattr(p, k))
+        assert getattr(MISMATCHES["leg_lengths-5%"](p), k) == pytest.approx(0.95 * getattr(p, k))
+    s = MISMATCHES["swapped_asymmetry"](p)
+    assert (s.L1, s.m1, s.L5, s.m5) == (p.L5, p.m5, p.L1, p.m1)
+
+
+def test_parse_env_kwargs():
+    assert parse_env_kwargs(["outputs=actuated", "beta_scale=0.2", "reset_noise=(0.01, 0.05, 0.05)",
+                             "torque_limit=None", "gait=/tmp/x.json"]) == {
+        "outputs": "actuated", "beta_scale": 0.2, "reset_noise": (0.01, 0.05, 0.05), "torque_limit": None,
+        "gait": "/tmp/x.json"}
+    with pytest.raises(ValueError, match="key=value"):
+        parse_env_kwargs(["nokey"])
+
+
+def test_evaluation_and_cli_import_no_sb3_or_matplotlib():
+    code = ("import sys, asym_biped_env.evaluation, training, training.cli, training.train; "
+            "bad = [m for m in ('stable_baselines3', 'torch', 'matplotlib', 'yaml') if m in sys.modules]; "
+            "assert not bad, bad")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_evaluate_parser_has_the_issue_options():
+    import argparse
+
+    from training.cli import add_evaluate_parser
+
+    parser = argparse.ArgumentParser()
+    add_evaluate_parser(parser.add_subparsers(dest="command"))
+    a = parser.parse_args(["evaluate"])
+    assert (a.agent, a.suite, a.out, a.episodes, a.seed) == ([], None, "results", None, 0)
+    a = parser.parse_args(["evaluate", "--agent", "a.zip", "b.zip", "--agent", "c", "--suite", "full", "--out", "d",
+                           "--episodes", "7", "--seed", "3"])
+    assert (a.agent, a.suite, a.out, a.episodes, a.seed) == (["a.zip", "b.zip", "c"], "full", "d", 7, 3)
+    with pytest.raises(SystemExit):
+        parser.parse_args(["evaluate", "--suite", "huge"])
+
+
+# --------------------------------------------------------------- simulation
+@pytest.fixture(scope="module")
+def quick_run(env_kwargs, tmp_path_factory):
+    """``asym-biped evaluate --suite quick`` on a tiny budget (2 episodes, 2 steps, scales x1 and x5)."""
+    out = tmp_path_factory.mktemp("eval")
+    results = evaluate_main(suite="quick", out=str(out), episodes=2, seed=11, env_kwargs=env_kwargs, max_steps=2,
+                            conditions=suite_conditions("quick", scales=(1, 5)), verbose=False)
+    return out, results
+
+
+def test_quick_suite_writes_json_table_and_plot(quick_run):
+    out, results = quick_run
+    on_disk = json.loads((out / "results.json").read_text())
+    assert on_disk["suite"] == "quick" and on_disk["episodes"] == 2 and on_disk["max_steps"] == 2
+    assert [c["name"] for c in on_disk["conditions"]] == ["heuristic/x1", "heuristic/x5"]
+    table = (out / "results.md").read_text()
+    assert table == format_table(results)
+    assert table.count("| heuristic/x5 |") == 2
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        return
+    assert (out / "success_vs_scale.png").stat().st_size > 0
+    assert (out / "phase_portrait_heuristic.png").stat().st_size > 0
+
+
+def test_every_method_runs_on_the_same_seeds(quick_run):
+    _, results = quick_run
+    assert set(results["methods"]) == {"reference", "beta0"}
+    assert results["seeds"] == [11, 12]
+    for c in results["conditions"]:
+        assert set(c["results"]) == {"reference", "beta0"}
+        ref = c["results"]["reference"]
+        for r in c["results"].values():
+            assert r["seeds"] == [11, 12]
+            np.testing.assert_array_equal(r["initial_deviation"], ref["initial_deviation"])
+    x1, x5 = (np.asarray(c["results"]["beta0"]["initial_deviation"]) for c in results["conditions"])
+    np.testing.assert_allclose(x5, 5 * x1, rtol=1e-9, atol=1e-12)  # same draws, scaled
+    assert np.all(np.abs(x1) <= [0.01 / 0.05, 0.05 / 0.25, 0.05 / 0.25])  # the paper's perturbation, scaled
+
+
+def test_metrics_are_consistent(quick_run):
+    _, results = quick_run
+    assert results["convergence_threshold"] == CONVERGENCE_THRESHOLD
+    for c in results["conditions"]:
+        for name, r in c["results"].items():
+            steps = np.asarray(r["steps"])
+            assert r["success_rate"] == pytest.approx(np.mean(steps >= 2))
+            assert r["mean_steps"] == pytest.approx(steps.mean())
+            assert 0 <= r["convergence_rate"] <= r["success_rate"]
+            assert sum(r["failures"].values()) == sum(f is not None for f in r["episode_failure"])
+            assert sum(r["failures"].values()) == np.sum(steps < 2)
+            if name == "beta0":
+                assert r["mean_abs_beta"] == 0.0
+    ref = results["conditions"][0]["results"]["reference"]
+    assert ref["mean_abs_beta"] > 0
+
+
+@pytest.mark.slow
+def test_full_suite_runs_on_a_tiny_budget(env_kwargs, tmp_path):
+    results = evaluate_main(suite="full", out=str(tmp_path), episodes=1, seed=0, env_kwargs=env_kwargs, max_steps=1,
+                            conditions=suite_conditions("full", scales=(1, 20)), plots=False, verbose=False)
+    names = [c["name"] for c in results["conditions"]]
+    for outputs in ("heuristic", "actuated"):
+        assert f"{outputs}/x1/full" in names
+        assert f"{outputs}/x1/swapped_asymmetry" in names
+    assert len(results["methods"]["reference"]["designs"]) == 2  # one design per output set, nominal model
+    assert json.loads((tmp_path / "results.json").read_text())["suite"] == "full"
+
+
+def test_cli_evaluate_prints_the_short_table(env_kwargs, tmp_path, capsys):
+    from training.cli import standalone_main
+
+    args = ["evaluate", "--episodes", "1", "--seed", "4", "--out", str(tmp_path), "--max-steps", "1", "--no-plots",
+            "--env-kwargs", *[f"{k}={v}" for k, v in env_kwargs.items()]]
+    assert standalone_main(args) == 0
+    printed = capsys.readouterr().out
+    assert "heuristic/x1" in printed and "reference" in printed and "beta0" in printed
+    assert json.loads((tmp_path / "results.json").read_text())["seeds"] == [4]

@@ -1,0 +1,147 @@
+"""The ``train`` and ``evaluate`` subcommands of ``asym-biped``.
+
+``asym_biped_env.cli`` registers them with :func:`add_train_parser` and
+:func:`add_evaluate_parser`. Nothing heavy is imported until a handler runs, and
+``evaluate`` without ``--agent`` needs neither stable-baselines3 nor pyyaml.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+__all__ = ["add_train_parser", "add_evaluate_parser", "standalone_main"]
+
+
+def _timesteps(text: str) -> int:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of timesteps, found {text!r}") from None
+    if not value >= 1 or value != int(value):
+        raise argparse.ArgumentTypeError(f"expected a positive whole number of timesteps, found {text!r}")
+    return int(value)
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, found {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, found {text!r}")
+    return value
+
+
+def _non_negative_int(text: str) -> int:
+    return 0 if text.strip() == "0" else _timesteps(text)
+
+
+# ---------------------------------------------------------------------- train
+def _cmd_train(args: argparse.Namespace) -> int:
+    from training._deps import MissingExtraError
+
+    try:
+        from training.train import config_from_args, train
+
+        cfg = config_from_args(args)
+        result = train(cfg)
+    except MissingExtraError as exc:
+        print(f"asym-biped train: error: {exc}", file=sys.stderr)
+        return 1
+    except ValueError as exc:
+        print(f"asym-biped train: error: {exc}", file=sys.stderr)
+        return 2
+    return 130 if result.interrupted else 0
+
+
+def add_train_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Register ``asym-biped train``."""
+    p = subparsers.add_parser(
+        "train", help="train an SB3 agent (PPO, SAC, TD3, A2C) on AsymBiped-v0",
+        description="Train a stable-baselines3 agent on AsymBiped-v0 through the native vector env. "
+        "Hyper-parameters: training/hyperparams/<algo>.yml (rl-baselines3-zoo format, keyed by env id). "
+        "Ctrl-C saves the model before exiting. Needs the train extra: pip install \"asym-biped[train]\".")
+    p.add_argument("--algo", choices=("ppo", "sac", "td3", "a2c"), default="ppo", help="algorithm (default ppo)")
+    p.add_argument("--total-timesteps", type=_timesteps, default=None,
+                   help="walking steps to train in all, counting a resumed checkpoint's (default: the YAML's "
+                   "n_timesteps)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the agent and the envs (default 0)")
+    p.add_argument("--out", default=None, help="run directory (default runs/<algo>)")
+    p.add_argument("--n-envs", type=_positive_int, default=None, help="robots batched in the vector env "
+                   "(default: the YAML's n_envs)")
+    p.add_argument("--config", default=None, help="hyper-parameter YAML file (default training/hyperparams/<algo>.yml)")
+    p.add_argument("--env-kwargs", nargs="*", default=[], metavar="K=V",
+                   help="AsymBiped-v0 kwargs, values as Python literals (e.g. outputs=actuated beta_scale=0.3)")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                   help="progress bar (default: on when stdout is a terminal)")
+    p.add_argument("--tensorboard", action="store_true", help="log to <out>/tensorboard")
+    p.add_argument("--resume", default=None, metavar="PATH",
+                   help="checkpoint .zip (or run directory) to continue from; the step count continues")
+    p.add_argument("--eval-freq", type=_non_negative_int, default=10_000,
+                   help="walking steps between EvalCallback evaluations, 0 for none (default 10000)")
+    p.add_argument("--n-eval-episodes", type=_positive_int, default=16, help="episodes per evaluation (default 16)")
+    p.add_argument("--checkpoint-freq", type=_non_negative_int, default=20_000,
+                   help="walking steps between checkpoints, 0 for none (default 20000)")
+    p.add_argument("--verbose", type=int, default=0, help="SB3 verbosity (default 0)")
+    p.set_defaults(func=_cmd_train)
+    return p
+
+
+# ------------------------------------------------------------------- evaluate
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from asym_biped_env.evaluation import evaluate_main, parse_env_kwargs
+
+    try:
+        evaluate_main(args.agent or (), suite=args.suite, out=args.out, episodes=args.episodes, seed=args.seed,
+                      env_kwargs=parse_env_kwargs(args.env_kwargs), max_steps=args.max_steps,
+                      plots=not args.no_plots)
+    except ImportError as exc:
+        print(f"asym-biped evaluate: error: {exc}", file=sys.stderr)
+        return 1
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"asym-biped evaluate: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def add_evaluate_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Register ``asym-biped evaluate``."""
+    p = subparsers.add_parser(
+        "evaluate", help="the reference policy vs beta = 0 (and SB3 agents) on the same seeds",
+        description="Run the event-based reference policy, beta = 0 and each --agent on the same seeded "
+        "episodes. Without --suite: the paper's perturbation. --suite quick: the basin sweep x1..x20; "
+        "--suite full: also model mismatch, full-order mode and both output sets. Writes results.json, "
+        "results.md and plots to --out.")
+    p.add_argument("--agent", nargs="+", action="extend", default=[], metavar="PATH",
+                   help="SB3 model.zip or run directory, optionally prefixed by the algorithm (ppo:PATH)")
+    p.add_argument("--suite", choices=("quick", "full"), default=None,
+                   help="quick: basin sweep; full: the whole suite (default: the paper's perturbation only)")
+    p.add_argument("--out", default="results", help="output directory (default ./results)")
+    p.add_argument("--episodes", type=_positive_int, default=None, help="seeded episodes per condition (default 20)")
+    p.add_argument("--seed", type=int, default=0, help="first seed; episode i uses seed + i (default 0)")
+    p.add_argument("--env-kwargs", nargs="*", default=[], metavar="K=V",
+                   help="AsymBiped-v0 kwargs for every condition (e.g. gait=my_gait.json)")
+    p.add_argument("--max-steps", type=_positive_int, default=50,
+                   help="walking steps per episode (default 50, the registered limit; lower only for smoke tests)")
+    p.add_argument("--no-plots", action="store_true", help="do not write the PNG plots")
+    p.set_defaults(func=_cmd_evaluate)
+    return p
+
+
+def standalone_main(argv: Sequence[str] | None = None) -> int:
+    """``python -m training.cli train|evaluate ...`` (the same as ``asym-biped``)."""
+    parser = argparse.ArgumentParser(prog="asym-biped")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    add_train_parser(sub)
+    add_evaluate_parser(sub)
+    args = parser.parse_args(argv)
+    if getattr(args, "func", None) is None:
+        parser.print_usage(sys.stderr)
+        return 2
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(standalone_main())

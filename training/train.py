@@ -1,0 +1,374 @@
+"""SB3 training on AsymBiped-v0 through the native vector env (``asym-biped train``).
+
+Hyper-parameters come from ``training/hyperparams/<algo>.yml`` (rl-baselines3-zoo format,
+keyed by env id) or ``--config FILE``. Supported zoo keys: ``n_timesteps``, ``policy``,
+``n_envs``, ``normalize`` (bool or a dict string of VecNormalize kwargs), ``policy_kwargs``
+(a dict or a ``"dict(...)"`` string), ``noise_type`` / ``noise_std`` (TD3/SAC action noise),
+``lin_<value>`` schedules for ``learning_rate`` / ``clip_range``; every other key goes to the
+algorithm's constructor. One timestep is one walking step of one robot.
+
+A run directory holds ``model.zip``, ``vecnormalize.pkl`` (if normalised),
+``replay_buffer.pkl`` (off-policy), ``config.yml`` (everything needed to redo the run),
+``best_model.zip`` and ``evaluations.npz`` (EvalCallback) and ``checkpoints/``.
+Ctrl-C stops at the next vector step and saves all of it; a second Ctrl-C aborts the step
+in flight and still saves. ``--resume CHECKPOINT.zip`` continues the step count
+(``num_timesteps``) up to ``--total-timesteps`` in all.
+
+Nothing heavy is imported at module level: stable-baselines3, torch and yaml are imported
+by :func:`train`.
+"""
+
+from __future__ import annotations
+
+import ast
+import pathlib
+import re
+import signal
+import sys
+import threading
+import time
+from dataclasses import asdict, dataclass, field
+
+from training._deps import require_sb3
+
+__all__ = ["ENV_ID", "ALGOS", "TrainConfig", "TrainResult", "load_hyperparams", "train", "HYPERPARAMS_DIR"]
+
+ENV_ID = "AsymBiped-v0"
+ALGOS = ("ppo", "sac", "td3", "a2c")
+OFF_POLICY = ("sac", "td3")
+HYPERPARAMS_DIR = pathlib.Path(__file__).resolve().parent / "hyperparams"
+_UNSUPPORTED_ZOO_KEYS = ("env_wrapper", "frame_stack", "callback", "vec_env_wrapper")
+
+
+@dataclass
+class TrainConfig:
+    """The settings of one training run (the CLI options)."""
+
+    algo: str = "ppo"
+    total_timesteps: int | None = None  # None: the YAML's n_timesteps
+    seed: int = 0
+    out: str = "runs/ppo"
+    n_envs: int | None = None  # None: the YAML's n_envs
+    config: str | None = None  # YAML file (zoo format keyed by env id, or a flat mapping)
+    env_kwargs: dict = field(default_factory=dict)
+    progress: bool | None = None  # None: on when stdout is a terminal
+    tensorboard: bool = False
+    resume: str | None = None
+    eval_freq: int = 10_000  # walking steps between evaluations (0: no EvalCallback)
+    n_eval_episodes: int = 16
+    checkpoint_freq: int = 20_000  # walking steps between checkpoints (0: none)
+    max_episode_steps: int = 50
+    torch_threads: int = 1
+    verbose: int = 0
+
+
+@dataclass
+class TrainResult:
+    model_path: pathlib.Path
+    num_timesteps: int
+    interrupted: bool
+    wall_time: float
+    steps_per_second: float
+    out: pathlib.Path
+
+
+# ------------------------------------------------------------- hyperparameters
+def load_hyperparams(algo: str, config: str | pathlib.Path | None = None, env_id: str = ENV_ID) -> dict:
+    """The raw zoo-format hyper-parameters of ``algo`` for ``env_id``."""
+    import yaml
+
+    if algo not in ALGOS:
+        raise ValueError(f"algo must be one of {ALGOS}, found {algo!r}")
+    path = pathlib.Path(config) if config else HYPERPARAMS_DIR / f"{algo}.yml"
+    if not path.exists():
+        raise ValueError(f"no hyper-parameter file at {path}")
+    data = yaml.safe_load(path.read_text()) or {}
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: expected a mapping, found {type(data).__name__}")
+    if env_id in data:
+        data = data[env_id]
+    elif any(isinstance(v, dict) and ("policy" in v or "n_timesteps" in v) for v in data.values()):
+        raise ValueError(f"{path} has no {env_id!r} entry (found {sorted(data)})")
+    return dict(data or {})
+
+
+def _schedule(value):
+    if isinstance(value, str) and value.startswith("lin_"):
+        start = float(value[4:])
+
+        def linear(progress_remaining: float) -> float:
+            return progress_remaining * start
+
+        return linear
+    if isinstance(value, str):
+        return float(value)
+    return value
+
+
+def _policy_kwargs(value):
+    if value is None or isinstance(value, dict):
+        return value or {}
+    if not isinstance(value, str):
+        raise ValueError(f"policy_kwargs must be a dict or a 'dict(...)' string, found {value!r}")
+    tree = ast.parse(value, mode="eval").body
+    namespace = {"dict": dict}
+    if "nn." in value:
+        import torch.nn as nn
+
+        namespace["nn"] = nn
+    # Only a dict(...) call or a dict literal of literals / nn.* names is accepted.
+    allowed = (ast.Call, ast.Dict, ast.List, ast.Tuple, ast.Constant, ast.Name, ast.Load, ast.keyword,
+               ast.Attribute, ast.UnaryOp, ast.USub)
+    for node in ast.walk(tree):
+        if not isinstance(node, allowed):
+            raise ValueError(f"policy_kwargs {value!r}: unsupported expression {type(node).__name__}")
+        if isinstance(node, ast.Name) and node.id not in namespace:
+            raise ValueError(f"policy_kwargs {value!r}: unknown name {node.id!r}")
+    return eval(compile(ast.Expression(tree), "<policy_kwargs>", "eval"), {"__builtins__": {}}, namespace)
+
+
+def _normalize_kwargs(value):
+    if isinstance(value, str):
+        value = ast.literal_eval(value)
+    if value is True:
+        return {"norm_obs": True, "norm_reward": True}
+    if not value:
+        return None
+    if not isinstance(value, dict):
+        raise ValueError(f"normalize must be a bool or a dict of VecNormalize kwargs, found {value!r}")
+    return dict(value)
+
+
+def split_hyperparams(algo: str, hp: dict, n_actions: int = 6) -> tuple[dict, dict]:
+    """Zoo hyper-parameters -> (run settings, algorithm kwargs)."""
+    hp = dict(hp)
+    bad = [k for k in _UNSUPPORTED_ZOO_KEYS if k in hp]
+    if bad:
+        raise ValueError(f"hyper-parameter keys {bad} are not supported by asym-biped train (use rl_zoo3)")
+    run = {"n_timesteps": hp.pop("n_timesteps", None), "policy": hp.pop("policy", "MlpPolicy"),
+           "n_envs": hp.pop("n_envs", None), "normalize": _normalize_kwargs(hp.pop("normalize", False))}
+    kwargs = {}
+    noise_type, noise_std = hp.pop("noise_type", None), hp.pop("noise_std", None)
+    if noise_type is not None:
+        import numpy as np
+        from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
+
+        classes = {"normal": NormalActionNoise, "ornstein-uhlenbeck": OrnsteinUhlenbeckActionNoise}
+        if noise_type not in classes:
+            raise ValueError(f"noise_type must be one of {sorted(classes)}, found {noise_type!r}")
+        std = float(noise_std if noise_std is not None else 0.1)
+        kwargs["action_noise"] = classes[noise_type](np.zeros(n_actions), std * np.ones(n_actions))
+    for key in ("learning_rate", "clip_range", "clip_range_vf"):
+        if key in hp:
+            kwargs[key] = _schedule(hp.pop(key))
+    if "policy_kwargs" in hp:
+        kwargs["policy_kwargs"] = _policy_kwargs(hp.pop("policy_kwargs"))
+    for key, value in hp.items():
+        if isinstance(value, str) and re.fullmatch(r"[-+]?\d*\.?\d+(e[-+]?\d+)?", value.strip(), re.I):
+            value = float(value)
+        kwargs[key] = value
+    if algo in ("ppo", "a2c") and "train_freq" in kwargs:
+        raise ValueError(f"train_freq is not an option of {algo}")
+    return run, kwargs
+
+
+# ---------------------------------------------------------------------- train
+def _companion(model_path: pathlib.Path, kind: str) -> pathlib.Path | None:
+    """vecnormalize / replay_buffer file next to a model or a CheckpointCallback checkpoint."""
+    m = re.fullmatch(r"(.*)_(\d+)_steps", model_path.stem)
+    candidates = []
+    if m:
+        candidates.append(model_path.with_name(f"{m.group(1)}_{kind}_{m.group(2)}_steps.pkl"))
+    candidates += [model_path.with_name(f"{kind}.pkl"), model_path.parent.parent / f"{kind}.pkl"]
+    return next((c for c in candidates if c.exists()), None)
+
+
+def _versions() -> dict:
+    import gymnasium
+    import numpy
+    import stable_baselines3
+    import torch
+
+    import asym_biped_env
+
+    return {"python": sys.version.split()[0], "asym_biped": asym_biped_env.__version__,
+            "stable_baselines3": stable_baselines3.__version__, "torch": torch.__version__,
+            "gymnasium": gymnasium.__version__, "numpy": numpy.__version__}
+
+
+def train(cfg: TrainConfig, callbacks=(), log=print) -> TrainResult:
+    """Train ``cfg.algo`` on AsymBiped-v0 and save the run into ``cfg.out``."""
+    require_sb3("asym-biped train")
+    import numpy as np
+    import torch
+    import yaml
+    from stable_baselines3 import A2C, PPO, SAC, TD3
+    from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback, EvalCallback
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+    from asym_biped_env.sb3 import make_vec_env
+
+    if cfg.algo not in ALGOS:
+        raise ValueError(f"algo must be one of {ALGOS}, found {cfg.algo!r}")
+    classes = {"ppo": PPO, "sac": SAC, "td3": TD3, "a2c": A2C}
+    cls = classes[cfg.algo]
+    hp = load_hyperparams(cfg.algo, cfg.config)
+    run, algo_kwargs = split_hyperparams(cfg.algo, hp)
+    n_envs = int(cfg.n_envs or run["n_envs"] or 8)
+    total = cfg.total_timesteps if cfg.total_timesteps is not None else run["n_timesteps"]
+    if total is None or int(total) < 1:
+        raise ValueError(f"--total-timesteps must be a positive number, found {total!r}")
+    total = int(total)
+    if n_envs < 1:
+        raise ValueError(f"--n-envs must be >= 1, found {n_envs}")
+    if cfg.torch_threads:
+        torch.set_num_threads(int(cfg.torch_threads))
+    out = pathlib.Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    env_kwargs = dict(cfg.env_kwargs)
+    normalize = run["normalize"]
+    off_policy = cfg.algo in OFF_POLICY
+
+    def make(n, seed):
+        return VecMonitor(make_vec_env(n, max_episode_steps=cfg.max_episode_steps, seed=seed, **env_kwargs))
+
+    venv = make(n_envs, cfg.seed)
+    resume = pathlib.Path(cfg.resume) if cfg.resume else None
+    if resume is not None and resume.is_dir():
+        resume = resume / "model.zip"
+    if resume is not None and not resume.exists():
+        raise ValueError(f"--resume: no checkpoint at {resume}")
+    if normalize is not None:
+        stats = _companion(resume, "vecnormalize") if resume else None
+        venv = VecNormalize.load(str(stats), venv) if stats else VecNormalize(venv, **normalize)
+        venv.training = True
+    tb = str(out / "tensorboard") if cfg.tensorboard else None
+    if resume is not None:
+        model = cls.load(str(resume), env=venv, device="cpu", tensorboard_log=tb)
+        if off_policy:
+            buf = _companion(resume, "replay_buffer")
+            if buf:
+                model.load_replay_buffer(str(buf))
+        log(f"resumed {resume} at {model.num_timesteps} timesteps")
+    else:
+        model = cls(run["policy"], venv, seed=cfg.seed, device="cpu", tensorboard_log=tb, verbose=cfg.verbose,
+                    **algo_kwargs)
+
+    record = {
+        "algo": cfg.algo, "env_id": ENV_ID, "seed": cfg.seed, "total_timesteps": total, "n_envs": n_envs,
+        "env_kwargs": env_kwargs, "max_episode_steps": cfg.max_episode_steps,
+        "hyperparams_file": str(pathlib.Path(cfg.config) if cfg.config else HYPERPARAMS_DIR / f"{cfg.algo}.yml"),
+        "hyperparams": hp, "eval_freq": cfg.eval_freq, "n_eval_episodes": cfg.n_eval_episodes,
+        "checkpoint_freq": cfg.checkpoint_freq, "resume": str(resume) if resume else None,
+        "command": " ".join(sys.argv), "versions": _versions(),
+    }
+    (out / "config.yml").write_text(yaml.safe_dump(_plain(record), sort_keys=False))
+
+    class _StopOnRequest(BaseCallback):
+        requested = False
+
+        def _on_step(self) -> bool:
+            return not self.requested
+
+    stop = _StopOnRequest()
+    cbs = [stop]
+    eval_cb = None
+    if cfg.eval_freq:
+        n_eval = min(cfg.n_eval_episodes, 16)
+        eval_env = make(n_eval, cfg.seed + 10_000)
+        if normalize is not None:
+            eval_env = VecNormalize(eval_env, training=False, norm_obs=normalize.get("norm_obs", True),
+                                    norm_reward=False)
+        eval_cb = EvalCallback(eval_env, n_eval_episodes=cfg.n_eval_episodes, eval_freq=max(cfg.eval_freq // n_envs, 1),
+                               best_model_save_path=str(out), log_path=str(out), deterministic=True, verbose=0)
+        _restore_evaluations(eval_cb, out / "evaluations.npz", np)
+        cbs.append(eval_cb)
+    if cfg.checkpoint_freq:
+        cbs.append(CheckpointCallback(max(cfg.checkpoint_freq // n_envs, 1), str(out / "checkpoints"), "model",
+                                      save_replay_buffer=off_policy, save_vecnormalize=normalize is not None))
+    cbs += list(callbacks)
+    progress = sys.stdout.isatty() if cfg.progress is None else bool(cfg.progress)
+    remaining = total - model.num_timesteps
+    interrupted = False
+    start_steps = model.num_timesteps
+    t0 = time.perf_counter()
+
+    def on_sigint(signum, frame):
+        nonlocal interrupted
+        if stop.requested:  # second Ctrl-C: abort the step in flight
+            raise KeyboardInterrupt
+        stop.requested = interrupted = True
+        print("\nCtrl-C: stopping after this step and saving (Ctrl-C again to abort the step)", file=sys.stderr)
+
+    in_main = threading.current_thread() is threading.main_thread()
+    old_handler = signal.signal(signal.SIGINT, on_sigint) if in_main else None
+    try:
+        if remaining > 0:
+            model.learn(remaining, callback=CallbackList(cbs), reset_num_timesteps=False, progress_bar=progress,
+                        tb_log_name=cfg.algo)
+        else:
+            log(f"already at {model.num_timesteps} >= {total} timesteps: nothing to train")
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        if in_main:
+            signal.signal(signal.SIGINT, old_handler)
+        wall = time.perf_counter() - t0
+        model_path = out / "model.zip"
+        model.save(str(model_path))
+        if normalize is not None:
+            venv.save(str(out / "vecnormalize.pkl"))
+        if off_policy:
+            model.save_replay_buffer(str(out / "replay_buffer.pkl"))
+        venv.close()
+    done = model.num_timesteps - start_steps
+    rate = done / wall if wall > 0 else float("nan")
+    log(f"{'interrupted' if interrupted else 'finished'} at {model.num_timesteps} timesteps "
+        f"({done} in {wall:.0f} s, {rate:.1f} steps/s); saved {model_path}")
+    return TrainResult(model_path, int(model.num_timesteps), interrupted, wall, rate, out)
+
+
+def _restore_evaluations(eval_cb, npz: pathlib.Path, np) -> None:
+    """Keep the evaluations of an earlier (resumed) run in evaluations.npz."""
+    if not npz.exists():
+        return
+    d = np.load(npz)
+    eval_cb.evaluations_timesteps = list(d["timesteps"])
+    eval_cb.evaluations_results = [list(r) for r in d["results"]]
+    eval_cb.evaluations_length = [list(r) for r in d["ep_lengths"]]
+    if len(eval_cb.evaluations_results):
+        eval_cb.best_mean_reward = float(max(np.mean(r) for r in eval_cb.evaluations_results))
+
+
+def _plain(v):
+    """A YAML-safe copy (numbers, strings, lists, dicts)."""
+    if isinstance(v, dict):
+        return {str(k): _plain(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    if isinstance(v, (str, int, float, bool)) or v is None:
+        return v
+    if hasattr(v, "item"):
+        return v.item()
+    return str(v)
+
+
+def config_from_args(args) -> TrainConfig:
+    from asym_biped_env.evaluation import parse_env_kwargs
+
+    fields = TrainConfig.__dataclass_fields__
+    values = {k: getattr(args, k) for k in fields if hasattr(args, k) and k != "env_kwargs"}
+    values["env_kwargs"] = parse_env_kwargs(getattr(args, "env_kwargs", None))
+    if not values.get("out"):
+        values["out"] = f"runs/{values.get('algo', 'ppo')}"
+    return TrainConfig(**values)
+
+
+def asdict_config(cfg: TrainConfig) -> dict:
+    return asdict(cfg)
+
+
+if __name__ == "__main__":
+    from training.cli import standalone_main
+
+    raise SystemExit(standalone_main(["train", *sys.argv[1:]]))
