@@ -84,6 +84,7 @@ class EventBasedController:
             jacobians = (phase_jacobians(gait, Stance.LEFT, options=options),
                          phase_jacobians(gait, Stance.RIGHT, options=options))
         j1, j2 = jacobians
+        self.jacobians = (j1, j2)  # reusable: EventBasedController(gait, jacobians=other.jacobians, ...)
         self.A_open = j2.A @ j1.A  # Eq. (22)
         self.rho_open = spectral_radius(self.A_open)
         if target_rho is not None:
@@ -100,6 +101,23 @@ class EventBasedController:
         self.A_closed = (g2.A - g2.F @ g2.K) @ (g1.A - g1.F @ g1.K)  # Eq. (40)
         self.rho_closed = spectral_radius(self.A_closed)
         self.z_star = {s: gait.z_star(s) for s in (Stance.LEFT, Stance.RIGHT)}
+
+    @classmethod
+    def from_env(cls, env, **kwargs) -> EventBasedController:
+        """Design the controller for an AsymBiped-v0 env, wrapped or not, or a vector env.
+
+        Accepts ``gym.make(...)`` (any wrappers), :class:`AsymBipedEnv`, ``gym.make_vec(...)``
+        / :class:`AsymBipedVectorEnv`, and the SB3 adapter of :mod:`asym_biped_env.sb3`. The
+        gait (with the env's output selection), ``beta_scale``, ``observation_scale`` and the
+        step options (friction, torque limit, dt) are the env's; ``kwargs`` go to the
+        constructor (``design``, ``m``, ``target_rho``, ...).
+        """
+        config = _env_config(env)
+        for key in ("beta_scale", "observation_scale", "options"):
+            if key in kwargs:
+                raise ValueError(f"{key} is taken from the env; do not pass it to from_env")
+        return cls(config.loaded_gait, beta_scale=config.beta_scale, observation_scale=config.observation_scale,
+                   options=config.step_options(), **kwargs)
 
     def _gain(self, jac: PhaseJacobians, m: float) -> _PhaseGain:
         F, A = jac.F, jac.A
@@ -157,11 +175,38 @@ class EventBasedController:
                                       for s, g in self.gains.items()}}
 
 
+def _env_config(env):
+    """The EnvConfig of an AsymBiped-v0 env, vector env or SB3 adapter (through any wrappers)."""
+    from asym_biped_env.envs.config import EnvConfig
+
+    seen = env
+    for _ in range(32):  # wrappers: gym.Wrapper.env, VectorWrapper.env, SB3 VecEnvWrapper.venv, adapter.native
+        config = getattr(seen, "__dict__", {}).get("config")
+        if isinstance(config, EnvConfig):
+            return config
+        inner = None
+        for attr in ("native", "venv", "env", "unwrapped"):
+            candidate = getattr(seen, attr, None)
+            if candidate is not None and candidate is not seen:
+                inner = candidate
+                break
+        if inner is None:
+            break
+        seen = inner
+    raise ValueError(f"from_env needs an AsymBiped-v0 env or vector env, found {type(env).__name__}")
+
+
 class ZeroAction:
     """The open-loop baseline: beta = 0 at every step."""
 
     def __init__(self, action_dim: int = N_U):
         self.action_dim = action_dim
+
+    @classmethod
+    def from_env(cls, env) -> ZeroAction:
+        """The baseline for an AsymBiped-v0 env or vector env (any wrappers)."""
+        _env_config(env)
+        return cls()
 
     def beta(self, stance, z_prev):
         return np.zeros(N_U)

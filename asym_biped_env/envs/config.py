@@ -71,7 +71,7 @@ class EnvConfig:
         return cls(**kwargs)
 
     def __post_init__(self):
-        from asym_biped_env.gait.io import load_gait
+        from asym_biped_env.gait.io import GaitMismatchError, load_gait
 
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, found {self.mode!r}")
@@ -79,8 +79,10 @@ class EnvConfig:
             raise ValueError(f"params must be a BipedParams, found {type(self.params).__name__}")
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
         set_("beta_scale", _positive("beta_scale", self.beta_scale))
-        noise = np.broadcast_to(np.asarray(self.reset_noise, dtype=float), (3,)) if np.ndim(self.reset_noise) <= 1 \
-            else None
+        try:
+            noise = np.broadcast_to(np.asarray(self.reset_noise, dtype=float), (3,))
+        except (TypeError, ValueError):
+            noise = None
         if noise is None or not np.all(np.isfinite(noise)) or np.any(noise < 0):
             raise ValueError(f"reset_noise must be a number or 3 numbers >= 0 (rad, rad/s, rad/s), found "
                              f"{self.reset_noise!r}")
@@ -94,7 +96,10 @@ class EnvConfig:
             raise ValueError("torque_limit needs mode='full' (the zero dynamics has no torque saturation)")
         for name in ("alive_bonus", "deviation_weight", "beta_weight", "fall_penalty"):
             set_(name, _non_negative(name, getattr(self, name)))
-        scale = np.broadcast_to(np.asarray(self.observation_scale, dtype=float), (3,))
+        try:
+            scale = np.broadcast_to(np.asarray(self.observation_scale, dtype=float), (3,))
+        except (TypeError, ValueError):
+            scale = np.array([np.nan])
         if not np.all(np.isfinite(scale)) or np.any(scale <= 0):
             raise ValueError(f"observation_scale must be 3 positive numbers, found {self.observation_scale!r}")
         set_("observation_scale", tuple(float(v) for v in scale))
@@ -106,13 +111,24 @@ class EnvConfig:
             raise ValueError(f"outputs must be one of {OUTPUT_CHOICES} or (left names, right names), "
                              f"found {outputs!r}")
         gait = self.gait
+        if gait is not None and not isinstance(gait, (Gait, str, pathlib.Path)):
+            raise ValueError(f"gait must be None (the shipped gait), a Gait or a path to a gait file, found "
+                             f"{type(gait).__name__}")
         try:
             if isinstance(gait, Gait):  # "heuristic" keeps the gait's own selection
                 loaded = gait if outputs == "heuristic" else gait.with_outputs(outputs)
             else:
                 loaded = load_gait(gait, params=self.params, outputs=outputs)
         except FileNotFoundError as exc:
-            raise ValueError(f"gait: {exc}") from None
+            hint = " (the shipped default gait is missing: reinstall, or pass gait=PATH)" if gait is None else ""
+            raise ValueError(f"gait: {exc}{hint}") from None
+        except GaitMismatchError as exc:
+            raise ValueError(f"params: {exc}") from None
+        except ValueError as exc:
+            if "gait file of format" in str(exc):
+                raise ValueError(f"gait: {exc}") from None
+            raise ValueError(f"outputs must be one of {OUTPUT_CHOICES} or (left names, right names) of "
+                             f"controlled variables, found {outputs!r}: {exc}") from None
         if self.params is not None and loaded.params != self.params:
             raise ValueError(f"params differ from the gait's design parameters; design a gait for them with "
                              f"`asym-biped gait design --params ...`, or use param_noise for mismatch studies")

@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from asym_biped_env.envs.config import EnvConfig
-from asym_biped_env.hybrid.step import simulate_steps
+from asym_biped_env.hybrid.step import section_coordinates, simulate_steps
 from asym_biped_env.model.biped import N_Q, N_U, BipedModel, Stance
 from asym_biped_env.params import BipedParams
 from asym_biped_env.poincare import pre_impact_state
@@ -85,7 +85,7 @@ class Walkers:
                 raise ValueError(f"options['state'] must be finite (q, dq) of shape (8,) each, found "
                                  f"{q.shape}, {dq.shape}")
             self.q_minus[idx], self.dq_minus[idx] = q, dq
-            self.z_prev[idx] = np.array([q[1], -dq[0] - 0.5 * dq[2], dq[1]])
+            self.z_prev[idx] = section_coordinates(q, dq)
         else:
             if perturbation is not None:
                 dev = np.asarray(perturbation, dtype=float)

@@ -4,6 +4,10 @@ Per-env semantics equal :class:`AsymBipedEnv`'s; robots whose coming step has th
 are integrated as one batch. Autoreset is ``NEXT_STEP``: after an env terminates or is
 truncated, its next ``step`` ignores the action, resets it and returns the reset observation
 with reward 0. With ``param_noise > 0`` every robot has its own model and is stepped alone.
+
+``reset(seed=s)`` seeds env i like a single env with seed ``s + i`` (or takes a list of seeds).
+``options["perturbation"]`` is (3,) for every env or (num_envs, 3); ``options["state"]`` is
+(q, dq), each (8,) or (num_envs, 8).
 """
 
 from __future__ import annotations
@@ -65,12 +69,31 @@ class AsymBipedVectorEnv(VectorEnv):
         unknown = sorted(set(options) - {"perturbation", "state"})
         if unknown:
             raise ValueError(f"unknown reset option(s) {unknown}; expected 'perturbation' or 'state'")
+        perturbation, state = self._per_env(options.get("perturbation"), 3, "perturbation"), None
+        if options.get("state") is not None:
+            try:
+                q, dq = options["state"]
+            except (TypeError, ValueError):
+                raise ValueError("options['state'] must be (q, dq), each of shape (8,) or (num_envs, 8)") from None
+            state = list(zip(self._per_env(q, 8, "state"), self._per_env(dq, 8, "state")))
         for i in range(self.num_envs):
-            self._walkers.reset([i], self._rngs[i], options.get("perturbation"), options.get("state"))
+            self._walkers.reset([i], self._rngs[i], None if perturbation is None else perturbation[i],
+                                None if state is None else state[i])
         self._elapsed[:] = 0
         self._autoreset[:] = False
         obs = self._walkers.observation()
         return obs, {"z": self._walkers.z_prev.copy(), "stance": self._walkers.stance_prev.copy()}
+
+    def _per_env(self, value, size: int, name: str):
+        """A reset option for every env: one (size,) value for all, or (num_envs, size)."""
+        if value is None:
+            return None
+        v = np.asarray(value, dtype=float)
+        if v.shape == (size,):
+            return np.broadcast_to(v, (self.num_envs, size))
+        if v.shape == (self.num_envs, size):
+            return v
+        raise ValueError(f"options[{name!r}] must have shape ({size},) or ({self.num_envs}, {size}), found {v.shape}")
 
     def step(self, actions):
         clipped, was_clipped = validate_actions(actions, (self.num_envs, N_U))

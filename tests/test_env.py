@@ -1,0 +1,513 @@
+"""AsymBiped-v0, the single env: registration, validation, spaces, step, reward, reset, render.
+
+Gait used by the fast tests: the shipped default gait when it exists; otherwise the tests that
+need a gait are skipped. ``ASYM_BIPED_TEST_GAIT=PATH`` (with ``ASYM_BIPED_TEST_MU``, default
+2.0) points them at another gait file for development. The walking claims of the issue
+(reference policy 50 steps, beta = 0 falls with actuated outputs) always use the shipped gait
+and are marked ``slow`` (one of them also ``ci_subset``).
+
+One env step is one walking step (about 0.5-1 s of wall time here), so the fast tests take few
+steps; 300-step and 50-step runs are ``slow``.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import sys
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.error import DependencyNotInstalled
+
+import asym_biped_env  # noqa: F401  (registers AsymBiped-v0)
+from asym_biped_env.envs import AsymBipedEnv
+from asym_biped_env.gait.io import DEFAULT_GAIT
+from asym_biped_env.model import Stance
+from controllers import EventBasedController, ZeroAction
+
+ENV_ID = "AsymBiped-v0"
+INFO_KEYS = ("step_time", "stance", "z", "max_friction_ratio", "min_normal_force", "action_clipped", "failure",
+             "reward_alive", "reward_deviation", "reward_beta", "reward_fall")
+
+requires_default_gait = pytest.mark.skipif(
+    not DEFAULT_GAIT.exists(), reason=f"the shipped default gait {DEFAULT_GAIT} is not there yet")
+
+
+def fast_gait_kwargs() -> dict | None:
+    """Env kwargs selecting the gait of the fast tests, or None when there is none."""
+    path = os.environ.get("ASYM_BIPED_TEST_GAIT")
+    if path:
+        return {"gait": path, "friction_coefficient": float(os.environ.get("ASYM_BIPED_TEST_MU", "2.0"))}
+    return {} if DEFAULT_GAIT.exists() else None
+
+
+
+
+@pytest.fixture(scope="session")
+def env_kwargs() -> dict:
+    kwargs = fast_gait_kwargs()
+    if kwargs is None:
+        pytest.skip(f"no gait for the env tests: the shipped gait {DEFAULT_GAIT} is missing "
+                    f"(set ASYM_BIPED_TEST_GAIT=PATH to use another gait file)")
+    return kwargs
+
+
+@pytest.fixture(scope="module")
+def env(env_kwargs):
+    e = gym.make(ENV_ID, **env_kwargs)
+    yield e
+    e.close()
+
+
+@pytest.fixture(scope="module")
+def first_step(env_kwargs):
+    """One walking step with beta = 0 from the nominal post-impact state (perturbation 0)."""
+    # A fresh env: gymnasium 1.4's PassiveEnvChecker breaks on the first step if the first reset raised.
+    env = gym.make(ENV_ID, **env_kwargs)
+    obs0, info0 = env.reset(seed=0, options={"perturbation": [0.0, 0.0, 0.0]})
+    obs, reward, terminated, truncated, info = env.step(np.zeros(6, dtype=np.float32))
+    return obs0, info0, obs, reward, terminated, truncated, info
+
+
+def stalling_perturbation(gait) -> list:
+    """A deviation that loses 90 % of the nominal dtheta: the step cannot finish (a failure)."""
+    return [0.0, -0.9 * gait.z_star(Stance.RIGHT)[1], 0.0]
+
+
+def _rollout(env, seed, n_steps, action_seed=0):
+    """Seeded reset and random actions; resets on episode end. A list of step tuples."""
+    rng = np.random.default_rng(action_seed)
+    out = [env.reset(seed=seed)]
+    for _ in range(n_steps):
+        action = rng.uniform(-0.3, 0.3, 6).astype(np.float32)
+        step = env.step(action)
+        out.append(step)
+        if step[2] or step[3]:
+            out.append(env.reset())
+    return out
+
+
+def _assert_same(a, b):
+    assert type(a) is type(b)
+    if isinstance(a, dict):
+        assert a.keys() == b.keys()
+        for k in a:
+            _assert_same(a[k], b[k])
+    elif isinstance(a, (tuple, list)):
+        assert len(a) == len(b)
+        for x, y in zip(a, b):
+            _assert_same(x, y)
+    elif isinstance(a, np.ndarray):
+        np.testing.assert_array_equal(a, b)
+    else:
+        assert a == b or (a != a and b != b)  # NaN == NaN here
+
+
+# ---------------------------------------------------------------- registration
+def test_registration():
+    spec = gym.spec(ENV_ID)
+    assert spec.max_episode_steps == 50
+    assert spec.vector_entry_point == "asym_biped_env.envs.vector:AsymBipedVectorEnv"
+    assert spec.entry_point == "asym_biped_env.envs.asym_biped:AsymBipedEnv"
+
+
+def test_docstring_documents_the_spaces():
+    doc = AsymBipedEnv.__doc__
+    for section in ("## Description", "## Action Space", "## Observation Space", "## Rewards", "## Starting State",
+                    "## Episode End", "## Arguments", "## Version History"):
+        assert section in doc
+    assert "| index | observation | unit" in doc
+
+
+# --------------------------------------------------------------- bad kwargs
+BAD_KWARGS = [
+    ("mode", "rk4", "hzd"),
+    ("params", {"m1": 1.0}, "BipedParams"),
+    ("gait", 123, "Gait or a path"),
+    ("gait", "/nonexistent/gait.json", "no gait file"),
+    ("beta_scale", 0.0, "positive"),
+    ("beta_scale", float("nan"), "positive"),
+    ("beta_scale", "big", "positive"),
+    ("reset_noise", -0.1, ">= 0"),
+    ("reset_noise", (0.1, 0.1), "3 numbers"),
+    ("outputs", "best", "heuristic"),
+    ("param_noise", -0.1, ">= 0"),
+    ("param_noise", 0.7, "< 0.5"),
+    ("friction_coefficient", 0.0, "positive"),
+    ("friction_coefficient", float("inf"), "positive"),
+    ("torque_limit", -5.0, "positive"),
+    ("torque_limit", 10.0, "mode='full'"),
+    ("alive_bonus", -1.0, ">= 0"),
+    ("deviation_weight", float("nan"), ">= 0"),
+    ("beta_weight", -0.1, ">= 0"),
+    ("fall_penalty", "x", ">= 0"),
+    ("observation_scale", (1.0, 0.0, 1.0), "positive"),
+    ("observation_scale", (1.0, 1.0), "3 positive"),
+    ("observation_clip", 0.0, "positive"),
+    ("dt", -0.01, "positive"),
+    ("not_an_argument", 1, "expected some of"),
+]
+
+
+@pytest.mark.parametrize("name, value, expected", BAD_KWARGS,
+                         ids=[f"{n}={v!r}" for n, v, _ in BAD_KWARGS])
+def test_bad_kwarg_is_refused_naming_it(name, value, expected):
+    with pytest.raises(ValueError) as exc:
+        gym.make(ENV_ID, **{name: value})
+    message = str(exc.value)
+    assert name in message and expected in message, message
+
+
+def test_bad_render_mode_is_refused():
+    with pytest.raises(ValueError, match=r"render_mode.*rgb_array.*found 'human'"):
+        AsymBipedEnv(render_mode="human")
+
+
+def test_missing_default_gait_is_a_clear_error(monkeypatch):
+    from asym_biped_env.gait import io
+
+    monkeypatch.setattr(io, "_default_path", lambda: io.pathlib.Path("/nonexistent/default_gait.json"))
+    with pytest.raises(ValueError, match="gait: no gait file at /nonexistent"):
+        gym.make(ENV_ID)
+
+
+@pytest.mark.parametrize("outputs", [(["q3"], ["q4"]), (["nope"] * 6, ["q3", "q4", "q5", "q6", "q7", "q8"]), 7],
+                         ids=["too-few", "unknown-name", "not-a-selection"])
+def test_bad_output_selection_is_refused(env_kwargs, outputs):
+    with pytest.raises(ValueError, match="outputs"):
+        gym.make(ENV_ID, **env_kwargs, outputs=outputs)
+
+
+def test_params_other_than_the_gaits_are_refused(env_kwargs):
+    from asym_biped_env import BipedParams
+
+    with pytest.raises(ValueError, match="params"):
+        gym.make(ENV_ID, **env_kwargs, params=BipedParams.symmetric())
+
+
+@pytest.mark.parametrize("options, expected", [
+    ({"bogus": 1}, "perturbation"),
+    ({"perturbation": [0.0, 0.0]}, "3 finite"),
+    ({"perturbation": [0.0, np.nan, 0.0]}, "3 finite"),
+    ({"state": (np.zeros(7), np.zeros(8))}, "shape (8,)"),
+    ({"state": (np.zeros(8), np.full(8, np.inf))}, "finite"),
+], ids=["unknown", "perturbation-shape", "perturbation-nan", "state-shape", "state-inf"])
+def test_bad_reset_option_is_refused(env_kwargs, options, expected):
+    with pytest.raises(ValueError) as exc:
+        AsymBipedEnv(**env_kwargs).reset(seed=0, options=options)
+    assert expected in str(exc.value)
+
+
+# ------------------------------------------------------------------ actions
+@pytest.mark.parametrize("action, expected", [
+    (np.full(6, np.nan), "finite"),
+    (np.array([0, 0, np.inf, 0, 0, 0]), "finite"),
+    (np.array([0, 0, -np.inf, 0, 0, 0]), "finite"),
+    (np.zeros(5), "shape (6,), found (5,)"),
+    (np.zeros((1, 6)), "shape (6,), found (1, 6)"),
+    (np.zeros(7), "shape (6,), found (7,)"),
+    (0.0, "shape (6,), found ()"),
+], ids=["nan", "inf", "-inf", "short", "batched", "long", "scalar"])
+def test_bad_action_is_refused_saying_expected_and_found(env_kwargs, action, expected):
+    e = AsymBipedEnv(**env_kwargs)
+    e.reset(seed=0)
+    with pytest.raises(ValueError) as exc:
+        e.step(action)
+    assert expected in str(exc.value)
+
+
+def test_step_before_reset_is_an_error(env_kwargs):
+    with pytest.raises(RuntimeError, match="reset"):
+        AsymBipedEnv(**env_kwargs).step(np.zeros(6))
+
+
+def test_out_of_range_action_is_clipped_and_flagged(env_kwargs):
+    e = AsymBipedEnv(**env_kwargs)
+    start = {"perturbation": [0.0, 0.0, 0.0]}
+    inside = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 1.0], dtype=np.float32)
+    e.reset(seed=0, options=start)
+    obs_in, r_in, term_in, _, info_in = e.step(inside)
+    e.reset(seed=0, options=start)
+    obs_out, r_out, term_out, _, info_out = e.step(inside * 3.0)
+    assert info_in["action_clipped"] is False
+    assert info_out["action_clipped"] is True
+    np.testing.assert_array_equal(obs_in, obs_out)
+    assert r_in == r_out and term_in == term_out
+    np.testing.assert_allclose(info_out["beta"], e.config.beta_scale * inside)
+
+
+# ----------------------------------------------------------- checkers
+def test_gymnasium_check_env_without_warnings(env_kwargs):
+    from gymnasium.utils.env_checker import check_env
+
+    e = gym.make(ENV_ID, **env_kwargs)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(e.unwrapped)  # also renders through the spec's render modes
+
+
+def test_sb3_check_env_without_warnings(env_kwargs):
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3.common.env_checker import check_env
+
+    e = gym.make(ENV_ID, **env_kwargs)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(e)
+
+
+# ----------------------------------------------------------- spaces, step, info
+def test_spaces(env):
+    obs_space, act_space = env.observation_space, env.action_space
+    assert isinstance(obs_space, gym.spaces.Box) and obs_space.dtype == np.float32 and obs_space.shape == (5,)
+    assert obs_space.is_bounded()
+    assert isinstance(act_space, gym.spaces.Box) and act_space.dtype == np.float32 and act_space.shape == (6,)
+    np.testing.assert_array_equal(act_space.low, -1.0)
+    np.testing.assert_array_equal(act_space.high, 1.0)
+
+
+def test_first_step_types_and_info(env, first_step):
+    obs0, info0, obs, reward, terminated, truncated, info = first_step
+    for o in (obs0, obs):
+        assert o.dtype == np.float32 and o.shape == (5,) and env.observation_space.contains(o)
+    assert not np.shares_memory(obs0, obs)
+    assert type(reward) is float
+    assert type(terminated) is bool and type(truncated) is bool
+    assert not terminated, info["failure"]
+    assert not truncated
+    for key in INFO_KEYS:
+        assert key in info, key
+    assert info["failure"] is None
+    assert info["stance"] == int(Stance.LEFT)  # the episode starts at the end of right support
+    assert 0.05 < info["step_time"] < 2.0
+    assert info["z"].shape == (3,) and np.all(np.isfinite(info["z"]))
+    assert 0.0 <= info["max_friction_ratio"] <= env.unwrapped.config.friction_coefficient
+    assert info["min_normal_force"] > 0.0
+    assert "peak_torque" not in info  # hzd mode: the zero dynamics has no torque
+    # the coming step is in right support; the one-hot says so
+    np.testing.assert_array_equal(obs0[3:], [1.0, 0.0])
+    np.testing.assert_array_equal(obs[3:], [0.0, 1.0])
+
+
+def test_reward_terms_sum_to_the_reward(env, first_step):
+    *_, reward, _, _, info = first_step
+    terms = {k: v for k, v in info.items() if k.startswith("reward_")}
+    assert set(terms) == {"reward_alive", "reward_deviation", "reward_beta", "reward_fall"}
+    assert all(type(v) is float for v in terms.values())
+    assert reward == pytest.approx(sum(terms.values()), abs=1e-12)
+    config = env.unwrapped.config
+    assert terms["reward_alive"] == config.alive_bonus and terms["reward_fall"] == 0.0
+    assert terms["reward_beta"] == 0.0  # beta = 0
+
+
+def test_observation_is_the_scaled_deviation_of_the_last_impact(env, first_step):
+    *_, obs, _, _, _, info = first_step
+    u = env.unwrapped
+    dz = (info["z"] - u.gait.z_star(Stance.LEFT)) / np.asarray(u.config.observation_scale)
+    np.testing.assert_allclose(obs[:3], dz, rtol=1e-6, atol=1e-6)
+    assert np.all(np.abs(dz) < 0.05)  # beta = 0 from the fixed point stays near it
+
+
+# ------------------------------------------------------------------- reset
+def test_reset_perturbation_sets_the_exact_deviation(env):
+    u = env.unwrapped
+    p = np.array([0.01, -0.05, 0.05])
+    obs, info = env.reset(seed=3, options={"perturbation": p})
+    np.testing.assert_allclose(info["z"], u.gait.z_star(Stance.RIGHT) + p, atol=1e-12)
+    np.testing.assert_allclose(obs[:3], p / np.asarray(u.config.observation_scale), rtol=1e-6)
+    assert info["stance"] == int(Stance.RIGHT)
+
+
+def test_reset_state_sets_the_exact_pre_impact_state(env):
+    u = env.unwrapped
+    q, dq = u.gait.q_minus[Stance.RIGHT], u.gait.dq_minus[Stance.RIGHT]
+    obs, info = env.reset(options={"state": (q, dq)})
+    np.testing.assert_array_equal(u._walkers.q_minus[0], q)
+    np.testing.assert_array_equal(u._walkers.dq_minus[0], dq)
+    np.testing.assert_allclose(info["z"], u.gait.z_star(Stance.RIGHT), atol=1e-12)
+    np.testing.assert_allclose(obs[:3], 0.0, atol=1e-6)
+
+
+def test_default_reset_is_the_papers_perturbation_and_seeded(env):
+    u = env.unwrapped
+    z_star = u.gait.z_star(Stance.RIGHT)
+    devs = np.array([env.reset(seed=s)[1]["z"] - z_star for s in range(40)])
+    bound = np.array([0.01, 0.05, 0.05])
+    assert np.all(np.abs(devs) <= bound + 1e-12)
+    assert np.all(np.abs(devs).max(axis=0) > 0.5 * bound)  # uniform over the box, not a point
+    np.testing.assert_array_equal(env.reset(seed=7)[0], env.reset(seed=7)[0])
+    assert not np.array_equal(env.reset(seed=7)[0], env.reset(seed=8)[0])
+
+
+def test_all_randomness_comes_from_np_random(env):
+    env.reset(seed=11)
+    state = env.unwrapped.np_random.bit_generator.state
+    obs_a, _ = env.reset()
+    env.reset(seed=11)
+    env.unwrapped.np_random.bit_generator.state = state
+    obs_b, _ = env.reset()
+    np.testing.assert_array_equal(obs_a, obs_b)
+
+
+def test_param_noise_randomises_the_model_per_episode(env_kwargs):
+    e = AsymBipedEnv(**env_kwargs, param_noise=0.1)
+    nominal = e.gait.params
+    e.reset(seed=0)
+    p0 = e._walkers.models[0].params
+    e.reset(seed=1)
+    p1 = e._walkers.models[0].params
+    assert p0 != p1 and p0 != nominal
+    for p in (p0, p1):
+        for name in ("m1", "L1", "W"):
+            assert abs(getattr(p, name) / getattr(nominal, name) - 1.0) <= 0.1 + 1e-12
+    e.reset(seed=0)
+    assert e._walkers.models[0].params == p0
+
+
+# --------------------------------------------------------- determinism, pickle
+def test_same_seed_same_rollout(env_kwargs):
+    a = _rollout(gym.make(ENV_ID, **env_kwargs), seed=5, n_steps=2)
+    b = _rollout(gym.make(ENV_ID, **env_kwargs), seed=5, n_steps=2)
+    _assert_same(a, b)
+
+
+def test_pickle_round_trip(env_kwargs):
+    e = gym.make(ENV_ID, **env_kwargs)
+    e.reset(seed=2)
+    clone = pickle.loads(pickle.dumps(e))
+    action = np.full(6, 0.1, dtype=np.float32)
+    _assert_same(e.step(action), clone.step(action))
+    fresh = pickle.loads(pickle.dumps(gym.make(ENV_ID, **env_kwargs)))  # before any reset
+    _assert_same(fresh.reset(seed=2), gym.make(ENV_ID, **env_kwargs).reset(seed=2))
+
+
+# ------------------------------------------------------- failures and limits
+def test_failure_terminates_with_the_reason(env_kwargs):
+    e = gym.make(ENV_ID, **env_kwargs)
+    e.reset(seed=0, options={"perturbation": stalling_perturbation(e.unwrapped.gait)})
+    obs, reward, terminated, truncated, info = e.step(np.zeros(6, dtype=np.float32))
+    assert terminated and not truncated
+    assert isinstance(info["failure"], str) and info["failure"]
+    assert info["reward_fall"] == -e.unwrapped.config.fall_penalty and info["reward_alive"] == 0.0
+    assert reward == pytest.approx(sum(v for k, v in info.items() if k.startswith("reward_")))
+    assert e.observation_space.contains(obs)
+
+
+def test_only_the_time_limit_truncates(env_kwargs):
+    e = gym.make(ENV_ID, **env_kwargs, max_episode_steps=1)
+    e.reset(seed=0, options={"perturbation": [0.0, 0.0, 0.0]})
+    _, _, terminated, truncated, info = e.step(np.zeros(6, dtype=np.float32))
+    assert not terminated, info["failure"]
+    assert truncated
+
+
+def test_random_actions_with_resets_never_crash(env_kwargs):
+    _random_steps(env_kwargs, n_steps=8, seed=1)
+
+
+@pytest.mark.slow
+def test_300_random_steps_never_crash(env_kwargs):
+    _random_steps(env_kwargs, n_steps=300, seed=2)
+
+
+def _random_steps(env_kwargs, n_steps, seed):
+    e = gym.make(ENV_ID, **env_kwargs)
+    e.action_space.seed(seed)
+    obs, _ = e.reset(seed=seed)
+    failures = 0
+    for _ in range(n_steps):
+        assert e.observation_space.contains(obs) and np.all(np.isfinite(obs))
+        obs, reward, terminated, truncated, info = e.step(e.action_space.sample())
+        assert np.isfinite(reward)
+        assert terminated == (info["failure"] is not None)
+        if terminated or truncated:
+            failures += terminated
+            obs, _ = e.reset()
+    assert e.observation_space.contains(obs)
+
+
+# ---------------------------------------------------------------- rendering
+def test_render_rgb_array(env_kwargs):
+    pytest.importorskip("matplotlib")
+    e = gym.make(ENV_ID, **env_kwargs, render_mode="rgb_array")
+    e.reset(seed=0)
+    frame = e.render()
+    assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
+    assert frame.min() < 128 < frame.max()  # something is drawn
+    plain = gym.make(ENV_ID, **env_kwargs)
+    plain.reset(seed=0)
+    assert plain.render() is None  # render_mode None: nothing
+
+
+def test_render_without_matplotlib_says_how_to_install(env_kwargs, monkeypatch):
+    e = gym.make(ENV_ID, **env_kwargs, render_mode="rgb_array")
+    e.reset(seed=0)
+    for name in [m for m in sys.modules if m == "matplotlib" or m.startswith("matplotlib.")]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib -> ImportError
+    with pytest.raises(DependencyNotInstalled, match="pip install"):
+        e.render()
+
+
+# ------------------------------------------------------------------- full mode
+@pytest.mark.slow
+def test_full_mode_step_reports_peak_torque(env_kwargs):
+    e = gym.make(ENV_ID, **env_kwargs, mode="full")
+    e.reset(seed=0, options={"perturbation": [0.0, 0.0, 0.0]})
+    _, _, terminated, _, info = e.step(np.zeros(6, dtype=np.float32))
+    assert not terminated, info["failure"]
+    assert type(info["peak_torque"]) is float and 0.0 < info["peak_torque"] < np.inf
+
+
+# ------------------------------------------- the paper's claims, through the env
+def _episode(env, policy, seed):
+    """Steps survived by ``policy`` from a seeded default reset, and how the episode ended."""
+    obs, _ = env.reset(seed=seed)
+    for k in range(1, 10_000):
+        action, _ = policy.predict(obs, deterministic=True)
+        obs, _, terminated, truncated, info = env.step(action)
+        assert env.observation_space.contains(obs)
+        if terminated:
+            return k - 1, info["failure"]
+        if truncated:
+            return k, None
+    raise AssertionError("the TimeLimit never truncated")
+
+
+@requires_default_gait
+@pytest.mark.slow
+@pytest.mark.ci_subset
+def test_reference_policy_walks_50_steps():
+    env = gym.make(ENV_ID)
+    controller = EventBasedController.from_env(env)
+    steps, failure = _episode(env, controller, seed=0)
+    assert (steps, failure) == (50, None)
+
+
+@requires_default_gait
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_reference_policy_walks_50_steps_other_seeds(seed):
+    env = gym.make(ENV_ID)
+    steps, failure = _episode(env, EventBasedController.from_env(env), seed=seed)
+    assert (steps, failure) == (50, None)
+
+
+@requires_default_gait
+@pytest.mark.slow
+def test_reference_policy_walks_50_steps_with_actuated_outputs():
+    env = gym.make(ENV_ID, outputs="actuated")
+    steps, failure = _episode(env, EventBasedController.from_env(env), seed=0)
+    assert (steps, failure) == (50, None)
+
+
+@requires_default_gait
+@pytest.mark.slow
+@pytest.mark.ci_subset
+def test_zero_beta_with_actuated_outputs_falls():
+    env = gym.make(ENV_ID, outputs="actuated")
+    steps, failure = _episode(env, ZeroAction.from_env(env), seed=0)
+    assert failure is not None and steps < 50

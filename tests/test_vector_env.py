@@ -1,0 +1,247 @@
+"""The native vector env (batched in numpy, NEXT_STEP autoreset) and the SB3 VecEnv adapter.
+
+The gait follows tests/test_env.py: the shipped gait, else ``ASYM_BIPED_TEST_GAIT``, else skip.
+"""
+
+from __future__ import annotations
+
+import os
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.vector import AutoresetMode
+
+import asym_biped_env  # noqa: F401  (registers AsymBiped-v0)
+from asym_biped_env.envs import AsymBipedEnv, AsymBipedVectorEnv
+from asym_biped_env.gait.io import DEFAULT_GAIT
+from asym_biped_env.model import Stance
+from controllers import EventBasedController, ZeroAction
+
+ENV_ID = "AsymBiped-v0"
+
+
+def fast_gait_kwargs() -> dict | None:
+    path = os.environ.get("ASYM_BIPED_TEST_GAIT")
+    if path:
+        return {"gait": path, "friction_coefficient": float(os.environ.get("ASYM_BIPED_TEST_MU", "2.0"))}
+    return {} if DEFAULT_GAIT.exists() else None
+
+
+@pytest.fixture(scope="session")
+def env_kwargs() -> dict:
+    kwargs = fast_gait_kwargs()
+    if kwargs is None:
+        pytest.skip(f"no gait for the env tests: the shipped gait {DEFAULT_GAIT} is missing "
+                    f"(set ASYM_BIPED_TEST_GAIT=PATH to use another gait file)")
+    return kwargs
+
+
+def _start(vec, failing=()):
+    """Per-env reset options: perturbation 0, or a stalling one (a failing step) for ``failing``."""
+    p = np.zeros((vec.num_envs, 3))
+    p[list(failing), 1] = -0.9 * vec.gait.z_star(Stance.RIGHT)[1]
+    return {"perturbation": p}
+
+
+def _actions(n, steps, seed=0, amplitude=0.2):
+    return np.random.default_rng(seed).uniform(-amplitude, amplitude, (steps, n, 6)).astype(np.float32)
+
+
+# ------------------------------------------------------------- construction
+def test_make_vec_uses_the_native_vector_env(env_kwargs):
+    vec = gym.make_vec(ENV_ID, num_envs=3, **env_kwargs)
+    assert isinstance(vec, AsymBipedVectorEnv)
+    assert vec.num_envs == 3 and vec.max_episode_steps == 50
+    assert vec.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
+    assert vec.single_observation_space == AsymBipedEnv(**env_kwargs).observation_space
+    assert vec.observation_space.shape == (3, 5) and vec.observation_space.dtype == np.float32
+    assert vec.action_space.shape == (3, 6) and vec.action_space.dtype == np.float32
+    obs, info = vec.reset(seed=0)
+    assert obs.shape == (3, 5) and obs.dtype == np.float32 and vec.observation_space.contains(obs)
+    assert info["z"].shape == (3, 3)
+
+
+@pytest.mark.parametrize("kwargs, name", [
+    ({"num_envs": 0}, "num_envs"), ({"num_envs": 2.5}, "num_envs"),
+    ({"num_envs": 2, "max_episode_steps": 0}, "max_episode_steps"),
+    ({"num_envs": 2, "mode": "euler"}, "mode"), ({"num_envs": 2, "beta_scale": -1}, "beta_scale"),
+], ids=["zero", "float", "max-steps", "mode", "beta-scale"])
+def test_bad_vector_kwargs_are_refused(kwargs, name):
+    with pytest.raises(ValueError, match=name):
+        AsymBipedVectorEnv(**kwargs)
+
+
+def test_bad_vector_inputs_are_refused(env_kwargs):
+    vec = AsymBipedVectorEnv(2, **env_kwargs)
+    vec.reset(seed=0)
+    with pytest.raises(ValueError, match=r"shape \(2, 6\), found \(6,\)"):
+        vec.step(np.zeros(6))
+    with pytest.raises(ValueError, match="finite"):
+        vec.step(np.array([[0, 0, 0, 0, 0, 0], [0, np.nan, 0, 0, 0, 0]]))
+    with pytest.raises(ValueError, match="seed"):
+        vec.reset(seed=[1, 2, 3])
+    with pytest.raises(ValueError, match="perturbation"):
+        vec.reset(options={"perturbation": [1.0]})
+    with pytest.raises(ValueError, match=r"shape \(3,\) or \(2, 3\)"):
+        vec.reset(options={"perturbation": np.zeros((3, 3))})
+    with pytest.raises(ValueError, match="unknown reset option"):
+        vec.reset(options={"bogus": 0})
+
+
+def test_vector_reset_is_seeded_per_env_like_single_envs(env_kwargs):
+    vec = AsymBipedVectorEnv(3, **env_kwargs)
+    obs, info = vec.reset(seed=10)
+    for i in range(3):
+        single_obs, single_info = AsymBipedEnv(**env_kwargs).reset(seed=10 + i)
+        np.testing.assert_array_equal(obs[i], single_obs)
+        np.testing.assert_array_equal(info["z"][i], single_info["z"])
+    obs_list, _ = vec.reset(seed=[10, 11, 12])
+    np.testing.assert_array_equal(obs_list, obs)
+    assert not np.array_equal(vec.reset(seed=11)[0], obs)
+
+
+# ------------------------------------------------- the same per-env semantics
+def test_vector_env_of_one_matches_the_single_env(env_kwargs):
+    vec = AsymBipedVectorEnv(1, **env_kwargs)
+    single = gym.make(ENV_ID, **env_kwargs)
+    vobs, _ = vec.reset(seed=4)
+    sobs, _ = single.reset(seed=4)
+    np.testing.assert_array_equal(vobs[0], sobs)
+    for action in _actions(1, 2, seed=4):
+        vobs, vrew, vterm, vtrunc, vinfo = vec.step(action)
+        sobs, srew, sterm, strunc, sinfo = single.step(action[0])
+        assert bool(vinfo["autoreset"][0]) is False
+        np.testing.assert_allclose(vobs[0], sobs, rtol=1e-9, atol=1e-9)
+        assert vrew[0] == pytest.approx(srew, rel=1e-9, abs=1e-12)
+        assert (bool(vterm[0]), bool(vtrunc[0])) == (sterm, strunc)
+        assert vinfo["failure"][0] == sinfo["failure"]
+        for key in ("step_time", "max_friction_ratio", "min_normal_force", "reward_deviation", "reward_beta"):
+            assert vinfo[key][0] == pytest.approx(sinfo[key], rel=1e-9, abs=1e-12), key
+        np.testing.assert_allclose(vinfo["z"][0], sinfo["z"], rtol=1e-9, atol=1e-12)
+        if sterm:
+            break
+
+
+def test_batched_robots_match_single_envs(env_kwargs):
+    """Three robots in one batch give what three separate single envs give."""
+    n = 3
+    vec = AsymBipedVectorEnv(n, **env_kwargs)
+    vec.reset(seed=20)
+    actions = _actions(n, 1, seed=20, amplitude=0.05)[0]
+    vobs, vrew, vterm, _, vinfo = vec.step(actions)
+    for i in range(n):
+        single = AsymBipedEnv(**env_kwargs)
+        single.reset(seed=20 + i)
+        sobs, srew, sterm, _, sinfo = single.step(actions[i])
+        # A batch shares its step sizes, so batched and single differ within the integrators'
+        # accuracy (1e-6 in z each): 5e-6 in z, 1e-4 in the scaled observation.
+        np.testing.assert_allclose(vinfo["z"][i], sinfo["z"], rtol=0, atol=5e-6)
+        np.testing.assert_allclose(vobs[i], sobs, rtol=0, atol=1e-4)
+        assert vrew[i] == pytest.approx(srew, abs=1e-4)
+        assert bool(vterm[i]) == sterm and vinfo["failure"][i] == sinfo["failure"]
+
+
+def test_reward_terms_sum_to_the_vector_reward(env_kwargs):
+    vec = AsymBipedVectorEnv(2, **env_kwargs)
+    vec.reset(seed=0, options=_start(vec, failing=[1]))
+    _, rewards, terminated, truncated, info = vec.step(np.zeros((2, 6), dtype=np.float32))
+    total = sum(info[k] for k in ("reward_alive", "reward_deviation", "reward_beta", "reward_fall"))
+    np.testing.assert_allclose(rewards, total, rtol=0, atol=1e-12)
+    assert rewards.shape == (2,) and terminated.dtype == bool and truncated.dtype == bool
+    assert not terminated[0], info["failure"][0]
+    assert terminated[1] and isinstance(info["failure"][1], str)
+    assert info["_failure"].tolist() == [False, True]
+    assert not np.any(terminated & truncated)
+
+
+# ---------------------------------------------------------------- autoreset
+def test_next_step_autoreset(env_kwargs):
+    vec = AsymBipedVectorEnv(2, max_episode_steps=1, **env_kwargs)
+    vec.reset(seed=30, options=_start(vec, failing=[1]))
+    # the reset that NEXT_STEP autoreset does draws the first numbers of each env's generator
+    # (the exact-perturbation reset drew none), as a single env's first default reset does
+    expected = [AsymBipedEnv(**env_kwargs).reset(seed=30 + i)[0] for i in range(2)]
+    # env 0 reaches its one-step limit, env 1 fails
+    obs1, rew1, term1, trunc1, info1 = vec.step(np.zeros((2, 6), dtype=np.float32))
+    assert trunc1.tolist() == [True, False] and term1.tolist() == [False, True], info1["failure"]
+    assert not np.any(info1["autoreset"])
+    # next step: both reset, the actions are ignored (even out-of-range ones)
+    obs2, rew2, term2, trunc2, info2 = vec.step(np.full((2, 6), 5.0, dtype=np.float32))
+    assert info2["autoreset"].tolist() == [True, True]
+    assert rew2.tolist() == [0.0, 0.0] and not np.any(term2) and not np.any(trunc2)
+    assert not np.any(info2["action_clipped"])
+    np.testing.assert_array_equal(obs2, np.stack(expected))
+    assert vec.observation_space.contains(obs2)
+    # and they step again as new episodes
+    obs3, _, term3, trunc3, info3 = vec.step(np.zeros((2, 6), dtype=np.float32))
+    assert not np.any(info3["autoreset"]) and np.all(term3 | trunc3)
+
+
+def test_autoreset_of_one_env_leaves_the_others_stepping(env_kwargs):
+    vec = AsymBipedVectorEnv(2, max_episode_steps=None, **env_kwargs)
+    vec.reset(seed=0, options=_start(vec, failing=[0]))
+    _, _, term, trunc, info = vec.step(np.zeros((2, 6), dtype=np.float32))
+    assert term.tolist() == [True, False] and not np.any(trunc), info["failure"]
+    stance_before = info["stance"].copy()
+    _, rewards, term, _, info = vec.step(np.zeros((2, 6), dtype=np.float32))
+    assert info["autoreset"].tolist() == [True, False]
+    assert rewards[0] == 0.0 and rewards[1] != 0.0
+    assert info["stance"][1] == 3 - stance_before[1]  # env 1 took its next step, in the other stance
+
+
+# -------------------------------------------------------------- controllers
+def test_controllers_predict_on_vector_observations(env_kwargs):
+    vec = gym.make_vec(ENV_ID, num_envs=3, **env_kwargs)
+    obs, _ = vec.reset(seed=0)
+    actions, state = ZeroAction.from_env(vec).predict(obs)
+    assert actions.shape == (3, 6) and actions.dtype == np.float32 and state is None
+    vec.step(actions)  # accepted by the vector env
+
+
+# ------------------------------------------------------------- SB3 adapter
+@pytest.fixture
+def sb3():
+    return pytest.importorskip("stable_baselines3")
+
+
+def test_sb3_adapter_is_a_vec_env_with_sb3_semantics(env_kwargs, sb3):
+    from stable_baselines3.common.vec_env import VecEnv
+
+    from asym_biped_env.sb3 import make_vec_env
+
+    venv = make_vec_env(2, max_episode_steps=1, seed=3, **env_kwargs)
+    assert isinstance(venv, VecEnv) and venv.num_envs == 2
+    obs = venv.reset()
+    assert obs.shape == (2, 5) and obs.dtype == np.float32
+    np.testing.assert_array_equal(obs[1], AsymBipedEnv(**env_kwargs).reset(seed=4)[0])
+    venv.step_async(np.zeros((2, 6), dtype=np.float32))
+    new_obs, rewards, dones, infos = venv.step_wait()
+    assert dones.tolist() == [True, True]  # one-step limit (or a failure): same-step autoreset
+    assert rewards.shape == (2,) and len(infos) == 2
+    for i, info in enumerate(infos):
+        assert "terminal_observation" in info
+        assert info["TimeLimit.truncated"] == (info["failure"] is None)
+        assert not np.array_equal(info["terminal_observation"], new_obs[i])
+    assert venv.get_attr("num_envs") == [2, 2]
+
+
+@pytest.mark.slow
+def test_sb3_ppo_trains_a_few_steps_on_the_adapter(env_kwargs, sb3):
+    from asym_biped_env.sb3 import make_vec_env
+
+    venv = make_vec_env(4, seed=0, **env_kwargs)
+    model = sb3.PPO("MlpPolicy", venv, n_steps=8, batch_size=16, n_epochs=1, seed=0, device="cpu")
+    model.learn(total_timesteps=32)
+
+
+@pytest.mark.slow
+def test_evaluate_policy_runs_the_reference_controller(env_kwargs, sb3):
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    from asym_biped_env.sb3 import make_vec_env
+
+    venv = make_vec_env(2, max_episode_steps=4, seed=0, **env_kwargs)
+    controller = EventBasedController.from_env(venv)
+    mean, std = evaluate_policy(controller, venv, n_eval_episodes=2)
+    assert np.isfinite(mean)
