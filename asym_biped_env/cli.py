@@ -125,6 +125,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_demo(subparsers)
     _add_gait(subparsers)
     _add_reproduce(subparsers)
+    from training.cli import add_evaluate_parser, add_train_parser  # light: heavy imports are lazy
+
+    add_evaluate_parser(subparsers)
+    add_train_parser(subparsers)
     return parser
 
 
