@@ -42,8 +42,11 @@ class ControlResult(dict):
 
 
 def motion_control(model: BipedModel, constraint: StepConstraint, q: NDArray, dq: NDArray,
-                   gains: MotionGains, D: NDArray, H: NDArray) -> ControlResult:
-    """Eq. (25) for a batch of robots; ``D``, ``H`` from ``model.dynamics(q, dq, stance)``."""
+                   gains: MotionGains, D: NDArray, H: NDArray, with_sigma: bool = True) -> ControlResult:
+    """Eq. (25) for a batch of robots; ``D``, ``H`` from ``model.dynamics(q, dq, stance)``.
+
+    ``with_sigma=False`` skips the decoupling matrix's SVD (``decoupling_sigma_min`` is None).
+    """
     y, dy, jac, curvature = constraint.outputs(q, dq)
     B = model.actuation_matrix
     # D^-1 [B, H] in one solve.
@@ -55,7 +58,7 @@ def motion_control(model: BipedModel, constraint: StepConstraint, q: NDArray, dq
     target = np.einsum("...ij,...j->...i", jac, dinv_h) + curvature + v
     u = np.linalg.solve(decoupling, target[..., None])[..., 0]
     ddq = np.einsum("...ij,...j->...i", dinv_b, u) - dinv_h
-    sigma = decoupling_sigma_min(constraint, decoupling)
+    sigma = decoupling_sigma_min(constraint, decoupling) if with_sigma else None
     return ControlResult(u=u, ddq=ddq, y=y, dy=dy, decoupling_sigma_min=sigma)
 
 

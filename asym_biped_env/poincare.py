@@ -117,21 +117,30 @@ def _central_jacobian(fun, x0: NDArray, h: NDArray) -> NDArray:
 
 def phase_jacobians(gait: Gait, stance, step_z: float = 1e-4, step_beta: float = 1e-4,
                     options: StepOptions | None = None) -> PhaseJacobians:
-    """A_v and F_v by central differences, with a step-halving convergence figure."""
+    """A_v and F_v by central differences, with a step-halving convergence figure.
+
+    All 2 x (2 x 3 + 2 x 6) perturbed steps run as one batch: with the adaptive integrator a
+    batch shares its step sizes, so the differences see no step-size noise.
+    """
     stance = Stance(stance)
     z_prev = gait.z_star(stance.other)
-
-    def wrt_z(pts):
-        return _successful(phase_map(gait, stance, pts, options=options), f"A_{int(stance)}")
-
-    def wrt_beta(pts):
-        return _successful(phase_map(gait, stance, np.repeat(z_prev[None], len(pts), 0), pts, options=options),
-                           f"F_{int(stance)}")
-
+    scales = (1.0, 0.5)
+    z_pts, b_pts = [], []
+    for scale in scales:
+        hz, hb = step_z * scale, step_beta * scale
+        z_pts += [z_prev + np.diag(np.full(3, hz)), z_prev - np.diag(np.full(3, hz)),
+                  np.repeat(z_prev[None], 2 * N_U, 0)]
+        b_pts += [np.zeros((6, N_U)), np.concatenate([np.diag(np.full(N_U, hb)), -np.diag(np.full(N_U, hb))])]
+    z_all = np.concatenate(z_pts)
+    b_all = np.concatenate(b_pts)
+    vals = _successful(phase_map(gait, stance, z_all, b_all, options=options), f"A_{int(stance)}, F_{int(stance)}")
     result = []
-    for scale in (1.0, 0.5):
-        A = _central_jacobian(wrt_z, z_prev, np.full(3, step_z * scale))
-        F = _central_jacobian(wrt_beta, np.zeros(N_U), np.full(N_U, step_beta * scale))
+    per_scale = 6 + 2 * N_U
+    for i, scale in enumerate(scales):
+        v = vals[i * per_scale:(i + 1) * per_scale]
+        hz, hb = step_z * scale, step_beta * scale
+        A = ((v[:3] - v[3:6]) / (2 * hz)).T
+        F = ((v[6:6 + N_U] - v[6 + N_U:]) / (2 * hb)).T
         result.append((A, F))
     (A1, F1), (A2, F2) = result
     change = float(max(np.max(np.abs(A1 - A2)), np.max(np.abs(F1 - F2))))

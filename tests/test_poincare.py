@@ -19,6 +19,8 @@ from __future__ import annotations
 import json
 import pathlib
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -203,18 +205,22 @@ def test_pre_impact_state_is_batched(gait, model):
 
 
 # --------------------------------------------------------------- phase map
-def test_phase_map_is_batched(gait):
+@pytest.mark.parametrize("dt, atol", [(2.5e-3, 1e-12), (None, 1e-8)], ids=["fixed-rk4", "adaptive"])
+def test_phase_map_is_batched(gait, dt, atol):
+    """Batched equals looped: to rounding with a fixed step; to the integration tolerance with
+    the adaptive integrator, whose step sizes a batch shares."""
+    options = replace(BEZIER, dt=dt)
     z = gait.z_star(RIGHT) + np.array([[0.0, 0.0, 0.0], [0.002, 0.01, -0.02], [-0.002, -0.01, 0.03]])
-    batch = phase_map(gait, LEFT, z, options=BEZIER)
+    batch = phase_map(gait, LEFT, z, options=options)
     assert batch.failure == [None, None, None]
     assert batch.z.shape == (3, 3)
     assert len({tuple(row) for row in batch.z.round(9)}) == 3  # three different answers
     for i in range(3):
-        single = phase_map(gait, LEFT, z[i], options=BEZIER)
+        single = phase_map(gait, LEFT, z[i], options=options)
         assert single.failure == [None]
-        np.testing.assert_allclose(single.z[0], batch.z[i], rtol=0, atol=1e-12)
-        np.testing.assert_allclose(single.q_minus[0], batch.q_minus[i], rtol=0, atol=1e-12)
-        assert abs(single.step_time[0] - batch.step_time[i]) < 1e-12
+        np.testing.assert_allclose(single.z[0], batch.z[i], rtol=0, atol=atol)
+        np.testing.assert_allclose(single.q_minus[0], batch.q_minus[i], rtol=0, atol=atol)
+        assert abs(single.step_time[0] - batch.step_time[i]) < atol
 
 
 def test_return_map_failure_raises_runtime_error_naming_it(gait):

@@ -320,6 +320,32 @@ def test_hzd_step_matches_tight_reference(gait, model, post_impact, nominal, sta
     assert abs(model.swing_foot_position(q_ref, stance)[2]) < 1e-10
 
 
+@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize("stance", STANCES, ids=STANCE_IDS)
+def test_adaptive_step_matches_tight_reference(gait, model, post_impact, stance, mode):
+    """The default integrator (adaptive DOP853, no recording) against DOP853 at rtol 1e-11;
+    full mode with a small epsilon, started on the manifold. Measured about 6e-8 (hzd)."""
+    q_plus, dq_plus = post_impact[stance]
+    q_ref, dq_ref, t_ref = reference_step(model, gait.phase(stance), q_plus, dq_plus)
+    options = StepOptions(friction_coefficient=MU, gains=MotionGains(epsilon=0.02))
+    assert options.adaptive
+    result = simulate_step(model, gait.phase(stance), q_plus, dq_plus, mode=mode, options=options)
+    assert result.failure is None
+    tol = 1e-6 if mode == "hzd" else 1e-4
+    assert np.max(np.abs(result.q_minus - q_ref)) < tol
+    assert np.max(np.abs(result.dq_minus - dq_ref)) < tol
+    assert abs(result.step_time - t_ref) < tol
+    assert abs(model.swing_foot_position(result.q_minus, stance)[2]) < 1e-10
+    # the sparse samples still see the figures of the 2.5 ms grid
+    fixed = nominal_record = simulate_step(model, gait.phase(stance), q_plus, dq_plus, mode="hzd",
+                                           options=replace(options, record=True))
+    assert abs(result.max_friction_ratio - fixed.max_friction_ratio) < 0.01
+    assert abs(result.min_clearance - nominal_record.min_clearance) < 1e-3
+    assert abs(result.mid_clearance - fixed.mid_clearance) < 2e-3
+    assert abs(result.peak_torque - fixed.peak_torque) < 0.05 * fixed.peak_torque
+    assert abs(result.effort - fixed.effort) < 0.02 * fixed.effort
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("stance", STANCES, ids=STANCE_IDS)
 def test_hzd_step_error_is_fourth_order_in_dt(gait, model, post_impact, stance):

@@ -163,6 +163,36 @@ def hs_profile(theta, beta, theta_ini: float, theta_f: float):
             np.where(active, beta * second / span**2, 0.0))
 
 
+_FADE_F = np.array([1.0, 0.0, 0.0, -10.0, 15.0, -6.0])  # f of _fade in powers of tau
+_FADE_G = np.array([0.0, 1.0, 0.0, -6.0, 8.0, -3.0])  # g of _fade
+_FADE_EXPONENTS = np.arange(6)
+
+
+def _bernstein_to_power(degree: int) -> NDArray:
+    """T (M + 1, M + 1) with power coefficients = T @ Bezier coefficients (degree M)."""
+    from math import comb
+    T = np.zeros((degree + 1, degree + 1))
+    for m in range(degree + 1):
+        for k in range(m + 1):
+            T[m, k] = comb(degree, k) * comb(degree - k, m - k) * (-1.0) ** (m - k)
+    return T
+
+
+def _derivative_table(coeffs: NDArray, span) -> NDArray:
+    """Power coefficients (..., K, 6) in u = (theta - theta0) / span -> (..., K, 18): the
+    coefficients of the value, d/dtheta and d^2/dtheta^2, in the same powers of u."""
+    K = coeffs.shape[-2]
+    m = np.arange(K)[:, None]
+    span = np.asarray(span, dtype=float)
+    if span.ndim == 1:
+        span = span[:, None, None]
+    first = np.zeros_like(coeffs)
+    second = np.zeros_like(coeffs)
+    first[..., :K - 1, :] = (m[1:] * coeffs[..., 1:, :]) / span
+    second[..., :K - 2, :] = (m[1:-1] * m[2:] * coeffs[..., 2:, :]) / span**2
+    return np.concatenate([coeffs, first, second], axis=-1)
+
+
 def _fade(tau):
     """Quintic Hermite basis on [0, 1]: (f, f', f'') with f(0)=1 and (g, g', g'') with g'(0)=1;
     both vanish with two derivatives at tau = 1 and have zero curvature at tau = 0."""
@@ -241,18 +271,56 @@ class StepConstraint:
                               self.hc_span[index], self.rule)
 
     def phi(self, theta: NDArray):
-        """phi(theta) = q_a*(theta) + h_c + h_s + N q2*, and d/dtheta, d^2/dtheta^2: (n, 6) each."""
-        value, first, second = self.phase._target(theta, self.alpha, self.theta_ini, self.beta)
+        """phi(theta) = q_a*(theta) + h_c + h_s + N q2*, and d/dtheta, d^2/dtheta^2: (n, 6) each.
+
+        The Bezier and h_c parts are evaluated from power-basis tables built once per step
+        (``_tables``): a few numpy calls instead of a Bernstein basis per call.
+        """
+        theta = np.asarray(theta, dtype=float)
+        tab = self._tables()
+        s = (theta - tab["theta0"]) * tab["inv_span"]
+        powers = s[:, None] ** tab["exponents"]
+        if tab["bezier"].ndim == 2:
+            out = powers @ tab["bezier"]
+        else:
+            out = np.einsum("nk,nkj->nj", powers, tab["bezier"])
         tau = (theta - self.theta_plus) / self.hc_span
         inside = ((tau >= 0.0) & (tau < 1.0))[:, None]
-        tau = np.clip(tau, 0.0, 1.0)[:, None]
-        f, df, ddf, g, dg, ddg = _fade(tau)
-        span = self.hc_span[:, None]
-        v0, s0 = self.hc_value, self.hc_slope * span
-        value = value + np.where(inside, v0 * f + s0 * g, 0.0)
-        first = first + np.where(inside, (v0 * df + s0 * dg) / span, 0.0)
-        second = second + np.where(inside, (v0 * ddf + s0 * ddg) / span**2, 0.0)
+        tau_c = np.clip(tau, 0.0, 1.0)[:, None] ** _FADE_EXPONENTS
+        out = out + np.where(inside, np.einsum("nk,nkj->nj", tau_c, tab["hc"]), 0.0)
+        value, first, second = out[:, :N_U], out[:, N_U:2 * N_U], out[:, 2 * N_U:]
+        if tab["with_hs"]:
+            hs, dhs, ddhs = hs_profile(theta, self.beta, self.phase.theta_ini, self.phase.theta_f)
+            value, first, second = value + hs, first + dhs, second + ddhs
+        if self.phase.outputs.uses_roll:
+            r, dr, ddr = self.phase.roll(theta)
+            n = self.phase.outputs.N
+            value = value + n * np.asarray(r)[..., None]
+            first = first + n * np.asarray(dr)[..., None]
+            second = second + n * np.asarray(ddr)[..., None]
         return value, first, second
+
+    def _tables(self) -> dict:
+        """Power-basis coefficients (value | d/dtheta | d^2/dtheta^2, 18 columns) of the Bezier
+        in s and of h_c in its fade variable, built on first use."""
+        tab = self.__dict__.get("_fast")
+        if tab is not None:
+            return tab
+        alpha = np.asarray(self.alpha, dtype=float)
+        degree = alpha.shape[-2] - 1
+        theta0 = np.asarray(self.theta_ini, dtype=float)
+        span = np.asarray(self.phase.theta_f, dtype=float) - theta0
+        power = np.einsum("mk,...kj->...mj", _bernstein_to_power(degree), alpha)  # (..., M + 1, 6)
+        bez = _derivative_table(power, span)
+        n = self.theta_plus.shape[0]
+        span_c = self.hc_span
+        v0, s0 = self.hc_value, self.hc_slope * span_c[:, None]
+        coeffs = v0[:, None, :] * _FADE_F[None, :, None] + s0[:, None, :] * _FADE_G[None, :, None]  # (n, 6, 6)
+        hc = _derivative_table(coeffs, span_c[:, None, None] * np.ones((n, 1, 1)))
+        tab = {"theta0": theta0, "inv_span": 1.0 / span, "exponents": np.arange(degree + 1), "bezier": bez,
+               "hc": hc, "with_hs": bool(np.any(self.beta != 0.0))}
+        object.__setattr__(self, "_fast", tab)
+        return tab
 
     def manifold_state(self, xi: NDArray):
         """Zero-dynamics state xi = (theta, q2, dtheta, dq2), (n, 4) -> q, dq, Lambda, kappa.
@@ -279,6 +347,50 @@ class StepConstraint:
         kappa[:, 2:] = ddphi * (dtheta**2)[:, None]
         kappa[:, 0] = -0.5 * kappa[:, 2]
         return q, dq, lam, kappa
+
+    def manifold_terms(self, xi: NDArray):
+        """The zero dynamics' view of :meth:`manifold_state`, in fewer array operations:
+        ``q`` (n, 8), ``dq`` (n, 8), ``Y`` (n, 8, 3) = [Lambda | kappa] and ``dphi`` (n, 6).
+
+        Eq. (11): ``q = G^T [theta, q2, phi]`` with ``G`` constant (q1 = -theta - q3 / 2,
+        q_a = phi - N q2); the Lambda columns and kappa follow by the same map.
+        """
+        n = xi.shape[0]
+        theta, dtheta, dq2 = xi[:, 0], xi[:, 2], xi[:, 3]
+        G, lam1 = self._manifold_maps()
+        value, first, second = self.phi(theta)
+        Z = np.empty((n, 3, N_Q))
+        Z[:, 0, 0] = theta
+        Z[:, 0, 1] = xi[:, 1]
+        Z[:, 1:, :2] = 0.0
+        Z[:, 1, 0] = 1.0
+        Z[:, 0, 2:] = value
+        Z[:, 1, 2:] = first
+        np.multiply(second, (dtheta * dtheta)[:, None], out=Z[:, 2, 2:])
+        W = Z @ G  # rows: q, Lambda[:, :, 0], kappa
+        q = W[:, 0]
+        dq = W[:, 1] * dtheta[:, None] + lam1 * dq2[:, None]
+        Y = np.empty((n, N_Q, 3))
+        Y[:, :, 0] = W[:, 1]
+        Y[:, :, 1] = lam1
+        Y[:, :, 2] = W[:, 2]
+        return q, dq, Y, first
+
+    def _manifold_maps(self):
+        maps = self.__dict__.get("_maps")
+        if maps is None:
+            N = self.phase.outputs.N
+            G = np.zeros((N_Q, N_Q))  # [theta, q2, phi] -> q (applied on the right)
+            G[0, 0] = -1.0
+            G[1, 1] = 1.0
+            G[1, 2:] = -N
+            G[1, 0] = 0.5 * N[0]
+            G[2:, 2:] = np.eye(N_U)
+            G[2, 0] = -0.5
+            lam1 = np.concatenate([[0.5 * N[0], 1.0], -N])  # d q / d q2 on the manifold
+            maps = (G, lam1)
+            object.__setattr__(self, "_maps", maps)
+        return maps
 
     def outputs(self, q: NDArray, dq: NDArray):
         """y/M13 = q_a + N q2 - phi(theta) and its rate, and d(y/M13)/dq: (n, 6), (n, 6), (n, 6, 8)."""

@@ -10,8 +10,18 @@ foot leaving the ground at lift-off does not count). Two modes:
   give a 2x2 linear system for ``(ddtheta, ddq2)``.
 * ``"full"``: the 16-dim closed loop ``[q, dq]`` under the inner loop of Eq. 25.
 
-Both use fixed-step RK4; the guard is located on the cubic Hermite interpolant of the last
-step. A physical failure is a result (``StepResult.failure``), never an exception.
+Integration: by default (``StepOptions.dt`` None, no recording) an adaptive DOP853 with one
+step size shared by the batch (error per robot, the worst decides), about 15-25 steps of
+12 right-hand sides per walking step; the validity figures are taken at the accepted points
+(at most ``max_step`` apart). With ``dt`` set, or ``record=True`` (plots want a fixed grid),
+fixed-step RK4 with the figures at every grid point. In both the guard is bracketed on the
+cubic Hermite interpolant of the last step, then the state is re-stepped to that time with
+the integrator itself and corrected by Newton on the swing height along the flow.
+
+The zero dynamics forms only the two unactuated rows of Eq. 3 from the model's mass rows
+``[sqrt(m) J | sqrt(m) (Jdot dq + g e_z)]``; the torques, the ground reaction and the
+decoupling matrix are computed only at accepted points. A physical failure is a result
+(``StepResult.failure``), never an exception.
 
 The section coordinate is ``z = (q2, dtheta, dq2)`` at the pre-impact state: on the guard,
 theta follows from q2, so these three numbers chart ``S ∩ Z``.
@@ -24,8 +34,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from scipy.integrate._ivp import dop853_coefficients as _dop
+
 from asym_biped_env.constraints.virtual import PhaseSpec, StepConstraint, theta_of
 from asym_biped_env.model.biped import N_Q, N_U, BipedModel, ImpactResult, Stance
+from asym_biped_env.model.kinematics import batch
 from asym_biped_env.motion import MotionGains, decoupling_sigma_min, motion_control
 
 __all__ = ["FAILURE_REASONS", "StepOptions", "StepResult", "MonitoredOutputs", "simulate_step",
@@ -54,7 +67,7 @@ FAILURE_REASONS = (NO_IMPACT, THETA_REVERSAL, NEGATIVE_NORMAL_FORCE, SLIP, SCUFF
 class StepOptions:
     """Integration settings and validity limits of a step."""
 
-    dt: float | None = None  # s, RK4 step; default 2.5 ms (hzd) or 1 ms (full)
+    dt: float | None = None  # s, fixed RK4 step; None: adaptive DOP853 (RK4 at 2.5 ms / 1 ms when recording)
     t_max: float = 1.5  # s, a step longer than this has missed its impact
     friction_coefficient: float = 0.6  # mu: slip when |F_t| / F_n exceeds it
     min_normal_force: float = 0.0  # N, below this the stance foot would leave the ground
@@ -68,10 +81,13 @@ class StepOptions:
     record: bool = False  # keep trajectories (t, q, dq, u, grf) for plots
     rule: str = "hc"  # off-orbit rule after impact: "hc" (Eq. 18) or "bezier"
     hc_fraction: float = 0.5  # h_c vanishes this far from theta+ to theta_f
+    rtol: float = 1e-8  # adaptive DOP853: relative tolerance of the local error
+    atol: float = 1e-8  # adaptive DOP853: absolute tolerance (rad, rad/s)
+    max_step: float = 0.025  # s, adaptive DOP853: largest step (the validity figures are sampled per step)
 
     def __post_init__(self):
         positive = ("t_max", "friction_coefficient", "fall_height", "guard_fraction",
-                    "decoupling_tolerance", "hc_fraction")
+                    "decoupling_tolerance", "hc_fraction", "rtol", "atol", "max_step")
         for name in positive:
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
@@ -80,6 +96,14 @@ class StepOptions:
             raise ValueError(f"StepOptions.dt must be in (0, 0.1) s, found {self.dt}")
         if self.torque_limit is not None and not (np.isfinite(self.torque_limit) and self.torque_limit > 0):
             raise ValueError(f"StepOptions.torque_limit must be None or positive, found {self.torque_limit}")
+
+    @property
+    def adaptive(self) -> bool:
+        """True when the step runs the adaptive DOP853 (no fixed dt, no recording)."""
+        return self.dt is None and not self.record
+
+    def initial_step(self, mode: str) -> float:
+        return min(self.max_step, 1e-2 if mode == "hzd" else 2e-3)
 
     def step_size(self, mode: str) -> float:
         if self.dt is not None:
@@ -123,13 +147,6 @@ def section_coordinates(q: NDArray, dq: NDArray) -> NDArray:
     return np.stack([q[..., 1], -dq[..., 0] - 0.5 * dq[..., 2], dq[..., 1]], axis=-1)
 
 
-class _Evaluation:
-    """Everything computed at one state of a batch: derivative and the validity figures."""
-
-    __slots__ = ("dx", "q", "dq", "ddq", "u", "grf", "z_sw", "dz_sw", "foot_y", "hip_z", "sigma",
-                 "monitor_sigma")
-
-
 @dataclass(frozen=True)
 class MonitoredOutputs:
     """A second output selection whose decoupling matrix is watched along the step.
@@ -145,6 +162,189 @@ class MonitoredOutputs:
     def take(self, index):
         pick = lambda a, nd: a[index] if a.ndim == nd else a  # noqa: E731
         return MonitoredOutputs(pick(self.M13, 3), pick(self.N, 2))
+
+
+# ------------------------------------------------------------------------------ integrators
+# Dormand-Prince 8(5,3) (the tableau of scipy's DOP853): 12 stages, the last one at the new
+# point (first same as last), so an accepted step costs 12 right-hand sides.
+_DOP_STAGES = _dop.N_STAGES
+_DOP_A = _dop.A[:_DOP_STAGES, :_DOP_STAGES]
+_DOP_B = _dop.B
+_DOP_C = _dop.C[:_DOP_STAGES]
+_DOP_E3 = _dop.E3
+_DOP_E5 = _dop.E5
+_H_MIN = 1e-9  # s, below this a step that keeps failing is accepted (and then fails its checks)
+
+
+def _rk4(rhs, x, k1, h):
+    """One classical RK4 step; ``h`` a scalar or (n, 1)."""
+    k2 = rhs(x + 0.5 * h * k1)
+    k3 = rhs(x + 0.5 * h * k2)
+    k4 = rhs(x + h * k3)
+    return x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def _dop853(rhs, x, k1, h):
+    """One DOP853 step without the last stage: returns x_new and the stages (12, n, d)."""
+    K = np.empty((_DOP_STAGES, *x.shape))
+    K[0] = k1
+    for s in range(1, _DOP_STAGES):
+        a = _DOP_A[s, :s]
+        dx = np.tensordot(a, K[:s], axes=(0, 0))
+        K[s] = rhs(x + h * dx)
+    return x + h * np.tensordot(_DOP_B, K, axes=(0, 0)), K
+
+
+def _dop853_error(K, f_new, x, x_new, h, rtol, atol):
+    """Per-robot error norm of a DOP853 step (scipy's estimate; < 1 is accepted)."""
+    scale = atol + np.maximum(np.abs(x), np.abs(x_new)) * rtol
+    e5 = (np.tensordot(_DOP_E5[:-1], K, axes=(0, 0)) + _DOP_E5[-1] * f_new) / scale
+    e3 = (np.tensordot(_DOP_E3[:-1], K, axes=(0, 0)) + _DOP_E3[-1] * f_new) / scale
+    n5 = np.sum(e5 * e5, axis=1)
+    n3 = np.sum(e3 * e3, axis=1)
+    denom = n5 + 0.01 * n3
+    with np.errstate(all="ignore"):
+        norm = np.where(denom > 0, np.abs(h) * n5 / np.sqrt(denom * x.shape[1]), 0.0)
+    return np.where(np.isfinite(norm), norm, np.inf)
+
+
+# ------------------------------------------------------------------------ right-hand sides
+class _Point:
+    """One state of a batch: the derivative and, for accepted points, the validity figures."""
+
+    __slots__ = ("dx", "q", "dq", "ddq", "u", "grf", "z_sw", "dz_sw", "foot_y", "hip_z", "sigma",
+                 "monitor_sigma", "rows", "ddxi", "ctrl")
+
+
+class _Dynamics:
+    """The right-hand side of one phase for a batch of robots.
+
+    The model's mass rows ``R = [sqrt(m) J | sqrt(m) (Jdot dq + g e_z)]`` (15, 9) give
+    everything: ``D = R8^T R8``, ``H = R8^T r``, the ground reaction ``sum_i m_i (a_i + g e_z)``.
+    In the zero dynamics only the two unactuated rows of Eq. 3 are formed. One robot runs the
+    model's straight-line float code; a batch its vectorised code.
+    """
+
+    def __init__(self, model: BipedModel, stance: Stance, mode: str, options: StepOptions):
+        geom = model._geometry[stance]
+        self.model, self.stance, self.mode, self.options = model, stance, mode, options
+        self._single = geom.kin["mass_rows"]
+        self._K = self._single.K
+        self.sqrt_m = np.sqrt(geom.masses)
+        self.B = model.actuation_matrix
+        self.evaluations = 0  # right-hand sides evaluated (robot-batches, not robots)
+        self.quadrature = None  # a list: collect |u|^2 of the stages (effort integral)
+
+    def rows(self, q, dq):
+        if q.shape[0] == 1:
+            return self._single(q[0].tolist(), dq[0].tolist()).reshape(1, 15, N_Q + 1)
+        return batch("mass_rows", q, dq, self._K)[0]
+
+    def __call__(self, constraint: StepConstraint, x: NDArray, keep: bool = False):
+        """dx/dt (n, d); with ``keep`` also the intermediate terms (a :class:`_Point`)."""
+        self.evaluations += 1
+        if self.mode == "hzd":
+            q, dq, Y, dphi = constraint.manifold_terms(x)
+            R = self.rows(q, dq)
+            RY = R[:, :, :N_Q] @ Y  # (n, 15, 3): sqrt(m) J [Lambda | kappa]
+            RY[:, :, 2] += R[:, :, N_Q]  # + sqrt(m) (Jdot dq + g e_z)
+            # Unactuated rows of Eq. (3): D[:2] (Lambda ddxi + kappa) + H[:2] = 0, i.e.
+            # M[:, :, :2] ddxi + M[:, :, 2] = 0 with M = (sqrt(m) J[:, :2])^T RY.
+            M = np.swapaxes(R[:, :, :2], 1, 2) @ RY
+            m00, m01, m02 = M[:, 0, 0], M[:, 0, 1], M[:, 0, 2]
+            m10, m11, m12 = M[:, 1, 0], M[:, 1, 1], M[:, 1, 2]
+            det = m00 * m11 - m01 * m10
+            dx = np.empty_like(x)
+            dx[:, :2] = x[:, 2:]
+            dx[:, 2] = (m01 * m12 - m02 * m11) / det
+            dx[:, 3] = (m02 * m10 - m00 * m12) / det
+            if not keep:
+                if self.quadrature is not None:  # |u|^2 at this stage, for the effort integral
+                    acc = np.einsum("nij,nj->ni", RY[:, :, :2], dx[:, 2:]) + RY[:, :, 2]
+                    u = np.einsum("nki,nk->ni", R[:, :, 2:N_Q], acc)
+                    self.quadrature.append(np.einsum("ni,ni->n", u, u))
+                return dx
+            p = _Point()
+            p.dx, p.q, p.dq, p.rows = dx, q, dq, R
+            p.ddxi = dx[:, 2:]
+            p.ddq = np.einsum("nij,nj->ni", Y[:, :, :2], p.ddxi) + Y[:, :, 2]
+            p.ctrl = (RY, dphi)
+            return p
+        q, dq = x[:, :N_Q], x[:, N_Q:]
+        R = self.rows(q, dq)
+        R8 = R[:, :, :N_Q]
+        D = np.swapaxes(R8, 1, 2) @ R
+        ctrl = motion_control(self.model, constraint, q, dq, self.options.gains, np.ascontiguousarray(D[:, :, :N_Q]),
+                              np.ascontiguousarray(D[:, :, N_Q]), with_sigma=keep)
+        dx = np.concatenate([dq, ctrl["ddq"]], axis=1)
+        if not keep:
+            if self.quadrature is not None:
+                self.quadrature.append(np.einsum("ni,ni->n", ctrl["u"], ctrl["u"]))
+            return dx
+        p = _Point()
+        p.dx, p.q, p.dq, p.rows, p.ddq, p.ctrl = dx, q, dq, R, ctrl["ddq"], ctrl
+        return p
+
+    def checks(self, p: _Point, constraint: StepConstraint, monitor: MonitoredOutputs | None):
+        """Fill in the validity figures of an accepted point (torques, GRF, decoupling, geometry)."""
+        model, stance, n = self.model, self.stance, p.q.shape[0]
+        R = p.rows
+        R8 = R[:, :, :N_Q]
+        if self.mode == "hzd":
+            RY, dphi = p.ctrl
+            acc = np.einsum("nij,nj->ni", RY[:, :, :2], p.ddxi) + RY[:, :, 2]  # sqrt(m) (a_i + g e_z)
+            p.u = np.einsum("nki,nk->ni", R8[:, :, 2:], acc)  # (D ddq + H)[2:]
+            p.sigma = np.full(n, np.inf)
+            need_dinv_b = self.options.check_decoupling or monitor is not None
+            if need_dinv_b:
+                D = np.swapaxes(R8, 1, 2) @ R8
+                dinv_b = np.linalg.solve(D, np.broadcast_to(self.B, (n, N_Q, N_U)))
+            if self.options.check_decoupling:
+                # (d ytil / dq) D^-1 B without forming d ytil / dq: rows q_a + N q2 - phi(theta).
+                N = constraint.phase.outputs.N
+                jdb = (dinv_b[:, 2:, :] + N[None, :, None] * dinv_b[:, 1:2, :]
+                       + dphi[:, :, None] * (dinv_b[:, 0:1, :] + 0.5 * dinv_b[:, 2:3, :]))
+                p.sigma = decoupling_sigma_min(constraint, jdb)
+        else:
+            acc = np.einsum("nij,nj->ni", R8, p.ddq) + R[:, :, N_Q]
+            p.u = p.ctrl["u"]
+            p.sigma = p.ctrl["decoupling_sigma_min"]
+            if monitor is not None:
+                D = np.swapaxes(R8, 1, 2) @ R8
+                dinv_b = np.linalg.solve(D, np.broadcast_to(self.B, (n, N_Q, N_U)))
+        p.grf = acc.reshape(n, 3, 5) @ self.sqrt_m
+        p.monitor_sigma = (np.full(n, np.nan) if monitor is None
+                           else _monitor_sigma(monitor, constraint, p.q, p.dq, dinv_b))
+        if n == 1:
+            skeleton = model.skeleton(p.q[0], stance)[None]
+            p.dz_sw = model.swing_foot_velocity(p.q[0], p.dq[0], stance)[None, 2]
+        else:
+            skeleton = model.skeleton(p.q, stance)
+            p.dz_sw = model.swing_foot_velocity(p.q, p.dq, stance)[:, 2]
+        p.hip_z = skeleton[:, 2, 2]
+        p.z_sw = skeleton[:, 5, 2]
+        p.foot_y = skeleton[:, 5, 1]
+        return p
+
+    def configuration(self, constraint, x):
+        if self.mode == "hzd":
+            q, dq, _, _ = constraint.manifold_state(x)
+            return q, dq
+        return x[:, :N_Q], x[:, N_Q:]
+
+    def swing_height(self, constraint, x, rate=False):
+        """Swing-foot height (n,) and, with ``rate``, its time derivative."""
+        q, dq = self.configuration(constraint, x)
+        if q.shape[0] == 1:
+            if not rate:
+                return self.model.swing_foot_position(q[0], self.stance)[None, 2]
+            jac = self.model.swing_foot_jacobian(q[0], self.stance)
+            pos = self.model.swing_foot_position(q[0], self.stance)
+            return pos[None, 2], (jac[2] @ dq[0])[None]
+        if not rate:
+            return self.model.swing_foot_position(q, self.stance)[:, 2]
+        pos = self.model.swing_foot_position(q, self.stance)[:, 2]
+        return pos, np.einsum("nj,nj->n", self.model.swing_foot_jacobian(q, self.stance)[:, 2, :], dq)
 
 
 def _monitor_sigma(monitor: MonitoredOutputs, constraint: StepConstraint, q, dq, dinv_b):
@@ -163,68 +363,15 @@ def _monitor_sigma(monitor: MonitoredOutputs, constraint: StepConstraint, q, dq,
     return np.linalg.svd(monitor.M13 @ (jac @ dinv_b), compute_uv=False)[..., -1]
 
 
-def _evaluate(model: BipedModel, stance: Stance, constraint: StepConstraint, x: NDArray,
-              mode: str, options: StepOptions, with_checks: bool,
-              monitor: MonitoredOutputs | None = None) -> _Evaluation:
-    ev = _Evaluation()
-    if mode == "hzd":
-        q, dq, lam, kappa = constraint.manifold_state(x)
-        D, H = model.dynamics(q, dq, stance)
-        # Unactuated rows of Eq. (3): D[:2] (Lambda ddxi + kappa) + H[:2] = 0.
-        d_u = D[:, :2, :]
-        a = d_u @ lam
-        b = -(np.einsum("nij,nj->ni", d_u, kappa) + H[:, :2])
-        ddxi = np.linalg.solve(a, b[..., None])[..., 0]
-        ddq = np.einsum("nij,nj->ni", lam, ddxi) + kappa
-        ev.dx = np.concatenate([x[:, 2:], ddxi], axis=1)
-        if with_checks:
-            ev.u = (np.einsum("nij,nj->ni", D, ddq) + H)[:, 2:]
-            ev.sigma = np.full(len(x), np.inf)
-            if options.check_decoupling or monitor is not None:
-                dinv_b = np.linalg.solve(D, np.broadcast_to(model.actuation_matrix, (len(x), N_Q, N_U)))
-            if options.check_decoupling:
-                _, _, jac, _ = constraint.outputs(q, dq)
-                ev.sigma = decoupling_sigma_min(constraint, jac @ dinv_b)
-    else:
-        q, dq = x[:, :N_Q], x[:, N_Q:]
-        D, H = model.dynamics(q, dq, stance)
-        ctrl = motion_control(model, constraint, q, dq, options.gains, D, H)
-        ddq = ctrl["ddq"]
-        ev.dx = np.concatenate([dq, ddq], axis=1)
-        if with_checks:
-            ev.u = ctrl["u"]
-            ev.sigma = ctrl["decoupling_sigma_min"]
-            if monitor is not None:
-                dinv_b = np.linalg.solve(D, np.broadcast_to(model.actuation_matrix, (len(x), N_Q, N_U)))
-    ev.q, ev.dq, ev.ddq = q, dq, ddq
-    if with_checks:
-        ev.monitor_sigma = (np.full(len(x), np.nan) if monitor is None
-                            else _monitor_sigma(monitor, constraint, q, dq, dinv_b))
-        ev.grf = model.ground_reaction_force(q, dq, ddq, stance)
-        skeleton = model.skeleton(q, stance)
-        ev.hip_z = skeleton[:, 2, 2]
-        ev.z_sw = skeleton[:, 5, 2]
-        ev.foot_y = skeleton[:, 5, 1]
-        ev.dz_sw = model.swing_foot_velocity(q, dq, stance)[:, 2]
-    return ev
-
-
-def _swing_height(model, stance, constraint, x, mode):
-    if mode == "hzd":
-        q, _, _, _ = constraint.manifold_state(x)
-    else:
-        q = x[:, :N_Q]
-    return model.swing_foot_position(q, stance)[:, 2]
-
-
 def _hermite(x0, f0, x1, f1, h, tau):
     tau = tau[:, None]
+    h = np.reshape(h, (-1, 1)) if np.ndim(h) else h
     t2, t3 = tau * tau, tau * tau * tau
     return ((2 * t3 - 3 * t2 + 1) * x0 + (t3 - 2 * t2 + tau) * h * f0
             + (-2 * t3 + 3 * t2) * x1 + (t3 - t2) * h * f1)
 
 
-def _locate_guard(model, stance, constraint, mode, x0, f0, x1, f1, h, z0, z1, iterations=40):
+def _locate_guard(dyn, constraint, x0, f0, x1, f1, h, z0, z1, iterations=40):
     """tau in [0, 1] where the swing height on the Hermite interpolant is zero (Illinois)."""
     lo, hi = np.zeros(len(x0)), np.ones(len(x0))
     zlo, zhi = z0.copy(), z1.copy()
@@ -232,7 +379,7 @@ def _locate_guard(model, stance, constraint, mode, x0, f0, x1, f1, h, z0, z1, it
     tau = hi.copy()
     for _ in range(iterations):
         tau = np.clip((lo * zhi - hi * zlo) / (zhi - zlo), lo, hi)
-        z = _swing_height(model, stance, constraint, _hermite(x0, f0, x1, f1, h, tau), mode)
+        z = dyn.swing_height(constraint, _hermite(x0, f0, x1, f1, h, tau))
         if np.all(np.abs(z) < 1e-13):
             break
         upper = z > 0
@@ -260,12 +407,11 @@ class _Statistics:
         self.min_decoupling_sigma = np.full(n, np.inf)
         self.monitor_decoupling_sigma = np.full(n, np.inf)
 
-    def update(self, idx, ev, live, s, fn, ratio, dtheta, side, h):
+    def update(self, idx, ev, live, s, fn, ratio, dtheta, side):
         i = idx[live]
         self.min_normal_force[i] = np.minimum(self.min_normal_force[i], fn[live])
         self.max_friction_ratio[i] = np.fmax(self.max_friction_ratio[i], ratio[live])
         self.peak_torque[i] = np.maximum(self.peak_torque[i], np.max(np.abs(ev.u[live]), axis=1))
-        self.effort[i] += h * np.sum(ev.u[live] ** 2, axis=1)
         self.min_decoupling_sigma[i] = np.minimum(self.min_decoupling_sigma[i], ev.sigma[live])
         self.monitor_decoupling_sigma[i] = np.fmin(self.monitor_decoupling_sigma[i], ev.monitor_sigma[live])
         self.min_dtheta[i] = np.minimum(self.min_dtheta[i], dtheta[live])
@@ -273,8 +419,6 @@ class _Statistics:
         interior = live & (s >= 0.1) & (s <= 0.9)
         j = idx[interior]
         self.min_clearance[j] = np.minimum(self.min_clearance[j], ev.z_sw[interior])
-        first_mid = live & (s >= 0.5) & np.isnan(self.mid_clearance[idx])
-        self.mid_clearance[idx[first_mid]] = ev.z_sw[first_mid]
 
     def finish(self):
         for name in ("min_normal_force", "min_clearance", "min_lateral_gap", "min_dtheta",
@@ -293,6 +437,11 @@ def simulate_steps(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus
     ``monitor`` watches a second output selection's decoupling matrix (gait design).
     Returns a batched :class:`StepResult` (``failure`` a list of reasons or None).
     """
+    return _simulate(model, phase, q_plus, dq_plus, beta, mode, options, monitor)[0]
+
+
+def _simulate(model, phase, q_plus, dq_plus, beta, mode, options, monitor):
+    """simulate_steps, and the number of right-hand-side evaluations (for benchmarks)."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, found {mode!r}")
     options = options or StepOptions()
@@ -313,7 +462,9 @@ def simulate_steps(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus
     stance = phase.stance
     side = 1.0 if stance == Stance.LEFT else -1.0  # the swing foot is at +y in left support
     full = StepConstraint.from_post_impact(phase, q_plus, dq_plus, beta, options.rule, options.hc_fraction)
-    h = options.step_size(mode)
+    adaptive = options.adaptive
+    h = options.initial_step(mode) if adaptive else options.step_size(mode)
+    dyn = _Dynamics(model, stance, mode, options)
 
     if mode == "hzd":
         x = np.stack([theta_of(q_plus), q_plus[:, 1], -dq_plus[:, 0] - 0.5 * dq_plus[:, 2], dq_plus[:, 1]], axis=1)
@@ -330,9 +481,10 @@ def simulate_steps(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus
     active = np.arange(n)
     constraint = full
     mon = monitor
-    prev = None  # (x, f, z_sw) at the previous grid point of the active robots
+    prev = None  # (x, f, z_sw, s, h) at the previous accepted point of the active robots
     t = 0.0
     mu = options.friction_coefficient
+    grow = True  # the step may grow (not right after a rejection)
 
     def fail(idx, reason):
         for i in idx:
@@ -341,15 +493,30 @@ def simulate_steps(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus
                 done[i] = True
                 t_end[i] = t
 
-    def evaluate(x_, constraint_, mon_, checks):
-        return _evaluate(model, stance, constraint_, x_, mode, options, checks, mon_)
+    def point(x_, constraint_, mon_):
+        return dyn.checks(dyn(constraint_, x_, keep=True), constraint_, mon_)
 
+    def stage(constraint_):
+        def rhs(x_):
+            try:
+                return dyn(constraint_, x_)
+            except np.linalg.LinAlgError:
+                return np.full_like(x_, np.nan)
+        return rhs
+
+    def one_step(constraint_, x_, f_, h_):
+        if adaptive:
+            return _dop853(stage(constraint_), x_, f_, h_)[0]
+        return _rk4(stage(constraint_), x_, f_, h_)
+
+    ev = None
     while active.size:
-        try:
-            with np.errstate(all="ignore"):
-                ev = evaluate(x, constraint, mon, True)
-        except np.linalg.LinAlgError:
-            ev = None
+        if ev is None:
+            try:
+                with np.errstate(all="ignore"):
+                    ev = point(x, constraint, mon)
+            except np.linalg.LinAlgError:
+                ev = None
         if ev is None or not np.all(np.isfinite(ev.dx)):
             # Find the robots whose evaluation failed, one by one: a singular linear system is
             # the decoupling matrix in full mode (D is positive definite), else the solver.
@@ -357,7 +524,7 @@ def simulate_steps(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus
             for k in range(active.size):
                 try:
                     with np.errstate(all="ignore"):
-                        e1 = evaluate(x[k:k + 1], constraint.take([k]), None if mon is None else mon.take([k]), True)
+                        e1 = point(x[k:k + 1], constraint.take([k]), None if mon is None else mon.take([k]))
                     if not np.all(np.isfinite(e1.dx)):
                         bad.append(k)
                         fail(active[[k]], SOLVER_FAILURE)
@@ -368,7 +535,8 @@ def simulate_steps(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus
             keep = np.setdiff1d(np.arange(active.size), bad)
             active, x, constraint = active[keep], x[keep], constraint.take(keep)
             mon = None if mon is None else mon.take(keep)
-            prev = None if prev is None else tuple(p[keep] for p in prev)
+            prev = None if prev is None else tuple(p[keep] if np.ndim(p) else p for p in prev)
+            ev = None
             continue
 
         ph = constraint.phase
@@ -376,26 +544,51 @@ def simulate_steps(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus
         s = (theta - ph.theta_ini) / (ph.theta_f - ph.theta_ini)
         armed = s >= options.guard_fraction
 
-        # Guard crossing between the previous grid point and this one.
+        # Guard crossing between the previous accepted point and this one.
         crossed = np.zeros(active.size, dtype=bool)
         if prev is not None:
-            x_prev, f_prev, z_prev = prev
-            crossed = (z_prev > 0) & (ev.z_sw <= 0) & armed & (ev.dz_sw < 0)
-            if np.any(crossed):
-                c = np.flatnonzero(crossed)
-                tau = _locate_guard(model, stance, constraint.take(c), mode, x_prev[c], f_prev[c], x[c],
-                                    ev.dx[c], h, z_prev[c], ev.z_sw[c])
-                x_minus[active[c]] = _hermite(x_prev[c], f_prev[c], x[c], ev.dx[c], h, tau)
-                t_end[active[c]] = t - h + tau * h
-                done[active[c]] = True
+            x_prev, f_prev, z_prev, dz_prev, s_prev, h_prev, effort_prev = prev
+            c = np.flatnonzero((z_prev > 0) & (ev.z_sw <= 0) & armed & (ev.dz_sw < 0))
+            crossed[c] = True
+            if True:
+                if c.size:
+                    cc = constraint.take(c)
+                    tau = _locate_guard(dyn, cc, x_prev[c], f_prev[c], x[c], ev.dx[c], h_prev, z_prev[c],
+                                        ev.z_sw[c])
+                    xm, dt_m = _refine_guard(dyn, cc, x_prev[c], f_prev[c], x[c], ev.dx[c], h_prev, tau,
+                                             one_step)
+                    x_minus[active[c]] = xm
+                    t_end[active[c]] = t - h_prev + tau * h_prev + dt_m
+                    if adaptive:  # the effort of the last step up to the impact only
+                        stats.effort[active[c]] -= (1.0 - (tau + dt_m / h_prev)) * effort_prev[c]
+                    done[active[c]] = True
+            if adaptive:
+                # Mid-step clearance at s = 0.5 on the interpolant (the samples are sparse).
+                mid = np.flatnonzero((s_prev < 0.5) & (s >= 0.5) & np.isnan(stats.mid_clearance[active]))
+                if mid.size:
+                    frac = (0.5 - s_prev[mid]) / (s[mid] - s_prev[mid])
+                    xs = _hermite(x_prev[mid], f_prev[mid], x[mid], ev.dx[mid], h_prev, frac)
+                    stats.mid_clearance[active[mid]] = dyn.swing_height(constraint.take(mid), xs)
+                # Lowest swing-foot height between the samples, on the cubic through z and dz/dt.
+                inner = np.flatnonzero(~crossed & (s_prev < 0.9) & (s > 0.1))
+                if inner.size:
+                    ds = s[inner] - s_prev[inner]
+                    lo = np.clip((0.1 - s_prev[inner]) / ds, 0.0, 1.0)
+                    hi = np.clip((0.9 - s_prev[inner]) / ds, 0.0, 1.0)
+                    low = _cubic_minimum(z_prev[inner], dz_prev[inner], ev.z_sw[inner], ev.dz_sw[inner], h_prev,
+                                         lo, hi)
+                    i = active[inner]
+                    stats.min_clearance[i] = np.minimum(stats.min_clearance[i], low)
 
-        # Validity checks at this grid point (robots still stepping).
+        # Validity checks at this point (robots still stepping).
         live = ~crossed
         fn = ev.grf[:, 2]
         with np.errstate(all="ignore"):
             ratio = np.hypot(ev.grf[:, 0], ev.grf[:, 1]) / np.where(fn > 0, fn, np.nan)
         dtheta = x[:, 2] if mode == "hzd" else -x[:, N_Q] - 0.5 * x[:, N_Q + 2]
-        stats.update(active, ev, live, s, fn, ratio, dtheta, side, h)
+        stats.update(active, ev, live, s, fn, ratio, dtheta, side)
+        first_mid = live & (s >= 0.5) & np.isnan(stats.mid_clearance[active])
+        stats.mid_clearance[active[first_mid]] = ev.z_sw[first_mid]
         if traj is not None and live[0]:
             for key, val in (("t", t), ("q", ev.q[0]), ("dq", ev.dq[0]), ("ddq", ev.ddq[0]),
                              ("u", ev.u[0]), ("grf", ev.grf[0])):
@@ -414,32 +607,72 @@ def simulate_steps(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus
             checks.append((np.max(np.abs(ev.u), axis=1) > options.torque_limit, TORQUE_LIMIT))
         for mask, reason in checks:
             fail(active[mask & live], reason)
-        if t + h > options.t_max + 1e-12:
+        if adaptive:
+            if t >= options.t_max - 1e-12:
+                fail(active[live], NO_IMPACT)
+        elif t + h > options.t_max + 1e-12:
             fail(active[live], NO_IMPACT)
 
         keep = np.flatnonzero(~done[active])
         if keep.size < active.size:
             active, x, constraint = active[keep], x[keep], constraint.take(keep)
             mon = None if mon is None else mon.take(keep)
-            ev_dx, ev_z = ev.dx[keep], ev.z_sw[keep]
+            ev_dx, ev_z, ev_dz, s, usq = (ev.dx[keep], ev.z_sw[keep], ev.dz_sw[keep], s[keep],
+                                          np.sum(ev.u[keep] ** 2, axis=1))
         else:
-            ev_dx, ev_z = ev.dx, ev.z_sw
+            ev_dx, ev_z, ev_dz, usq = ev.dx, ev.z_sw, ev.dz_sw, np.sum(ev.u ** 2, axis=1)
         if not active.size:
             break
 
-        # One RK4 step (stage 1 is the evaluation above).
+        # One step: fixed RK4 (stage 1 is the evaluation above), or adaptive DOP853.
         with np.errstate(all="ignore"):
-            try:
-                k1 = ev_dx
-                k2 = evaluate(x + 0.5 * h * k1, constraint, None, False).dx
-                k3 = evaluate(x + 0.5 * h * k2, constraint, None, False).dx
-                k4 = evaluate(x + h * k3, constraint, None, False).dx
-                x_new = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-            except np.linalg.LinAlgError:
-                x_new = np.full_like(x, np.nan)
-        prev = (x, k1, ev_z)
+            if not adaptive:
+                x_new = _rk4(stage(constraint), x, ev_dx, h)
+                h_taken = h
+                ev = None
+            else:
+                h = min(h, options.max_step, options.t_max - t)
+                while True:
+                    dyn.quadrature = [usq]
+                    x_new, K = _dop853(stage(constraint), x, ev_dx, h)
+                    stage_usq = dyn.quadrature
+                    dyn.quadrature = None
+                    try:
+                        ev = dyn(constraint, x_new, keep=True)
+                        f_new = ev.dx
+                    except np.linalg.LinAlgError:
+                        ev, f_new = None, np.full_like(x, np.nan)
+                    err = _dop853_error(K, f_new, x, x_new, h, options.rtol, options.atol)
+                    # A robot whose step is not finite fails its checks next; it sets no step size.
+                    err = float(np.max(err[np.isfinite(err)], initial=0.0))
+                    if err < 1.0 or h <= _H_MIN:
+                        break
+                    h = max(h * max(0.2, 0.9 * err ** (-1 / 8)), _H_MIN)
+                    grow = False
+                h_taken = h
+                factor = 10.0 if err == 0 else 0.9 * err ** (-1 / 8)
+                h = h * (min(10.0, factor) if grow else min(1.0, factor))
+                grow = True
+                if ev is not None:
+                    try:
+                        ev = dyn.checks(ev, constraint, mon)
+                    except np.linalg.LinAlgError:
+                        ev = None
+                if ev is not None and not np.all(np.isfinite(x_new)):
+                    ev = None
+        if adaptive:
+            # The effort integral by the step's own quadrature weights, as if it were a state
+            # (the fixed grid keeps its left sums).
+            if len(stage_usq) == _DOP_STAGES:
+                step_effort = h_taken * (_DOP_B @ np.array(stage_usq))
+            else:
+                step_effort = h_taken * usq
+        else:
+            step_effort = h_taken * usq
+        stats.effort[active] += step_effort
+        prev = (x, ev_dx, ev_z, ev_dz, s, h_taken, step_effort)
         x = x_new
-        t += h
+        t += h_taken
 
     # Pre-impact states, section coordinates and the impact map.
     ok = np.array([f is None for f in failure])
@@ -470,10 +703,47 @@ def simulate_steps(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus
     stats.finish()
     if traj is not None:
         traj = {key: np.array(val) for key, val in traj.items()}
-    return StepResult(stance, failure, q_minus, dq_minus, z, t_end, stats.max_friction_ratio,
-                      stats.min_normal_force, stats.min_clearance, stats.mid_clearance, stats.min_lateral_gap,
-                      stats.min_dtheta, stats.peak_torque, stats.effort, stats.min_decoupling_sigma,
-                      stats.monitor_decoupling_sigma, step_length, impact, traj)
+    result = StepResult(stance, failure, q_minus, dq_minus, z, t_end, stats.max_friction_ratio,
+                        stats.min_normal_force, stats.min_clearance, stats.mid_clearance, stats.min_lateral_gap,
+                        stats.min_dtheta, stats.peak_torque, stats.effort, stats.min_decoupling_sigma,
+                        stats.monitor_decoupling_sigma, step_length, impact, traj)
+    return result, dyn.evaluations
+
+
+def _cubic_minimum(z0, dz0, z1, dz1, h, lo, hi):
+    """Minimum over tau in [lo, hi] of the cubic Hermite through (z0, dz0), (z1, dz1) on [0, h]."""
+    c = h * dz0
+    b = 3 * (z1 - z0) - h * (2 * dz0 + dz1)
+    a = 2 * (z0 - z1) + h * (dz0 + dz1)
+    cubic = lambda tau: ((a * tau + b) * tau + c) * tau + z0  # noqa: E731
+    low = np.minimum(cubic(lo), cubic(hi))
+    with np.errstate(all="ignore"):
+        disc = np.sqrt(np.maximum(b * b - 3 * a * c, 0.0))
+        for root in ((-b + disc) / (3 * a), (-b - disc) / (3 * a), -c / (2 * b)):
+            tau = np.where(np.isfinite(root) & (root > lo) & (root < hi), root, lo)
+            low = np.minimum(low, cubic(tau))
+    return low
+
+
+def _refine_guard(dyn, constraint, x0, f0, x1, f1, h, tau, one_step, newton=1):
+    """The pre-impact state: re-step from the last point to tau h (tau from the interpolant),
+    Newton on the swing height by a second re-step, then a last first-order correction along
+    the flow. Returns (x^-, time past tau h)."""
+    n = len(x0)
+    dt = np.zeros(n)
+    with np.errstate(all="ignore"):
+        for it in range(newton):
+            xc = one_step(constraint, x0, f0, (tau * h + dt)[:, None])
+            z, dz = dyn.swing_height(constraint, xc, rate=True)
+            step = np.where(np.isfinite(z / dz) & (np.abs(dz) > 0), -z / dz, 0.0)
+            if it < newton - 1:
+                dt = dt + step
+        fc = dyn(constraint, xc)
+        xm = xc + step[:, None] * fc
+        dt = dt + step
+    ok = np.all(np.isfinite(xm), axis=1) & (np.abs(dt) < 0.5 * h)
+    xm[~ok] = _hermite(x0[~ok], f0[~ok], x1[~ok], f1[~ok], h, tau[~ok])
+    return xm, np.where(ok, dt, 0.0)
 
 
 def _scatter_impact(imp: ImpactResult, k: NDArray, n: int) -> ImpactResult:
