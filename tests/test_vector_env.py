@@ -164,7 +164,8 @@ def test_next_step_autoreset(env_kwargs):
     expected = [AsymBipedEnv(**env_kwargs).reset(seed=30 + i)[0] for i in range(2)]
     # env 0 reaches its one-step limit, env 1 fails
     obs1, rew1, term1, trunc1, info1 = vec.step(np.zeros((2, 6), dtype=np.float32))
-    assert trunc1.tolist() == [True, False] and term1.tolist() == [False, True], info1["failure"]
+    assert term1.tolist() == [False, True], info1["failure"]
+    assert trunc1.tolist() == [True, True]  # as Gymnasium's TimeLimit: the limit also truncates a failing step
     assert not np.any(info1["autoreset"])
     # next step: both reset, the actions are ignored (even out-of-range ones)
     obs2, rew2, term2, trunc2, info2 = vec.step(np.full((2, 6), 5.0, dtype=np.float32))
@@ -176,6 +177,36 @@ def test_next_step_autoreset(env_kwargs):
     # and they step again as new episodes
     obs3, _, term3, trunc3, info3 = vec.step(np.zeros((2, 6), dtype=np.float32))
     assert not np.any(info3["autoreset"]) and np.all(term3 | trunc3)
+
+
+def test_autoreset_matches_gymnasiums_sync_vector_env(env_kwargs):
+    """Oracle: Gymnasium's own NEXT_STEP SyncVectorEnv over single envs (TimeLimit of 1 step)."""
+    native = gym.make_vec(ENV_ID, num_envs=2, max_episode_steps=1, **env_kwargs)
+    sync = gym.make_vec(ENV_ID, num_envs=2, vectorization_mode="sync", max_episode_steps=1, **env_kwargs)
+    assert sync.metadata["autoreset_mode"] == native.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
+    n_obs, _ = native.reset(seed=40)
+    s_obs, _ = sync.reset(seed=40)
+    np.testing.assert_array_equal(n_obs, s_obs)
+    for k, action in enumerate(_actions(2, 3, seed=40, amplitude=0.05)):
+        n_obs, n_rew, n_term, n_trunc, n_info = native.step(action)
+        s_obs, s_rew, s_term, s_trunc, s_info = sync.step(action)
+        np.testing.assert_allclose(n_obs, s_obs, rtol=0, atol=1e-4)
+        np.testing.assert_allclose(n_rew, s_rew, rtol=0, atol=1e-4)
+        np.testing.assert_array_equal(n_term, s_term)
+        np.testing.assert_array_equal(n_trunc, s_trunc)
+        assert np.all(n_term | n_trunc) == (k != 1)  # step 2 is the autoreset step
+    native.close()
+    sync.close()
+
+
+def test_vector_env_survives_pickle(env_kwargs):
+    import pickle
+
+    vec = AsymBipedVectorEnv(2, **env_kwargs)
+    obs, _ = vec.reset(seed=1)
+    clone = pickle.loads(pickle.dumps(vec))
+    np.testing.assert_array_equal(clone._walkers.observation(), obs)
+    np.testing.assert_array_equal(clone.reset()[0], vec.reset()[0])  # the generators came along
 
 
 def test_autoreset_of_one_env_leaves_the_others_stepping(env_kwargs):

@@ -125,7 +125,8 @@ class AsymBipedVectorEnv(VectorEnv):
             z[stepping] = res["z"]
             self._elapsed[stepping] += 1
             if self.max_episode_steps is not None:
-                truncated[stepping] = ~failed & (self._elapsed[stepping] >= self.max_episode_steps)
+                # as Gymnasium's TimeLimit: the limit truncates even a step that also terminates
+                truncated[stepping] = self._elapsed[stepping] >= self.max_episode_steps
         for i in resetting:
             w.reset([i], self._rngs[i])
             self._elapsed[i] = 0
