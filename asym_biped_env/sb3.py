@@ -32,14 +32,35 @@ def make_vec_env(n_envs: int = 8, max_episode_steps: int | None = 50, seed: int 
         def __init__(self):
             self.native = AsymBipedVectorEnv(n_envs, max_episode_steps, **kwargs)
             super().__init__(n_envs, self.native.single_observation_space, self.native.single_action_space)
-            self._seed = seed
+            if seed is not None:
+                self.seed(seed)  # env i gets seed + i, as SB3's own VecEnvs
             self._actions = None
 
         def reset(self):
-            obs, _ = self.native.reset(seed=self._seed)
-            self._seed = None  # later resets continue the env's generators
+            seeds = None if all(s is None for s in self._seeds) else list(self._seeds)
+            obs, _ = self.native.reset(seed=seeds, options=self._native_options())
+            self._reset_seeds()  # later resets continue the env's generators
+            self._reset_options()
             self.reset_infos = [{} for _ in range(self.num_envs)]
             return obs
+
+        def _native_options(self):
+            """SB3's per-env option dicts (set_options) as the native env's options."""
+            opts = self._options
+            if not any(opts):
+                return None
+            keys = set().union(*opts)
+            if any(set(o) != keys for o in opts):
+                raise ValueError(f"set_options: every env needs the same option keys, found {[sorted(o) for o in opts]}")
+            merged = {}
+            for key in keys:
+                if key == "perturbation":
+                    merged[key] = np.stack([np.asarray(o[key], dtype=float) for o in opts])
+                elif key == "state":
+                    merged[key] = tuple(np.stack([np.asarray(o[key][j], dtype=float) for o in opts]) for j in (0, 1))
+                else:
+                    merged[key] = opts[0][key]  # the native env refuses unknown keys
+            return merged
 
         def step_async(self, actions):
             self._actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, -1)
@@ -76,9 +97,6 @@ def make_vec_env(n_envs: int = 8, max_episode_steps: int | None = 50, seed: int 
         def env_is_wrapped(self, wrapper_class, indices=None):
             return [False for _ in self._get_indices(indices)]
 
-        def seed(self, seed=None):
-            self._seed = seed
-            return [None if seed is None else seed + i for i in range(self.num_envs)]
 
     return _SB3VecEnv()
 

@@ -276,3 +276,21 @@ def test_evaluate_policy_runs_the_reference_controller(env_kwargs, sb3):
     controller = EventBasedController.from_env(venv)
     mean, std = evaluate_policy(controller, venv, n_eval_episodes=2)
     assert np.isfinite(mean)
+
+
+def test_sb3_adapter_seed_and_set_options(env_kwargs, sb3):
+    from asym_biped_env.sb3 import make_vec_env
+
+    venv = make_vec_env(2, **env_kwargs)
+    assert venv.seed(5) == [5, 6]
+    obs = venv.reset()
+    for i in range(2):
+        np.testing.assert_array_equal(obs[i], AsymBipedEnv(**env_kwargs).reset(seed=5 + i)[0])
+    p = np.array([[0.01, 0.0, 0.0], [0.0, -0.05, 0.02]])
+    venv.set_options([{"perturbation": p[0]}, {"perturbation": p[1]}])
+    obs = venv.reset()
+    scale = np.asarray(venv.native.config.observation_scale)
+    np.testing.assert_allclose(obs[:, :3], p / scale, rtol=1e-6, atol=1e-7)
+    venv.set_options({"perturbation": p[1]})
+    np.testing.assert_allclose(venv.reset()[:, :3], np.broadcast_to(p[1] / scale, (2, 3)), rtol=1e-6, atol=1e-7)
+    assert not np.array_equal(venv.reset(), venv.reset())  # options and seeds are used once
