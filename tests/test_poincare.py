@@ -131,11 +131,11 @@ def test_return_map_differences_equal_chain_rule(gait, jacobians):
 
 
 # --------------------------------------------------- Jacobian convergence
-def _jacobian_sequence(gait, stance, steps):
+def _jacobian_sequence(gait, stance, steps, options=BEZIER):
     z_prev = gait.z_star(stance.other)
 
     def fun(pts):
-        r = phase_map(gait, stance, pts, options=BEZIER)
+        r = phase_map(gait, stance, pts, options=options)
         assert all(f is None for f in r.failure), r.failure
         return r.z
 
@@ -155,11 +155,20 @@ def test_jacobian_converges_under_step_halving(gait, stance):
 
 @pytest.mark.slow
 def test_phase_jacobians_step_halving_figure(gait):
-    """phase_jacobians' own convergence figure is small, and is max |J(h) - J(h/2)|."""
+    """phase_jacobians' own convergence figure is small, and is max |J(h) - J(h/2)|.
+
+    With a fixed step every robot of a batch integrates alone, so the A of phase_jacobians
+    (one batch for everything) equals a separate central difference to rounding; the default
+    adaptive integrator shares its steps within a batch, so there they agree to its tolerance."""
+    fixed = replace(BEZIER, dt=2.5e-3)
+    j = phase_jacobians(gait, LEFT, step_z=1e-3, step_beta=1e-3, options=fixed)
+    assert j.step_halving_change < 1e-2
+    J = _jacobian_sequence(gait, LEFT, (5e-4,), options=fixed)[0]
+    np.testing.assert_allclose(j.A, J, rtol=0, atol=1e-9)  # its A is the one at h / 2
     j = phase_jacobians(gait, LEFT, step_z=1e-3, step_beta=1e-3, options=BEZIER)
     assert j.step_halving_change < 1e-2
     J = _jacobian_sequence(gait, LEFT, (5e-4,))[0]
-    np.testing.assert_allclose(j.A, J, rtol=0, atol=1e-9)  # its A is the one at h / 2
+    np.testing.assert_allclose(j.A, J, rtol=0, atol=1e-5)
 
 
 # ------------------------------------------------------ pre-impact states

@@ -285,14 +285,15 @@ class StepConstraint:
         else:
             out = np.einsum("nk,nkj->nj", powers, tab["bezier"])
         tau = (theta - self.theta_plus) / self.hc_span
-        inside = ((tau >= 0.0) & (tau < 1.0))[:, None]
-        tau_c = np.clip(tau, 0.0, 1.0)[:, None] ** _FADE_EXPONENTS
-        out = out + np.where(inside, np.einsum("nk,nkj->nj", tau_c, tab["hc"]), 0.0)
+        if not tau.min() >= 1.0:  # h_c is still fading in for some robot (NaN also lands here)
+            inside = ((tau >= 0.0) & (tau < 1.0))[:, None]
+            tau_c = np.minimum(np.maximum(tau, 0.0), 1.0)[:, None] ** _FADE_EXPONENTS
+            out = out + np.where(inside, np.einsum("nk,nkj->nj", tau_c, tab["hc"]), 0.0)
         value, first, second = out[:, :N_U], out[:, N_U:2 * N_U], out[:, 2 * N_U:]
         if tab["with_hs"]:
             hs, dhs, ddhs = hs_profile(theta, self.beta, self.phase.theta_ini, self.phase.theta_f)
             value, first, second = value + hs, first + dhs, second + ddhs
-        if self.phase.outputs.uses_roll:
+        if tab["uses_roll"]:
             r, dr, ddr = self.phase.roll(theta)
             n = self.phase.outputs.N
             value = value + n * np.asarray(r)[..., None]
@@ -318,7 +319,7 @@ class StepConstraint:
         coeffs = v0[:, None, :] * _FADE_F[None, :, None] + s0[:, None, :] * _FADE_G[None, :, None]  # (n, 6, 6)
         hc = _derivative_table(coeffs, span_c[:, None, None] * np.ones((n, 1, 1)))
         tab = {"theta0": theta0, "inv_span": 1.0 / span, "exponents": np.arange(degree + 1), "bezier": bez,
-               "hc": hc, "with_hs": bool(np.any(self.beta != 0.0))}
+               "hc": hc, "with_hs": bool(np.any(self.beta != 0.0)), "uses_roll": self.phase.outputs.uses_roll}
         object.__setattr__(self, "_fast", tab)
         return tab
 

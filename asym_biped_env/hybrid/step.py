@@ -187,19 +187,20 @@ def _rk4(rhs, x, k1, h):
 def _dop853(rhs, x, k1, h):
     """One DOP853 step without the last stage: returns x_new and the stages (12, n, d)."""
     K = np.empty((_DOP_STAGES, *x.shape))
+    flat = K.reshape(_DOP_STAGES, -1)
     K[0] = k1
+    hx = h * np.ones((x.shape[0], 1)) if np.ndim(h) else h
     for s in range(1, _DOP_STAGES):
-        a = _DOP_A[s, :s]
-        dx = np.tensordot(a, K[:s], axes=(0, 0))
-        K[s] = rhs(x + h * dx)
-    return x + h * np.tensordot(_DOP_B, K, axes=(0, 0)), K
+        K[s] = rhs(x + hx * (_DOP_A[s, :s] @ flat[:s]).reshape(x.shape))
+    return x + hx * (_DOP_B @ flat).reshape(x.shape), K
 
 
 def _dop853_error(K, f_new, x, x_new, h, rtol, atol):
     """Per-robot error norm of a DOP853 step (scipy's estimate; < 1 is accepted)."""
     scale = atol + np.maximum(np.abs(x), np.abs(x_new)) * rtol
-    e5 = (np.tensordot(_DOP_E5[:-1], K, axes=(0, 0)) + _DOP_E5[-1] * f_new) / scale
-    e3 = (np.tensordot(_DOP_E3[:-1], K, axes=(0, 0)) + _DOP_E3[-1] * f_new) / scale
+    flat = K.reshape(K.shape[0], -1)
+    e5 = ((_DOP_E5[:-1] @ flat).reshape(x.shape) + _DOP_E5[-1] * f_new) / scale
+    e3 = ((_DOP_E3[:-1] @ flat).reshape(x.shape) + _DOP_E3[-1] * f_new) / scale
     n5 = np.sum(e5 * e5, axis=1)
     n3 = np.sum(e3 * e3, axis=1)
     denom = n5 + 0.01 * n3
@@ -245,6 +246,8 @@ class _Dynamics:
         self.evaluations += 1
         if self.mode == "hzd":
             q, dq, Y, dphi = constraint.manifold_terms(x)
+            if x.shape[0] == 1 and not keep and self.quadrature is None:
+                return self._zero_dynamics_one(x, q, dq, Y)
             R = self.rows(q, dq)
             RY = R[:, :, :N_Q] @ Y  # (n, 15, 3): sqrt(m) J [Lambda | kappa]
             RY[:, :, 2] += R[:, :, N_Q]  # + sqrt(m) (Jdot dq + g e_z)
@@ -284,6 +287,16 @@ class _Dynamics:
         p = _Point()
         p.dx, p.q, p.dq, p.rows, p.ddq, p.ctrl = dx, q, dq, R, ctrl["ddq"], ctrl
         return p
+
+    def _zero_dynamics_one(self, x, q, dq, Y):
+        """The zero dynamics of one robot: the same algebra on 2-D arrays and floats."""
+        R = self._single(q[0].tolist(), dq[0].tolist()).reshape(15, N_Q + 1)
+        RY = R[:, :N_Q] @ Y[0]
+        RY[:, 2] += R[:, N_Q]
+        (m00, m01, m02), (m10, m11, m12) = (R[:, :2].T @ RY).tolist()
+        det = m00 * m11 - m01 * m10
+        xi = x[0]
+        return np.array([[xi[2], xi[3], (m01 * m12 - m02 * m11) / det, (m02 * m10 - m00 * m12) / det]])
 
     def checks(self, p: _Point, constraint: StepConstraint, monitor: MonitoredOutputs | None):
         """Fill in the validity figures of an accepted point (torques, GRF, decoupling, geometry)."""
