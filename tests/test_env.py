@@ -181,6 +181,28 @@ def test_bad_output_selection_is_refused(env_kwargs, outputs):
         gym.make(ENV_ID, **env_kwargs, outputs=outputs)
 
 
+def test_a_loaded_gait_is_accepted(env_kwargs):
+    from asym_biped_env import load_gait
+
+    gait = load_gait(env_kwargs.get("gait"))
+    e = gym.make(ENV_ID, **{**env_kwargs, "gait": gait}, params=gait.params)
+    assert e.unwrapped.gait is gait
+    actuated = gym.make(ENV_ID, **{**env_kwargs, "gait": gait}, outputs="actuated").unwrapped.gait
+    assert actuated.selection == (("q3", "q4", "q5", "q6", "q7", "q8"),) * 2
+    np.testing.assert_array_equal(actuated.z_star(Stance.LEFT), gait.z_star(Stance.LEFT))
+
+
+@pytest.mark.slow
+def test_paper_outputs_work_or_fail_clearly(env_kwargs):
+    """C1/C2 may have no zero dynamics on a gait: then make says so (it checks along the orbit)."""
+    try:
+        e = gym.make(ENV_ID, **env_kwargs, outputs="paper")
+    except ValueError as exc:
+        assert "outputs='paper'" in str(exc) and "zero dynamics" in str(exc)
+    else:
+        assert e.unwrapped.gait.selection != AsymBipedEnv(**env_kwargs).gait.selection
+
+
 def test_params_other_than_the_gaits_are_refused(env_kwargs):
     from asym_biped_env import BipedParams
 
@@ -477,12 +499,18 @@ def _episode(env, policy, seed):
     raise AssertionError("the TimeLimit never truncated")
 
 
+@pytest.fixture(scope="module")
+def shipped_env_and_controller():
+    """The shipped gait with its default settings, and the reference policy designed through the env."""
+    env = gym.make(ENV_ID)
+    return env, EventBasedController.from_env(env)
+
+
 @requires_default_gait
 @pytest.mark.slow
 @pytest.mark.ci_subset
-def test_reference_policy_walks_50_steps():
-    env = gym.make(ENV_ID)
-    controller = EventBasedController.from_env(env)
+def test_reference_policy_walks_50_steps(shipped_env_and_controller):
+    env, controller = shipped_env_and_controller
     steps, failure = _episode(env, controller, seed=0)
     assert (steps, failure) == (50, None)
 
@@ -490,9 +518,9 @@ def test_reference_policy_walks_50_steps():
 @requires_default_gait
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [1, 2, 3])
-def test_reference_policy_walks_50_steps_other_seeds(seed):
-    env = gym.make(ENV_ID)
-    steps, failure = _episode(env, EventBasedController.from_env(env), seed=seed)
+def test_reference_policy_walks_50_steps_other_seeds(shipped_env_and_controller, seed):
+    env, controller = shipped_env_and_controller
+    steps, failure = _episode(env, controller, seed=seed)
     assert (steps, failure) == (50, None)
 
 
