@@ -320,6 +320,15 @@ class StepConstraint:
         hc = _derivative_table(coeffs, span_c[:, None, None] * np.ones((n, 1, 1)))
         tab = {"theta0": theta0, "inv_span": 1.0 / span, "exponents": np.arange(degree + 1), "bezier": bez,
                "hc": hc, "with_hs": bool(np.any(self.beta != 0.0)), "uses_roll": self.phase.outputs.uses_roll}
+        one = None
+        if n == 1 and bez.ndim == 2 and theta0.ndim == 0 and np.ndim(span) == 0 \
+                and not tab["with_hs"] and not tab["uses_roll"]:
+            one = (float(theta0), float(1.0 / span), bez, tab["exponents"], float(self.theta_plus[0]),
+                   float(span_c[0]), hc[0])
+        tab["one"] = one
+        Z = np.zeros((4, N_Q))
+        Z[1, 0] = Z[2, 1] = 1.0
+        tab["Z"] = Z
         object.__setattr__(self, "_fast", tab)
         return tab
 
@@ -376,6 +385,28 @@ class StepConstraint:
         Y[:, :, 1] = lam1
         Y[:, :, 2] = W[:, 2]
         return q, dq, Y, first
+
+    def manifold_one(self, xi: NDArray):
+        """:meth:`manifold_terms` for one robot (n = 1, a plain Bezier): ``q`` (8,), ``dq``
+        (8,), ``Lambda | kappa`` transposed (3, 8). None when this case does not apply."""
+        tab = self._tables()
+        if tab["one"] is None:
+            return None
+        theta0, inv_span, bez, exps, theta_plus, span_c, hc = tab["one"]
+        theta, q2, dtheta, dq2 = xi.tolist()
+        out = ((theta - theta0) * inv_span) ** exps @ bez
+        tau = (theta - theta_plus) / span_c
+        if 0.0 <= tau < 1.0:
+            out = out + tau ** _FADE_EXPONENTS @ hc
+        G, _ = self._manifold_maps()
+        Z = tab["Z"].copy()  # rows [theta, q2, phi], [1, 0, phi'], [0, 1, 0], [0, 0, phi'' dtheta^2]
+        Z[0, 0] = theta
+        Z[0, 1] = q2
+        Z[0, 2:] = out[:N_U]
+        Z[1, 2:] = out[N_U:2 * N_U]
+        Z[3, 2:] = out[2 * N_U:] * (dtheta * dtheta)
+        W = Z @ G  # rows: q, Lambda[:, 0], Lambda[:, 1], kappa
+        return W[0], W[1] * dtheta + W[2] * dq2, W[1:]
 
     def _manifold_maps(self):
         maps = self.__dict__.get("_maps")

@@ -245,9 +245,11 @@ class _Dynamics:
         """dx/dt (n, d); with ``keep`` also the intermediate terms (a :class:`_Point`)."""
         self.evaluations += 1
         if self.mode == "hzd":
+            if x.shape[0] == 1 and not keep:
+                one = constraint.manifold_one(x[0])
+                if one is not None:
+                    return self._zero_dynamics_one(x, *one)
             q, dq, Y, dphi = constraint.manifold_terms(x)
-            if x.shape[0] == 1 and not keep and self.quadrature is None:
-                return self._zero_dynamics_one(x, q, dq, Y)
             R = self.rows(q, dq)
             RY = R[:, :, :N_Q] @ Y  # (n, 15, 3): sqrt(m) J [Lambda | kappa]
             RY[:, :, 2] += R[:, :, N_Q]  # + sqrt(m) (Jdot dq + g e_z)
@@ -288,15 +290,19 @@ class _Dynamics:
         p.dx, p.q, p.dq, p.rows, p.ddq, p.ctrl = dx, q, dq, R, ctrl["ddq"], ctrl
         return p
 
-    def _zero_dynamics_one(self, x, q, dq, Y):
+    def _zero_dynamics_one(self, x, q, dq, Yt):
         """The zero dynamics of one robot: the same algebra on 2-D arrays and floats."""
-        R = self._single(q[0].tolist(), dq[0].tolist()).reshape(15, N_Q + 1)
-        RY = R[:, :N_Q] @ Y[0]
+        R = self._single(q.tolist(), dq.tolist()).reshape(15, N_Q + 1)
+        RY = R[:, :N_Q] @ Yt.T
         RY[:, 2] += R[:, N_Q]
         (m00, m01, m02), (m10, m11, m12) = (R[:, :2].T @ RY).tolist()
         det = m00 * m11 - m01 * m10
+        dd0, dd1 = (m01 * m12 - m02 * m11) / det, (m02 * m10 - m00 * m12) / det
+        if self.quadrature is not None:
+            u = R[:, 2:N_Q].T @ (RY[:, 0] * dd0 + RY[:, 1] * dd1 + RY[:, 2])
+            self.quadrature.append(np.array([u @ u]))
         xi = x[0]
-        return np.array([[xi[2], xi[3], (m01 * m12 - m02 * m11) / det, (m02 * m10 - m00 * m12) / det]])
+        return np.array([[xi[2], xi[3], dd0, dd1]])
 
     def checks(self, p: _Point, constraint: StepConstraint, monitor: MonitoredOutputs | None):
         """Fill in the validity figures of an accepted point (torques, GRF, decoupling, geometry)."""
