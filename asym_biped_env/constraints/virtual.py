@@ -386,18 +386,27 @@ class StepConstraint:
         Y[:, :, 2] = W[:, 2]
         return q, dq, Y, first
 
+    def phi_one(self, theta: float):
+        """phi, phi', phi'' of one robot (a plain Bezier, no h_s, no roll) as one (18,) array,
+        or None when this case does not apply (use :meth:`phi`)."""
+        one = self._tables()["one"]
+        if one is None:
+            return None
+        theta0, inv_span, bez, exps, theta_plus, span_c, hc = one
+        out = ((theta - theta0) * inv_span) ** exps @ bez
+        tau = (theta - theta_plus) / span_c
+        if 0.0 <= tau < 1.0:
+            out = out + tau ** _FADE_EXPONENTS @ hc
+        return out
+
     def manifold_one(self, xi: NDArray):
         """:meth:`manifold_terms` for one robot (n = 1, a plain Bezier): ``q`` (8,), ``dq``
         (8,), ``Lambda | kappa`` transposed (3, 8). None when this case does not apply."""
         tab = self._tables()
         if tab["one"] is None:
             return None
-        theta0, inv_span, bez, exps, theta_plus, span_c, hc = tab["one"]
         theta, q2, dtheta, dq2 = xi.tolist()
-        out = ((theta - theta0) * inv_span) ** exps @ bez
-        tau = (theta - theta_plus) / span_c
-        if 0.0 <= tau < 1.0:
-            out = out + tau ** _FADE_EXPONENTS @ hc
+        out = self.phi_one(theta)
         G, _ = self._manifold_maps()
         Z = tab["Z"].copy()  # rows [theta, q2, phi], [1, 0, phi'], [0, 1, 0], [0, 0, phi'' dtheta^2]
         Z[0, 0] = theta

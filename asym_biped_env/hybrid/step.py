@@ -275,6 +275,10 @@ class _Dynamics:
             p.ddq = np.einsum("nij,nj->ni", Y[:, :, :2], p.ddxi) + Y[:, :, 2]
             p.ctrl = (RY, dphi)
             return p
+        if x.shape[0] == 1 and not keep:
+            dx = self._closed_loop_one(constraint, x[0])
+            if dx is not None:
+                return dx
         q, dq = x[:, :N_Q], x[:, N_Q:]
         R = self.rows(q, dq)
         R8 = R[:, :, :N_Q]
@@ -303,6 +307,38 @@ class _Dynamics:
             self.quadrature.append(np.array([u @ u]))
         xi = x[0]
         return np.array([[xi[2], xi[3], dd0, dd1]])
+
+    def _closed_loop_one(self, constraint, x):
+        """Eq. (25) and Eq. (3) for one robot on 1-D and 2-D arrays (see ``motion_control``);
+        None when the constraint has no one-robot tables."""
+        q, dq = x[:N_Q], x[N_Q:]
+        theta = -q[0] - 0.5 * q[2]
+        out = constraint.phi_one(float(theta))
+        if out is None:
+            return None
+        phi, dphi, ddphi = out[:N_U], out[N_U:2 * N_U], out[2 * N_U:]
+        dtheta = -dq[0] - 0.5 * dq[2]
+        N = constraint.phase.outputs.N
+        R = self._single(q.tolist(), dq.tolist()).reshape(15, N_Q + 1)
+        DH = R[:, :N_Q].T @ R  # [D | H]
+        rhs = np.empty((N_Q, N_U + 1))
+        rhs[:, :N_U] = self.B
+        rhs[:, N_U] = DH[:, N_Q]
+        sol = np.linalg.solve(DH[:, :N_Q], rhs)  # D^-1 [B, H]
+        # J X for J = d ytil / dq: rows q_a + N q2 - phi(theta), theta = -q1 - q3 / 2.
+        jsol = sol[2:] + np.outer(N, sol[1]) + np.outer(dphi, sol[0] + 0.5 * sol[2])
+        g = self.options.gains
+        y = q[2:] + N * q[1] - phi
+        dy = dq[2:] + N * dq[1] - dphi * dtheta
+        target = jsol[:, N_U] + ddphi * (dtheta * dtheta) - (g.kp / g.epsilon**2) * y - (g.kd / g.epsilon) * dy
+        u = np.linalg.solve(jsol[:, :N_U], target)
+        ddq = sol[:, :N_U] @ u - sol[:, N_U]
+        if self.quadrature is not None:
+            self.quadrature.append(np.array([u @ u]))
+        dx = np.empty((1, 2 * N_Q))
+        dx[0, :N_Q] = dq
+        dx[0, N_Q:] = ddq
+        return dx
 
     def checks(self, p: _Point, constraint: StepConstraint, monitor: MonitoredOutputs | None):
         """Fill in the validity figures of an accepted point (torques, GRF, decoupling, geometry)."""
