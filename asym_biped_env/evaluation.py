@@ -312,6 +312,23 @@ def run_policy(policy, batch: _Batch, seeds: list[int], max_steps: int, record: 
     }
 
 
+_REFERENCES: dict = {}
+
+
+def _cached_reference(config):
+    """The reference controller of a (nominal, hzd) env config, designed once per process."""
+    import os
+
+    gait = config.loaded_gait
+    source = pathlib.Path(gait.source) if gait.source else None
+    stamp = os.stat(source).st_mtime_ns if source is not None and source.exists() else None
+    key = (str(source), stamp, repr(gait.selection), repr(config.step_options()), config.beta_scale,
+           config.observation_scale)
+    if key not in _REFERENCES:
+        _REFERENCES[key] = reference_policy(gait, config)
+    return _REFERENCES[key]
+
+
 def run_condition(cond: Condition, policies: dict, episodes: int, seed: int, env_kwargs: dict | None = None,
                   max_steps: int = 50, record: int = 0, reference_cache: dict | None = None) -> dict:
     """All methods on one condition, on the same seeds ``seed .. seed + episodes - 1``.
@@ -333,12 +350,10 @@ def run_condition(cond: Condition, policies: dict, episodes: int, seed: int, env
     out = {}
     for name, policy in policies.items():
         if isinstance(policy, str) and policy == "reference":
-            cache = reference_cache if reference_cache is not None else {}
-            key = (cond.outputs, tuple(sorted((k, repr(v)) for k, v in kw.items() if k not in ("mode", "reset_noise"))))
-            if key not in cache:
-                nominal_cfg = EnvConfig.from_kwargs(**{**kw, "mode": "hzd"})
-                cache[key] = reference_policy(nominal_cfg.loaded_gait, nominal_cfg)
-            policy = cache[key]
+            nominal_cfg = EnvConfig.from_kwargs(**{**kw, "mode": "hzd"})
+            policy = _cached_reference(nominal_cfg)
+            if reference_cache is not None:
+                reference_cache[id(policy)] = policy
         t0 = time.perf_counter()
         out[name] = run_policy(policy, batch, seeds, max_steps, record)
         out[name]["wall_time"] = time.perf_counter() - t0

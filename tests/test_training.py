@@ -147,7 +147,7 @@ def test_smoke_train_512_steps_save_load_evaluate(env_kwargs, tmp_path):
 
     from asym_biped_env.evaluation import evaluate_main, load_agent
 
-    cfg = _config(tmp_path, TINY_PPO, algo="ppo", total_timesteps=512, seed=1, env_kwargs=env_kwargs,
+    cfg = _config(tmp_path, TINY_PPO, algo="ppo", total_timesteps=512, seed=1, env_kwargs=env_kwargs, n_envs=16,
                   eval_freq=256, checkpoint_freq=256)
     result = train(cfg, log=lambda *a: None)
     run = tmp_path / "run"
@@ -160,7 +160,7 @@ def test_smoke_train_512_steps_save_load_evaluate(env_kwargs, tmp_path):
     import yaml
 
     recorded = yaml.safe_load((run / "config.yml").read_text())
-    assert recorded["algo"] == "ppo" and recorded["total_timesteps"] == 512 and recorded["n_envs"] == 8
+    assert recorded["algo"] == "ppo" and recorded["total_timesteps"] == 512 and recorded["n_envs"] == 16
     assert recorded["hyperparams"]["n_steps"] == 16 and recorded["env_kwargs"] == env_kwargs
     model = PPO.load(run / "model.zip")
     assert model.num_timesteps == 512
@@ -211,16 +211,17 @@ def test_ctrl_c_saves_a_loadable_model(env_kwargs, tmp_path):
 def test_resume_continues_the_step_count(env_kwargs, tmp_path):
     from stable_baselines3 import PPO
 
-    cfg = _config(tmp_path, TINY_PPO, algo="ppo", total_timesteps=128, env_kwargs=env_kwargs, n_envs=4,
-                  checkpoint_freq=64, out=str(tmp_path / "a"))
+    # 4 envs x n_steps 16: rollouts of 64 steps, a checkpoint every 32.
+    cfg = _config(tmp_path, TINY_PPO, algo="ppo", total_timesteps=64, env_kwargs=env_kwargs, n_envs=4,
+                  checkpoint_freq=32, out=str(tmp_path / "a"))
     train(cfg, log=lambda *a: None)
-    ckpt = tmp_path / "a" / "checkpoints" / "model_64_steps.zip"
+    ckpt = tmp_path / "a" / "checkpoints" / "model_32_steps.zip"
     assert ckpt.exists()
-    cfg2 = _config(tmp_path, TINY_PPO, algo="ppo", total_timesteps=192, env_kwargs=env_kwargs, n_envs=4,
+    cfg2 = _config(tmp_path, TINY_PPO, algo="ppo", total_timesteps=96, env_kwargs=env_kwargs, n_envs=4,
                    resume=str(ckpt), out=str(tmp_path / "b"))
     result = train(cfg2, log=lambda *a: None)
-    assert result.num_timesteps == 192
-    assert PPO.load(tmp_path / "b" / "model.zip").num_timesteps == 192
+    assert result.num_timesteps == 96
+    assert PPO.load(tmp_path / "b" / "model.zip").num_timesteps == 96
 
 
 @pytest.mark.slow

@@ -346,8 +346,14 @@ def _plain(v):
         return {str(k): _plain(x) for k, x in v.items()}
     if isinstance(v, (list, tuple)):
         return [_plain(x) for x in v]
-    if isinstance(v, (str, int, float, bool)) or v is None:
+    if isinstance(v, str):
+        return str(v)  # also str subclasses such as torch's TorchVersion
+    if isinstance(v, bool) or v is None:
         return v
+    if isinstance(v, int):
+        return int(v)
+    if isinstance(v, float):
+        return float(v)
     if hasattr(v, "item"):
         return v.item()
     return str(v)
