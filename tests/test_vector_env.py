@@ -101,6 +101,17 @@ def test_vector_reset_is_seeded_per_env_like_single_envs(env_kwargs):
     assert not np.array_equal(vec.reset(seed=11)[0], obs)
 
 
+def test_vector_param_noise_draws_like_single_envs(env_kwargs):
+    vec = AsymBipedVectorEnv(3, param_noise=0.05, **env_kwargs)
+    obs, _ = vec.reset(seed=50)
+    for i in range(3):
+        single = AsymBipedEnv(param_noise=0.05, **env_kwargs)
+        single_obs, _ = single.reset(seed=50 + i)
+        assert vec._walkers.models[i].params == single._walkers.models[0].params
+        np.testing.assert_array_equal(obs[i], single_obs)
+    assert len({m.params for m in vec._walkers.models}) == 3
+
+
 # ------------------------------------------------- the same per-env semantics
 def test_vector_env_of_one_matches_the_single_env(env_kwargs):
     vec = AsymBipedVectorEnv(1, **env_kwargs)

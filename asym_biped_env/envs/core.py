@@ -68,20 +68,30 @@ class Walkers:
         values = {f: getattr(p, f) * (1.0 + rng.uniform(-spread, spread)) for f in _RANDOMISED}
         return replace(p, **values)
 
-    def reset(self, idx, rng: np.random.Generator, perturbation: NDArray | None = None,
-              state: tuple | None = None) -> None:
+    def reset(self, idx, rng, perturbation: NDArray | None = None, state: tuple | None = None) -> None:
         """Start robots ``idx`` at the end of right support, ``z_2* + perturbation``.
 
-        ``perturbation`` (3,) overrides the uniform draw; ``state`` = (q, dq) sets an exact
-        pre-impact state of right support.
+        ``rng``: one Generator for all, or one per robot of ``idx`` (each robot then draws
+        exactly what a single env with that generator draws: its parameters, then its
+        deviation). ``perturbation`` (3,) or (len(idx), 3) overrides the uniform draw;
+        ``state`` = (q, dq) sets an exact pre-impact state of right support.
         """
         idx = np.atleast_1d(idx)
-        for i in idx:
+        rngs = list(rng) if isinstance(rng, (list, tuple)) else [rng] * len(idx)
+        if len(rngs) != len(idx):
+            raise ValueError(f"need one generator per robot ({len(idx)}), found {len(rngs)}")
+        noise = np.asarray(self.config.reset_noise)
+        devs = np.empty((len(idx), 3))
+        for k, (i, g) in enumerate(zip(idx, rngs)):
             if self.config.param_noise > 0:
-                self.models[i] = BipedModel(self._sample_params(rng))
+                self.models[i] = BipedModel(self._sample_params(g))
+            if state is None and perturbation is None:
+                devs[k] = g.uniform(-noise, noise, size=3)
         if state is not None:
             q, dq = (np.asarray(v, dtype=float) for v in state)
-            if q.shape != (N_Q,) or dq.shape != (N_Q,) or not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
+            shapes = ((N_Q,), (len(idx), N_Q))
+            if q.shape not in shapes or dq.shape not in shapes or not (np.all(np.isfinite(q))
+                                                                        and np.all(np.isfinite(dq))):
                 raise ValueError(f"options['state'] must be finite (q, dq) of shape (8,) each, found "
                                  f"{q.shape}, {dq.shape}")
             self.q_minus[idx], self.dq_minus[idx] = q, dq
@@ -89,17 +99,16 @@ class Walkers:
         else:
             if perturbation is not None:
                 dev = np.asarray(perturbation, dtype=float)
-                if dev.shape != (3,) or not np.all(np.isfinite(dev)):
+                if dev.shape not in ((3,), (len(idx), 3)) or not np.all(np.isfinite(dev)):
                     raise ValueError(f"options['perturbation'] must be 3 finite numbers (q2 rad, dtheta rad/s, "
                                      f"dq2 rad/s), found {perturbation!r}")
                 devs = np.broadcast_to(dev, (len(idx), 3))
-            else:
-                noise = np.asarray(self.config.reset_noise)
-                devs = rng.uniform(-noise, noise, size=(len(idx), 3))
             z = self.z_star[Stance.RIGHT] + devs
+            pos = {int(i): k for k, i in enumerate(idx)}
             for group in self._groups(idx, by_stance=False):
                 model = self.models[group[0]]
-                q, dq, _ = pre_impact_state(model, self.gait.phase(Stance.RIGHT), z[np.searchsorted(idx, group)])
+                rows = [pos[int(i)] for i in group]
+                q, dq, _ = pre_impact_state(model, self.gait.phase(Stance.RIGHT), z[rows])
                 self.q_minus[group], self.dq_minus[group] = q, dq
             self.z_prev[idx] = z
         self.stance_prev[idx] = int(Stance.RIGHT)

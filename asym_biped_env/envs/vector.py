@@ -75,10 +75,9 @@ class AsymBipedVectorEnv(VectorEnv):
                 q, dq = options["state"]
             except (TypeError, ValueError):
                 raise ValueError("options['state'] must be (q, dq), each of shape (8,) or (num_envs, 8)") from None
-            state = list(zip(self._per_env(q, 8, "state"), self._per_env(dq, 8, "state")))
-        for i in range(self.num_envs):
-            self._walkers.reset([i], self._rngs[i], None if perturbation is None else perturbation[i],
-                                None if state is None else state[i])
+            state = (self._per_env(q, 8, "state"), self._per_env(dq, 8, "state"))
+        # one batched reset; env i draws from its own generator what a single env would
+        self._walkers.reset(np.arange(self.num_envs), self._rngs, perturbation, state)
         self._elapsed[:] = 0
         self._autoreset[:] = False
         obs = self._walkers.observation()
@@ -127,9 +126,9 @@ class AsymBipedVectorEnv(VectorEnv):
             if self.max_episode_steps is not None:
                 # as Gymnasium's TimeLimit: the limit truncates even a step that also terminates
                 truncated[stepping] = self._elapsed[stepping] >= self.max_episode_steps
-        for i in resetting:
-            w.reset([i], self._rngs[i])
-            self._elapsed[i] = 0
+        if resetting.size:
+            w.reset(resetting, [self._rngs[i] for i in resetting])
+            self._elapsed[resetting] = 0
         self._autoreset = terminated | truncated
         infos = {
             **terms, **info_arrays, "stance": stance, "z": z, "failure": failure,
@@ -143,8 +142,7 @@ class AsymBipedVectorEnv(VectorEnv):
     def reset_envs(self, idx) -> np.ndarray:
         """Reset envs ``idx`` now (same-step autoreset, for the SB3 adapter); their observations."""
         idx = np.atleast_1d(idx)
-        for i in idx:
-            self._walkers.reset([i], self._rngs[i])
+        self._walkers.reset(idx, [self._rngs[i] for i in idx])
         self._elapsed[idx] = 0
         self._autoreset[idx] = False
         return self._walkers.observation()[idx]
