@@ -271,6 +271,16 @@ def test_gymnasium_check_env_without_warnings(env_kwargs):
         check_env(e.unwrapped)  # also renders through the spec's render modes
 
 
+@pytest.mark.slow
+def test_gymnasium_check_env_full_mode(env_kwargs):
+    from gymnasium.utils.env_checker import check_env
+
+    e = gym.make(ENV_ID, **env_kwargs, mode="full")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(e.unwrapped, skip_render_check=True)
+
+
 def test_sb3_check_env_without_warnings(env_kwargs):
     pytest.importorskip("stable_baselines3")
     from stable_baselines3.common.env_checker import check_env
@@ -341,6 +351,12 @@ def test_reset_perturbation_sets_the_exact_deviation(env):
     np.testing.assert_allclose(info["z"], u.gait.z_star(Stance.RIGHT) + p, atol=1e-12)
     np.testing.assert_allclose(obs[:3], p / np.asarray(u.config.observation_scale), rtol=1e-6)
     assert info["stance"] == int(Stance.RIGHT)
+
+
+def test_observation_is_clipped_to_its_bounds(env):
+    obs, info = env.reset(options={"perturbation": [0.6, -2.0, 3.0]})  # 12, 8 and 12 scales away
+    assert env.observation_space.contains(obs)
+    np.testing.assert_array_equal(obs[:3], np.array([10.0, -8.0, 10.0], dtype=np.float32))
 
 
 def test_reset_state_sets_the_exact_pre_impact_state(env):

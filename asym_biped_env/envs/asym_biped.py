@@ -65,7 +65,9 @@ class AsymBipedEnv(gym.Env):
 
     ``terminated`` when a step fails (``info["failure"]``: fall, slip, negative normal force,
     scuffing, theta reversal, missed impact, singular decoupling matrix, torque limit, invalid
-    impact, solver failure). ``truncated`` only by the registered TimeLimit (50 steps, 25 cycles).
+    impact, solver failure). The observation of a failed step is the last valid one (the step
+    is not applied). ``truncated`` only by the registered TimeLimit (50 steps, 25 cycles); the
+    env itself never truncates. Step again only after ``reset``.
 
     ## Arguments
 
