@@ -305,3 +305,25 @@ def test_sb3_adapter_seed_and_set_options(env_kwargs, sb3):
     venv.set_options({"perturbation": p[1]})
     np.testing.assert_allclose(venv.reset()[:, :3], np.broadcast_to(p[1] / scale, (2, 3)), rtol=1e-6, atol=1e-7)
     assert not np.array_equal(venv.reset(), venv.reset())  # options and seeds are used once
+
+
+def test_mixed_stances_in_one_step_match_single_envs(env_kwargs):
+    """Robots in left and right support in the same vector step (after uneven resets)."""
+    from asym_biped_env.envs.core import Walkers
+
+    vec = AsymBipedVectorEnv(2, **env_kwargs)
+    w = vec._walkers
+    assert isinstance(w, Walkers)
+    vec.reset(seed=0, options={"perturbation": [0.0, 0.0, 0.0]})
+    zero = np.zeros((1, 6))
+    w.step(zero, np.array([0]))  # robot 0 takes its left step alone
+    out = w.step(np.zeros((2, 6)))  # robot 0 steps in right support, robot 1 in left
+    assert out["stance"].tolist() == [int(Stance.RIGHT), int(Stance.LEFT)]
+    single = AsymBipedEnv(**env_kwargs)
+    single.reset(options={"perturbation": [0.0, 0.0, 0.0]})
+    first = single.step(np.zeros(6))[4]
+    second = single.step(np.zeros(6))[4]
+    assert out["failure"] == [None, None]
+    assert first["failure"] is None and second["failure"] is None
+    np.testing.assert_allclose(out["z"][1], first["z"], rtol=0, atol=5e-6)
+    np.testing.assert_allclose(out["z"][0], second["z"], rtol=0, atol=5e-6)
