@@ -110,7 +110,8 @@ class EventBasedController:
         / :class:`AsymBipedVectorEnv`, and the SB3 adapter of :mod:`asym_biped_env.sb3`. The
         gait (with the env's output selection), ``beta_scale``, ``observation_scale`` and the
         step options (friction, torque limit, dt) are the env's; ``kwargs`` go to the
-        constructor (``design``, ``m``, ``target_rho``, ...).
+        constructor (``design``, ``m``, ``target_rho``, ...). The design uses the nominal gait:
+        an env's ``param_noise`` randomises the plant, not the controller.
         """
         config = _env_config(env)
         for key in ("beta_scale", "observation_scale", "options"):
