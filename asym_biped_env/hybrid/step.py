@@ -195,6 +195,35 @@ def _dop853(rhs, x, k1, h):
     return x + hx * (_DOP_B @ flat).reshape(x.shape), K
 
 
+def _dop853_dense(rhs, x0, K, x1, f1, h):
+    """Coefficients (7, n, d) of DOP853's dense output over a step (scipy's construction):
+    the 12 stages K (n, 12, d), the end point's derivative, and 3 extra stages."""
+    n, d = x0.shape
+    Kx = np.empty((_dop.N_STAGES_EXTENDED, n, d))
+    Kx[:_DOP_STAGES] = K.transpose(1, 0, 2)
+    Kx[_DOP_STAGES] = f1
+    for s in range(_DOP_STAGES + 1, _dop.N_STAGES_EXTENDED):
+        a = _dop.A[s, :s]
+        Kx[s] = rhs(x0 + h * (a @ Kx[:s].reshape(s, -1)).reshape(n, d))
+    delta = x1 - x0
+    F = np.empty((_dop.INTERPOLATOR_POWER, n, d))
+    F[0] = delta
+    F[1] = h * Kx[0] - delta
+    F[2] = 2 * delta - h * (f1 + Kx[0])
+    F[3:] = h * (_dop.D @ Kx.reshape(_dop.N_STAGES_EXTENDED, -1)).reshape(-1, n, d)
+    return F
+
+
+def _dense_value(F, x0, tau):
+    """The dense output at tau (n,) in [0, 1] of the step (scipy's Dop853DenseOutput)."""
+    tau = tau[:, None]
+    y = np.zeros_like(x0)
+    for i, f in enumerate(F[::-1]):
+        y += f
+        y *= tau if i % 2 == 0 else 1 - tau
+    return y + x0
+
+
 def _dop853_error(K, f_new, x, x_new, h, rtol, atol):
     """Per-robot error norm of a DOP853 step (scipy's estimate; < 1 is accepted)."""
     scale = atol + np.maximum(np.abs(x), np.abs(x_new)) * rtol
@@ -426,15 +455,16 @@ def _hermite(x0, f0, x1, f1, h, tau):
             + (-2 * t3 + 3 * t2) * x1 + (t3 - t2) * h * f1)
 
 
-def _locate_guard(dyn, constraint, x0, f0, x1, f1, h, z0, z1, iterations=40):
-    """tau in [0, 1] where the swing height on the Hermite interpolant is zero (Illinois)."""
-    lo, hi = np.zeros(len(x0)), np.ones(len(x0))
+def _locate_guard(dyn, constraint, interp, z0, z1, iterations=40):
+    """tau in [0, 1] where the swing height on the interpolant ``interp(tau)`` of the last
+    step is zero (Illinois)."""
+    lo, hi = np.zeros(len(z0)), np.ones(len(z0))
     zlo, zhi = z0.copy(), z1.copy()
-    side = np.zeros(len(x0))
+    side = np.zeros(len(z0))
     tau = hi.copy()
     for _ in range(iterations):
         tau = np.clip((lo * zhi - hi * zlo) / (zhi - zlo), lo, hi)
-        z = dyn.swing_height(constraint, _hermite(x0, f0, x1, f1, h, tau))
+        z = dyn.swing_height(constraint, interp(tau))
         if np.all(np.abs(z) < 1e-13):
             break
         upper = z > 0
@@ -602,16 +632,23 @@ def _simulate(model, phase, q_plus, dq_plus, beta, mode, options, monitor):
         # Guard crossing between the previous accepted point and this one.
         crossed = np.zeros(active.size, dtype=bool)
         if prev is not None:
-            x_prev, f_prev, z_prev, dz_prev, s_prev, h_prev, effort_prev = prev
+            x_prev, f_prev, z_prev, dz_prev, s_prev, h_prev, effort_prev, K_prev = prev
             c = np.flatnonzero((z_prev > 0) & (ev.z_sw <= 0) & armed & (ev.dz_sw < 0))
             crossed[c] = True
             if True:
                 if c.size:
                     cc = constraint.take(c)
-                    tau = _locate_guard(dyn, cc, x_prev[c], f_prev[c], x[c], ev.dx[c], h_prev, z_prev[c],
-                                        ev.z_sw[c])
-                    xm, dt_m = _refine_guard(dyn, cc, x_prev[c], f_prev[c], x[c], ev.dx[c], h_prev, tau,
-                                             one_step)
+                    if K_prev is not None:
+                        # DOP853's own 7th-order dense output over the last step (3 more stages).
+                        F = _dop853_dense(stage(cc), x_prev[c], K_prev[c], x[c], ev.dx[c], h_prev)
+                        interp = lambda tau_, F=F, x0=x_prev[c]: _dense_value(F, x0, tau_)  # noqa: E731
+                        tau = _locate_guard(dyn, cc, interp, z_prev[c], ev.z_sw[c])
+                        xm, dt_m = interp(tau), np.zeros(c.size)
+                    else:
+                        interp = lambda tau_, a=(x_prev[c], f_prev[c], x[c], ev.dx[c], h_prev): _hermite(*a, tau_)  # noqa: E731
+                        tau = _locate_guard(dyn, cc, interp, z_prev[c], ev.z_sw[c])
+                        xm, dt_m = _refine_guard(dyn, cc, x_prev[c], f_prev[c], x[c], ev.dx[c], h_prev, tau,
+                                                 one_step)
                     x_minus[active[c]] = xm
                     t_end[active[c]] = t - h_prev + tau * h_prev + dt_m
                     if adaptive:  # the effort of the last step up to the impact only
@@ -684,12 +721,14 @@ def _simulate(model, phase, q_plus, dq_plus, beta, mode, options, monitor):
             if not adaptive:
                 x_new = _rk4(stage(constraint), x, ev_dx, h)
                 h_taken = h
+                K_last = None
                 ev = None
             else:
                 h = min(h, options.max_step, options.t_max - t)
                 while True:
                     dyn.quadrature = [usq]
                     x_new, K = _dop853(stage(constraint), x, ev_dx, h)
+                    K_last = K.transpose(1, 0, 2)  # robots first
                     stage_usq = dyn.quadrature
                     dyn.quadrature = None
                     try:
@@ -725,7 +764,7 @@ def _simulate(model, phase, q_plus, dq_plus, beta, mode, options, monitor):
         else:
             step_effort = h_taken * usq
         stats.effort[active] += step_effort
-        prev = (x, ev_dx, ev_z, ev_dz, s, h_taken, step_effort)
+        prev = (x, ev_dx, ev_z, ev_dz, s, h_taken, step_effort, K_last)
         x = x_new
         t += h_taken
 
