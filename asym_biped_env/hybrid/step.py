@@ -38,7 +38,7 @@ from scipy.integrate._ivp import dop853_coefficients as _dop
 
 from asym_biped_env.constraints.virtual import PhaseSpec, StepConstraint, theta_of
 from asym_biped_env.model.biped import N_Q, N_U, BipedModel, ImpactResult, Stance
-from asym_biped_env.model.kinematics import batch
+from asym_biped_env.model.kinematics import FOOT, batch
 from asym_biped_env.motion import MotionGains, decoupling_sigma_min, motion_control
 
 __all__ = ["FAILURE_REASONS", "StepOptions", "StepResult", "MonitoredOutputs", "simulate_step",
@@ -257,6 +257,7 @@ class _Dynamics:
 
     def __init__(self, model: BipedModel, stance: Stance, mode: str, options: StepOptions):
         geom = model._geometry[stance]
+        self._geom = geom
         self.model, self.stance, self.mode, self.options = model, stance, mode, options
         self._single = geom.kin["mass_rows"]
         self._K = self._single.K
@@ -399,15 +400,17 @@ class _Dynamics:
         p.grf = acc.reshape(n, 3, 5) @ self.sqrt_m
         p.monitor_sigma = (np.full(n, np.nan) if monitor is None
                            else _monitor_sigma(monitor, constraint, p.q, p.dq, dinv_b))
+        # One kinematics call: the points (five masses, then the swing foot) and their Jacobians.
         if n == 1:
-            skeleton = model.skeleton(p.q[0], stance)[None]
-            p.dz_sw = model.swing_foot_velocity(p.q[0], p.dq[0], stance)[None, 2]
+            points, jac = model._points_jacobians(p.q[0], self._geom)
+            points, jac = points[None], jac[None]
         else:
-            skeleton = model.skeleton(p.q, stance)
-            p.dz_sw = model.swing_foot_velocity(p.q, p.dq, stance)[:, 2]
-        p.hip_z = skeleton[:, 2, 2]
-        p.z_sw = skeleton[:, 5, 2]
-        p.foot_y = skeleton[:, 5, 1]
+            points, jac = model._points_jacobians(p.q, self._geom)
+        p.dz_sw = np.einsum("nj,nj->n", jac[:, FOOT, 2, :], p.dq)
+        # The stance hip from the masses at the link midpoints: hip = 2 m_thigh - 2 m_shin.
+        p.hip_z = 2.0 * (points[:, 1, 2] - points[:, 0, 2])
+        p.z_sw = points[:, FOOT, 2]
+        p.foot_y = points[:, FOOT, 1]
         return p
 
     def configuration(self, constraint, x):
