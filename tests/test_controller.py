@@ -141,3 +141,24 @@ def test_from_env_designs_from_the_envs_poincare_maps(env_kwargs):
     again = EventBasedController.from_env(gym.make_vec(ENV_ID, num_envs=2, **env_kwargs), jacobians=ctrl.jacobians)
     for s in (Stance.LEFT, Stance.RIGHT):
         np.testing.assert_array_equal(again.gains[s].K, ctrl.gains[s].K)
+
+
+@pytest.mark.slow
+def test_reference_controller_converges_through_the_env(env_kwargs):
+    """From the observation alone, the designed controller shrinks the deviation; beta = 0 does not.
+
+    A fifth of the paper's perturbation, so that the test also holds on development gaits.
+    """
+    env = gym.make(ENV_ID, **env_kwargs, reset_noise=(0.002, 0.01, 0.01))
+    controller = EventBasedController.from_env(env)
+    assert controller.rho_closed < 0.5
+    finals = {}
+    for name, policy in (("reference", controller), ("zero", ZeroAction.from_env(env))):
+        obs, _ = env.reset(seed=0)
+        start = np.linalg.norm(obs[:3])
+        for _ in range(8):
+            obs, _, terminated, _, info = env.step(policy.predict(obs)[0])
+            assert not terminated, (name, info["failure"])
+        finals[name] = np.linalg.norm(obs[:3]) / start
+    assert finals["reference"] < 0.1
+    assert finals["reference"] < 0.2 * finals["zero"]
