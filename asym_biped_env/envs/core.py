@@ -151,20 +151,17 @@ class Walkers:
             prev = Stance(int(self.stance_prev[group[0]]))
             stance = prev.other
             imp = model.impact(self.q_minus[group], self.dq_minus[group], prev)
-            rows = [pos[int(i)] for i in group]
+            rows = np.array([pos[int(i)] for i in group])
             r = simulate_steps(model, self.gait.phase(stance), imp.q_plus, imp.dq_plus, beta[rows],
                                self.config.mode, self.options)
-            for k, i in enumerate(group):
-                j = pos[int(i)]
+            for k, j in enumerate(rows):
                 out["failure"][j] = r.failure[k]
-                out["step_time"][j] = r.step_time[k]
-                out["max_friction_ratio"][j] = r.max_friction_ratio[k]
-                out["min_normal_force"][j] = r.min_normal_force[k]
-                out["peak_torque"][j] = r.peak_torque[k]
-                out["stance"][j] = int(stance)
-                if r.failure[k] is None:
-                    self.q_minus[i], self.dq_minus[i] = r.q_minus[k], r.dq_minus[k]
-                    self.z_prev[i] = r.z[k]
-                    self.stance_prev[i] = int(stance)
-                out["z"][j] = r.z[k]
+            for key in ("step_time", "max_friction_ratio", "min_normal_force", "peak_torque", "z"):
+                out[key][rows] = getattr(r, key)
+            out["stance"][rows] = int(stance)
+            ok = np.array([f is None for f in r.failure])
+            done = group[ok]  # a failed step is not applied: those robots keep their last state
+            self.q_minus[done], self.dq_minus[done] = r.q_minus[ok], r.dq_minus[ok]
+            self.z_prev[done] = r.z[ok]
+            self.stance_prev[done] = int(stance)
         return out
