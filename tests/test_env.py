@@ -555,3 +555,12 @@ def test_zero_beta_with_actuated_outputs_falls():
     env = gym.make(ENV_ID, outputs="actuated")
     steps, failure = _episode(env, ZeroAction.from_env(env), seed=0)
     assert failure is not None and steps < 50
+
+
+def test_render_leaves_the_matplotlib_backend_alone(env_kwargs):
+    matplotlib = pytest.importorskip("matplotlib")
+    before = matplotlib.get_backend()
+    e = gym.make(ENV_ID, **env_kwargs, render_mode="rgb_array")
+    e.reset(seed=0)
+    e.render()
+    assert matplotlib.get_backend() == before

@@ -12,9 +12,7 @@ __all__ = ["render_stick_figure"]
 def render_stick_figure(model: BipedModel, q: np.ndarray, stance: Stance, size=(640, 320)) -> np.ndarray:
     """(H, W, 3) uint8: side view (walking axis, up) and front view (lateral, up)."""
     try:
-        import matplotlib
-
-        matplotlib.use("Agg")
+        # Figure + the Agg canvas directly: no pyplot, and the user's backend is left alone.
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
     except ImportError as exc:
