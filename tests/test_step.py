@@ -346,6 +346,23 @@ def test_adaptive_step_matches_tight_reference(gait, model, post_impact, stance,
     assert abs(result.effort - fixed.effort) < 0.02 * fixed.effort
 
 
+@pytest.mark.parametrize("stance", STANCES, ids=STANCE_IDS)
+def test_adaptive_step_off_the_orbit_matches_tight_reference(gait, model, post_impact, stance):
+    """Perturbed post-impact velocities (a large h_c, whose fade ends with a jump in the third
+    derivative of phi) under the default integrator: still within 1e-6 of DOP853 at rtol 1e-11
+    (measured below 4e-8)."""
+    q_plus, dq_plus = post_impact[stance]
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        dq = dq_plus + 3e-3 * rng.standard_normal(8)
+        q_ref, dq_ref, t_ref = reference_step(model, gait.phase(stance), q_plus, dq)
+        r = simulate_step(model, gait.phase(stance), q_plus, dq, options=StepOptions(friction_coefficient=10.0))
+        assert r.failure is None, r.failure
+        err = max(np.max(np.abs(r.q_minus - q_ref)), np.max(np.abs(r.dq_minus - dq_ref)))
+        assert err < 1e-6, err
+        assert abs(r.step_time - t_ref) < 1e-6
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("stance", STANCES, ids=STANCE_IDS)
 def test_hzd_step_error_is_fourth_order_in_dt(gait, model, post_impact, stance):

@@ -11,7 +11,7 @@ foot leaving the ground at lift-off does not count). Two modes:
 * ``"full"``: the 16-dim closed loop ``[q, dq]`` under the inner loop of Eq. 25.
 
 Integration: by default (``StepOptions.dt`` None, no recording) an adaptive DOP853 with one
-step size shared by the batch (error per robot, the worst decides), about 15-25 steps of
+step size shared by the batch (error per robot, the worst decides), about 25-30 steps of
 12 right-hand sides per walking step; the validity figures are taken at the accepted points
 (at most ``max_step`` apart). With ``dt`` set, or ``record=True`` (plots want a fixed grid),
 fixed-step RK4 with the figures at every grid point. In both the guard is bracketed on the
@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 
 from scipy.integrate._ivp import dop853_coefficients as _dop
 
-from asym_biped_env.constraints.virtual import PhaseSpec, StepConstraint, theta_of
+from asym_biped_env.constraints.virtual import HS_ZERO_FRACTION, PhaseSpec, StepConstraint, theta_of
 from asym_biped_env.model.biped import N_Q, N_U, BipedModel, ImpactResult, Stance
 from asym_biped_env.model.kinematics import FOOT, batch
 from asym_biped_env.motion import MotionGains, decoupling_sigma_min, motion_control
@@ -83,7 +83,7 @@ class StepOptions:
     hc_fraction: float = 0.5  # h_c vanishes this far from theta+ to theta_f
     rtol: float = 1e-8  # adaptive DOP853: relative tolerance of the local error
     atol: float = 1e-8  # adaptive DOP853: absolute tolerance (rad, rad/s)
-    max_step: float = 0.025  # s, adaptive DOP853: largest step (the validity figures are sampled per step)
+    max_step: float = 0.015  # s, adaptive DOP853: largest step (larger steps fool the error estimate; figures sampled per step)
 
     def __post_init__(self):
         positive = ("t_max", "friction_coefficient", "fall_height", "guard_fraction",
@@ -193,6 +193,39 @@ def _dop853(rhs, x, k1, h):
     for s in range(1, _DOP_STAGES):
         K[s] = rhs(x + hx * (_DOP_A[s, :s] @ flat[:s]).reshape(x.shape))
     return x + hx * (_DOP_B @ flat).reshape(x.shape), K
+
+
+def _kinks(constraint: StepConstraint) -> list:
+    """theta (n,) where the derivatives of phi jump: the end of the h_c fade (third
+    derivative) and the 90 % point of h_s (second derivative)."""
+    out = []
+    if np.any(constraint.hc_value != 0) or np.any(constraint.hc_slope != 0):
+        out.append(constraint.theta_plus + constraint.hc_span)
+    if np.any(constraint.beta != 0):
+        ph = constraint.phase
+        out.append(np.broadcast_to(ph.theta_ini + HS_ZERO_FRACTION * (np.asarray(ph.theta_f) - ph.theta_ini),
+                                   constraint.theta_plus.shape))
+    return out
+
+
+def _cut_at_kink(constraint, mode, x, f, h):
+    """One robot: shorten the step to end at the next kink of phi (predicted from theta and
+    its two rates), so that no step straddles it (the error estimate would reject it)."""
+    if mode == "hzd":
+        theta, dtheta, ddtheta = x[0], x[2], f[2]
+    else:
+        theta, dtheta, ddtheta = -x[0] - 0.5 * x[2], -x[N_Q] - 0.5 * x[N_Q + 2], -f[N_Q] - 0.5 * f[N_Q + 2]
+    for kink in _kinks(constraint):
+        gap = float(kink[0] - theta)
+        if not (gap > 1e-9 and dtheta > 0):
+            continue
+        disc = dtheta * dtheta + 2.0 * ddtheta * gap
+        if disc <= 0:
+            continue
+        tau = 2.0 * gap / (dtheta + np.sqrt(disc))  # the smaller root, stable
+        if 10 * _H_MIN < tau < h:
+            h = float(tau)
+    return h
 
 
 def _dop853_dense(rhs, x0, K, x1, f1, h):
@@ -728,6 +761,8 @@ def _simulate(model, phase, q_plus, dq_plus, beta, mode, options, monitor):
                 ev = None
             else:
                 h = min(h, options.max_step, options.t_max - t)
+                if active.size == 1:
+                    h = _cut_at_kink(constraint, mode, x[0], ev_dx[0], h)
                 while True:
                     dyn.quadrature = [usq]
                     x_new, K = _dop853(stage(constraint), x, ev_dx, h)
