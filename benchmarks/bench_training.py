@@ -63,6 +63,7 @@ def main(argv=None) -> int:
                     "and evaluation")
     ap.add_argument("--eval-freq", type=int, default=5_000, help="EvalCallback period in walking steps")
     ap.add_argument("--n-eval-episodes", type=int, default=16)
+    ap.add_argument("--checkpoint-freq", type=int, default=20_000, help="walking steps between checkpoints (0: none)")
     ap.add_argument("--suite", choices=("paper", "quick", "full"), default="full")
     ap.add_argument("--episodes", type=int, default=20, help="evaluation episodes per condition")
     ap.add_argument("--max-steps", type=int, default=50, help="evaluation episode length (50 = the registered limit)")
@@ -81,12 +82,12 @@ def main(argv=None) -> int:
     for algo in args.algos:
         cfg = TrainConfig(algo=algo, total_timesteps=args.total_timesteps, seed=args.seed, out=str(out / algo),
                           n_envs=args.n_envs, env_kwargs=env_kwargs, progress=False, eval_freq=args.eval_freq,
-                          n_eval_episodes=args.n_eval_episodes, checkpoint_freq=max(args.eval_freq * 4, 1))
+                          n_eval_episodes=args.n_eval_episodes, checkpoint_freq=args.checkpoint_freq)
         print(f"training {algo} for {args.budget:.0f} s ...", flush=True)
         result = train(cfg, callbacks=[_budget_callback(args.budget)])
         record["runs"][algo] = {"timesteps": result.num_timesteps, "wall_time_s": result.wall_time,
                                 "steps_per_s": result.steps_per_second, "interrupted": result.interrupted,
-                                "n_envs": cfg.n_envs}
+                                "n_envs": cfg.n_envs or "yaml"}
         best = out / algo / "best_model.zip"
         agents.append(f"{algo}:{best if args.use_best and best.exists() else out / algo / 'model.zip'}")
     (out / "training.json").write_text(json.dumps(record, indent=1) + "\n")

@@ -147,7 +147,7 @@ def test_smoke_train_512_steps_save_load_evaluate(env_kwargs, tmp_path):
 
     from asym_biped_env.evaluation import evaluate_main, load_agent
 
-    cfg = _config(tmp_path, TINY_PPO, algo="ppo", total_timesteps=512, seed=1, env_kwargs=env_kwargs, n_envs=16,
+    cfg = _config(tmp_path, TINY_PPO, algo="ppo", total_timesteps=512, seed=1, env_kwargs=env_kwargs, n_envs=32,
                   eval_freq=256, checkpoint_freq=256)
     result = train(cfg, log=lambda *a: None)
     run = tmp_path / "run"
@@ -160,7 +160,7 @@ def test_smoke_train_512_steps_save_load_evaluate(env_kwargs, tmp_path):
     import yaml
 
     recorded = yaml.safe_load((run / "config.yml").read_text())
-    assert recorded["algo"] == "ppo" and recorded["total_timesteps"] == 512 and recorded["n_envs"] == 16
+    assert recorded["algo"] == "ppo" and recorded["total_timesteps"] == 512 and recorded["n_envs"] == 32
     assert recorded["hyperparams"]["n_steps"] == 16 and recorded["env_kwargs"] == env_kwargs
     model = PPO.load(run / "model.zip")
     assert model.num_timesteps == 512
@@ -236,7 +236,32 @@ def test_sac_with_vecnormalize_saves_stats_and_replay_buffer(env_kwargs, tmp_pat
         assert (run / name).exists(), name
     agent = load_agent(run / "model.zip")
     assert agent.algo == "sac" and agent.vecnormalize is not None
+    from asym_biped_env.envs.config import EnvConfig
+
+    agent.bind(EnvConfig.from_kwargs(**env_kwargs))
+    actions, _ = agent.predict(np.zeros((3, 5), dtype=np.float32))
+    assert actions.shape == (3, 6) and np.all(np.abs(actions) <= 1)
     result = train(_config(tmp_path, TINY_SAC, algo="sac", total_timesteps=64, env_kwargs=env_kwargs,
                            resume=str(run / "checkpoints" / "model_24_steps.zip"), out=str(tmp_path / "c")),
                    log=lambda *a: None)
     assert result.num_timesteps == 64
+
+
+@pytest.mark.slow
+def test_bench_training_runs_on_a_tiny_budget(env_kwargs, tmp_path):
+    import importlib.util
+    import json
+    import pathlib
+
+    path = pathlib.Path(__file__).resolve().parent.parent / "benchmarks" / "bench_training.py"
+    spec = importlib.util.spec_from_file_location("bench_training", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    kw = [f"{k}={v}" for k, v in env_kwargs.items()]
+    assert bench.main(["--budget", "1", "--algos", "ppo", "sac", "--n-envs", "2", "--episodes", "1", "--suite", "paper",
+                       "--max-steps", "1", "--eval-freq", "0", "--checkpoint-freq", "0", "--out", str(tmp_path),
+                       *(["--env-kwargs", *kw] if kw else [])]) == 0
+    record = json.loads((tmp_path / "training.json").read_text())
+    assert set(record["runs"]) == {"ppo", "sac"} and record["runs"]["ppo"]["timesteps"] >= 2
+    results = json.loads((tmp_path / "results.json").read_text())
+    assert set(results["methods"]) == {"reference", "beta0", "ppo", "sac"}

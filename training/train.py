@@ -270,8 +270,14 @@ def train(cfg: TrainConfig, callbacks=(), log=print) -> TrainResult:
         def _on_step(self) -> bool:
             return not self.requested
 
+    class _Chain(CallbackList):
+        """Stops at the first callback that asks to stop (the later ones, e.g. evaluation, do not run)."""
+
+        def _on_step(self) -> bool:
+            return all(cb.on_step() for cb in self.callbacks)
+
     stop = _StopOnRequest()
-    cbs = [stop]
+    cbs = [stop, *callbacks]  # the caller's callbacks (e.g. a wall-clock budget) run before the evaluation
     eval_cb = None
     if cfg.eval_freq:
         n_eval = min(cfg.n_eval_episodes, 16)
@@ -286,7 +292,6 @@ def train(cfg: TrainConfig, callbacks=(), log=print) -> TrainResult:
     if cfg.checkpoint_freq:
         cbs.append(CheckpointCallback(max(cfg.checkpoint_freq // n_envs, 1), str(out / "checkpoints"), "model",
                                       save_replay_buffer=off_policy, save_vecnormalize=normalize is not None))
-    cbs += list(callbacks)
     progress = sys.stdout.isatty() if cfg.progress is None else bool(cfg.progress)
     remaining = total - model.num_timesteps
     interrupted = False
@@ -304,7 +309,7 @@ def train(cfg: TrainConfig, callbacks=(), log=print) -> TrainResult:
     old_handler = signal.signal(signal.SIGINT, on_sigint) if in_main else None
     try:
         if remaining > 0:
-            model.learn(remaining, callback=CallbackList(cbs), reset_num_timesteps=False, progress_bar=progress,
+            model.learn(remaining, callback=_Chain(cbs), reset_num_timesteps=False, progress_bar=progress,
                         tb_log_name=cfg.algo)
         else:
             log(f"already at {model.num_timesteps} >= {total} timesteps: nothing to train")
