@@ -39,8 +39,9 @@ def _cmd_gait_design(args: argparse.Namespace) -> int:
     params = BipedParams()
     if args.params:
         params = BipedParams.from_dict(json.loads(open(args.params).read()))
+    start = json.loads(open(args.resume).read()) if args.resume else None
     t0 = time.perf_counter()
-    data = design_default_gait(params, iterations=args.iterations, verbose=not args.quiet)
+    data = design_default_gait(params, start=start, verbose=not args.quiet)
     save_gait(args.out, data)
     print(f"wrote {args.out} in {time.perf_counter() - t0:.0f} s")
     return 0
@@ -70,7 +71,7 @@ def _add_gait(subparsers: argparse._SubParsersAction) -> None:
     d = sub.add_parser("design", help="design a periodic asymmetric gait (deterministic)")
     d.add_argument("--out", required=True, help="gait JSON file to write")
     d.add_argument("--params", help="JSON file of BipedParams fields (default: the paper's Fig. 1 robot)")
-    d.add_argument("--iterations", type=int, default=150, help="SLSQP iterations (default 150)")
+    d.add_argument("--resume", metavar="GAIT", help="continue the design rounds from a gait file this command wrote")
     d.add_argument("--quiet", action="store_true")
     d.set_defaults(func=_cmd_gait_design)
     pl = sub.add_parser("plot", help="write the Fig. 3-5 analogues as PNGs")

@@ -14,7 +14,9 @@ closed-loop Jacobian is ``A_e = (A_2 - F_2 K_2)(A_1 - F_1 K_1)`` (Eq. 40). Two g
   the linearisation holds.
 * ``design="robust"`` (default): Eq. 42 with a Tikhonov-regularised pseudo-inverse
   ``F^T (F F^T + lambda^2 I)^-1``, ``lambda = regularization * sigma_max(F_v)``, and beta
-  clipped to ``max_beta``. It trades the exact ``rho(A)/(m1 m2)`` for bounded gains.
+  clipped to ``max_beta``. It trades the exact ``rho(A)/(m1 m2)`` for smaller gains;
+  ``regularization="auto"`` takes the largest lambda whose linear closed loop still has
+  ``rho(A_e) <= 0.8``.
 """
 
 from __future__ import annotations
@@ -46,6 +48,14 @@ class _PhaseGain:
     m: float
 
 
+def _check_rank(jac: PhaseJacobians) -> None:
+    sv = np.linalg.svd(jac.F, compute_uv=False)
+    rank = int(np.sum(sv > 1e-10 * max(sv[0], 1e-300)))
+    if rank < 3:
+        raise RankDeficientError(
+            f"F_{int(jac.stance)} has rank {rank} < 3 (singular values {sv}); Eq. 42-43 need full row rank")
+
+
 class EventBasedController:
     """``beta_v = -K_v (z_{v-1} - z*_{v-1})`` with the gains of Eq. 42.
 
@@ -55,7 +65,7 @@ class EventBasedController:
     m: (m_1, m_2) of Eq. 42, default (4, 4); or ``target_rho`` in [0.3, 0.8] to solve
         ``m_1 = m_2 = sqrt(rho(A) / target_rho)`` (paper, end of Sect. 3.2).
     design: ``"paper"`` or ``"robust"``.
-    regularization: the robust design's lambda as a fraction of sigma_max(F_v).
+    regularization: the robust design's lambda as a fraction of sigma_max(F_v), or "auto".
     max_beta: rad, the robust design's bound on every beta component (None: unbounded).
     beta_scale: rad per unit of action, for :meth:`predict` (the env's ``beta_scale``).
     jacobians: precomputed phase Jacobians (left, right), to skip the differentiation.
@@ -63,7 +73,7 @@ class EventBasedController:
     """
 
     def __init__(self, gait: Gait, m: tuple[float, float] = (4.0, 4.0), target_rho: float | None = None,
-                 design: str = "robust", regularization: float = 0.05, max_beta: float | None = 0.3,
+                 design: str = "robust", regularization: float | str = "auto", max_beta: float | None = 0.3,
                  beta_scale: float = 0.3, jacobians: tuple[PhaseJacobians, PhaseJacobians] | None = None,
                  observation_scale: NDArray | None = None, options=None):
         if design not in DESIGNS:
@@ -72,13 +82,14 @@ class EventBasedController:
             raise ValueError(f"beta_scale must be positive, found {beta_scale}")
         if max_beta is not None and not (np.isfinite(max_beta) and max_beta > 0):
             raise ValueError(f"max_beta must be None or positive, found {max_beta}")
-        if not (np.isfinite(regularization) and regularization >= 0):
-            raise ValueError(f"regularization must be >= 0, found {regularization}")
+        if not (regularization == "auto" or (isinstance(regularization, (int, float))
+                                             and np.isfinite(regularization) and regularization >= 0)):
+            raise ValueError(f"regularization must be 'auto' or a number >= 0, found {regularization!r}")
         self.gait = gait
         self.design = design
         self.beta_scale = float(beta_scale)
         self.max_beta = None if design == "paper" else max_beta
-        self.regularization = regularization if design == "robust" else 0.0
+        self._regularization = regularization if design == "robust" else 0.0
         self.observation_scale = None if observation_scale is None else np.asarray(observation_scale, float)
         if jacobians is None:
             jacobians = (phase_jacobians(gait, Stance.LEFT, options=options),
@@ -96,10 +107,13 @@ class EventBasedController:
         if len(m) != 2 or not all(np.isfinite(v) and v > 0 for v in m):
             raise ValueError(f"m must be two positive numbers (m_1, m_2), found {m}")
         self.m = m
-        self.gains = {j.stance: self._gain(j, mv) for j, mv in zip((j1, j2), m)}
-        g1, g2 = self.gains[Stance.LEFT], self.gains[Stance.RIGHT]
-        self.A_closed = (g2.A - g2.F @ g2.K) @ (g1.A - g1.F @ g1.K)  # Eq. (40)
-        self.rho_closed = spectral_radius(self.A_closed)
+        for j in (j1, j2):
+            _check_rank(j)
+        if self._regularization == "auto":
+            self.regularization = self._auto_regularization(j1, j2)
+        else:
+            self.regularization = float(self._regularization)
+        self.gains, self.A_closed, self.rho_closed = self._design(j1, j2, self.regularization)
         self.z_star = {s: gait.z_star(s) for s in (Stance.LEFT, Stance.RIGHT)}
 
     @classmethod
@@ -120,17 +134,27 @@ class EventBasedController:
         return cls(config.loaded_gait, beta_scale=config.beta_scale, observation_scale=config.observation_scale,
                    options=config.step_options(), **kwargs)
 
-    def _gain(self, jac: PhaseJacobians, m: float) -> _PhaseGain:
+    # Largest regularisation (fraction of sigma_max(F_v)) whose closed loop keeps
+    # rho(A_e) <= AUTO_TARGET_RHO: the smallest gains that still stabilise the linearisation.
+    AUTO_TARGET_RHO = 0.8
+
+    def _auto_regularization(self, j1: PhaseJacobians, j2: PhaseJacobians) -> float:
+        grid = np.concatenate([[0.0], np.logspace(-4, 0, 41)])
+        stable = [lam for lam in grid if self._design(j1, j2, lam)[2] <= self.AUTO_TARGET_RHO]
+        return float(max(stable)) if stable else 0.0
+
+    def _design(self, j1: PhaseJacobians, j2: PhaseJacobians, regularization: float):
+        gains = {j.stance: self._gain(j, mv, regularization) for j, mv in zip((j1, j2), self.m)}
+        g1, g2 = gains[Stance.LEFT], gains[Stance.RIGHT]
+        A_closed = (g2.A - g2.F @ g2.K) @ (g1.A - g1.F @ g1.K)  # Eq. (40)
+        return gains, A_closed, spectral_radius(A_closed)
+
+    def _gain(self, jac: PhaseJacobians, m: float, regularization: float) -> _PhaseGain:
         F, A = jac.F, jac.A
-        sv = np.linalg.svd(F, compute_uv=False)
-        rank = int(np.sum(sv > 1e-10 * max(sv[0], 1e-300)))
-        if rank < 3:
-            raise RankDeficientError(
-                f"F_{int(jac.stance)} has rank {rank} < 3 (singular values {sv}); Eq. 42-43 need full row rank")
-        if self.design == "paper":
+        if self.design == "paper" or regularization == 0.0:
             pinv = np.linalg.pinv(F)  # Eq. (42): F^+
         else:
-            lam = self.regularization * sv[0]
+            lam = regularization * np.linalg.norm(F, 2)
             pinv = F.T @ np.linalg.inv(F @ F.T + lam**2 * np.eye(3))
         K = (1.0 - 1.0 / m) * pinv @ A  # Eq. (42)
         return _PhaseGain(jac.stance, K, A, F, m)
@@ -170,7 +194,8 @@ class EventBasedController:
         return (actions[0] if single else actions), None
 
     def summary(self) -> dict:
-        return {"design": self.design, "m": list(self.m), "rho_A": self.rho_open, "rho_Ae": self.rho_closed,
+        return {"design": self.design, "m": list(self.m), "regularization": self.regularization,
+                "rho_A": self.rho_open, "rho_Ae": self.rho_closed,
                 "K_max": float(max(np.max(np.abs(g.K)) for g in self.gains.values())),
                 "F_singular_values": {s.name.lower(): np.linalg.svd(g.F, compute_uv=False).tolist()
                                       for s, g in self.gains.items()}}

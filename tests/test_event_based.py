@@ -60,12 +60,24 @@ def test_robust_design_bounds_gains_and_beta(rng):
     # a badly conditioned F: one direction 1e-3 as strong
     jac = tuple(PhaseJacobians(j.stance, j.A, np.diag([1.0, 1.0, 1e-3]) @ j.F, 0.0) for j in jac)
     paper = EventBasedController(_gait_stub(), design="paper", jacobians=jac)
-    robust = EventBasedController(_gait_stub(), design="robust", jacobians=jac, max_beta=0.2)
+    robust = EventBasedController(_gait_stub(), design="robust", jacobians=jac, max_beta=0.2, regularization=0.05)
     k_paper = max(np.abs(g.K).max() for g in paper.gains.values())
     k_robust = max(np.abs(g.K).max() for g in robust.gains.values())
     assert k_robust < k_paper / 10
     beta = robust.beta(Stance.LEFT, np.array([0.5, -2.0, 3.0]))
     assert np.all(np.abs(beta) <= 0.2 + 1e-15)
+
+
+def test_auto_regularization_is_the_largest_stable_one(rng):
+    jac = _jacobians(rng)
+    ctrl = EventBasedController(_gait_stub(), jacobians=jac)  # regularization="auto"
+    assert ctrl.rho_closed <= EventBasedController.AUTO_TARGET_RHO
+    assert ctrl.regularization > 0
+    looser = EventBasedController(_gait_stub(), jacobians=jac, regularization=ctrl.regularization * 10 ** 0.1)
+    assert looser.rho_closed > EventBasedController.AUTO_TARGET_RHO  # the next grid point is too loose
+    paper = EventBasedController(_gait_stub(), design="paper", jacobians=jac)
+    k = {c: max(np.abs(g.K).max() for g in c.gains.values()) for c in (ctrl, paper)}
+    assert k[ctrl] < k[paper]
 
 
 def test_rank_deficient_F_is_a_clear_error(rng):

@@ -11,8 +11,9 @@ boundary coefficients follow from the pre-impact states and their impact images:
 
 with ``x1+ = Delta(x2^-)``, ``x2+ = Delta(x1^-)``, ``theta_ini = theta(x+)``, ``theta_f = theta(x-)``.
 
-Equality constraints: periodicity, i.e. the zero dynamics from ``x1+`` reaches ``z(x1^-)``
-and from ``x2+`` reaches ``z(x2^-)``, and ``x2^-`` has its swing foot on the ground.
+Equality constraints: periodicity, i.e. the zero dynamics from ``x1+`` reaches ``x1^-`` and
+from ``x2+`` reaches ``x2^-`` (z and theta at the step's first guard crossing: z alone
+can match at the wrong root of the guard), and ``x2^-`` has its swing foot on the ground.
 Inequalities, evaluated along both steps (see :class:`DesignLimits`): normal force, friction
 ratio, clearance at mid-step and over the step, lateral gap of the feet, peak torque, theta
 rate, the decoupling matrix of the actuated *and* of the heuristic outputs, impact impulse
@@ -61,7 +62,9 @@ class DesignLimits:
 
 # Scale of each inequality (its natural unit), so that SLSQP sees O(1) numbers.
 _INEQUALITY_SCALE = np.array([10.0, 0.1, 0.01, 0.01, 0.05, 10.0, 0.5, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1])
-_RESIDUAL_SCALE = np.array([1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.01])  # z of both phases; foot height in cm
+# z and theta at the end of each phase (z alone does not pin the state: for one q2 the
+# guard can have two roots in theta, and the step must end at the first); foot height in cm.
+_RESIDUAL_SCALE = np.array([1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.01])
 
 _INEQUALITY_NAMES = ("normal_force", "friction_ratio", "mid_clearance", "min_clearance", "lateral_gap",
                      "torque", "dtheta", "decoupling_actuated", "decoupling_heuristic", "impact_normal",
@@ -163,7 +166,7 @@ class GaitDesignProblem:
                 "impacts": {Stance.LEFT: imp1, Stance.RIGHT: imp2}}
 
     def evaluate(self, V: NDArray) -> dict:
-        """Residuals (n, 7), inequalities (n, 26) >= 0, objective (n,) for candidates V."""
+        """Residuals (n, 9), inequalities (n, 26) >= 0, objective (n,) for candidates V."""
         sim = self.simulate(V)
         lim = self.limits
         steps: dict[Stance, StepResult] = sim["steps"]
@@ -176,7 +179,7 @@ class GaitDesignProblem:
             r = steps[stance]
             target = x_minus[stance]
             z_target = np.stack([target[:, 1], -target[:, N_Q] - 0.5 * target[:, N_Q + 2], target[:, N_Q + 1]], 1)
-            res = r.z - z_target
+            res = np.concatenate([r.z - z_target, (theta_of(r.q_minus) - theta_of(target[:, :N_Q]))[:, None]], axis=1)
             failed = ~np.all(np.isfinite(r.z), axis=1)  # impact-check failures still have a residual
             residual.append(np.where(failed[:, None] | ~np.isfinite(res), 1.0, res))
             imp = r.impact

@@ -15,6 +15,7 @@ import time
 from dataclasses import asdict, replace
 
 import numpy as np
+from numpy.typing import NDArray
 
 from asym_biped_env.constraints.outputs import resolve_selection
 from asym_biped_env.gait.design import (DesignLimits, GaitDesignProblem, design_gait, gait_from_vector,
@@ -54,27 +55,61 @@ TIGHT = StepOptions(dt=5e-4)  # the tight integrator that closes the orbit
 FAST = StepOptions()  # the default (env) integrator, dt = 2.5 ms
 
 
-def design_default_gait(params: BipedParams | None = None, iterations: int = 150,
-                        limits: DesignLimits | None = None, verbose: bool = False) -> dict:
-    """Run the pipeline; returns the gait file's content (see :mod:`asym_biped_env.gait.io`)."""
+# The design rounds: SLSQP iterations and the limits of each round; every round ends with the
+# orbit closed under the tight integrator. The first round from SEED meets every limit but
+# the friction margin (ratio 0.572 at mu = 0.6, too little for a perturbed step); the second
+# tightens the friction ratio.
+ROUNDS = ((150, DesignLimits()), (100, replace(DesignLimits(), max_friction_ratio=0.45)))
+
+
+def _start_vector(problem: GaitDesignProblem, data: dict) -> NDArray:
+    """The decision vector of a gait file (x2^- and the middle Bezier rows), bit-exact."""
+    right = data["x_minus"]["right"]
+    middle = np.array(data["phases"]["left"]["alpha"])[2:problem.degrees[0] - 1]
+    return problem.pack(np.r_[right["q"], right["dq"]], (middle,))
+
+
+def design_default_gait(params: BipedParams | None = None, rounds=ROUNDS, start: dict | None = None,
+                        verbose: bool = False) -> dict:
+    """Run the pipeline; returns the gait file's content (see :mod:`asym_biped_env.gait.io`).
+
+    ``rounds``: (SLSQP iterations, DesignLimits) per round. ``start``: the content of a gait
+    file this pipeline wrote after its first k rounds; the run continues with the remaining
+    rounds (the result is the same as a run from the start).
+    """
     from asym_biped_env.gait.selection import CANDIDATE_SELECTIONS, rank_output_selections
     from asym_biped_env.poincare import fixed_point_residual
 
     t0 = time.perf_counter()
     params = params or BipedParams()
-    limits = limits or DesignLimits()
     model = BipedModel(params)
     q1 = project_to_ground(model, PUBLISHED_X1_MINUS[0], Stance.LEFT)
     x1 = np.concatenate([q1, PUBLISHED_X1_MINUS[1]])
-    problem = GaitDesignProblem(params, x1, limits=limits)
-    x0 = problem.pack(np.r_[SEED["x2_minus_q"], SEED["x2_minus_dq"]],
-                      (np.array([SEED["alpha_1_2"], SEED["alpha_1_3"]]),))
-    result = design_gait(problem, x0, max_iterations=iterations, stages=("optimal",), verbose=verbose)
-
-    # Close the orbit under the tight integrator.
-    tight = GaitDesignProblem(params, x1, limits=limits, options=replace(problem.options, dt=TIGHT.dt))
-    closed = design_gait(tight, result.vector, max_iterations=20, stages=("periodic",), verbose=verbose)
-    gait = gait_from_vector(tight, closed.vector)
+    problem = GaitDesignProblem(params, x1, limits=rounds[0][1])
+    stages, done, runtime = [], 0, 0.0
+    if start is None:
+        vector = problem.pack(np.r_[SEED["x2_minus_q"], SEED["x2_minus_dq"]],
+                              (np.array([SEED["alpha_1_2"], SEED["alpha_1_3"]]),))
+    else:
+        if BipedParams.from_dict(start["params"]) != params:
+            raise ValueError("the start gait was designed for other parameters")
+        vector = _start_vector(problem, start)
+        stages = list(start["design"]["stages"])
+        done = sum(1 for st in stages if st["stage"] == "optimal")
+        runtime = float(start["design"].get("runtime_s", 0.0))
+        if done >= len(rounds):
+            raise ValueError(f"the start gait has done all {len(rounds)} rounds already")
+    for iterations, limits in rounds[done:]:
+        problem = GaitDesignProblem(params, x1, limits=limits)
+        result = design_gait(problem, vector, max_iterations=iterations, stages=("optimal",), verbose=verbose)
+        # Close the orbit under the tight integrator.
+        tight = GaitDesignProblem(params, x1, limits=limits, options=replace(problem.options, dt=TIGHT.dt))
+        closed = design_gait(tight, result.vector, max_iterations=20, stages=("periodic",), verbose=verbose)
+        vector = closed.vector
+        stages += [{**st, "limits": asdict(limits)} if st["stage"] == "optimal" else st
+                   for st in result.stages + closed.stages]
+    limits = rounds[-1][1]
+    gait = gait_from_vector(tight, vector)
     rolls = orbit_roll_profiles(gait, TIGHT)
     gait = gait.with_outputs("actuated", rolls)
     gait = replace(gait, phases={s: replace(p, roll=rolls[s]) for s, p in gait.phases.items()})
@@ -85,7 +120,7 @@ def design_default_gait(params: BipedParams | None = None, iterations: int = 150
     best = usable[0] if usable else next(r for r in ranking if r["name"] == "actuated")
     heuristic = resolve_selection((best["left"], best["right"]))
 
-    evaluation = tight.evaluate(closed.vector[None])
+    evaluation = tight.evaluate(vector[None])
     margins = dict(zip(tight.inequality_names(), evaluation["inequality"][0].tolist()))
     sim = evaluation["simulation"]
     steps = {s: sim["steps"][s] for s in (Stance.LEFT, Stance.RIGHT)}
@@ -94,13 +129,14 @@ def design_default_gait(params: BipedParams | None = None, iterations: int = 150
     design = {
         "pipeline": __name__,
         "free_variables": closed.free_variables,
+        "rounds": [[n, asdict(lim)] for n, lim in rounds],
         "fixed": "x1_minus: the published value projected onto the ground",
         "degrees": list(problem.degrees),
         "objective": "integral |u|^2 dt over both steps / sum of step lengths (N^2 m s)",
-        "objective_value": closed.objective,
+        "objective_value": float(evaluation["objective"][0]),
         "limits": asdict(limits),
         "margins": margins,
-        "stages": result.stages + closed.stages,
+        "stages": stages,
         "residual_tight": float(np.linalg.norm(evaluation["residual"][0])),
         "step_time_s": {s.name.lower(): float(steps[s].step_time[0]) for s in steps},
         "step_length_m": lengths,
@@ -110,7 +146,7 @@ def design_default_gait(params: BipedParams | None = None, iterations: int = 150
         "ranking": [{k: (v if k != "eigenvalues" else [[e.real, e.imag] for e in v]) for k, v in r.items()}
                     for r in ranking],
         "default_heuristic": best["name"],
-        "runtime_s": time.perf_counter() - t0,
+        "runtime_s": runtime + time.perf_counter() - t0,
     }
     data = gait_to_dict(gait, rolls, heuristic, design)
     data["design"]["fixed_point_residual_fast"] = _residuals(data, fixed_point_residual)
