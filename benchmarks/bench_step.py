@@ -16,7 +16,7 @@ Usage::
     python benchmarks/bench_step.py [--gait GAIT.json] [--outputs actuated] [--repeats 5]
                                     [--batch 1 16 64 256] [--json out.json] [--no-walker]
 
-Without ``--gait`` the reference orbit of ``../shared/design/reference_orbit.json`` is used.
+Without ``--gait`` the shipped gait is used.
 Timings on a shared machine vary by tens of percent; compare the ratios of one run.
 """
 
@@ -38,15 +38,11 @@ from asym_biped_env.hybrid.step import StepOptions
 from asym_biped_env.model import Stance
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-ORBIT = ROOT.parent / "shared" / "design" / "reference_orbit.json"
 
 
 def load(args):
-    if args.gait:
-        from asym_biped_env.gait.io import load_gait
-        return load_gait(args.gait, outputs=args.outputs)
-    from asym_biped_env.gait import gait_from_reference_orbit
-    return gait_from_reference_orbit(ORBIT)
+    from asym_biped_env.gait.io import load_gait
+    return load_gait(args.gait, outputs=args.outputs)
 
 
 def timed(fn, repeats):
@@ -127,7 +123,7 @@ def walker2d_speed(seconds: float):
 # ---------------------------------------------------------------------------- main
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--gait", help="gait file (default: the shared reference orbit)")
+    parser.add_argument("--gait", help="gait file (default: the shipped gait)")
     parser.add_argument("--outputs", default="actuated", help="output selection of --gait")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--batch", type=int, nargs="+", default=[1, 16, 64, 256])

@@ -26,7 +26,7 @@ LEFT, RIGHT = Stance.LEFT, Stance.RIGHT
 STANCES = [LEFT, RIGHT]
 STANCE_IDS = ["left", "right"]
 
-# Paper Sect. 4 pre-impact states (copied from /work/shared/paper/published_values.json).
+# Paper Sect. 4 pre-impact states (copied from tests/data/published_values.json).
 X1_MINUS_Q = np.array([-0.333, -0.027, 0.360, -0.293, 0.064, 0.038, -0.506, 0.212])
 X1_MINUS_DQ = np.array([-1.184, -0.477, 0.099, 0.278, -0.100, 0.099, 1.398, 0.0])
 X2_MINUS_Q = np.array([-0.365, 0.041, 0.229, -0.391, -0.055, -0.009, -0.881, 0.167])

@@ -2,7 +2,7 @@
 
 Oracles:
 
-* the numbers checked in ``shared/design/model-conventions.md`` at the paper's published
+* the numbers checked in the design notes (model conventions) at the paper's published
   pre-impact configurations (cond(M13) about 110 for C1 and 41 for C2 with the lateral COM,
   about 4.8e3 for C2 with the walking-axis COM; N = [0, 0, 25, 25, 0, 0] for C1);
 * the COM rows against central finite differences of ``model.com_position``;
@@ -32,11 +32,10 @@ from asym_biped_env.constraints.outputs import (
 from asym_biped_env.model import BipedModel, Stance
 
 LEFT, RIGHT = Stance.LEFT, Stance.RIGHT
-SHARED = pathlib.Path(__file__).resolve().parents[2] / "shared"
-PUBLISHED_PATH = SHARED / "paper" / "published_values.json"
+PUBLISHED_PATH = pathlib.Path(__file__).resolve().parent / "data" / "published_values.json"
 
 # Fallback copy of the published pre-impact configurations (Sect. 4), used only to check
-# that the shared file, when present, says the same.
+# that the data file says the same.
 X1_MINUS_Q = np.array([-0.333, -0.027, 0.360, -0.293, 0.064, 0.038, -0.506, 0.212])
 X2_MINUS_Q = np.array([-0.365, 0.041, 0.229, -0.391, -0.055, -0.009, -0.881, 0.167])
 
@@ -48,9 +47,9 @@ def model():
 
 @pytest.fixture(scope="module")
 def published():
-    """(q1^-, left support) and (q2^-, right support) from shared/paper/published_values.json."""
+    """(q1^-, left support) and (q2^-, right support) from tests/data/published_values.json."""
     if not PUBLISHED_PATH.is_file():
-        pytest.skip(f"published values not found at {PUBLISHED_PATH} (a copy of shared/ must sit beside the repo)")
+        pytest.skip(f"published values not found at {PUBLISHED_PATH}")
     data = json.loads(PUBLISHED_PATH.read_text())
     q1, q2 = np.array(data["x1_minus"]["q"]), np.array(data["x2_minus"]["q"])
     np.testing.assert_array_equal(q1, X1_MINUS_Q)

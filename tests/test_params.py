@@ -8,7 +8,7 @@ import pytest
 
 from asym_biped_env.params import BipedParams
 
-# Paper Fig. 1 (also /work/shared/paper/published_values.json), typed here on purpose.
+# Paper Fig. 1 (also tests/data/published_values.json), typed here on purpose.
 FIG1 = {
     "L1": 0.275, "L2": 0.275, "L3": 0.05, "L4": 0.274, "L5": 0.274, "W": 0.15,
     "m1": 0.875, "m2": 0.875, "m3": 5.5, "m4": 0.85, "m5": 0.85, "g": 9.81,

@@ -2,7 +2,7 @@
 
 Oracles:
 
-* ``shared/design/reference_orbit.json``, a period-2 orbit found in an independent
+* ``tests/data/reference_orbit.json``, a period-2 orbit found in an independent
   implementation, with its Poincare Jacobian on the chart (q2, dtheta, dq2) at the end of
   right support under its off-orbit rule ("bezier": alpha_0, alpha_1 and theta_ini
   recomputed after impact): eigenvalues 5.745, 0.664, 0.092. The file is rounded to 1e-6.
@@ -41,7 +41,7 @@ from asym_biped_env.poincare import (
 LEFT, RIGHT = Stance.LEFT, Stance.RIGHT
 STANCES = [LEFT, RIGHT]
 STANCE_IDS = ["left", "right"]
-ORBIT_PATH = pathlib.Path(__file__).resolve().parents[2] / "shared" / "design" / "reference_orbit.json"
+ORBIT_PATH = pathlib.Path(__file__).resolve().parent / "data" / "reference_orbit.json"
 MU = 0.7  # the orbit's peak friction ratio is 0.6028
 BEZIER = StepOptions(rule="bezier", friction_coefficient=MU)  # the file's off-orbit rule
 HC = StepOptions(rule="hc", friction_coefficient=MU)  # the paper's Eq. (18)
@@ -50,7 +50,7 @@ HC = StepOptions(rule="hc", friction_coefficient=MU)  # the paper's Eq. (18)
 @pytest.fixture(scope="module")
 def orbit():
     if not ORBIT_PATH.is_file():
-        pytest.skip(f"reference orbit not found at {ORBIT_PATH} (a copy of shared/ must sit beside the repo)")
+        pytest.skip(f"reference orbit not found at {ORBIT_PATH}")
     return json.loads(ORBIT_PATH.read_text())
 
 

@@ -14,7 +14,7 @@ Oracles independent of the implementation:
 * for every failure, the physical quantity behind it is re-evaluated from the recorded
   trajectory with the model (not read back from the step's own bookkeeping).
 
-The gait is the reference orbit of ``shared/design/reference_orbit.json`` with the actuated
+The gait is the reference orbit of ``tests/data/reference_orbit.json`` with the actuated
 outputs. Its peak friction ratio is 0.603, so the nominal steps use ``mu = 0.7``.
 """
 
@@ -52,7 +52,7 @@ from asym_biped_env.poincare import phase_map, pre_impact_state
 LEFT, RIGHT = Stance.LEFT, Stance.RIGHT
 STANCES = [LEFT, RIGHT]
 STANCE_IDS = ["left", "right"]
-ORBIT_PATH = pathlib.Path(__file__).resolve().parents[2] / "shared" / "design" / "reference_orbit.json"
+ORBIT_PATH = pathlib.Path(__file__).resolve().parent / "data" / "reference_orbit.json"
 MU = 0.7  # the reference orbit's peak friction ratio is 0.6028 (right after impact)
 NOMINAL = StepOptions(friction_coefficient=MU)
 
@@ -65,7 +65,7 @@ STEP_LENGTH = {LEFT: 0.156, RIGHT: 0.212}  # m
 @pytest.fixture(scope="module")
 def gait():
     if not ORBIT_PATH.is_file():
-        pytest.skip(f"reference orbit not found at {ORBIT_PATH} (a copy of shared/ must sit beside the repo)")
+        pytest.skip(f"reference orbit not found at {ORBIT_PATH}")
     return gait_from_reference_orbit(ORBIT_PATH)
 
 
