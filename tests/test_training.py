@@ -248,6 +248,7 @@ def test_sac_with_vecnormalize_saves_stats_and_replay_buffer(env_kwargs, tmp_pat
 
 
 @pytest.mark.slow
+@pytest.mark.filterwarnings("ignore:You have specified a mini-batch size")  # --n-envs 2 with the shipped YAML
 def test_bench_training_runs_on_a_tiny_budget(env_kwargs, tmp_path):
     import importlib.util
     import json
