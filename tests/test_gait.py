@@ -64,9 +64,13 @@ def test_periodic_under_the_tight_integrator(gait):
     assert np.linalg.norm(res["return"]) < 1e-9
 
 
-def test_nominal_steps_succeed(nominal_steps):
+def test_nominal_steps_succeed_and_end_at_the_orbit(gait, nominal_steps):
+    """Each step from the other phase's impact ends at this phase's x^- (the full state, not
+    only z: the guard can have two roots in theta for one q2)."""
     for stance, (_, r) in nominal_steps.items():
         assert r.failure is None, f"{stance.name} support: {r.failure}"
+        np.testing.assert_allclose(r.q_minus, gait.q_minus[stance], atol=1e-6)
+        np.testing.assert_allclose(r.dq_minus, gait.dq_minus[stance], atol=1e-5)
 
 
 @pytest.mark.parametrize("stance", STANCES, ids=["left", "right"])

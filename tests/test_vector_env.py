@@ -129,7 +129,8 @@ def test_vector_env_of_one_matches_the_single_env(env_kwargs):
         assert vinfo["failure"][0] == sinfo["failure"]
         for key in ("step_time", "max_friction_ratio", "min_normal_force", "reward_deviation", "reward_beta"):
             assert vinfo[key][0] == pytest.approx(sinfo[key], rel=1e-9, abs=1e-12), key
-        np.testing.assert_allclose(vinfo["z"][0], sinfo["z"], rtol=1e-9, atol=1e-12)
+        # the single env leaves z out of a step that failed before its impact; the vector env has NaN
+        np.testing.assert_allclose(vinfo["z"][0], sinfo.get("z", np.full(3, np.nan)), rtol=1e-9, atol=1e-12)
         if sterm:
             break
 
@@ -147,7 +148,7 @@ def test_batched_robots_match_single_envs(env_kwargs):
         sobs, srew, sterm, _, sinfo = single.step(actions[i])
         # A batch shares its step sizes, so batched and single differ within the integrators'
         # accuracy (1e-6 in z each): 5e-6 in z, 1e-4 in the scaled observation.
-        np.testing.assert_allclose(vinfo["z"][i], sinfo["z"], rtol=0, atol=5e-6)
+        np.testing.assert_allclose(vinfo["z"][i], sinfo.get("z", np.full(3, np.nan)), rtol=0, atol=5e-6)
         np.testing.assert_allclose(vobs[i], sobs, rtol=0, atol=1e-4)
         assert vrew[i] == pytest.approx(srew, abs=1e-4)
         assert bool(vterm[i]) == sterm and vinfo["failure"][i] == sinfo["failure"]

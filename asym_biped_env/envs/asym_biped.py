@@ -66,8 +66,9 @@ class AsymBipedEnv(gym.Env):
     ``terminated`` when a step fails (``info["failure"]``: fall, slip, negative normal force,
     scuffing, theta reversal, missed impact, singular decoupling matrix, torque limit, invalid
     impact, solver failure). The observation of a failed step is the last valid one (the step
-    is not applied). ``truncated`` only by the registered TimeLimit (50 steps, 25 cycles); the
-    env itself never truncates. Step again only after ``reset``.
+    is not applied), and ``info["z"]`` is absent when the step failed before its impact
+    (the vector env has NaN there). ``truncated`` only by the registered TimeLimit (50
+    steps, 25 cycles); the env itself never truncates. Step again only after ``reset``.
 
     ## Arguments
 
@@ -127,10 +128,13 @@ class AsymBipedEnv(gym.Env):
         terms = reward_terms(self.config, dz, beta[None], np.array([failed]))
         reward = float(sum(t[0] for t in terms.values()))
         info = {key: float(t[0]) for key, t in terms.items()}
-        info.update(step_time=float(res["step_time"][0]), stance=int(res["stance"][0]), z=res["z"][0].copy(),
+        info.update(step_time=float(res["step_time"][0]), stance=int(res["stance"][0]),
                     max_friction_ratio=float(res["max_friction_ratio"][0]),
                     min_normal_force=float(res["min_normal_force"][0]), beta=beta.copy(),
                     action_clipped=bool(was_clipped), failure=failure)
+        z = res["z"][0]
+        if np.all(np.isfinite(z)):  # a step that failed before its impact has no z
+            info["z"] = z.copy()
         if self.config.mode == "full":
             info["peak_torque"] = float(res["peak_torque"][0])
         if failed:

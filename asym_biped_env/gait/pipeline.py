@@ -57,9 +57,10 @@ FAST = StepOptions()  # the default (env) integrator, dt = 2.5 ms
 
 # The design rounds: SLSQP iterations and the limits of each round; every round ends with the
 # orbit closed under the tight integrator. The first round from SEED meets every limit but
-# the friction margin (ratio 0.572 at mu = 0.6, too little for a perturbed step); the second
-# tightens the friction ratio.
-ROUNDS = ((150, DesignLimits()), (100, replace(DesignLimits(), max_friction_ratio=0.45)))
+# the friction margin; the next two tighten the friction ratio to 0.45 (mu = 0.6), so that
+# perturbed and beta-shifted steps keep some margin.
+ROUNDS = ((150, DesignLimits()), (100, replace(DesignLimits(), max_friction_ratio=0.45)),
+          (100, replace(DesignLimits(), max_friction_ratio=0.45)))
 
 
 def _start_vector(problem: GaitDesignProblem, data: dict) -> NDArray:
