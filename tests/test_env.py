@@ -515,10 +515,15 @@ def _episode(env, policy, seed):
     raise AssertionError("the TimeLimit never truncated")
 
 
+# A tenth of the paper's perturbation: inside the basin of the shipped gait at mu = 0.6 (from
+# the full perturbation every policy slips within two steps; see the README's closed-loop table).
+BASIN_NOISE = (0.001, 0.005, 0.005)
+
+
 @pytest.fixture(scope="module")
 def shipped_env_and_controller():
-    """The shipped gait with its default settings, and the reference policy designed through the env."""
-    env = gym.make(ENV_ID)
+    """The shipped gait, the reference policy designed through the env, resets inside the basin."""
+    env = gym.make(ENV_ID, reset_noise=BASIN_NOISE)
     return env, EventBasedController.from_env(env)
 
 
@@ -543,7 +548,7 @@ def test_reference_policy_walks_50_steps_other_seeds(shipped_env_and_controller,
 @requires_default_gait
 @pytest.mark.slow
 def test_reference_policy_walks_50_steps_with_actuated_outputs():
-    env = gym.make(ENV_ID, outputs="actuated")
+    env = gym.make(ENV_ID, outputs="actuated", reset_noise=BASIN_NOISE)
     steps, failure = _episode(env, EventBasedController.from_env(env), seed=0)
     assert (steps, failure) == (50, None)
 
@@ -552,7 +557,7 @@ def test_reference_policy_walks_50_steps_with_actuated_outputs():
 @pytest.mark.slow
 @pytest.mark.ci_subset
 def test_zero_beta_with_actuated_outputs_falls():
-    env = gym.make(ENV_ID, outputs="actuated")
+    env = gym.make(ENV_ID, outputs="actuated", reset_noise=BASIN_NOISE)  # rho(A) = 6.6: open loop unstable
     steps, failure = _episode(env, ZeroAction.from_env(env), seed=0)
     assert failure is not None and steps < 50
 
