@@ -10,7 +10,8 @@ Every walk starts at the end of right support at ``z_2* + d`` with the paper's p
 * ``full_order_closed_loop``: the reference controller on the full-order model (finite epsilon).
 
 ``paper_results.json`` holds exactly :data:`RESULT_KEYS`; ``details.json`` adds what the
-issue asks to report beside them (largest |beta|, basins, eigenvalues, gains).
+issue asks to report beside them (largest |beta|, basins, eigenvalues, gains) and the same
+walks from a tenth of the perturbation.
 """
 
 from __future__ import annotations
@@ -31,7 +32,8 @@ RESULT_KEYS = ("rho_A_heuristic", "rho_A_actuated", "A", "A_actuated", "m1", "m2
                "full_order_closed_loop")
 
 N_CYCLES = 25
-BASIN_SCALES = (0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0)
+BASIN_SCALES = (0.05, 0.1, 0.2, 0.3, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0)
+SMALL_SCALE = 0.1
 
 
 def _converging(result: WalkResult) -> dict:
@@ -121,6 +123,19 @@ def reproduce(out_dir: str | pathlib.Path, gait_path=None, n_cycles: int = N_CYC
         "failures": {k: w.failure for k, w in walks.items()},
         "perturbation": PAPER_PERTURBATION.tolist(),
     }
+    # The same experiments from a tenth of the perturbation, inside the shipped gait's basin.
+    small = SMALL_SCALE * PAPER_PERTURBATION
+    details[f"perturbation_x{SMALL_SCALE}"] = {
+        name: {"steps_completed": w.completed, "failure": w.failure, "final_deviation": w.final_deviation,
+               "max_abs_beta": w.max_abs_beta}
+        for name, w in (("closed_loop", walk(heuristic, default.beta, small, n_steps)),
+                        ("paper_design_closed_loop", walk(heuristic, paper.beta, small, n_steps)),
+                        ("open_loop", walk(heuristic, None, small, n_steps)),
+                        ("actuated_closed_loop", walk(actuated, None, small, n_steps)),
+                        ("actuated_event_based", walk(actuated, EventBasedController(actuated, jacobians=jac_a).beta,
+                                                      small, n_steps)),
+                        ("full_order_closed_loop", walk(heuristic, default.beta, small, n_steps, mode="full")))}
+    log(f"x{SMALL_SCALE}: {details[f'perturbation_x{SMALL_SCALE}']}")
     if basins:
         details["basin_scale"] = {"paper": basin_scale(heuristic, paper.beta, n_steps),
                                   "default": basin_scale(heuristic, default.beta, n_steps),
