@@ -701,6 +701,7 @@ def _simulate(model, phase, q_plus, dq_plus, beta, mode, options, monitor):
                 inner = np.flatnonzero(~crossed & (s_prev < 0.9) & (s > 0.1))
                 if inner.size:
                     ds = s[inner] - s_prev[inner]
+                    ds = np.where(ds > 0.0, ds, np.inf)  # theta did not advance: the sample itself
                     lo = np.clip((0.1 - s_prev[inner]) / ds, 0.0, 1.0)
                     hi = np.clip((0.9 - s_prev[inner]) / ds, 0.0, 1.0)
                     low = _cubic_minimum(z_prev[inner], dz_prev[inner], ev.z_sw[inner], ev.dz_sw[inner], h_prev,
