@@ -21,7 +21,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.interpolate import CubicSpline
+from scipy.interpolate import make_interp_spline
 
 from asym_biped_env.constraints.bezier import bezier_in_theta
 from asym_biped_env.constraints.outputs import OutputMatrices
@@ -41,12 +41,18 @@ def theta_of(q: NDArray) -> NDArray:
 
 @dataclass(frozen=True)
 class RollProfile:
-    """q2*(theta): the nominal orbit's roll as a C2 cubic spline through orbit samples.
+    """q2*(theta): the nominal orbit's roll as a C4 quintic spline through orbit samples.
 
     Low-degree polynomial fits break periodicity (model-conventions); a spline through the
-    integrator's samples is exact to the integrator's accuracy. Outside the knots the
-    profile continues linearly with the end slope, so perturbed steps stay defined.
+    integrator's samples is exact to the integrator's accuracy. It is quintic so that the
+    zero dynamics stays smooth enough for a high-order adaptive integrator (a cubic's
+    third-derivative jumps at every knot cost accuracy and step rejections). Outside the
+    knots the spline's end pieces continue for ``SMOOTH_MARGIN`` (so that an integrator stage
+    just past the pre-impact knot sees no kink), then the profile continues linearly with the
+    slope there, so perturbed steps stay defined.
     """
+
+    SMOOTH_MARGIN = 0.02  # rad of theta beyond each end knot
 
     theta: NDArray[np.float64]  # rad, increasing knots
     q2: NDArray[np.float64]  # rad, the orbit's roll at the knots
@@ -54,16 +60,17 @@ class RollProfile:
     def __post_init__(self):
         theta = np.asarray(self.theta, dtype=float)
         q2 = np.asarray(self.q2, dtype=float)
-        if theta.ndim != 1 or theta.shape != q2.shape or theta.size < 4:
-            raise ValueError(f"RollProfile needs >= 4 knots with matching shapes, found {theta.shape}, {q2.shape}")
+        if theta.ndim != 1 or theta.shape != q2.shape or theta.size < 6:
+            raise ValueError(f"RollProfile needs >= 6 knots with matching shapes, found {theta.shape}, {q2.shape}")
         if not np.all(np.diff(theta) > 0):
             raise ValueError("RollProfile knots must be strictly increasing in theta")
         object.__setattr__(self, "theta", theta)
         object.__setattr__(self, "q2", q2)
-        spline = CubicSpline(theta, q2, bc_type="not-a-knot")
+        spline = make_interp_spline(theta, q2, k=5)
         object.__setattr__(self, "_spline", spline)
-        object.__setattr__(self, "_ends", (theta[0], theta[-1], q2[0], q2[-1],
-                                           float(spline(theta[0], 1)), float(spline(theta[-1], 1))))
+        lo, hi = theta[0] - self.SMOOTH_MARGIN, theta[-1] + self.SMOOTH_MARGIN
+        object.__setattr__(self, "_ends", (lo, hi, float(spline(lo)), float(spline(hi)),
+                                           float(spline(lo, 1)), float(spline(hi, 1))))
 
     def __call__(self, theta):
         """(q2*, dq2*/dtheta, d^2q2*/dtheta^2) at theta."""

@@ -79,6 +79,9 @@ def gait_from_reference_orbit(path: str | pathlib.Path, params: BipedParams | No
     return Gait(params, phases, q_minus, dq_minus, (left, right), source=str(path))
 
 
+ROLL_KNOT_SPACING = 0.002  # rad of theta between the knots of q2*(theta) (~170 per step)
+
+
 def orbit_roll_profiles(gait: Gait, options=None) -> dict:
     """q2*(theta) of each phase from the gait's own nominal steps (exact to the integrator).
 
@@ -102,5 +105,10 @@ def orbit_roll_profiles(gait: Gait, options=None) -> dict:
         theta = np.append(theta_of(q), theta_of(result.q_minus))
         q2 = np.append(q[:, 1], result.q_minus[1])
         keep = np.concatenate([np.diff(theta) > 1e-9, [True]])
-        rolls[stance] = RollProfile(theta[keep], q2[keep])
+        theta, q2 = theta[keep], q2[keep]
+        # Knots about every ROLL_KNOT_SPACING in theta, always the first and the last sample.
+        idx = np.unique(np.searchsorted(theta, np.arange(theta[0], theta[-1], ROLL_KNOT_SPACING)))
+        idx = idx[theta[-1] - theta[idx] > 0.5 * ROLL_KNOT_SPACING]  # no knot crowding the last
+        idx = np.append(idx, len(theta) - 1)
+        rolls[stance] = RollProfile(theta[idx], q2[idx])
     return rolls

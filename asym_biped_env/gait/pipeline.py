@@ -98,8 +98,6 @@ def design_default_gait(params: BipedParams | None = None, rounds=ROUNDS, start:
         stages = list(start["design"]["stages"])
         done = sum(1 for st in stages if st["stage"] == "optimal")
         runtime = float(start["design"].get("runtime_s", 0.0))
-        if done >= len(rounds):
-            raise ValueError(f"the start gait has done all {len(rounds)} rounds already")
     for iterations, limits in rounds[done:]:
         problem = GaitDesignProblem(params, x1, limits=limits)
         result = design_gait(problem, vector, max_iterations=iterations, stages=("optimal",), verbose=verbose)
@@ -110,6 +108,7 @@ def design_default_gait(params: BipedParams | None = None, rounds=ROUNDS, start:
         stages += [{**st, "limits": asdict(limits)} if st["stage"] == "optimal" else st
                    for st in result.stages + closed.stages]
     limits = rounds[-1][1]
+    tight = GaitDesignProblem(params, x1, limits=limits, options=replace(problem.options, dt=TIGHT.dt))
     gait = gait_from_vector(tight, vector)
     rolls = orbit_roll_profiles(gait, TIGHT)
     gait = gait.with_outputs("actuated", rolls)
@@ -129,7 +128,7 @@ def design_default_gait(params: BipedParams | None = None, rounds=ROUNDS, start:
     lengths = {s.name.lower(): float(steps[s].step_length[0]) for s in steps}
     design = {
         "pipeline": __name__,
-        "free_variables": closed.free_variables,
+        "free_variables": ["x2_minus (q, dq)"] + [f"alpha_{{1,{k}}}" for k in range(2, tight.degrees[0] - 1)],
         "rounds": [[n, asdict(lim)] for n, lim in rounds],
         "fixed": "x1_minus: the published value projected onto the ground",
         "degrees": list(problem.degrees),
