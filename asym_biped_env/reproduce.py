@@ -82,10 +82,10 @@ def reproduce(out_dir: str | pathlib.Path, gait_path=None, n_cycles: int = N_CYC
     log(f"rho(A) heuristic {spectral_radius(A):.4f}, actuated {spectral_radius(A_act):.4f}")
 
     walks = {
-        "closed_loop": walk(heuristic, default.beta, n_steps=n_steps, record=plots),
+        "closed_loop": walk(heuristic, default.beta, n_steps=n_steps),
         "paper_design_closed_loop": walk(heuristic, paper.beta, n_steps=n_steps),
-        "open_loop": walk(heuristic, None, n_steps=n_steps, record=plots),
-        "actuated_closed_loop": walk(actuated, None, n_steps=n_steps, record=plots),
+        "open_loop": walk(heuristic, None, n_steps=n_steps),
+        "actuated_closed_loop": walk(actuated, None, n_steps=n_steps),
     }
     log("HZD walks done")
     walks["full_order_closed_loop"] = walk(heuristic, default.beta, n_steps=n_steps, mode="full")
@@ -125,16 +125,18 @@ def reproduce(out_dir: str | pathlib.Path, gait_path=None, n_cycles: int = N_CYC
     }
     # The same experiments from a tenth of the perturbation, inside the shipped gait's basin.
     small = SMALL_SCALE * PAPER_PERTURBATION
+    small_walks = {
+        "closed_loop": walk(heuristic, default.beta, small, n_steps, record=plots),
+        "paper_design_closed_loop": walk(heuristic, paper.beta, small, n_steps),
+        "open_loop": walk(heuristic, None, small, n_steps, record=plots),
+        "actuated_closed_loop": walk(actuated, None, small, n_steps, record=plots),
+        "actuated_event_based": walk(actuated, EventBasedController(actuated, jacobians=jac_a).beta, small, n_steps,
+                                     record=plots),
+        "full_order_closed_loop": walk(heuristic, default.beta, small, n_steps, mode="full"),
+    }
     details[f"perturbation_x{SMALL_SCALE}"] = {
         name: {"steps_completed": w.completed, "failure": w.failure, "final_deviation": w.final_deviation,
-               "max_abs_beta": w.max_abs_beta}
-        for name, w in (("closed_loop", walk(heuristic, default.beta, small, n_steps)),
-                        ("paper_design_closed_loop", walk(heuristic, paper.beta, small, n_steps)),
-                        ("open_loop", walk(heuristic, None, small, n_steps)),
-                        ("actuated_closed_loop", walk(actuated, None, small, n_steps)),
-                        ("actuated_event_based", walk(actuated, EventBasedController(actuated, jacobians=jac_a).beta,
-                                                      small, n_steps)),
-                        ("full_order_closed_loop", walk(heuristic, default.beta, small, n_steps, mode="full")))}
+               "max_abs_beta": w.max_abs_beta} for name, w in small_walks.items()}
     log(f"x{SMALL_SCALE}: {details[f'perturbation_x{SMALL_SCALE}']}")
     if basins:
         details["basin_scale"] = {"paper": basin_scale(heuristic, paper.beta, n_steps),
@@ -145,15 +147,16 @@ def reproduce(out_dir: str | pathlib.Path, gait_path=None, n_cycles: int = N_CYC
     details["runtime_s"] = time.perf_counter() - t0
     (out / "paper_results.json").write_text(json.dumps(results, indent=1, default=_json) + "\n")
     (out / "details.json").write_text(json.dumps(details, indent=1, default=_json) + "\n")
-    if plots:
+    if plots:  # from a tenth of the perturbation: from the full one every walk ends within two steps
+        title = f" ({SMALL_SCALE} x the paper's perturbation)"
         nominal = walk(heuristic, None, deviation=np.zeros(3), n_steps=2, record=True)
-        plot_phase_portraits(walks["closed_loop"], nominal, out / "fig6_closed_loop_heuristic.png",
-                             "Heuristic outputs, event-based controller (default design)")
-        plot_phase_portraits(walks["open_loop"], nominal, out / "fig6_open_loop_heuristic.png",
-                             "Heuristic outputs, beta = 0")
         nominal_a = walk(actuated, None, deviation=np.zeros(3), n_steps=2, record=True)
-        plot_phase_portraits(walks["actuated_closed_loop"], nominal_a, out / "fig7_actuated_no_feedback.png",
-                             "Actuated outputs, no event feedback")
+        for name, nom, file, label in (
+                ("closed_loop", nominal, "fig6_closed_loop_heuristic.png", "Heuristic outputs, event-based (default)"),
+                ("open_loop", nominal, "fig6_open_loop_heuristic.png", "Heuristic outputs, beta = 0"),
+                ("actuated_closed_loop", nominal_a, "fig7_actuated_no_feedback.png", "Actuated outputs, beta = 0"),
+                ("actuated_event_based", nominal_a, "fig7_actuated_event_based.png", "Actuated outputs, event-based")):
+            plot_phase_portraits(small_walks[name], nom, out / file, label + title)
     return results
 
 
