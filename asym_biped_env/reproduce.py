@@ -125,13 +125,13 @@ def reproduce(out_dir: str | pathlib.Path, gait_path=None, n_cycles: int = N_CYC
     }
     # The same experiments from a tenth of the perturbation, inside the shipped gait's basin.
     small = SMALL_SCALE * PAPER_PERTURBATION
+    actuated_reference = EventBasedController(actuated, jacobians=jac_a)
     small_walks = {
-        "closed_loop": walk(heuristic, default.beta, small, n_steps, record=plots),
+        "closed_loop": walk(heuristic, default.beta, small, n_steps),
         "paper_design_closed_loop": walk(heuristic, paper.beta, small, n_steps),
-        "open_loop": walk(heuristic, None, small, n_steps, record=plots),
-        "actuated_closed_loop": walk(actuated, None, small, n_steps, record=plots),
-        "actuated_event_based": walk(actuated, EventBasedController(actuated, jacobians=jac_a).beta, small, n_steps,
-                                     record=plots),
+        "open_loop": walk(heuristic, None, small, n_steps),
+        "actuated_closed_loop": walk(actuated, None, small, n_steps),
+        "actuated_event_based": walk(actuated, actuated_reference.beta, small, n_steps),
         "full_order_closed_loop": walk(heuristic, default.beta, small, n_steps, mode="full"),
     }
     details[f"perturbation_x{SMALL_SCALE}"] = {
@@ -148,7 +148,12 @@ def reproduce(out_dir: str | pathlib.Path, gait_path=None, n_cycles: int = N_CYC
     (out / "paper_results.json").write_text(json.dumps(results, indent=1, default=_json) + "\n")
     (out / "details.json").write_text(json.dumps(details, indent=1, default=_json) + "\n")
     if plots:  # from a tenth of the perturbation: from the full one every walk ends within two steps
-        title = f" ({SMALL_SCALE} x the paper's perturbation)"
+        # Recorded walks run fixed RK4 at 2.5 ms, whose validity checks are denser than the
+        # default integrator's accepted points: a walk at the friction limit can differ.
+        title = f" ({SMALL_SCALE} x the paper's perturbation, RK4 2.5 ms)"
+        policies = {"closed_loop": (heuristic, default.beta), "open_loop": (heuristic, None),
+                    "actuated_closed_loop": (actuated, None), "actuated_event_based": (actuated, actuated_reference.beta)}
+        recorded = {k: walk(g, pol, small, n_steps, record=True) for k, (g, pol) in policies.items()}
         nominal = walk(heuristic, None, deviation=np.zeros(3), n_steps=2, record=True)
         nominal_a = walk(actuated, None, deviation=np.zeros(3), n_steps=2, record=True)
         for name, nom, file, label in (
@@ -156,7 +161,7 @@ def reproduce(out_dir: str | pathlib.Path, gait_path=None, n_cycles: int = N_CYC
                 ("open_loop", nominal, "fig6_open_loop_heuristic.png", "Heuristic outputs, beta = 0"),
                 ("actuated_closed_loop", nominal_a, "fig7_actuated_no_feedback.png", "Actuated outputs, beta = 0"),
                 ("actuated_event_based", nominal_a, "fig7_actuated_event_based.png", "Actuated outputs, event-based")):
-            plot_phase_portraits(small_walks[name], nom, out / file, label + title)
+            plot_phase_portraits(recorded[name], nom, out / file, label + title)
     return results
 
 
