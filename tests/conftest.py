@@ -22,3 +22,25 @@ def pytest_collection_modifyitems(config, items):
 @pytest.fixture
 def rng():
     return numpy.random.default_rng(12345)
+
+
+def fast_gait_kwargs() -> dict | None:
+    """Env kwargs selecting the gait of the fast tests (the shipped one unless
+    ``ASYM_BIPED_TEST_GAIT=PATH``, with ``ASYM_BIPED_TEST_MU``), or None when there is none."""
+    from asym_biped_env.gait.io import DEFAULT_GAIT
+
+    path = os.environ.get("ASYM_BIPED_TEST_GAIT")
+    if path:
+        return {"gait": path, "friction_coefficient": float(os.environ.get("ASYM_BIPED_TEST_MU", "2.0"))}
+    return {} if DEFAULT_GAIT.exists() else None
+
+
+@pytest.fixture(scope="session")
+def env_kwargs() -> dict:
+    from asym_biped_env.gait.io import DEFAULT_GAIT
+
+    kwargs = fast_gait_kwargs()
+    if kwargs is None:
+        pytest.skip(f"no gait for the env tests: the shipped gait {DEFAULT_GAIT} is missing "
+                    f"(set ASYM_BIPED_TEST_GAIT=PATH to use another gait file)")
+    return kwargs

@@ -8,7 +8,6 @@ against Eq. 30 on the env's section coordinate. Designing from the real maps is 
 
 from __future__ import annotations
 
-import os
 
 import gymnasium as gym
 import numpy as np
@@ -16,28 +15,11 @@ import pytest
 
 import asym_biped_env  # noqa: F401  (registers AsymBiped-v0)
 from asym_biped_env.envs import AsymBipedEnv, AsymBipedVectorEnv
-from asym_biped_env.gait.io import DEFAULT_GAIT
 from asym_biped_env.model import Stance
 from asym_biped_env.poincare import PhaseJacobians
 from controllers import EventBasedController, ZeroAction
 
 ENV_ID = "AsymBiped-v0"
-
-
-def fast_gait_kwargs() -> dict | None:
-    path = os.environ.get("ASYM_BIPED_TEST_GAIT")
-    if path:
-        return {"gait": path, "friction_coefficient": float(os.environ.get("ASYM_BIPED_TEST_MU", "2.0"))}
-    return {} if DEFAULT_GAIT.exists() else None
-
-
-@pytest.fixture(scope="session")
-def env_kwargs() -> dict:
-    kwargs = fast_gait_kwargs()
-    if kwargs is None:
-        pytest.skip(f"no gait for the env tests: the shipped gait {DEFAULT_GAIT} is missing "
-                    f"(set ASYM_BIPED_TEST_GAIT=PATH to use another gait file)")
-    return kwargs
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,6 @@ steps; 300-step and 50-step runs are ``slow``.
 
 from __future__ import annotations
 
-import os
 import pickle
 import sys
 import warnings
@@ -34,25 +33,6 @@ INFO_KEYS = ("step_time", "stance", "z", "max_friction_ratio", "min_normal_force
 
 requires_default_gait = pytest.mark.skipif(
     not DEFAULT_GAIT.exists(), reason=f"the shipped default gait {DEFAULT_GAIT} is not there yet")
-
-
-def fast_gait_kwargs() -> dict | None:
-    """Env kwargs selecting the gait of the fast tests, or None when there is none."""
-    path = os.environ.get("ASYM_BIPED_TEST_GAIT")
-    if path:
-        return {"gait": path, "friction_coefficient": float(os.environ.get("ASYM_BIPED_TEST_MU", "2.0"))}
-    return {} if DEFAULT_GAIT.exists() else None
-
-
-
-
-@pytest.fixture(scope="session")
-def env_kwargs() -> dict:
-    kwargs = fast_gait_kwargs()
-    if kwargs is None:
-        pytest.skip(f"no gait for the env tests: the shipped gait {DEFAULT_GAIT} is missing "
-                    f"(set ASYM_BIPED_TEST_GAIT=PATH to use another gait file)")
-    return kwargs
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,6 @@ fast tests take 1-2 steps of 2 robots; the full suite on a tiny budget is ``slow
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 
@@ -18,23 +17,6 @@ import pytest
 
 from asym_biped_env.evaluation import (BASIN_SCALES, CONVERGENCE_THRESHOLD, MISMATCHES, Condition, evaluate_main,
                                        format_table, parse_env_kwargs, suite_conditions)
-from asym_biped_env.gait.io import DEFAULT_GAIT
-
-
-def _gait_kwargs() -> dict | None:
-    path = os.environ.get("ASYM_BIPED_TEST_GAIT")
-    if path:
-        return {"gait": path, "friction_coefficient": float(os.environ.get("ASYM_BIPED_TEST_MU", "2.0"))}
-    return {} if DEFAULT_GAIT.exists() else None
-
-
-@pytest.fixture(scope="session")
-def env_kwargs() -> dict:
-    kwargs = _gait_kwargs()
-    if kwargs is None:
-        pytest.skip(f"no gait for the evaluation tests: the shipped gait {DEFAULT_GAIT} is missing "
-                    f"(set ASYM_BIPED_TEST_GAIT=PATH to use another gait file)")
-    return kwargs
 
 
 # ------------------------------------------------------------ no simulation

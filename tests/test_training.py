@@ -16,7 +16,6 @@ import sys
 import numpy as np
 import pytest
 
-from asym_biped_env.gait.io import DEFAULT_GAIT
 from training._deps import INSTALL_HINT, MissingExtraError, require_sb3
 
 pytest.importorskip("stable_baselines3")
@@ -25,22 +24,6 @@ pytest.importorskip("yaml")
 from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
 
 from training.train import ALGOS, HYPERPARAMS_DIR, TrainConfig, load_hyperparams, split_hyperparams, train  # noqa: E402
-
-
-def _gait_kwargs() -> dict | None:
-    path = os.environ.get("ASYM_BIPED_TEST_GAIT")
-    if path:
-        return {"gait": path, "friction_coefficient": float(os.environ.get("ASYM_BIPED_TEST_MU", "2.0"))}
-    return {} if DEFAULT_GAIT.exists() else None
-
-
-@pytest.fixture(scope="session")
-def env_kwargs() -> dict:
-    kwargs = _gait_kwargs()
-    if kwargs is None:
-        pytest.skip(f"no gait for the training tests: the shipped gait {DEFAULT_GAIT} is missing "
-                    f"(set ASYM_BIPED_TEST_GAIT=PATH to use another gait file)")
-    return kwargs
 
 
 TINY_PPO = """\

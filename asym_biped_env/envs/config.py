@@ -130,8 +130,8 @@ class EnvConfig:
             raise ValueError(f"outputs must be one of {OUTPUT_CHOICES} or (left names, right names) of "
                              f"controlled variables, found {outputs!r}: {exc}") from None
         if self.params is not None and loaded.params != self.params:
-            raise ValueError(f"params differ from the gait's design parameters; design a gait for them with "
-                             f"`asym-biped gait design --params ...`, or use param_noise for mismatch studies")
+            raise ValueError("params differ from the gait's design parameters; design a gait for them with "
+                             "`asym-biped gait design --params ...`, or use param_noise for mismatch studies")
         if outputs == "paper":
             from asym_biped_env.gait.selection import decoupling_along_orbit
 

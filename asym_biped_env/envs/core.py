@@ -14,7 +14,7 @@ from numpy.typing import NDArray
 
 from asym_biped_env.envs.config import EnvConfig
 from asym_biped_env.hybrid.step import section_coordinates, simulate_steps
-from asym_biped_env.model.biped import N_Q, N_U, BipedModel, Stance
+from asym_biped_env.model.biped import N_Q, BipedModel, Stance
 from asym_biped_env.params import BipedParams
 from asym_biped_env.poincare import pre_impact_state
 

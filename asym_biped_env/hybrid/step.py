@@ -405,7 +405,7 @@ class _Dynamics:
 
     def checks(self, p: _Point, constraint: StepConstraint, monitor: MonitoredOutputs | None):
         """Fill in the validity figures of an accepted point (torques, GRF, decoupling, geometry)."""
-        model, stance, n = self.model, self.stance, p.q.shape[0]
+        model, n = self.model, p.q.shape[0]
         R = p.rows
         R8 = R[:, :, :N_Q]
         if self.mode == "hzd":

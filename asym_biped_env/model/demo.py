@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from asym_biped_env.model.biped import BipedModel, Stance
+from asym_biped_env.model.biped import BipedModel
 from asym_biped_env.params import BipedParams
 from asym_biped_env.published import PRE_IMPACT
 
