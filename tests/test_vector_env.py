@@ -174,9 +174,13 @@ def test_next_step_autoreset(env_kwargs):
 
 
 def test_autoreset_matches_gymnasiums_sync_vector_env(env_kwargs):
-    """Oracle: Gymnasium's own NEXT_STEP SyncVectorEnv over single envs (TimeLimit of 1 step)."""
-    native = gym.make_vec(ENV_ID, num_envs=2, max_episode_steps=1, **env_kwargs)
-    sync = gym.make_vec(ENV_ID, num_envs=2, vectorization_mode="sync", max_episode_steps=1, **env_kwargs)
+    """Oracle: Gymnasium's own NEXT_STEP SyncVectorEnv over single envs (TimeLimit of 1 step).
+
+    Both on the fixed RK4 step: a batch takes it by default, a single env the adaptive one,
+    and a step at the edge of validity can end differently under the two."""
+    kwargs = {**env_kwargs, "dt": 2.5e-3}
+    native = gym.make_vec(ENV_ID, num_envs=2, max_episode_steps=1, **kwargs)
+    sync = gym.make_vec(ENV_ID, num_envs=2, vectorization_mode="sync", max_episode_steps=1, **kwargs)
     assert sync.metadata["autoreset_mode"] == native.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
     n_obs, _ = native.reset(seed=40)
     s_obs, _ = sync.reset(seed=40)

@@ -138,6 +138,16 @@ class Walkers:
         return obs
 
     # ----------------------------------------------------------------- step
+    def _batch_options(self, n: int):
+        """One robot: the configured integrator (adaptive DOP853 by default). A batch of
+        robots with different perturbations and beta has its kinks (end of the h_c fade, 90 %
+        of h_s) at different times, and one shared adaptive step size is rejected at each of
+        them (about 4000 right-hand sides per step at 64 robots, against 650 for fixed RK4 at
+        2.5 ms, whose error is 5e-7): batches take the fixed step unless ``dt`` is set."""
+        if n == 1 or not self.options.adaptive:
+            return self.options
+        return replace(self.options, dt=self.options.step_size(self.config.mode))
+
     def step(self, beta: NDArray, idx=None) -> dict:
         """One walking step of robots ``idx`` (default all) with beta (len(idx), 6)."""
         idx = np.arange(self.n) if idx is None else np.asarray(idx)
@@ -153,7 +163,7 @@ class Walkers:
             imp = model.impact(self.q_minus[group], self.dq_minus[group], prev)
             rows = np.array([pos[int(i)] for i in group])
             r = simulate_steps(model, self.gait.phase(stance), imp.q_plus, imp.dq_plus, beta[rows],
-                               self.config.mode, self.options)
+                               self.config.mode, self._batch_options(len(group)))
             for k, j in enumerate(rows):
                 out["failure"][j] = r.failure[k]
             for key in ("step_time", "max_friction_ratio", "min_normal_force", "peak_torque", "z"):

@@ -1,0 +1,93 @@
+"""Benchmark: AsymBiped-v0 through the Gymnasium API against MuJoCo's Walker2d-v5.
+
+Simulated seconds per wall second, timed in this one run, for:
+
+* the single env (mode "hzd" and mode "full"), reference policy;
+* the native vector env of 64 and of 1024 robots (one process), and its resident memory;
+* MuJoCo Walker2d-v5 with random actions, the speed peer.
+
+Resets start inside the shipped gait's basin (a tenth of the paper's perturbation), so that
+episodes are walks and not a stream of failures.
+
+    python benchmarks/bench_env.py [--steps N] [--json OUT]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import time
+
+import gymnasium as gym
+import numpy as np
+
+import asym_biped_env  # noqa: F401  (registers AsymBiped-v0)
+from controllers import EventBasedController
+
+BASIN_NOISE = (0.001, 0.005, 0.005)
+
+
+def walker2d(seconds: float = 3.0) -> float:
+    env = gym.make("Walker2d-v5")
+    env.reset(seed=0)
+    dt = env.unwrapped.dt
+    steps, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        _, _, term, trunc, _ = env.step(env.action_space.sample())
+        steps += 1
+        if term or trunc:
+            env.reset()
+    return steps * dt / (time.perf_counter() - t0)
+
+
+def single(mode: str, steps: int) -> dict:
+    env = gym.make("AsymBiped-v0", mode=mode, reset_noise=BASIN_NOISE)
+    policy = EventBasedController.from_env(env)
+    obs, _ = env.reset(seed=0)
+    sim, t0 = 0.0, time.perf_counter()
+    for _ in range(steps):
+        obs, _, term, trunc, info = env.step(policy.predict(obs)[0])
+        sim += info["step_time"]
+        if term or trunc:
+            obs, _ = env.reset()
+    wall = time.perf_counter() - t0
+    return {"config": f"single env, {mode}", "walking_steps_per_s": steps / wall, "sim_s_per_wall_s": sim / wall}
+
+
+def vector(n: int, steps: int) -> dict:
+    vec = gym.make_vec("AsymBiped-v0", num_envs=n, reset_noise=BASIN_NOISE)
+    policy = EventBasedController.from_env(vec)
+    obs, _ = vec.reset(seed=0)
+    sim, t0 = 0.0, time.perf_counter()
+    for _ in range(steps):
+        obs, _, _, _, info = vec.step(policy.predict(obs)[0])
+        sim += float(np.nansum(info["step_time"]))
+    wall = time.perf_counter() - t0
+    rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return {"config": f"vector env, {n} robots", "walking_steps_per_s": n * steps / wall,
+            "sim_s_per_wall_s": sim / wall, "max_rss_mb": rss_mb}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=20, help="env steps per configuration (default 20)")
+    parser.add_argument("--json", help="write the figures to this JSON file")
+    args = parser.parse_args(argv)
+    peer = walker2d()
+    rows = [single("hzd", args.steps), single("full", max(5, args.steps // 2)),
+            vector(64, max(3, args.steps // 4)), vector(1024, 2)]
+    print(f"MuJoCo Walker2d-v5 (random actions): {peer:.1f} simulated s per wall s\n")
+    print("| configuration | walking steps / s | simulated s / wall s | vs Walker2d | max RSS (MB) |")
+    print("|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['config']} | {r['walking_steps_per_s']:.1f} | {r['sim_s_per_wall_s']:.1f} | "
+              f"{r['sim_s_per_wall_s'] / peer:.2f}× | {r.get('max_rss_mb', float('nan')):.0f} |")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"walker2d_sim_s_per_wall_s": peer, "rows": rows}, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
