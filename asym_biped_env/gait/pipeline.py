@@ -3,9 +3,10 @@
 1. ``x1^-`` is the paper's published pre-impact state, projected onto the ground (its
    3-decimal rounding leaves the foot 2e-6 m up).
 2. The free variables (``x2^-`` and ``alpha_{1,2}``, ``alpha_{1,3}``) start from ``SEED``.
-3. SLSQP minimises effort per distance under periodicity and every validity margin.
-4. The orbit is closed under the tight integrator (RK4, 0.5 ms) by least squares.
-5. ``q2*(theta)`` is taken from the orbit itself; the output selections are ranked and the
+3. In each of the ``ROUNDS``, SLSQP minimises effort per distance under periodicity and
+   every validity margin, then the orbit is closed under the tight integrator (RK4, 0.5 ms)
+   by least squares. ``--resume`` continues from a file written after some of the rounds.
+4. ``q2*(theta)`` is taken from the orbit itself; the output selections are ranked and the
    best heuristic one becomes the gait's default.
 """
 
