@@ -450,21 +450,22 @@ def format_table(results: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _pyplot():
-    try:
-        import matplotlib
-    except ImportError:
-        return None
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+def _save(plt, fig, path: pathlib.Path, written: list) -> None:
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    written.append(path)
 
 
 def write_plots(results: dict, out: pathlib.Path, training_logs: dict | None = None) -> list[pathlib.Path]:
     """Success rate vs perturbation scale, section portraits, training curves (if matplotlib)."""
-    plt = _pyplot()
-    if plt is None:
+    from gymnasium.error import DependencyNotInstalled
+
+    from asym_biped_env.gait.plots import require_matplotlib
+
+    try:
+        plt = require_matplotlib()
+    except DependencyNotInstalled:
         print('matplotlib is missing, no plots written: install it with `pip install "asym-biped[plot]"`')
         return []
     written = []
@@ -487,11 +488,7 @@ def write_plots(results: dict, out: pathlib.Path, training_logs: dict | None = N
             ax.set_title(f"outputs = {outputs}")
             ax.grid(alpha=0.3)
             ax.legend()
-        fig.tight_layout()
-        path = out / "success_vs_scale.png"
-        fig.savefig(path, dpi=120)
-        plt.close(fig)
-        written.append(path)
+        _save(plt, fig, out / "success_vs_scale.png", written)
     for c in results["conditions"]:
         if c["group"] != "paper":
             continue
@@ -511,11 +508,7 @@ def write_plots(results: dict, out: pathlib.Path, training_logs: dict | None = N
         for a in (a1, a2):
             a.grid(alpha=0.3)
             a.legend()
-        fig.tight_layout()
-        path = out / f"phase_portrait_{c['outputs']}.png"
-        fig.savefig(path, dpi=120)
-        plt.close(fig)
-        written.append(path)
+        _save(plt, fig, out / f"phase_portrait_{c['outputs']}.png", written)
     logs = {k: v for k, v in (training_logs or {}).items() if pathlib.Path(v).exists()}
     if logs:
         fig, ax = plt.subplots(figsize=(6, 3.6))
@@ -530,11 +523,7 @@ def write_plots(results: dict, out: pathlib.Path, training_logs: dict | None = N
         ax.set_title("training curves (EvalCallback)")
         ax.grid(alpha=0.3)
         ax.legend()
-        fig.tight_layout()
-        path = out / "training_curve.png"
-        fig.savefig(path, dpi=120)
-        plt.close(fig)
-        written.append(path)
+        _save(plt, fig, out / "training_curve.png", written)
     return written
 
 
