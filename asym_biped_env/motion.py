@@ -7,6 +7,10 @@ With ``y = M13 ytil`` and ``ytil = q_a + N q2 - phi(theta)`` (see ``constraints.
 so ``u = (J D^-1 B)^-1 (J D^-1 H + phi'' dtheta^2 - K_P / eps^2 ytil - K_D / eps dytil)``, which
 is Eq. (25) multiplied through by M13 (the closed loop, Eq. 17, is the same). The paper's
 decoupling matrix is ``(dy/dq) D^-1 B = M13 J D^-1 B``.
+
+The kernels below work on one robot, from the model's mass rows
+``R = [sqrt(m) J_p | sqrt(m) (Jdot_p dq + g e_z)]`` (15, 9) of its five point masses, which give
+``D = R8^T R8`` and ``H = R8^T r`` (Eq. 3).
 """
 
 from __future__ import annotations
@@ -14,12 +18,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
-from asym_biped_env.constraints.virtual import StepConstraint
-from asym_biped_env.model.biped import BipedModel
+from asym_biped_env._jit import jit
+from asym_biped_env._linalg import cholesky_solve, lu_solve, smallest_singular_value
 
-__all__ = ["MotionGains", "ControlResult", "motion_control", "decoupling_sigma_min"]
+__all__ = ["MotionGains", "mass_matrix_solve", "output_jacobian_times", "control_law", "decoupling_sigma"]
+
+N_Q, N_U = 8, 6
 
 
 @dataclass(frozen=True)
@@ -37,31 +42,72 @@ class MotionGains:
                 raise ValueError(f"MotionGains.{name} must be finite and positive, found {value}")
 
 
-class ControlResult(dict):
-    """u (n, 6), ddq (n, 8), y and dy (n, 6), the decoupling matrix's smallest singular value."""
+@jit
+def mass_matrix_solve(R, X, D):
+    """X (8, 7) = D^-1 [B | H] with D = R8^T R8, H = R8^T r (Eq. 3); B selects q3..q8.
+    ``D`` (8, 8) is scratch. Returns False if D is not positive definite (a non-finite state)."""
+    for i in range(N_Q):
+        for j in range(i + 1):
+            s = 0.0
+            for r in range(R.shape[0]):
+                s += R[r, i] * R[r, j]
+            D[i, j] = s
+            D[j, i] = s
+        h = 0.0
+        for r in range(R.shape[0]):
+            h += R[r, i] * R[r, N_Q]
+        for c in range(N_U):
+            X[i, c] = 1.0 if i == c + 2 else 0.0
+        X[i, N_U] = h
+    return cholesky_solve(D, X)
 
 
-def motion_control(model: BipedModel, constraint: StepConstraint, q: NDArray, dq: NDArray,
-                   gains: MotionGains, D: NDArray, H: NDArray, with_sigma: bool = True) -> ControlResult:
-    """Eq. (25) for a batch of robots; ``D``, ``H`` from ``model.dynamics(q, dq, stance)``.
+@jit
+def output_jacobian_times(X, N, dphi, out):
+    """out = J X for J = d ytil / dq (6, 8): the rows of q_a + N q2 - phi(theta) with
+    theta = -q1 - q3 / 2, so J X = X[2:] + N X[1] + phi' (X[0] + X[2] / 2)."""
+    for i in range(N_U):
+        for c in range(X.shape[1]):
+            out[i, c] = X[2 + i, c] + N[i] * X[1, c] + dphi[i] * (X[0, c] + 0.5 * X[2, c])
 
-    ``with_sigma=False`` skips the decoupling matrix's SVD (``decoupling_sigma_min`` is None).
+
+@jit
+def control_law(R, q, dq, phi3, N, kp_eps2, kd_eps, X, JX, u, ddq, work):
+    """Eq. (25) and Eq. (3): the torques u (6,) and accelerations ddq (8,) of one robot.
+
+    ``phi3`` (3, 6) holds phi, phi', phi'' at theta(q); X (8, 7) and JX (6, 7) are filled with
+    D^-1 [B | H] and J D^-1 [B | H] (the decoupling matrix is JX[:, :6]); ``work`` (8, 8) is
+    scratch. Returns False if D or the decoupling matrix is singular.
     """
-    y, dy, jac, curvature = constraint.outputs(q, dq)
-    B = model.actuation_matrix
-    # D^-1 [B, H] in one solve.
-    rhs = np.concatenate([np.broadcast_to(B, (q.shape[0], *B.shape)), H[..., None]], axis=-1)
-    sol = np.linalg.solve(D, rhs)
-    dinv_b, dinv_h = sol[..., :6], sol[..., 6]
-    decoupling = jac @ dinv_b  # J D^-1 B
-    v = (-gains.kp / gains.epsilon**2) * y - (gains.kd / gains.epsilon) * dy
-    target = np.einsum("...ij,...j->...i", jac, dinv_h) + curvature + v
-    u = np.linalg.solve(decoupling, target[..., None])[..., 0]
-    ddq = np.einsum("...ij,...j->...i", dinv_b, u) - dinv_h
-    sigma = decoupling_sigma_min(constraint, decoupling) if with_sigma else None
-    return ControlResult(u=u, ddq=ddq, y=y, dy=dy, decoupling_sigma_min=sigma)
+    if not mass_matrix_solve(R, X, work):
+        return False
+    output_jacobian_times(X, N, phi3[1], JX)
+    dtheta = -dq[0] - 0.5 * dq[2]
+    decoupling = work[:N_U, :N_U]
+    for i in range(N_U):
+        y = q[2 + i] + N[i] * q[1] - phi3[0, i]
+        dy = dq[2 + i] + N[i] * dq[1] - phi3[1, i] * dtheta
+        u[i] = JX[i, N_U] + phi3[2, i] * dtheta * dtheta - kp_eps2 * y - kd_eps * dy
+        for c in range(N_U):
+            decoupling[i, c] = JX[i, c]
+    if not lu_solve(decoupling, u):
+        return False
+    for i in range(N_Q):
+        s = -X[i, N_U]
+        for c in range(N_U):
+            s += X[i, c] * u[c]
+        ddq[i] = s
+    return True
 
 
-def decoupling_sigma_min(constraint: StepConstraint, jac_dinv_b: NDArray) -> NDArray:
-    """Smallest singular value of the paper's decoupling matrix ``(dy/dq) D^-1 B = M13 J D^-1 B``."""
-    return np.linalg.svd(constraint.phase.outputs.M13 @ jac_dinv_b, compute_uv=False)[..., -1]
+@jit
+def decoupling_sigma(M13, JX, A):
+    """Smallest singular value of the paper's decoupling matrix ``M13 J D^-1 B`` (JX[:, :6]);
+    ``A`` (6, 6) is scratch."""
+    for i in range(N_U):
+        for c in range(N_U):
+            s = 0.0
+            for k in range(N_U):
+                s += M13[i, k] * JX[k, c]
+            A[i, c] = s
+    return smallest_singular_value(A)

@@ -3,7 +3,8 @@
 Measures, in one run on this machine:
 
 * wall time per step: HZD single robot, full-order single robot, HZD batched for N robots
-  (per batched step and per robot-step);
+  (per batched step and per robot-step; a batch runs on every core, each robot with its own
+  adaptive step size);
 * right-hand-side evaluations per step (stable where timings are not);
 * accuracy of the pre-impact state against an independent zero-dynamics reference
   (``solve_ivp`` DOP853, rtol 1e-11, on the full 8-DOF dynamics with the outputs held at
@@ -144,7 +145,8 @@ def main(argv=None):
     rows, figures = [], {"machine_note": "2 shared cores; compare ratios within one run"}
 
     def run(q, dq, mode, opts):
-        return step_module._simulate(model, phase, q, dq, None, mode, opts, None)
+        r = step_module.simulate_steps(model, phase, q, dq, None, mode, opts)
+        return r, int(np.sum(r.rhs_evaluations))
 
     q_ref, dq_ref, t_ref = reference_step(model, phase, q_plus, dq_plus, rule)
 
@@ -171,7 +173,7 @@ def main(argv=None):
         wall, (r, evals) = timed(lambda: run(q, dq, "hzd", options), reps)
         ok = sum(f is None for f in r.failure)
         rows.append(dict(config=f"HZD, batch of {n} ({ok} completed)", n=n, ms_per_step=1e3 * wall,
-                         ms_per_robot_step=1e3 * wall / n, rhs_evals=evals, error_vs_solve_ivp=error(r),
+                         ms_per_robot_step=1e3 * wall / n, rhs_evals=evals // n, error_vs_solve_ivp=error(r),
                          sim_s_per_wall_s=float(np.nansum(r.step_time)) / wall))
 
     walker, note = (None, "skipped") if args.no_walker else walker2d_speed(args.walker_seconds)
@@ -185,7 +187,7 @@ def main(argv=None):
 
     print(f"One walking step ({stance.name.lower()} support, {step_time:.3f} s simulated); "
           f"accuracy: max |x^- - x^-_ref| over q and dq, reference DOP853 rtol 1e-11.\n")
-    print("| configuration | ms / step | ms / robot-step | RHS evals / step | error vs solve_ivp "
+    print("| configuration | ms / step | ms / robot-step | RHS evals / robot-step | error vs solve_ivp "
           "| sim-s / wall-s | vs Walker2d |")
     print("|---|---|---|---|---|---|---|")
     for row in rows:

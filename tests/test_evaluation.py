@@ -58,8 +58,9 @@ def test_parse_env_kwargs():
 
 
 def test_evaluation_and_cli_import_no_sb3_or_matplotlib():
+    # (yaml is not in the list: numba imports it, when installed, to read its own config file)
     code = ("import sys, asym_biped_env.evaluation, training, training.cli, training.train; "
-            "bad = [m for m in ('stable_baselines3', 'torch', 'matplotlib', 'yaml') if m in sys.modules]; "
+            "bad = [m for m in ('stable_baselines3', 'torch', 'matplotlib') if m in sys.modules]; "
             "assert not bad, bad")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr

@@ -446,28 +446,35 @@ def test_recorded_trajectory_is_consistent(gait, model, nominal, stance):
         assert tr[key].shape == (k, 8), key
     assert tr["u"].shape == (k, 6) and tr["grf"].shape == (k, 3)
     assert t[0] == 0.0 and np.all(np.diff(t) > 0)
-    np.testing.assert_allclose(np.diff(t), 2.5e-3, rtol=0, atol=1e-12)
-    assert t[-1] < r.step_time <= t[-1] + 2.5e-3 + 1e-12
+    record_dt = StepOptions().record_dt
+    np.testing.assert_allclose(np.diff(t[:-1]), record_dt, rtol=0, atol=1e-12)  # the dense-output grid
+    assert t[-1] == r.step_time and t[-2] < r.step_time <= t[-2] + record_dt  # then the impact itself
+    np.testing.assert_array_equal(tr["q"][-1], r.q_minus)
     # dq is the time derivative of q, ddq of dq (fourth-order central differences on the
-    # 2.5 ms grid; the joint jerk reaches 1e4 rad/s^3 after impact)
+    # 1 ms grid; the joint jerk reaches 1e4 rad/s^3 after impact)
     dt = t[1] - t[0]
 
     def derivative(x):
+        x = x[:-1]
         return (-x[4:] + 8 * x[3:-1] - 8 * x[1:-3] + x[:-4]) / (12 * dt)
 
-    np.testing.assert_allclose(derivative(tr["q"]), tr["dq"][2:-2], rtol=0, atol=2e-4)
-    np.testing.assert_allclose(derivative(tr["dq"]), tr["ddq"][2:-2], rtol=0, atol=2e-2)
+    np.testing.assert_allclose(derivative(tr["q"]), tr["dq"][2:-3], rtol=0, atol=2e-5)
+    np.testing.assert_allclose(derivative(tr["dq"]), tr["ddq"][2:-3], rtol=0, atol=2e-3)
     # Eq. (3) holds with the recorded torques, and the recorded GRF is the model's
     D, H = model.dynamics(tr["q"], tr["dq"], stance)
     residual = np.einsum("kij,kj->ki", D, tr["ddq"]) + H - tr["u"] @ model.actuation_matrix.T
     assert np.max(np.abs(residual)) < 1e-9
     np.testing.assert_allclose(tr["grf"], model.ground_reaction_force(tr["q"], tr["dq"], tr["ddq"], stance),
                                rtol=1e-12, atol=1e-9)
-    # the summary figures are those of the recorded samples
+    # The summary figures come from the integrator's accepted points (at most max_step =
+    # 15 ms apart, and the impact): the 1 ms samples bound them. The normal force is lowest
+    # at the impacts, which both sample; the friction ratio and the torque of right support
+    # peak between accepted points (measured: ratio 0.20906 on the samples, 0.20902 at the
+    # accepted points; torque 7.99 and 7.85 N m).
     ratio = np.hypot(tr["grf"][:, 0], tr["grf"][:, 1]) / tr["grf"][:, 2]
-    assert r.max_friction_ratio == pytest.approx(np.max(ratio), rel=1e-12)
-    assert r.min_normal_force == pytest.approx(np.min(tr["grf"][:, 2]), rel=1e-12)
-    assert r.peak_torque == pytest.approx(np.max(np.abs(tr["u"])), rel=1e-12)
+    assert np.max(ratio) - 1e-4 <= r.max_friction_ratio <= np.max(ratio) + 1e-12
+    assert np.min(tr["grf"][:, 2]) - 1e-12 <= r.min_normal_force <= np.min(tr["grf"][:, 2]) + 1e-9
+    assert np.max(np.abs(tr["u"])) - 0.2 <= r.peak_torque <= np.max(np.abs(tr["u"])) + 1e-12
     # the outputs stay at zero along the step (HZD)
     q_plus, dq_plus = tr["q"][:1], tr["dq"][:1]
     c = StepConstraint.from_post_impact(gait.phase(stance), q_plus, dq_plus)

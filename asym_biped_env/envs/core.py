@@ -114,11 +114,12 @@ class Walkers:
         self.stance_prev[idx] = int(Stance.RIGHT)
 
     def _groups(self, idx, by_stance=True):
-        """Robots that can be simulated in one batch: same model (and same next stance)."""
+        """Robots that share a phase (the same coming stance), or one group when not by stance;
+        with param_noise each robot brings its own model, so its own group for the resets."""
         idx = np.asarray(idx)
-        if self.config.param_noise > 0:
-            return [np.array([i]) for i in idx]
         if not by_stance:
+            if self.config.param_noise > 0:
+                return [np.array([i]) for i in idx]
             return [idx] if len(idx) else []
         return [idx[self.stance_prev[idx] == s] for s in (1, 2) if np.any(self.stance_prev[idx] == s)]
 
@@ -138,16 +139,6 @@ class Walkers:
         return obs
 
     # ----------------------------------------------------------------- step
-    def _batch_options(self, n: int):
-        """One robot: the configured integrator (adaptive DOP853 by default). A batch of
-        robots with different perturbations and beta has its kinks (end of the h_c fade, 90 %
-        of h_s) at different times, and one shared adaptive step size is rejected at each of
-        them (about 4000 right-hand sides per step at 64 robots, against 650 for fixed RK4 at
-        2.5 ms, whose error is 5e-7): batches take the fixed step unless ``dt`` is set."""
-        if n == 1 or not self.options.adaptive:
-            return self.options
-        return replace(self.options, dt=self.options.step_size(self.config.mode))
-
     def step(self, beta: NDArray, idx=None) -> dict:
         """One walking step of robots ``idx`` (default all) with beta (len(idx), 6)."""
         idx = np.arange(self.n) if idx is None else np.asarray(idx)
@@ -157,13 +148,14 @@ class Walkers:
                "z": np.full((n, 3), np.nan)}
         pos = {int(i): k for k, i in enumerate(idx)}
         for group in self._groups(idx):
-            model = self.models[group[0]]
             prev = Stance(int(self.stance_prev[group[0]]))
             stance = prev.other
-            imp = model.impact(self.q_minus[group], self.dq_minus[group], prev)
+            models = [self.models[i] for i in group] if self.config.param_noise > 0 else self.nominal
+            q_plus, dq_plus = self._post_impact(group, prev)
             rows = np.array([pos[int(i)] for i in group])
-            r = simulate_steps(model, self.gait.phase(stance), imp.q_plus, imp.dq_plus, beta[rows],
-                               self.config.mode, self._batch_options(len(group)))
+            # One kernel call for the group: every robot has its own adaptive step size.
+            r = simulate_steps(models, self.gait.phase(stance), q_plus, dq_plus, beta[rows], self.config.mode,
+                               self.options)
             for k, j in enumerate(rows):
                 out["failure"][j] = r.failure[k]
             for key in ("step_time", "max_friction_ratio", "min_normal_force", "peak_torque", "z"):
@@ -175,3 +167,14 @@ class Walkers:
             self.z_prev[done] = r.z[ok]
             self.stance_prev[done] = int(stance)
         return out
+
+    def _post_impact(self, group, prev: Stance):
+        """Impact and relabeling of the robots' pre-impact states (their own models)."""
+        if self.config.param_noise == 0:
+            imp = self.nominal.impact(self.q_minus[group], self.dq_minus[group], prev)
+            return imp.q_plus, imp.dq_plus
+        q_plus, dq_plus = np.empty((len(group), N_Q)), np.empty((len(group), N_Q))
+        for k, i in enumerate(group):
+            imp = self.models[i].impact(self.q_minus[i], self.dq_minus[i], prev)
+            q_plus[k], dq_plus[k] = imp.q_plus, imp.dq_plus
+        return q_plus, dq_plus

@@ -53,7 +53,7 @@ SEED = {
 }
 
 TIGHT = StepOptions(dt=5e-4)  # the tight integrator that closes the orbit
-FAST = StepOptions()  # the default (env) integrator, dt = 2.5 ms
+FAST = StepOptions()  # the default (env) integrator: adaptive DOP853, rtol = atol = 1e-8
 
 
 # The design rounds: SLSQP iterations and the limits of each round; every round ends with the

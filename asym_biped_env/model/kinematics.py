@@ -3,21 +3,19 @@
 The chain table below (``JOINTS``, ``LINKS``, ``POINTS``) is the single source of truth for
 the robot's geometry. One algorithm (:class:`_Chain`) evaluates it; it runs in two ways:
 
-* **a batch** runs the methods of :class:`_Chain` on float arrays, component-major (arrays of
-  shape (..., n), robots last, so every numpy call streams over contiguous memory), in chunks
-  of :data:`CHUNK` robots with per-thread cached buffers. There are about 100 numpy calls per
-  chunk, on stacked components (the rotation chain column by column, all Jacobian columns in
-  one cross product, ...), instead of one call per scalar operation.
-* **one robot** runs straight-line code on Python floats, which ``_generate.py`` records by
-  running the *same methods* on numpy object arrays of tracer variables (n = 1) and writes to
-  ``_generated.py``. The recorded code performs the same IEEE operations in the same order, so
-  a robot evaluated alone gives bitwise the results it gets inside any batch (given
-  ``np.sin``/``np.cos`` agree with ``math.sin``/``math.cos``, as they do with glibc). If
-  ``_generated.py`` is out of date, one robot falls back to the batch code with n = 1.
-
-The only step outside the recorded code is ``D = J^T M J``, ``H = J^T M (Jdot dq + g e_z)``
-(:func:`mass_matrix_and_bias`): one small matmul per robot, done by the same ``np.matmul``
-call in both cases.
+* **the compiled code** (the runtime path, for one robot and for batches): ``_generate.py``
+  records the methods of :class:`_Chain` by running them with n = 1 on numpy object arrays of
+  tracer variables, and writes them to ``_generated.py`` as straight-line scalar code, one
+  numba kernel per function (``mass_rows(q, dq, k, out)`` and so on, see :data:`SHAPES`).
+  ``kernels.py`` calls them for one robot and in parallel loops over robots, so a robot gives
+  bitwise the same results alone and inside any batch, in any phase mix.
+* **the numpy batch code** (:func:`batch`, :func:`dynamics_batch`): the methods of
+  :class:`_Chain` on float arrays, component-major (arrays of shape (..., n), robots last), in
+  chunks of :data:`CHUNK` robots with per-thread cached buffers. It is the source the compiled
+  code is traced from (:func:`fingerprint` ties the two), and the fallback when
+  ``_generated.py`` is out of date (:data:`GENERATED` is then None, with a warning). The
+  traced code performs the same IEEE operations in the same order, so both agree to rounding
+  (bitwise where ``np.sin``/``np.cos`` agree with libm's ``sin``/``cos``).
 
 Frames follow ``model-conventions`` (stance foot at the origin, heading q0 = 0, z up)::
 
@@ -53,8 +51,8 @@ import warnings
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["N_POINTS", "FOOT", "CHUNK", "CHAIN", "SHAPES", "Single", "batch", "dynamics_batch",
-           "mass_matrix_and_bias", "constants"]
+__all__ = ["N_POINTS", "FOOT", "CHUNK", "CHAIN", "SHAPES", "GENERATED", "Single", "batch",
+           "dynamics_batch", "mass_matrix_and_bias", "constants", "constant_array"]
 
 # ------------------------------------------------------------------------------ chain table
 # Joint j = 1..8 turns the previous frame about its own axis (0 = x, 1 = y, 2 = z) by sign*q_j.
@@ -488,20 +486,22 @@ def dynamics_batch(q, dq, K: dict):
 _SIZES = {name: sum(math.prod(s) for s in shapes) for name, shapes in SHAPES.items()}
 
 
-def _load_generated() -> dict:
+def _load_generated():
+    """The module ``_generated`` when it was traced from this file's algorithm, else None
+    (with a warning: the model then runs the numpy batch code, slower, same numbers)."""
     try:
         from asym_biped_env.model import _generated
     except ImportError:  # pragma: no cover - only while regenerating
-        return {}
+        return None
     if getattr(_generated, "FINGERPRINT", None) != fingerprint():
         warnings.warn("asym_biped_env/model/_generated.py is out of date; run "
-                      "`python -m asym_biped_env.model._generate`. Single robots use the batch code.",
+                      "`python -m asym_biped_env.model._generate`. The model uses the numpy batch code.",
                       RuntimeWarning, stacklevel=2)
-        return {}
-    return {name: getattr(_generated, name) for name in SHAPES}
+        return None
+    return _generated
 
 
-_SCALAR = _load_generated()
+GENERATED = _load_generated()  # the compiled one-robot functions, or None when stale
 
 
 def constant_tuple(K: dict) -> tuple:
@@ -509,9 +509,18 @@ def constant_tuple(K: dict) -> tuple:
     return tuple(float(v) for k in sorted(K) for v in np.asarray(K[k]).flat if v != 0.0)
 
 
+def constant_array(K: dict) -> NDArray[np.float64]:
+    """:func:`constant_tuple` as the float64 array ``k`` that the compiled functions take."""
+    return np.array(constant_tuple(K), dtype=np.float64)
+
+
 class Single:
-    """Function ``name`` for one robot of one phase (lengths, masses, g fixed): call it with
-    q, dq as lists of 8 floats; returns the flat output (size,)."""
+    """Function ``name`` for one robot of one phase (lengths, masses, g fixed).
+
+    Call it with q (and dq) of 8 floats (arrays or lists); returns the flat output
+    (``SHAPES[name]`` row-major, concatenated) from the compiled generated function, or from
+    the numpy batch code with n = 1 when ``_generated.py`` is stale.
+    """
 
     __slots__ = ("name", "fn", "k", "K", "size", "with_dq", "with_k")
 
@@ -519,15 +528,19 @@ class Single:
         self.name, self.size = name, _SIZES[name]
         points, self.with_dq, _ = FUNCTIONS[name]
         self.K = constants(name, lengths, masses, g)
-        self.k = constant_tuple(self.K)
+        self.k = constant_array(self.K)
         self.with_k = points is not None
-        self.fn = _SCALAR.get(name)
+        self.fn = None if GENERATED is None else getattr(GENERATED, name)
 
-    def __call__(self, q: list, dq: list | None = None) -> NDArray[np.float64]:
-        fn = self.fn
-        if fn is None:  # stale generated code: the batch code with n = 1 (slower, same results)
-            out = batch(self.name, np.array([q]), None if dq is None else np.array([dq]), self.K)
+    def __call__(self, q, dq=None) -> NDArray[np.float64]:
+        q = np.array(q, dtype=np.float64, order="C")  # a writeable C copy: one compiled signature
+        dq = None if dq is None else np.array(dq, dtype=np.float64, order="C")
+        if self.fn is None:  # stale generated code: the batch code with n = 1 (slower, same results)
+            out = batch(self.name, q[None], None if dq is None else dq[None], self.K)
             return np.concatenate([o.reshape(-1) for o in out])
-        args = q + dq if self.with_dq else q
-        vals = fn(*args, self.k) if self.with_k else fn(*args)
-        return np.fromiter(vals, float, self.size)
+        out = np.empty(self.size)
+        args = (q, dq) if self.with_dq else (q,)
+        if self.with_k:
+            args += (self.k,)
+        self.fn(*args, out)
+        return out

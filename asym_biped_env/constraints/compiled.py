@@ -1,0 +1,146 @@
+"""The constraint surface phi(theta) of one step as compiled kernels, and its packing into arrays.
+
+``phi = q_a*(theta) + h_c(theta) + h_s(theta, beta) + N q2*(theta)`` (see ``virtual.py``):
+
+* the Bezier ``q_a*`` (Eq. 45-46) and the correction ``h_c`` (Eq. 18) are evaluated from the
+  power-basis tables that :class:`~asym_biped_env.constraints.virtual.StepConstraint` builds
+  (value | d/dtheta | d^2/dtheta^2 in 18 columns);
+* ``h_s`` is the cubic of Eq. (24);
+* ``q2*`` is the roll profile's quintic spline as a piecewise polynomial, continued linearly
+  beyond its smooth margin (``RollProfile``).
+
+:func:`pack_constraint` turns a StepConstraint into the arrays these kernels take: one row of
+:data:`ROBOT` floats per robot, the tables, and the phase's shared arrays.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.interpolate import PPoly
+
+from asym_biped_env._jit import jit
+from asym_biped_env.constraints.virtual import HS_ZERO_FRACTION, RollProfile, StepConstraint
+
+__all__ = ["ROBOT", "N_ROBOT", "PackedConstraint", "pack_constraint", "pack_roll", "phi_rows", "N_U"]
+
+N_U = 6
+# One robot's scalars of a step, in one float row; the names index it.
+ROBOT = ("theta0", "inv_span", "theta_plus", "hc_span", "theta_ini", "theta_f") + tuple(f"beta{i}" for i in range(N_U))
+THETA0, INV_SPAN, THETA_PLUS, HC_SPAN, THETA_INI, THETA_F, BETA = range(7)
+N_ROBOT = len(ROBOT)
+HS_B = 657.0 / 80.0  # Eq. (24): the cubic's mid-point coefficient (see virtual.hs_profile)
+
+
+class PackedConstraint(NamedTuple):
+    """A batch of step constraints as arrays (robots first where marked n)."""
+
+    robot: NDArray  # (n, N_ROBOT)
+    bezier: NDArray  # (n, K, 18) power-basis table of q_a* in s = (theta - theta0) inv_span
+    hc: NDArray  # (n, 6, 18) power-basis table of h_c in tau = (theta - theta_plus) / hc_span
+    N: NDArray  # (6,) M13^-1 M12 of the phase's outputs
+    M13: NDArray  # (6, 6)
+    roll_breaks: NDArray  # (m + 1,) the roll spline's breakpoints
+    roll_coeffs: NDArray  # (6, m) its local power coefficients, highest first
+    roll_ends: NDArray  # (6,) lo, hi, q2*(lo), q2*(hi), slope at lo, slope at hi
+    uses_roll: bool
+
+
+def pack_roll(roll: RollProfile | None):
+    """(breaks, coeffs, ends) of a roll profile; a flat zero profile when there is none."""
+    if roll is None:
+        return np.array([0.0, 1.0]), np.zeros((6, 1)), np.array([0.0, 1.0, 0.0, 0.0, 0.0, 0.0])
+    pp = PPoly.from_spline(roll._spline)
+    keep = np.flatnonzero(np.diff(pp.x) > 0)  # drop the zero-length end intervals
+    breaks = np.append(pp.x[keep], pp.x[keep[-1] + 1])
+    return np.ascontiguousarray(breaks), np.ascontiguousarray(pp.c[:, keep]), np.array(roll._ends, dtype=float)
+
+
+def pack_constraint(constraint: StepConstraint) -> PackedConstraint:
+    """The arrays of a batch of step constraints (copies: the kernels see no broadcasting)."""
+    tab = constraint._tables()
+    n = constraint.theta_plus.shape[0]
+    phase = constraint.phase
+    robot = np.empty((n, N_ROBOT))
+    robot[:, THETA0] = tab["theta0"]
+    robot[:, INV_SPAN] = tab["inv_span"]
+    robot[:, THETA_PLUS] = constraint.theta_plus
+    robot[:, HC_SPAN] = constraint.hc_span
+    robot[:, THETA_INI] = phase.theta_ini
+    robot[:, THETA_F] = phase.theta_f
+    robot[:, BETA:] = constraint.beta
+    bezier = np.ascontiguousarray(np.broadcast_to(tab["bezier"], (n, *tab["bezier"].shape[-2:])))
+    breaks, coeffs, ends = pack_roll(phase.roll if phase.outputs.uses_roll else None)
+    return PackedConstraint(robot, bezier, np.ascontiguousarray(tab["hc"]), np.ascontiguousarray(phase.outputs.N),
+                            np.ascontiguousarray(phase.outputs.M13), breaks, coeffs, ends,
+                            bool(phase.outputs.uses_roll))
+
+
+@jit
+def roll_profile(theta, breaks, coeffs, ends):
+    """q2*(theta) and its two theta derivatives (``RollProfile.__call__``)."""
+    lo, hi = ends[0], ends[1]
+    if theta < lo:
+        return ends[2] + ends[4] * (theta - lo), ends[4], 0.0
+    if theta > hi:
+        return ends[3] + ends[5] * (theta - hi), ends[5], 0.0
+    m = coeffs.shape[1]
+    i = np.searchsorted(breaks, theta, side="right") - 1
+    i = min(max(i, 0), m - 1)
+    dx = theta - breaks[i]
+    value, first, second = 0.0, 0.0, 0.0
+    degree = coeffs.shape[0] - 1
+    for j in range(degree + 1):  # Horner on the value and its two derivatives
+        c = coeffs[j, i]
+        second = second * dx + 2.0 * first
+        first = first * dx + value
+        value = value * dx + c
+    return value, first, second
+
+
+@jit
+def _add_power_table(table, u, out):
+    """out (3, 6) += value, d/dtheta, d^2/dtheta^2 of a power-basis table (K, 18) at u."""
+    power = 1.0
+    for k in range(table.shape[0]):
+        for r in range(3):
+            for j in range(N_U):
+                out[r, j] += power * table[k, r * N_U + j]
+        power *= u
+
+
+@jit
+def _add_hs(theta, robot, out):
+    """out += h_s(theta, beta) and its theta derivatives, Eq. (24)."""
+    span = HS_ZERO_FRACTION * (robot[THETA_F] - robot[THETA_INI])
+    tau = (theta - robot[THETA_INI]) / span
+    if tau >= 1.0:
+        return
+    one = 1.0 - tau
+    value = one * one * (0.5 + HS_B * tau)
+    first = (-2.0 * one * (0.5 + HS_B * tau) + one * one * HS_B) / span
+    second = (2.0 * (0.5 + HS_B * tau) - 4.0 * one * HS_B) / (span * span)
+    for j in range(N_U):
+        beta = robot[BETA + j]
+        out[0, j] += beta * value
+        out[1, j] += beta * first
+        out[2, j] += beta * second
+
+
+@jit
+def phi_rows(theta, robot, bezier, hc, N, roll_breaks, roll_coeffs, roll_ends, uses_roll, out):
+    """phi(theta), phi'(theta), phi''(theta) of one robot into out (3, 6)."""
+    out[:, :] = 0.0
+    _add_power_table(bezier, (theta - robot[THETA0]) * robot[INV_SPAN], out)
+    tau = (theta - robot[THETA_PLUS]) / robot[HC_SPAN]
+    if 0.0 <= tau < 1.0:  # Eq. (18): h_c fades out over hc_span
+        _add_power_table(hc, tau, out)
+    _add_hs(theta, robot, out)
+    if uses_roll:
+        r, dr, ddr = roll_profile(theta, roll_breaks, roll_coeffs, roll_ends)
+        for j in range(N_U):
+            out[0, j] += N[j] * r
+            out[1, j] += N[j] * dr
+            out[2, j] += N[j] * ddr

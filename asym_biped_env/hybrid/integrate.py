@@ -1,0 +1,355 @@
+"""One event integrator for autonomous ODEs: DOP853 with dense output and terminal-event location.
+
+A *system* is four compiled functions of the state ``x`` (d,) and its parameters ``p`` (any
+tuple of arrays the system defines), bound into an integrator by :func:`make_event_integrator`:
+
+``rhs(x, p, f) -> (status, integrand)``
+    writes ``f = dx/dt``; ``status`` is 0, or a failure code > 0 of the system (say a
+    singular linear system); ``integrand`` is a scalar that is integrated along the solution
+    with the step's own quadrature weights (the effort ``|u|^2`` of a walking step).
+``event(x, p) -> (g, armed)``
+    the terminal event: it happens where ``g`` crosses from > 0 to <= 0 between two
+    accepted points while ``armed`` holds at the later one.
+``accept(t, x_prev, f_prev, x, f, h, p) -> status``
+    called at the initial point (``h = 0``), at every accepted point and at the event point:
+    validity checks and running figures (kept by the system in ``p``); a code > 0 stops.
+``limit_step(x, f, p, h) -> h``
+    may shorten the next step, so that it ends at a kink of the right-hand side ahead
+    (an embedded error estimate rejects steps across a kink again and again).
+
+The method is DOP853 (``dop853.py``, Hairer, Norsett & Wanner 1993) with SciPy's step-size
+control and error norm, and its 7th-order continuous extension; the event is located on that
+extension by the Illinois method. ``fixed_dt > 0`` selects the classical fixed-step RK4
+instead (a cubic Hermite interpolant then serves as the dense output): only for figures or
+studies that need a fixed grid. ``record_dt > 0`` samples the solution on the grid
+``0, record_dt, 2 record_dt, ...`` from the dense output (the integration itself is
+unchanged), and appends the event point (or the accepted point that stopped it).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from asym_biped_env._jit import jit
+from asym_biped_env.hybrid.dop853 import A, B, C, D, E3, E5, N_STAGES, N_STAGES_EXTENDED, ORDER
+
+__all__ = ["make_event_integrator", "SETTINGS", "N_SETTINGS", "REACHED_EVENT", "NO_EVENT",
+           "STEP_SIZE_UNDERFLOW", "FIRST_SYSTEM_STATUS", "H_MIN"]
+
+# Integrator settings, one float array; the names index it.
+SETTINGS = ("t_max", "rtol", "atol", "initial_step", "max_step", "fixed_dt", "record_dt")
+T_MAX, RTOL, ATOL, INITIAL_STEP, MAX_STEP, FIXED_DT, RECORD_DT = range(len(SETTINGS))
+N_SETTINGS = len(SETTINGS)
+
+# Status codes of the integrator; a system's own codes start at FIRST_SYSTEM_STATUS.
+REACHED_EVENT = 0
+NO_EVENT = 1  # t_max reached first
+STEP_SIZE_UNDERFLOW = 2  # no acceptable step above H_MIN (the solution is not finite there)
+FIRST_SYSTEM_STATUS = 8
+
+H_MIN = 1e-9  # s, the smallest step tried
+EVENT_ITERATIONS = 40  # Illinois iterations at most
+EVENT_TOLERANCE = 1e-13  # |g| at the located event
+
+
+# ------------------------------------------------------------------------------ arithmetic
+@jit
+def _combine(x, h, coeffs, K, n_stages, out):
+    """out = x + h sum_j coeffs[j] K[j] over the first ``n_stages`` stages."""
+    for i in range(x.size):
+        acc = 0.0
+        for j in range(n_stages):
+            if coeffs[j] != 0.0:
+                acc += coeffs[j] * K[j, i]
+        out[i] = x[i] + h * acc
+
+
+@jit
+def _error_norm(K, f_new, x, x_new, h, rtol, atol):
+    """SciPy's DOP853 error norm of a step (< 1 is accepted); inf when not finite."""
+    n5 = 0.0
+    n3 = 0.0
+    for i in range(x.size):
+        scale = atol + max(abs(x[i]), abs(x_new[i])) * rtol
+        e5 = E5[N_STAGES] * f_new[i]
+        e3 = E3[N_STAGES] * f_new[i]
+        for j in range(N_STAGES):
+            e5 += E5[j] * K[j, i]
+            e3 += E3[j] * K[j, i]
+        n5 += (e5 / scale) ** 2
+        n3 += (e3 / scale) ** 2
+    if not (np.isfinite(n5) and np.isfinite(n3)):
+        return np.inf
+    denom = n5 + 0.01 * n3
+    if denom <= 0.0:
+        return 0.0
+    return abs(h) * n5 / np.sqrt(denom * x.size)
+
+
+@jit
+def _dense_coefficients(x, x_new, f_new, K, h, F):
+    """Rows of DOP853's continuous extension (SciPy's construction); K holds all 16 stages."""
+    for i in range(x.size):
+        delta = x_new[i] - x[i]
+        F[0, i] = delta
+        F[1, i] = h * K[0, i] - delta
+        F[2, i] = 2.0 * delta - h * (f_new[i] + K[0, i])
+        for m in range(D.shape[0]):
+            acc = 0.0
+            for j in range(N_STAGES_EXTENDED):
+                acc += D[m, j] * K[j, i]
+            F[3 + m, i] = h * acc
+
+
+@jit
+def _dense_value(F, x, tau, out):
+    """The continuous extension at tau in [0, 1] of the step."""
+    n_rows = F.shape[0]
+    for i in range(x.size):
+        y = 0.0
+        for r in range(n_rows):
+            y += F[n_rows - 1 - r, i]
+            y *= tau if r % 2 == 0 else 1.0 - tau
+        out[i] = y + x[i]
+
+
+@jit
+def _hermite_coefficients(x, f, x_new, f_new, h, F):
+    """The cubic Hermite interpolant of a fixed step, in the rows of :func:`_dense_value`:
+    y(tau) = x + tau (delta + (1 - tau) (h f - delta + tau (2 delta - h (f + f_new))))."""
+    for i in range(x.size):
+        delta = x_new[i] - x[i]
+        F[0, i] = delta
+        F[1, i] = h * f[i] - delta
+        F[2, i] = 2.0 * delta - h * (f[i] + f_new[i])
+        for m in range(3, F.shape[0]):
+            F[m, i] = 0.0
+
+
+@jit
+def _partial_integral(q, q_new, step_integral, h, tau, fixed):
+    """The integral of the integrand over the first tau of a step, on the step's dense
+    output: the integral as one more state component, whose stages are the integrand's."""
+    stages = np.empty((N_STAGES_EXTENDED, 1))
+    stages[:, 0] = q
+    stages[N_STAGES, 0] = q_new
+    start, end, rate_end = np.zeros(1), np.array([step_integral]), np.array([q_new])
+    F = np.empty((7, 1))
+    if fixed:
+        _hermite_coefficients(start, stages[0], end, rate_end, h, F)
+    else:
+        _dense_coefficients(start, end, rate_end, stages, h, F)
+    out = np.empty(1)
+    _dense_value(F, start, tau, out)
+    return out[0]
+
+
+@jit
+def _step_factor(err):
+    """SciPy's step-size factor after an error norm ``err`` (safety 0.9, within [0.2, 10])."""
+    if err == 0.0:
+        return 10.0
+    return min(10.0, max(0.2, 0.9 * err ** (-1.0 / ORDER)))
+
+
+# ----------------------------------------------------------------------------- the factory
+def make_event_integrator(rhs, event, accept, limit_step):
+    """The compiled integrator of one system (see the module docstring).
+
+    Returns ``integrate(x0, p, settings, x_event, record_t, record_x)`` ->
+    ``(status, t_end, n_rhs, integral, n_record)``: ``status`` REACHED_EVENT with the event
+    state in ``x_event`` at time ``t_end``, or the code that stopped it (at ``t_end``);
+    ``integral`` of the integrand up to ``t_end``; ``n_record`` samples written to
+    ``record_t`` / ``record_x`` (their length bounds the recording).
+    """
+
+    @jit
+    def stages_dop853(x, f, h, p, K, q, x_new):
+        """Stages 1..11 into K (stage 0 is f) and the order-8 solution; the rhs status."""
+        tmp = np.empty(x.size)
+        K[0, :] = f
+        for s in range(1, N_STAGES):
+            _combine(x, h, A[s], K, s, tmp)
+            status, integrand = rhs(tmp, p, K[s])
+            q[s] = integrand
+            if status != 0:
+                return status
+        _combine(x, h, B, K, N_STAGES, x_new)
+        return 0
+
+    @jit
+    def stages_rk4(x, f, h, p, K, q, x_new):
+        """The classical RK4 step: stages k2..k4 into K[1..3], the solution into x_new."""
+        tmp = np.empty(x.size)
+        K[0, :] = f
+        for s in range(1, 4):
+            frac = 1.0 if s == 3 else 0.5
+            for i in range(x.size):
+                tmp[i] = x[i] + frac * h * K[s - 1, i]
+            status, integrand = rhs(tmp, p, K[s])
+            q[s] = integrand
+            if status != 0:
+                return status
+        for i in range(x.size):
+            x_new[i] = x[i] + (h / 6.0) * (K[0, i] + 2.0 * K[1, i] + 2.0 * K[2, i] + K[3, i])
+        return 0
+
+    @jit
+    def dense_rows(x, f, x_new, f_new, h, p, K, q, fixed, F):
+        """Fill F with the step's dense output; the 3 extra DOP853 stages are evaluated here."""
+        if fixed:
+            _hermite_coefficients(x, f, x_new, f_new, h, F)
+            return 0
+        tmp = np.empty(x.size)
+        K[N_STAGES, :] = f_new
+        for s in range(N_STAGES + 1, N_STAGES_EXTENDED):
+            _combine(x, h, A[s], K, s, tmp)
+            status, integrand = rhs(tmp, p, K[s])
+            q[s] = integrand
+            if status != 0:
+                return status
+        _dense_coefficients(x, x_new, f_new, K, h, F)
+        return 0
+
+    @jit
+    def locate(F, x, g0, g1, p, out):
+        """tau in [0, 1] where g on the dense output vanishes (Illinois); out = x(tau)."""
+        lo, hi, g_lo, g_hi = 0.0, 1.0, g0, g1
+        side = 0
+        tau = 1.0
+        for _ in range(EVENT_ITERATIONS):
+            tau = min(max((lo * g_hi - hi * g_lo) / (g_hi - g_lo), lo), hi)
+            _dense_value(F, x, tau, out)
+            g, _ = event(out, p)
+            if abs(g) < EVENT_TOLERANCE:
+                break
+            if g > 0.0:  # the event lies later
+                lo, g_lo = tau, g
+                if side > 0:  # the same end twice: halve the stale end's value
+                    g_hi *= 0.5
+                side = 1
+            else:
+                hi, g_hi = tau, g
+                if side < 0:
+                    g_lo *= 0.5
+                side = -1
+        _dense_value(F, x, tau, out)
+        return tau
+
+    @jit
+    def record(F, x, t, h, t_stop, record_dt, record_t, record_x, n_record):
+        """Samples of the grid k record_dt within (t, t_stop] on the dense output of the
+        step (t, t + h]."""
+        tmp = np.empty(x.size)
+        while h > 0.0 and n_record < record_t.size:
+            t_k = n_record * record_dt
+            if t_k > t_stop:
+                break
+            _dense_value(F, x, (t_k - t) / h, tmp)
+            record_t[n_record] = t_k
+            record_x[n_record, :] = tmp
+            n_record += 1
+        return n_record
+
+    @jit
+    def append(t, x, record_t, record_x, n_record):
+        """One more recorded sample (the initial, event or failure point), if there is room."""
+        if n_record < record_t.size:
+            record_t[n_record] = t
+            record_x[n_record, :] = x
+            n_record += 1
+        return n_record
+
+    @jit
+    def integrate(x0, p, settings, x_event, record_t, record_x):
+        d = x0.size
+        t_max, rtol, atol = settings[T_MAX], settings[RTOL], settings[ATOL]
+        fixed_dt, record_dt = settings[FIXED_DT], settings[RECORD_DT]
+        fixed = fixed_dt > 0.0
+        K = np.zeros((N_STAGES_EXTENDED, d))
+        q = np.zeros(N_STAGES_EXTENDED)  # the integrand at the stages
+        F = np.zeros((7, d))
+        x, f = x0.copy(), np.empty(d)
+        x_new, f_new = np.empty(d), np.empty(d)
+        status, integrand = rhs(x, p, f)
+        q[0] = integrand
+        n_rhs, n_record, integral, t = 1, 0, 0.0, 0.0
+        if record_dt > 0.0:
+            n_record = append(0.0, x, record_t, record_x, 0)
+        if status == 0:
+            status = accept(0.0, x, f, x, f, 0.0, p)
+        if status != 0:
+            return status, 0.0, n_rhs, 0.0, n_record
+        g_prev, _ = event(x, p)
+        h = fixed_dt if fixed else min(settings[INITIAL_STEP], settings[MAX_STEP])
+        grow = True
+        while True:
+            if (t + h > t_max + 1e-12) if fixed else (t >= t_max - 1e-12):
+                return NO_EVENT, t, n_rhs, integral, n_record
+            if not fixed:
+                h = limit_step(x, f, p, min(h, settings[MAX_STEP], t_max - t))
+            # One step: retried with a smaller h while the error estimate rejects it.
+            while True:
+                if fixed:
+                    status = stages_rk4(x, f, h, p, K, q, x_new)
+                    n_rhs += 3
+                else:
+                    status = stages_dop853(x, f, h, p, K, q, x_new)
+                    n_rhs += N_STAGES - 1
+                q_new = 0.0
+                if status == 0:
+                    status, q_new = rhs(x_new, p, f_new)
+                    n_rhs += 1
+                if fixed:
+                    err = 0.0 if status == 0 else np.inf
+                else:
+                    err = _error_norm(K, f_new, x, x_new, h, rtol, atol) if status == 0 else np.inf
+                if err < 1.0:
+                    break
+                if fixed or h <= H_MIN:
+                    return (status if status != 0 else STEP_SIZE_UNDERFLOW), t, n_rhs, integral, n_record
+                h = max(h * max(0.2, 0.9 * err ** (-1.0 / ORDER)), H_MIN)
+                grow = False
+            if fixed:
+                step_integral = h * (q[0] + 2.0 * q[1] + 2.0 * q[2] + q[3]) / 6.0
+            else:
+                step_integral = 0.0
+                for s in range(N_STAGES):
+                    step_integral += h * B[s] * q[s]
+            g_new, armed = event(x_new, p)
+            crossed = armed and g_prev > 0.0 and g_new <= 0.0
+            if crossed or record_dt > 0.0:
+                status = dense_rows(x, f, x_new, f_new, h, p, K, q, fixed, F)
+                n_rhs += 0 if fixed else N_STAGES_EXTENDED - N_STAGES - 1
+                if status != 0:
+                    return status, t, n_rhs, integral, n_record
+            if crossed:
+                tau = locate(F, x, g_prev, g_new, p, x_event)
+                partial = _partial_integral(q, q_new, step_integral, h, tau, fixed)
+                if record_dt > 0.0:
+                    n_record = record(F, x, t, h, t + tau * h, record_dt, record_t, record_x, n_record)
+                    n_record = append(t + tau * h, x_event, record_t, record_x, n_record)
+                # The event point is the last point of the solution: accepted like the others.
+                status, _ = rhs(x_event, p, f_new)
+                n_rhs += 1
+                if status == 0:
+                    status = accept(t + tau * h, x, f, x_event, f_new, tau * h, p)
+                return (status if status != 0 else REACHED_EVENT), t + tau * h, n_rhs, integral + partial, n_record
+            if record_dt > 0.0:
+                n_record = record(F, x, t, h, t + h, record_dt, record_t, record_x, n_record)
+            integral += step_integral
+            status = accept(t + h, x, f, x_new, f_new, h, p)
+            if status != 0:
+                if record_dt > 0.0:  # the point that failed closes the record
+                    n_record = append(t + h, x_new, record_t, record_x, n_record)
+                return status, t + h, n_rhs, integral, n_record
+            t += h
+            x[:] = x_new
+            f[:] = f_new
+            q[0] = q_new
+            g_prev = g_new
+            if not fixed:
+                h *= _step_factor(err) if grow else min(1.0, _step_factor(err))
+                grow = True
+
+    return integrate

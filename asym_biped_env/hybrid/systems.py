@@ -1,0 +1,513 @@
+"""The phase systems of a walking step, as compiled kernels of one robot (paper Eq. 3, 16-28).
+
+Two systems share one guard and one set of validity witnesses:
+
+* **zero dynamics** (``HZD``): state ``xi = (theta, q2, dtheta, dq2)``, exact on the manifold.
+  With ``q = Psi [theta, q2, phi(theta) - N q2]`` (Eq. 11) and ``ddq = Lambda ddxi + kappa``,
+  the two unactuated rows of Eq. 3 give a 2 x 2 linear system for ``(ddtheta, ddq2)``, formed
+  from the model's mass rows ``R = [sqrt(m) J | sqrt(m) (Jdot dq + g e_z)]``:
+  ``(R[:, :2]^T R Y) [ddxi; 1] = 0`` with ``Y = [Lambda | kappa]``.
+* **full order** (``FULL``): state ``[q, dq]`` (16,) under the inner loop of Eq. (25).
+
+The guard ``S_v^{v+1}``: the swing-foot height crosses zero downward once
+``s = (theta - theta_ini) / (theta_f - theta_ini)`` has passed ``guard_fraction``.
+
+At every accepted point the witnesses of the step's validity are evaluated (torques, ground
+reaction, decoupling margin, swing-foot geometry, theta rate) and the running figures of
+:data:`STATS` are updated; the first violated check, in the order of ``FAILURE_REASONS``,
+stops the step. A failure is a status code, never an exception.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+from asym_biped_env._jit import jit
+from asym_biped_env.constraints.compiled import BETA, HC_SPAN, THETA_F, THETA_INI, THETA_PLUS, phi_rows
+from asym_biped_env.constraints.virtual import HS_ZERO_FRACTION
+from asym_biped_env.hybrid.integrate import FIRST_SYSTEM_STATUS, H_MIN
+from asym_biped_env.model import _generated as kin
+from asym_biped_env.motion import control_law, decoupling_sigma, mass_matrix_solve, output_jacobian_times
+
+__all__ = ["HZD", "FULL", "STATE_SIZE", "PhaseParams", "FAILURE_REASONS", "LIMITS", "STATS", "WITNESS",
+           "zero_dynamics_rhs", "full_order_rhs", "phase_rhs", "guard", "accept_point", "limit_step",
+           "witnesses", "configuration", "initial_stats", "phase_params"]
+
+N_Q, N_U = 8, 6
+HZD, FULL = 0, 1
+STATE_SIZE = (4, 2 * N_Q)  # by mode
+N_ROWS, N_COLS = 15, N_Q + 1  # mass rows: (xyz, mass) x [J | bias]
+FOOT = 5  # the swing foot among the points of points_jacobians (after the five masses)
+N_POINTS = 6
+
+FAILURE_REASONS = ("no impact before t_max", "theta reversal", "negative normal force", "slip", "scuffing",
+                   "fall", "torque limit", "singular decoupling matrix", "solver failure",
+                   "non-positive impact impulse", "impact impulse outside the friction cone",
+                   "trailing foot does not lift off")
+(NO_IMPACT, THETA_REVERSAL, NEGATIVE_NORMAL_FORCE, SLIP, SCUFFING, FALL, TORQUE_LIMIT, SINGULAR_DECOUPLING,
+ SOLVER_FAILURE, IMPACT_IMPULSE, IMPACT_SLIP, NO_LIFT_OFF) = range(FIRST_SYSTEM_STATUS,
+                                                                   FIRST_SYSTEM_STATUS + len(FAILURE_REASONS))
+
+# Validity limits and gains of a step, one float array; the names index it.
+LIMITS = ("mu", "min_normal_force", "fall_height", "guard_fraction", "torque_limit", "decoupling_tolerance",
+          "check_decoupling", "scuff_tolerance", "kp_over_eps2", "kd_over_eps", "side")
+(MU, MIN_NORMAL_FORCE, FALL_HEIGHT, GUARD_FRACTION, TORQUE_LIMIT_, DECOUPLING_TOLERANCE, CHECK_DECOUPLING,
+ SCUFF_TOLERANCE, KP_EPS2, KD_EPS, SIDE) = range(len(LIMITS))
+
+# Running figures of one robot's step (and the previous point's swing foot, for the samples
+# in between).
+STATS = ("max_friction_ratio", "min_normal_force", "min_clearance", "mid_clearance", "min_lateral_gap",
+         "min_dtheta", "peak_torque", "min_decoupling_sigma", "monitor_decoupling_sigma",
+         "prev_z_sw", "prev_dz_sw", "prev_s")
+(S_RATIO, S_NORMAL, S_CLEARANCE, S_MID, S_GAP, S_DTHETA, S_TORQUE, S_SIGMA, S_MONITOR,
+ S_PREV_Z, S_PREV_DZ, S_PREV_S) = range(len(STATS))
+_STATS_START = np.array([0.0, np.inf, np.inf, np.nan, np.inf, np.inf, 0.0, np.inf, np.inf, 0.0, 0.0, 0.0])
+
+# The witnesses of one point.
+WITNESS = (tuple(f"q{i + 1}" for i in range(N_Q)) + tuple(f"dq{i + 1}" for i in range(N_Q))
+           + tuple(f"ddq{i + 1}" for i in range(N_Q)) + tuple(f"u{i + 3}" for i in range(N_U))
+           + ("grf_x", "grf_y", "grf_z", "z_sw", "dz_sw", "foot_y", "hip_z", "sigma", "monitor_sigma",
+              "dtheta", "s"))
+W_Q, W_DQ, W_DDQ, W_U, W_GRF = 0, 8, 16, 24, 30
+W_Z, W_DZ, W_FOOT_Y, W_HIP_Z, W_SIGMA, W_MONITOR, W_DTHETA, W_S = range(33, 41)
+
+
+class PhaseParams(NamedTuple):
+    """What the kernels of one robot's step read (``p`` of the integrator), and their work
+    memory (flat in this tuple: every nested tuple taken apart costs reference counts)."""
+
+    mode: int  # HZD or FULL
+    robot: NDArray  # (N_ROBOT,) constraints.compiled.ROBOT
+    bezier: NDArray  # (K, 18)
+    hc: NDArray  # (6, 18)
+    N: NDArray  # (6,)
+    M13: NDArray  # (6, 6)
+    roll_breaks: NDArray
+    roll_coeffs: NDArray
+    roll_ends: NDArray
+    uses_roll: bool
+    monitor_N: NDArray  # (6,) a second selection whose decoupling is watched
+    monitor_M13: NDArray  # (6, 6)
+    has_monitor: bool
+    mass_k: NDArray  # constants of _generated.mass_rows
+    points_k: NDArray  # constants of _generated.points_jacobians
+    sqrt_m: NDArray  # (5,)
+    limits: NDArray  # (len(LIMITS),)
+    stats: NDArray  # (len(STATS),) written
+    # work memory (contents do not outlive a call), so that the kernels allocate nothing:
+    R: NDArray  # (15, 9) mass rows [sqrt(m) J | sqrt(m) (Jdot dq + g e_z)]
+    R_flat: NDArray  # (135,) the same memory, as the generated kernels write it
+    Y: NDArray  # (8, 3) [Lambda | kappa] of the zero dynamics
+    RY: NDArray  # (15, 3)
+    M: NDArray  # (2, 3) the unactuated rows of Eq. 3 on the manifold
+    phi3: NDArray  # (3, 6) phi, phi', phi''
+    q: NDArray  # (8,)
+    dq: NDArray  # (8,)
+    X: NDArray  # (8, 7) D^-1 [B | H]
+    JX: NDArray  # (6, 7) J D^-1 [B | H]
+    u: NDArray  # (6,)
+    ddq: NDArray  # (8,)
+    acc: NDArray  # (15,) rows sqrt(m) (a + g e_z)
+    points: NDArray  # (162,) points_jacobians output
+    dphi: NDArray  # (6,)
+    w: NDArray  # (len(WITNESS),) the witnesses of a point
+    x: NDArray  # (16,) an interpolated state
+    work: NDArray  # (8, 8) linear-algebra scratch
+
+
+@jit
+def phase_params(mode, robot, bezier, hc, N, M13, roll_breaks, roll_coeffs, roll_ends, uses_roll, monitor_N,
+                 monitor_M13, has_monitor, mass_k, points_k, sqrt_m, limits, stats):
+    """PhaseParams of one robot, with fresh work memory."""
+    rows = np.empty(N_ROWS * N_COLS)
+    return PhaseParams(mode, robot, bezier, hc, N, M13, roll_breaks, roll_coeffs, roll_ends, uses_roll, monitor_N,
+                       monitor_M13, has_monitor, mass_k, points_k, sqrt_m, limits, stats,
+                       rows.reshape(N_ROWS, N_COLS), rows, np.empty((N_Q, 3)), np.empty((N_ROWS, 3)),
+                       np.empty((2, 3)), np.empty((3, N_U)), np.empty(N_Q), np.empty(N_Q), np.empty((N_Q, N_U + 1)),
+                       np.empty((N_U, N_U + 1)), np.empty(N_U), np.empty(N_Q), np.empty(N_ROWS),
+                       np.empty(3 * N_POINTS * (1 + N_Q)), np.empty(N_U), np.empty(len(WITNESS)), np.empty(2 * N_Q),
+                       np.empty((N_Q, N_Q)))
+
+
+def initial_stats(n: int) -> NDArray:
+    return np.tile(_STATS_START, (n, 1))
+
+
+# ------------------------------------------------------------------------ configuration
+# The hot kernels take plain arrays: unpacking PhaseParams once per right-hand side, not in
+# every helper, halves the cost of a zero-dynamics evaluation (fewer reference counts).
+@jit(inline=True)
+def _phi(theta, p, phi3):
+    phi_rows(theta, p.robot, p.bezier, p.hc, p.N, p.roll_breaks, p.roll_coeffs, p.roll_ends, p.uses_roll, phi3)
+
+
+@jit
+def _manifold(xi, N, phi3, q, dq, Y):
+    """Eq. (11) on the manifold: q, dq (8,) and Y = [Lambda | kappa] (8, 3) at xi, from
+    phi3 = (phi, phi', phi'') at theta = xi[0]."""
+    theta, q2, dtheta, dq2 = xi[0], xi[1], xi[2], xi[3]
+    for j in range(N_U):
+        q[2 + j] = phi3[0, j] - N[j] * q2
+        Y[2 + j, 0] = phi3[1, j]
+        Y[2 + j, 1] = -N[j]
+        Y[2 + j, 2] = phi3[2, j] * dtheta * dtheta
+    q[1] = q2
+    q[0] = -theta - 0.5 * q[2]
+    Y[0, 0], Y[0, 1], Y[0, 2] = -1.0 - 0.5 * phi3[1, 0], 0.5 * N[0], -0.5 * Y[2, 2]
+    Y[1, 0], Y[1, 1], Y[1, 2] = 0.0, 1.0, 0.0
+    for i in range(N_Q):
+        dq[i] = Y[i, 0] * dtheta + Y[i, 1] * dq2
+
+
+@jit
+def configuration(x, p, phi3, q, dq, Y):
+    """(q, dq) of a state of either system; phi3 at theta; Y only in the zero dynamics."""
+    if p.mode == HZD:
+        _phi(x[0], p, phi3)
+        _manifold(x, p.N, phi3, q, dq, Y)
+    else:
+        q[:] = x[:N_Q]
+        dq[:] = x[N_Q:]
+        _phi(-q[0] - 0.5 * q[2], p, phi3)
+
+
+# ------------------------------------------------------------------------ right-hand sides
+@jit
+def _unactuated_rows(q, dq, Y, mass_k, R, R_flat, RY, m):
+    """Eq. (3)'s unactuated rows on the manifold, ``D[:2] (Lambda ddxi + kappa) + H[:2] = 0``,
+    solved for ddxi = (ddtheta, ddq2); R and RY = R [Y | e_bias] are left in place."""
+    kin.mass_rows(q, dq, mass_k, R_flat)
+    for i in range(N_ROWS):
+        for c in range(3):
+            s = 0.0
+            for j in range(N_Q):
+                s += R[i, j] * Y[j, c]
+            RY[i, c] = s
+        RY[i, 2] += R[i, N_Q]
+    for a in range(2):
+        for c in range(3):
+            s = 0.0
+            for i in range(N_ROWS):
+                s += R[i, a] * RY[i, c]
+            m[a, c] = s
+    det = m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]
+    dd0 = (m[0, 1] * m[1, 2] - m[0, 2] * m[1, 1]) / det
+    dd1 = (m[0, 2] * m[1, 0] - m[0, 0] * m[1, 2]) / det
+    return np.isfinite(dd0) and np.isfinite(dd1), dd0, dd1
+
+
+@jit
+def _zero_dynamics_terms(x, p):
+    """(ok, ddtheta, ddq2) at xi; fills the work memory (q, dq, Y, R, RY)."""
+    w = p
+    _phi(x[0], p, w.phi3)
+    _manifold(x, p.N, w.phi3, w.q, w.dq, w.Y)
+    return _unactuated_rows(w.q, w.dq, w.Y, p.mass_k, w.R, w.R_flat, w.RY, w.M)
+
+
+@jit
+def _zero_dynamics_torques(R, RY, dd0, dd1, u, acc):
+    """u = (D ddq + H)[2:] (6,) and the rows sqrt(m) (a + g e_z) (15,) of the zero dynamics."""
+    for i in range(N_ROWS):
+        acc[i] = RY[i, 0] * dd0 + RY[i, 1] * dd1 + RY[i, 2]
+    for j in range(N_U):
+        s = 0.0
+        for i in range(N_ROWS):
+            s += R[i, 2 + j] * acc[i]
+        u[j] = s
+
+
+@jit
+def _squared_norm(v):
+    s = 0.0
+    for i in range(v.size):
+        s += v[i] * v[i]
+    return s
+
+
+@jit
+def zero_dynamics_rhs(x, p, f):
+    """d/dt (theta, q2, dtheta, dq2); the integrand is |u|^2."""
+    ok, dd0, dd1 = _zero_dynamics_terms(x, p)
+    if not ok:
+        return SOLVER_FAILURE, 0.0
+    f[0], f[1], f[2], f[3] = x[2], x[3], dd0, dd1
+    w = p
+    _zero_dynamics_torques(w.R, w.RY, dd0, dd1, w.u, w.acc)
+    return 0, _squared_norm(w.u)
+
+
+@jit
+def _full_order_terms(x, p):
+    """Eq. (25) at [q, dq]: fills the work memory (u, ddq, X, JX); False if singular."""
+    w = p
+    q, dq = w.q, w.dq
+    q[:] = x[:N_Q]
+    dq[:] = x[N_Q:]
+    _phi(-q[0] - 0.5 * q[2], p, w.phi3)
+    kin.mass_rows(q, dq, p.mass_k, w.R_flat)
+    return control_law(w.R, q, dq, w.phi3, p.N, p.limits[KP_EPS2], p.limits[KD_EPS], w.X, w.JX, w.u, w.ddq, w.work)
+
+
+@jit
+def full_order_rhs(x, p, f):
+    """d/dt [q, dq] under the inner loop; the integrand is |u|^2."""
+    if not _full_order_terms(x, p):
+        return (SINGULAR_DECOUPLING if np.all(np.isfinite(x)) else SOLVER_FAILURE), 0.0
+    w = p
+    f[:N_Q] = x[N_Q:]
+    f[N_Q:] = w.ddq
+    return 0, _squared_norm(w.u)
+
+
+@jit
+def phase_rhs(x, p, f):
+    if p.mode == HZD:
+        return zero_dynamics_rhs(x, p, f)
+    return full_order_rhs(x, p, f)
+
+
+# --------------------------------------------------------------------------------- guard
+@jit
+def _swing_foot(q, dq, p):
+    """Swing-foot height, its rate, its lateral position, and the stance hip height."""
+    out = p.points
+    kin.points_jacobians(q, p.points_k, out)
+    pos = out[:3 * N_POINTS].reshape(N_POINTS, 3)
+    jac = out[3 * N_POINTS:].reshape(N_POINTS, 3, N_Q)
+    dz = 0.0
+    for j in range(N_Q):
+        dz += jac[FOOT, 2, j] * dq[j]
+    # The stance hip from the masses at the link midpoints: hip = 2 m_thigh - 2 m_shin.
+    return pos[FOOT, 2], dz, pos[FOOT, 1], 2.0 * (pos[1, 2] - pos[0, 2])
+
+
+@jit
+def _progress(q, p):
+    theta = -q[0] - 0.5 * q[2]
+    return (theta - p.robot[THETA_INI]) / (p.robot[THETA_F] - p.robot[THETA_INI])
+
+
+@jit
+def guard(x, p):
+    """(swing-foot height, armed): armed once s >= guard_fraction with the foot descending."""
+    w = p
+    configuration(x, p, w.phi3, w.q, w.dq, w.Y)
+    z, dz, _, _ = _swing_foot(w.q, w.dq, p)
+    return z, (_progress(w.q, p) >= p.limits[GUARD_FRACTION]) and dz < 0.0
+
+
+# ----------------------------------------------------------------------------- witnesses
+@jit
+def _grf(p, acc, w):
+    """Ground reaction sum_i m_i (a_i + g e_z) from the rows sqrt(m_i) (a_i + g e_z)."""
+    for k in range(3):
+        s = 0.0
+        for i in range(5):
+            s += p.sqrt_m[i] * acc[5 * k + i]
+        w[W_GRF + k] = s
+
+
+@jit
+def _monitor_sigma(p, X, JX, dphi, dq):
+    """Decoupling margin of the monitored selection: its N times q2*' = dq2 / dtheta."""
+    dtheta = -dq[0] - 0.5 * dq[2]
+    slope = dq[1] / dtheta
+    dphi_m = p.dphi
+    for j in range(N_U):
+        dphi_m[j] = dphi[j] + (p.monitor_N[j] - p.N[j]) * slope
+    output_jacobian_times(X, p.monitor_N, dphi_m, JX)
+    return decoupling_sigma(p.monitor_M13, JX, p.work[:N_U, :N_U])
+
+
+@jit
+def _zero_dynamics_witnesses(x, p, w):
+    ok, dd0, dd1 = _zero_dynamics_terms(x, p)
+    s = p
+    R, Y, phi3, dq, X, JX, acc = s.R, s.Y, s.phi3, s.dq, s.X, s.JX, s.acc
+    _zero_dynamics_torques(R, s.RY, dd0, dd1, w[W_U:W_U + N_U], acc)
+    for i in range(N_Q):
+        w[W_DDQ + i] = Y[i, 0] * dd0 + Y[i, 1] * dd1 + Y[i, 2]
+    _grf(p, acc, w)
+    w[W_SIGMA], w[W_MONITOR] = np.inf, np.nan
+    if p.limits[CHECK_DECOUPLING] > 0.0 or p.has_monitor:
+        if not mass_matrix_solve(R, X, s.work):
+            return False
+        if p.limits[CHECK_DECOUPLING] > 0.0:
+            output_jacobian_times(X, p.N, phi3[1], JX)
+            w[W_SIGMA] = decoupling_sigma(p.M13, JX, p.work[:N_U, :N_U])
+        if p.has_monitor:
+            w[W_MONITOR] = _monitor_sigma(p, X, JX, phi3[1], dq)
+    return ok
+
+
+@jit
+def _full_order_witnesses(x, p, w):
+    if not _full_order_terms(x, p):
+        return False
+    s = p
+    R, phi3, dq, X, JX, ddq, acc = s.R, s.phi3, s.dq, s.X, s.JX, s.ddq, s.acc
+    w[W_U:W_U + N_U] = s.u
+    w[W_DDQ:W_DDQ + N_Q] = ddq
+    for i in range(N_ROWS):
+        a = R[i, N_Q]
+        for j in range(N_Q):
+            a += R[i, j] * ddq[j]
+        acc[i] = a
+    _grf(p, acc, w)
+    w[W_SIGMA] = decoupling_sigma(p.M13, JX, p.work[:N_U, :N_U])
+    w[W_MONITOR] = _monitor_sigma(p, X, JX, phi3[1], dq) if p.has_monitor else np.nan
+    return True
+
+
+@jit
+def witnesses(x, p, w):
+    """All witnesses of one point into w (len(WITNESS),); False if the point's system is singular."""
+    ok = _zero_dynamics_witnesses(x, p, w) if p.mode == HZD else _full_order_witnesses(x, p, w)
+    q, dq = p.q, p.dq
+    w[W_Q:W_Q + N_Q] = q
+    w[W_DQ:W_DQ + N_Q] = dq
+    w[W_Z], w[W_DZ], w[W_FOOT_Y], w[W_HIP_Z] = _swing_foot(q, dq, p)
+    w[W_DTHETA] = -dq[0] - 0.5 * dq[2]
+    w[W_S] = _progress(q, p)
+    return ok
+
+
+# ------------------------------------------------------------------------ accepted points
+@jit
+def _hermite(x0, f0, x1, f1, h, tau, out):
+    t2, t3 = tau * tau, tau * tau * tau
+    for i in range(x0.size):
+        out[i] = ((2 * t3 - 3 * t2 + 1) * x0[i] + (t3 - 2 * t2 + tau) * h * f0[i]
+                  + (-2 * t3 + 3 * t2) * x1[i] + (t3 - t2) * h * f1[i])
+
+
+@jit
+def _cubic_minimum(z0, dz0, z1, dz1, h, lo, hi):
+    """Minimum over tau in [lo, hi] of the cubic Hermite through (z0, dz0), (z1, dz1) on [0, h]."""
+    c = h * dz0
+    b = 3 * (z1 - z0) - h * (2 * dz0 + dz1)
+    a = 2 * (z0 - z1) + h * (dz0 + dz1)
+    low = np.inf
+    disc = np.sqrt(max(b * b - 3 * a * c, 0.0))
+    for tau in (lo, hi, (-b + disc) / (3 * a), (-b - disc) / (3 * a), -c / (2 * b)):
+        if np.isfinite(tau) and lo <= tau <= hi:
+            low = min(low, ((a * tau + b) * tau + c) * tau + z0)
+    return low
+
+
+@jit
+def _between_samples(x_prev, f_prev, x, f, h, p, w):
+    """Mid-step clearance at s = 0.5 and the lowest swing foot between two accepted points,
+    on cubic interpolants (the accepted points are sparse)."""
+    st = p.stats
+    s0, s1 = st[S_PREV_S], w[W_S]
+    if s0 < 0.5 <= s1 and np.isnan(st[S_MID]):
+        sc = p
+        xs = sc.x[:x.size]
+        _hermite(x_prev, f_prev, x, f, h, (0.5 - s0) / (s1 - s0), xs)
+        configuration(xs, p, sc.phi3, sc.q, sc.dq, sc.Y)
+        st[S_MID] = _swing_foot(sc.q, sc.dq, p)[0]
+    if s0 < 0.9 and s1 > 0.1:
+        ds = s1 - s0 if s1 > s0 else np.inf  # theta did not advance: the sample itself
+        lo = min(max((0.1 - s0) / ds, 0.0), 1.0)
+        hi = min(max((0.9 - s0) / ds, 0.0), 1.0)
+        low = _cubic_minimum(st[S_PREV_Z], st[S_PREV_DZ], w[W_Z], w[W_DZ], h, lo, hi)
+        st[S_CLEARANCE] = min(st[S_CLEARANCE], low)
+
+
+@jit
+def _update_stats(p, w, fn, ratio):
+    st = p.stats
+    st[S_NORMAL] = min(st[S_NORMAL], fn)
+    if ratio > st[S_RATIO]:  # NaN (no normal force) leaves it
+        st[S_RATIO] = ratio
+    st[S_TORQUE] = max(st[S_TORQUE], np.max(np.abs(w[W_U:W_U + N_U])))
+    st[S_SIGMA] = min(st[S_SIGMA], w[W_SIGMA])
+    if w[W_MONITOR] < st[S_MONITOR]:
+        st[S_MONITOR] = w[W_MONITOR]
+    st[S_DTHETA] = min(st[S_DTHETA], w[W_DTHETA])
+    st[S_GAP] = min(st[S_GAP], p.limits[SIDE] * w[W_FOOT_Y])
+    if 0.1 <= w[W_S] <= 0.9:
+        st[S_CLEARANCE] = min(st[S_CLEARANCE], w[W_Z])
+    if w[W_S] >= 0.5 and np.isnan(st[S_MID]):
+        st[S_MID] = w[W_Z]
+    st[S_PREV_Z], st[S_PREV_DZ], st[S_PREV_S] = w[W_Z], w[W_DZ], w[W_S]
+
+
+@jit
+def _first_violation(x, p, w, fn, ratio):
+    """The first failed check of a point, in the order of FAILURE_REASONS, or 0."""
+    lim = p.limits
+    if not np.all(np.isfinite(x)):
+        return SOLVER_FAILURE
+    if w[W_DTHETA] <= 0.0:
+        return THETA_REVERSAL
+    if w[W_HIP_Z] < lim[FALL_HEIGHT]:
+        return FALL
+    if fn < lim[MIN_NORMAL_FORCE]:
+        return NEGATIVE_NORMAL_FORCE
+    if ratio > lim[MU]:
+        return SLIP
+    if w[W_Z] < -lim[SCUFF_TOLERANCE] and w[W_S] < lim[GUARD_FRACTION]:
+        return SCUFFING
+    if w[W_SIGMA] < lim[DECOUPLING_TOLERANCE]:
+        return SINGULAR_DECOUPLING
+    if p.mode == FULL and np.max(np.abs(w[W_U:W_U + N_U])) > lim[TORQUE_LIMIT_]:
+        return TORQUE_LIMIT
+    return 0
+
+
+@jit
+def accept_point(t, x_prev, f_prev, x, f, h, p):
+    """The integrator's accepted point: witnesses, running figures, checks."""
+    w = p.w
+    if not witnesses(x, p, w):
+        return SINGULAR_DECOUPLING if (p.mode == FULL and np.all(np.isfinite(x))) else SOLVER_FAILURE
+    if h > 0.0:
+        _between_samples(x_prev, f_prev, x, f, h, p, w)
+    fn = w[W_GRF + 2]
+    ratio = np.hypot(w[W_GRF], w[W_GRF + 1]) / fn if fn > 0.0 else np.nan
+    _update_stats(p, w, fn, ratio)
+    return _first_violation(x, p, w, fn, ratio)
+
+
+# ------------------------------------------------------------------------------- kinks
+@jit
+def _theta_rates(x, f, mode):
+    if mode == HZD:
+        return x[0], x[2], f[2]
+    return -x[0] - 0.5 * x[2], -x[N_Q] - 0.5 * x[N_Q + 2], -f[N_Q] - 0.5 * f[N_Q + 2]
+
+
+@jit
+def limit_step(x, f, p, h):
+    """Shorten the step to end at the next kink of phi (the end of the h_c fade: its third
+    derivative jumps; the 90 % point of h_s, Eq. 24: its second), predicted from theta and
+    its two rates, so that no step straddles one."""
+    theta, dtheta, ddtheta = _theta_rates(x, f, p.mode)
+    robot = p.robot
+    has_hc = np.any(p.hc != 0.0)
+    has_hs = np.any(robot[BETA:BETA + N_U] != 0.0)
+    for k in range(2):
+        if k == 0 and not has_hc:
+            continue
+        if k == 1 and not has_hs:
+            continue
+        if k == 0:
+            kink = robot[THETA_PLUS] + robot[HC_SPAN]
+        else:
+            kink = robot[THETA_INI] + HS_ZERO_FRACTION * (robot[THETA_F] - robot[THETA_INI])
+        gap = kink - theta
+        if not (gap > 1e-9 and dtheta > 0.0):
+            continue
+        disc = dtheta * dtheta + 2.0 * ddtheta * gap
+        if disc <= 0.0:
+            continue
+        tau = 2.0 * gap / (dtheta + np.sqrt(disc))  # the smaller root, stable
+        if 10 * H_MIN < tau < h:
+            h = tau
+    return h

@@ -1,0 +1,600 @@
+"""Compiled kernels of the model: one robot, and parallel loops over robots.
+
+Every kernel is ``@jit`` (``asym_biped_env._jit``) and takes plain float64 arrays: the state,
+the phase constants ``k`` of the generated functions (``kinematics.constant_array``), and
+the outputs, which it fills. The one-robot kernels (``*_one``) are what the batch kernels
+(``*_batch``, ``prange`` over robots) run per robot, so a robot gets bitwise the same numbers
+alone or inside any batch. A batch takes the constants of both phases as a table (row 0 left
+support, row 1 right support) and a phase index per robot (0 / 1), so a mixed-stance batch
+is one call.
+
+* Eq. 3, ``D(q) ddq + H(q, dq) = B u``: the generated ``mass_rows`` gives the rows
+  ``R = [sqrt(m) J | sqrt(m) (Jdot dq + g e_z)]`` (15, 9) of the five point masses; then
+  ``D = R8^T R8`` and ``H = R8^T r`` (:func:`dynamics_one`).
+* Eq. 5, the rigid impact: the KKT system ``[D_e, -E^T; E, 0] [dq_e+; F] = [D_e dq_e-; 0]``
+  in extended coordinates ``q_e = [x, y, z, q0, q1..q8]``, solved by Gaussian elimination
+  with partial pivoting (:func:`solve_in_place`), then the relabeling of Sect. 2.2 (Eq. 6)
+  (:func:`impact_one`). A singular system gives inf / nan, never an exception.
+
+Array layouts (row-major): points (6, 3) are the five masses (stance shin, stance thigh,
+torso, swing thigh, swing shin) then the swing foot; Jacobians (6, 3, 8); the swing-shin
+rotation R5 (3, 3) and its angular-velocity Jacobian (3, 8).
+
+When ``_generated.py`` is stale (``kinematics.GENERATED is None``) the kernels that call it
+must not run: :class:`NumpyKernels` then serves the model from the numpy batch code, with the
+same interface as :class:`CompiledKernels`.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+from asym_biped_env._jit import jit, prange
+from asym_biped_env.model import kinematics
+
+__all__ = ["AVAILABLE", "PhaseTables", "phase_tables", "CompiledKernels", "NumpyKernels",
+           "dynamics_one", "mass_matrix_one", "dynamics_batch", "mass_matrix_batch",
+           "points_jacobians_batch", "dynamics_terms_batch", "skeleton_batch",
+           "relabel_from_rotation", "relabel_one", "relabel_batch",
+           "impact_from_kinematics", "impact_one", "impact_batch", "solve_in_place"]
+
+AVAILABLE = kinematics.GENERATED is not None  # the compiled one-robot functions are up to date
+
+N_Q = kinematics.N_Q  # joints q1..q8
+N_E = N_Q + 4  # extended coordinates x, y, z, q0, q1..q8
+N_MASSES = len(kinematics.MASSES)
+N_POINTS = kinematics.N_POINTS  # the five masses, then the swing foot
+FOOT = kinematics.FOOT
+N_ROWS, N_COLS = kinematics.SHAPES["mass_rows"][0]  # (15, 9)
+ROWS_SIZE = N_ROWS * N_COLS
+POSITIONS_SIZE = 3 * N_POINTS
+JACOBIANS_SIZE = 3 * N_POINTS * N_Q
+POINTS_SIZE = POSITIONS_SIZE + JACOBIANS_SIZE  # points_jacobians: positions, Jacobians
+TERMS_SIZE = POINTS_SIZE + 3 * N_POINTS  # dynamics_terms: ..., velocity-product accelerations
+SHIN_SIZE = 9 + 3 * N_Q  # shin: R5 (3, 3), angular-velocity Jacobian (3, 8)
+SKELETON_SIZE = 3 * len(kinematics.SKELETON)
+
+if AVAILABLE:
+    _g = kinematics.GENERATED
+    mass_rows, mass_jac_rows, shin = _g.mass_rows, _g.mass_jac_rows, _g.shin
+    points_jacobians, dynamics_terms, skeleton = _g.points_jacobians, _g.dynamics_terms, _g.skeleton
+
+
+# ============================================================================ Eq. 3: D and H
+def _row_extents() -> tuple:
+    """Per mass row (x rows of the five masses, then y, then z, as ``mass_rows`` writes them):
+    how many leading joints move that mass; the rest of its Jacobian row is structurally zero."""
+    first = kinematics.CHAIN_EVAL.sets[kinematics.MASSES].first  # joint j moves masses first[j]:
+    if list(first) != sorted(first):
+        raise ValueError("the joints moving each mass must be a leading run q1..qe")
+    return tuple(sum(1 for f in first if f <= p) for p in range(N_MASSES)) * 3
+
+
+ROW_EXTENTS = _row_extents()  # (2, 3, 5, 7, 8) per xyz: stance shin .. swing shin
+
+
+@jit
+def _mass_matrix_from_rows(rows, D):
+    """D = R8^T R8 (Eq. 3) from the flat mass rows R (15, 9): sum_i m_i J_i^T J_i.
+
+    Accumulated row by row, so every entry sums over the rows in order; the structural zeros
+    of a row (the joints after its extent) are skipped; the upper triangle is mirrored."""
+    D[:, :] = 0.0
+    for r in range(N_ROWS):
+        base, extent = r * N_COLS, ROW_EXTENTS[r]
+        for i in range(extent):
+            a = rows[base + i]
+            if a != 0.0:
+                for j in range(i, extent):
+                    D[i, j] += a * rows[base + j]
+    for i in range(N_Q):
+        for j in range(i):
+            D[i, j] = D[j, i]
+
+
+@jit
+def _bias_from_rows(rows, H):
+    """H = R8^T r (Eq. 3): sum_i m_i J_i^T (Jdot_i dq + g e_z), r the last column of R."""
+    H[:] = 0.0
+    for r in range(N_ROWS):
+        base = r * N_COLS
+        f = rows[base + N_Q]
+        for i in range(ROW_EXTENTS[r]):
+            H[i] += rows[base + i] * f
+
+
+@jit
+def dynamics_one(q, dq, k, D, H):
+    """D (8, 8) and H (8,) of Eq. 3 for one robot; ``k`` the phase's mass-row constants."""
+    rows = np.empty(ROWS_SIZE)
+    mass_rows(q, dq, k, rows)
+    _mass_matrix_from_rows(rows, D)
+    _bias_from_rows(rows, H)
+
+
+@jit
+def mass_matrix_one(q, k, D):
+    """D (8, 8) of Eq. 3 for one robot."""
+    rows = np.empty(ROWS_SIZE)
+    mass_jac_rows(q, k, rows)
+    _mass_matrix_from_rows(rows, D)
+
+
+@jit(parallel=True)
+def dynamics_batch(q, dq, k_table, phase, D, H):
+    """:func:`dynamics_one` for robots q, dq (N, 8); constants ``k_table[phase[n]]``."""
+    for n in prange(q.shape[0]):
+        dynamics_one(q[n], dq[n], k_table[phase[n]], D[n], H[n])
+
+
+@jit(parallel=True)
+def mass_matrix_batch(q, k_table, phase, D):
+    """:func:`mass_matrix_one` for robots q (N, 8)."""
+    for n in prange(q.shape[0]):
+        mass_matrix_one(q[n], k_table[phase[n]], D[n])
+
+
+# ============================================================================== kinematics
+@jit(parallel=True)
+def points_jacobians_batch(q, k_table, phase, positions, jacobians):
+    """Points (N, 18) and their Jacobians (N, 144) (flat (6, 3) and (6, 3, 8) per robot)."""
+    for n in prange(q.shape[0]):
+        flat = np.empty(POINTS_SIZE)
+        points_jacobians(q[n], k_table[phase[n]], flat)
+        positions[n, :] = flat[:POSITIONS_SIZE]
+        jacobians[n, :] = flat[POSITIONS_SIZE:]
+
+
+@jit(parallel=True)
+def dynamics_terms_batch(q, dq, k_table, phase, positions, jacobians, bias):
+    """As :func:`points_jacobians_batch`, and the velocity-product accelerations (N, 18)."""
+    for n in prange(q.shape[0]):
+        flat = np.empty(TERMS_SIZE)
+        dynamics_terms(q[n], dq[n], k_table[phase[n]], flat)
+        positions[n, :] = flat[:POSITIONS_SIZE]
+        jacobians[n, :] = flat[POSITIONS_SIZE:POINTS_SIZE]
+        bias[n, :] = flat[POINTS_SIZE:]
+
+
+@jit(parallel=True)
+def skeleton_batch(q, k_table, phase, out):
+    """Knee, hip, swing hip, swing knee, swing foot, torso end: out (N, 18)."""
+    for n in prange(q.shape[0]):
+        skeleton(q[n], k_table[phase[n]], out[n])
+
+
+# ============================================================ relabeling (Sect. 2.2, Eq. 6)
+@jit
+def _zyx_angles(rot):
+    """R = Rz(psi) Ry(a) Rx(b) -> (psi, a, b), R flat (9,) row-major."""
+    psi = math.atan2(rot[3], rot[0])
+    a = math.atan2(-rot[6], math.hypot(rot[7], rot[8]))
+    b = math.atan2(rot[7], rot[8])
+    return psi, a, b
+
+
+@jit
+def _relabel_configuration(q, a, b, q_plus):
+    """q+ = (a, b, q8, q7, ..., q3): the new stance shin's pitch and roll, joints reversed."""
+    q_plus[0] = a
+    q_plus[1] = b
+    for j in range(2, N_Q):
+        q_plus[j] = q[N_Q + 1 - j]
+
+
+@jit
+def relabel_from_rotation(q, rot, q_plus):
+    """Configuration relabeling (Sect. 2.2) into ``q_plus`` from the swing shin's rotation
+    R5 = Rz(psi) Ry(q1+) Rx(q2+) (flat (9,)); returns the heading psi, which it drops."""
+    psi, a, b = _zyx_angles(rot)
+    _relabel_configuration(q, a, b, q_plus)
+    return psi
+
+
+@jit
+def relabel_one(q, q_plus):
+    """:func:`relabel_from_rotation` of one robot from its configuration."""
+    flat = np.empty(SHIN_SIZE)
+    shin(q, flat)
+    return relabel_from_rotation(q, flat[:9], q_plus)
+
+
+@jit(parallel=True)
+def relabel_batch(q, q_plus, heading):
+    """:func:`relabel_one` for robots q (N, 8)."""
+    for n in prange(q.shape[0]):
+        heading[n] = relabel_one(q[n], q_plus[n])
+
+
+# ============================================================== Eq. 5: the linear algebra
+@jit
+def _eliminate_column(A, b, col):
+    """One step of Gaussian elimination with partial pivoting, on column ``col``."""
+    n = b.shape[0]
+    pivot, largest = col, abs(A[col, col])
+    for r in range(col + 1, n):
+        if abs(A[r, col]) > largest:
+            pivot, largest = r, abs(A[r, col])
+    if pivot != col:
+        for c in range(col, n):
+            A[col, c], A[pivot, c] = A[pivot, c], A[col, c]
+        b[col], b[pivot] = b[pivot], b[col]
+    for r in range(col + 1, n):
+        factor = A[r, col] / A[col, col]
+        if factor != 0.0:
+            for c in range(col + 1, n):
+                A[r, c] -= factor * A[col, c]
+            b[r] -= factor * b[col]
+
+
+@jit
+def solve_in_place(A, b):
+    """Solve A x = b by LU (Gaussian elimination with partial pivoting); A and b are
+    overwritten, b by x. A zero pivot gives inf / nan (``error_model="numpy"``)."""
+    n = b.shape[0]
+    for col in range(n):
+        _eliminate_column(A, b, col)
+    for r in range(n - 1, -1, -1):
+        s = b[r]
+        for c in range(r + 1, n):
+            s -= A[r, c] * b[c]
+        b[r] = s / A[r, r]
+
+
+# ======================================================================= Eq. 5: the impact
+@jit
+def _extended_jacobian(position, jacobian, out):
+    """d(point)/d(q_e) (3, 12) at q0 = 0: [I3 | e_z x p | J] (base, heading, joints)."""
+    out[:, :] = 0.0
+    for i in range(3):
+        out[i, i] = 1.0
+        for j in range(N_Q):
+            out[i, 4 + j] = jacobian[i, j]
+    out[0, 3] = -position[1]
+    out[1, 3] = position[0]
+
+
+@jit
+def _extended_mass_matrix(positions, jacobians, masses, D_e):
+    """D_e (12, 12) = sum_i m_i J_e,i^T J_e,i over the five masses (extended coordinates)."""
+    jac_e = np.empty((N_MASSES, 3, N_E))
+    for p in range(N_MASSES):
+        _extended_jacobian(positions[p], jacobians[p], jac_e[p])
+    D_e[:, :] = 0.0
+    for p in range(N_MASSES):  # every entry sums over the rows (mass, xyz) in order
+        for c in range(3):
+            row = jac_e[p, c]
+            for i in range(N_E):
+                weighted = masses[p] * row[i]
+                if weighted != 0.0:
+                    for j in range(N_E):
+                        D_e[i, j] += weighted * row[j]
+
+
+@jit
+def _constraint_jacobian(foot, foot_jacobian, jac_w, psi, a, E):
+    """E (4, 12) = d[x_sw, y_sw, z_sw, psi_sw]/dq_e: the striking foot's position and the
+    heading psi of R5 = Rz(psi) Ry(a) Rx(b), whose rate is
+    dpsi = w_z + tan(a) (w_x cos psi + w_y sin psi) (plus dq0)."""
+    _extended_jacobian(foot, foot_jacobian, E[:3])
+    E[3, :] = 0.0
+    E[3, 3] = 1.0
+    ta, cpsi, spsi = math.tan(a), math.cos(psi), math.sin(psi)
+    for j in range(N_Q):
+        E[3, 4 + j] = jac_w[2, j] + ta * (cpsi * jac_w[0, j] + spsi * jac_w[1, j])
+
+
+@jit
+def _kkt_system(D_e, E, dq):
+    """Eq. 5: [D_e, -E^T; E, 0] and [D_e dq_e-; 0], with dq_e- = [0, 0, 0, 0, dq]."""
+    n_c = E.shape[0]
+    kkt = np.zeros((N_E + n_c, N_E + n_c))
+    rhs = np.zeros(N_E + n_c)
+    kkt[:N_E, :N_E] = D_e
+    for i in range(n_c):
+        for j in range(N_E):
+            kkt[j, N_E + i] = -E[i, j]
+            kkt[N_E + i, j] = E[i, j]
+    for i in range(N_E):
+        s = 0.0
+        for j in range(N_Q):
+            s += D_e[i, 4 + j] * dq[j]
+        rhs[i] = s
+    return kkt, rhs
+
+
+@jit
+def _relabel_velocities(dq_e_plus, jac_w, psi, a, dq_plus):
+    """dq+ (Sect. 2.2): the new stance shin's pitch and roll rates from the swing shin's
+    angular velocity w = J_w dq+ + dq0 e_z, and the joint rates reversed."""
+    w = np.zeros(3)
+    for i in range(3):
+        for j in range(N_Q):
+            w[i] += jac_w[i, j] * dq_e_plus[4 + j]
+    w[2] += dq_e_plus[3]
+    cpsi, spsi = math.cos(psi), math.sin(psi)
+    dq_plus[0] = -w[0] * spsi + w[1] * cpsi  # da
+    dq_plus[1] = (w[0] * cpsi + w[1] * spsi) / math.cos(a)  # db
+    for j in range(2, N_Q):
+        dq_plus[j] = dq_e_plus[N_E + 1 - j]
+
+
+@jit
+def impact_from_kinematics(q, dq, positions, jacobians, rot, jac_w, masses,
+                           q_plus, dq_plus, impulse, dq_extended_plus):
+    """Rigid impact of the swing foot (Eq. 5) and the relabeling (Sect. 2.2, Eq. 6) from the
+    kinematics of the pre-impact state: ``positions`` (6, 3), ``jacobians`` (6, 3, 8),
+    ``rot`` R5 (9,), ``jac_w`` (3, 8), ``masses`` (5,).
+
+    Fills q+ (8,), dq+ (8,), the impulse (4,) on the striking foot (force x, y, z, then yaw
+    moment) and dq_e+ (12,) (old labels); returns the dropped heading psi.
+    """
+    psi, a, b = _zyx_angles(rot)
+    D_e = np.empty((N_E, N_E))
+    _extended_mass_matrix(positions, jacobians, masses, D_e)
+    E = np.empty((4, N_E))
+    _constraint_jacobian(positions[FOOT], jacobians[FOOT], jac_w, psi, a, E)
+    kkt, sol = _kkt_system(D_e, E, dq)
+    solve_in_place(kkt, sol)
+    dq_extended_plus[:] = sol[:N_E]
+    impulse[:] = sol[N_E:]
+    _relabel_configuration(q, a, b, q_plus)
+    _relabel_velocities(dq_extended_plus, jac_w, psi, a, dq_plus)
+    return psi
+
+
+@jit
+def impact_one(q, dq, k_points, masses, q_plus, dq_plus, impulse, dq_extended_plus):
+    """:func:`impact_from_kinematics` of one robot from its state: ``k_points`` the phase's
+    constants of ``points_jacobians`` (``KernelConstants.points``), ``masses`` (5,) in chain
+    order. Returns the heading psi."""
+    flat = np.empty(POINTS_SIZE)
+    points_jacobians(q, k_points, flat)
+    shin_flat = np.empty(SHIN_SIZE)
+    shin(q, shin_flat)
+    positions = flat[:POSITIONS_SIZE].reshape((N_POINTS, 3))
+    jacobians = flat[POSITIONS_SIZE:].reshape((N_POINTS, 3, N_Q))
+    jac_w = shin_flat[9:].reshape((3, N_Q))
+    return impact_from_kinematics(q, dq, positions, jacobians, shin_flat[:9], jac_w, masses,
+                                  q_plus, dq_plus, impulse, dq_extended_plus)
+
+
+@jit(parallel=True)
+def impact_batch(q, dq, k_table, mass_table, phase, q_plus, dq_plus, impulse, dq_extended_plus, heading):
+    """:func:`impact_one` for robots q, dq (N, 8), constants and masses by phase."""
+    for n in prange(q.shape[0]):
+        i = phase[n]
+        heading[n] = impact_one(q[n], dq[n], k_table[i], mass_table[i],
+                                q_plus[n], dq_plus[n], impulse[n], dq_extended_plus[n])
+
+
+# ===================================================================== constants of a model
+class PhaseTables(NamedTuple):
+    """The constants of both phases: row 0 left support, row 1 right support."""
+
+    mass_rows: NDArray[np.float64]  # (2, n) k of mass_rows / mass_jac_rows
+    points: NDArray[np.float64]  # (2, n) k of points_jacobians / dynamics_terms
+    skeleton: NDArray[np.float64]  # (2, n) k of skeleton
+    masses: NDArray[np.float64]  # (2, 5) stance shin, stance thigh, torso, swing thigh, swing shin
+    numpy_constants: tuple  # per phase {function name: constants dict}, for the numpy code
+
+
+@functools.lru_cache(maxsize=1)
+def _expected_sizes() -> dict:
+    """Number of constants the generated code takes, per function (traced with the default
+    parameters: every length and mass non-zero)."""
+    from asym_biped_env.params import BipedParams
+
+    p = BipedParams()
+    lengths, masses = (p.L1, p.L2, p.W, p.L3, p.L4, p.L5), (p.m1, p.m2, p.m3, p.m4, p.m5)
+    return {name: kinematics.constant_array(kinematics.constants(name, lengths, masses, p.g)).size
+            for name in ("mass_rows", "points_jacobians", "skeleton")}
+
+
+def phase_tables(lengths: tuple, masses: tuple, g: float) -> PhaseTables:
+    """The tables of a model from, per phase (left, right): the link lengths (l_st_shin,
+    l_st_thigh, w, l_torso, l_sw_thigh, l_sw_shin) and the masses in chain order."""
+    numpy_constants = tuple({name: kinematics.constants(name, l, m, g) for name in kinematics.FUNCTIONS}
+                            for l, m in zip(lengths, masses))
+    expected = _expected_sizes()
+
+    def table(name):
+        rows = [kinematics.constant_array(K[name]) for K in numpy_constants]
+        if any(r.size != expected[name] for r in rows):
+            raise ValueError(f"{name}: the generated code takes {expected[name]} non-zero constants, "
+                             f"found {[r.size for r in rows]} (a length or mass is zero)")
+        return np.array(rows)
+
+    return PhaseTables(table("mass_rows"), table("points_jacobians"), table("skeleton"),
+                       np.array(masses, dtype=np.float64), numpy_constants)
+
+
+# ========================================================================= the two back ends
+# Both take q, dq of shape (8,) (one robot) or (N, 8), float64, C-contiguous and writeable, and
+# ``phase`` 0 (left support) / 1 (right support), or for a batch an int64 array (N,) of them.
+class CompiledKernels:
+    """The model's kinematics and dynamics from the compiled kernels above."""
+
+    def __init__(self, tables: PhaseTables):
+        self.tables = tables
+        self._mass_k = tuple(tables.mass_rows)  # row views: no indexing on the one-robot path
+        self._point_k = tuple(tables.points)
+        self._skeleton_k = tuple(tables.skeleton)
+        self._masses = tuple(tables.masses)
+
+    @staticmethod
+    def _phases(phase, n: int) -> NDArray[np.int64]:
+        return np.full(n, phase, dtype=np.int64) if isinstance(phase, int) else phase
+
+    def dynamics(self, q, dq, phase):
+        """D (..., 8, 8) and H (..., 8) of Eq. 3."""
+        if q.ndim == 1:
+            D, H = np.empty((N_Q, N_Q)), np.empty(N_Q)
+            dynamics_one(q, dq, self._mass_k[phase], D, H)
+            return D, H
+        n = q.shape[0]
+        D, H = np.empty((n, N_Q, N_Q)), np.empty((n, N_Q))
+        dynamics_batch(q, dq, self.tables.mass_rows, self._phases(phase, n), D, H)
+        return D, H
+
+    def mass_matrix(self, q, phase):
+        """D (..., 8, 8) of Eq. 3."""
+        if q.ndim == 1:
+            D = np.empty((N_Q, N_Q))
+            mass_matrix_one(q, self._mass_k[phase], D)
+            return D
+        D = np.empty((q.shape[0], N_Q, N_Q))
+        mass_matrix_batch(q, self.tables.mass_rows, self._phases(phase, q.shape[0]), D)
+        return D
+
+    def points_jacobians(self, q, phase):
+        """Points (..., 6, 3) and their Jacobians (..., 6, 3, 8)."""
+        if q.ndim == 1:
+            flat = np.empty(POINTS_SIZE)
+            points_jacobians(q, self._point_k[phase], flat)
+            return flat[:POSITIONS_SIZE].reshape(N_POINTS, 3), flat[POSITIONS_SIZE:].reshape(N_POINTS, 3, N_Q)
+        n = q.shape[0]
+        positions, jacobians = np.empty((n, N_POINTS, 3)), np.empty((n, N_POINTS, 3, N_Q))
+        points_jacobians_batch(q, self.tables.points, self._phases(phase, n),
+                               positions.reshape(n, POSITIONS_SIZE), jacobians.reshape(n, JACOBIANS_SIZE))
+        return positions, jacobians
+
+    def dynamics_terms(self, q, dq, phase):
+        """Points, Jacobians and velocity-product accelerations (d/dt J) dq (..., 6, 3)."""
+        if q.ndim == 1:
+            flat = np.empty(TERMS_SIZE)
+            dynamics_terms(q, dq, self._point_k[phase], flat)
+            return (flat[:POSITIONS_SIZE].reshape(N_POINTS, 3),
+                    flat[POSITIONS_SIZE:POINTS_SIZE].reshape(N_POINTS, 3, N_Q),
+                    flat[POINTS_SIZE:].reshape(N_POINTS, 3))
+        n = q.shape[0]
+        positions, bias = np.empty((n, N_POINTS, 3)), np.empty((n, N_POINTS, 3))
+        jacobians = np.empty((n, N_POINTS, 3, N_Q))
+        dynamics_terms_batch(q, dq, self.tables.points, self._phases(phase, n), positions.reshape(n, POSITIONS_SIZE),
+                             jacobians.reshape(n, JACOBIANS_SIZE), bias.reshape(n, POSITIONS_SIZE))
+        return positions, jacobians, bias
+
+    def skeleton(self, q, phase):
+        """Knee, hip, swing hip, swing knee, swing foot, torso end (..., 6, 3)."""
+        if q.ndim == 1:
+            out = np.empty(SKELETON_SIZE)
+            skeleton(q, self._skeleton_k[phase], out)
+            return out.reshape(SKELETON_SIZE // 3, 3)
+        out = np.empty((q.shape[0], SKELETON_SIZE))
+        skeleton_batch(q, self.tables.skeleton, self._phases(phase, q.shape[0]), out)
+        return out.reshape(q.shape[0], SKELETON_SIZE // 3, 3)
+
+    def relabel(self, q):
+        """q+ (..., 8) and the heading (...,) of Sect. 2.2."""
+        q_plus = np.empty_like(q)
+        if q.ndim == 1:
+            return q_plus, np.float64(relabel_one(q, q_plus))
+        heading = np.empty(q.shape[0])
+        relabel_batch(q, q_plus, heading)
+        return q_plus, heading
+
+    def impact(self, q, dq, phase):
+        """q+, dq+, impulse (..., 4), dq_e+ (..., 12), heading: Eq. 5 and the relabeling."""
+        q_plus, dq_plus = np.empty_like(q), np.empty_like(q)
+        impulse, dq_e = np.empty((*q.shape[:-1], 4)), np.empty((*q.shape[:-1], N_E))
+        if q.ndim == 1:
+            psi = impact_one(q, dq, self._point_k[phase], self._masses[phase], q_plus, dq_plus, impulse, dq_e)
+            return q_plus, dq_plus, impulse, dq_e, np.float64(psi)
+        heading = np.empty(q.shape[0])
+        impact_batch(q, dq, self.tables.points, self.tables.masses, self._phases(phase, q.shape[0]),
+                     q_plus, dq_plus, impulse, dq_e, heading)
+        return q_plus, dq_plus, impulse, dq_e, heading
+
+
+def _one_robot(batch_method):
+    """A method on batches (N, 8) that also takes one robot (8,): run it with N = 1."""
+    def method(self, q, *args):
+        if q.ndim > 1:
+            return batch_method(self, q, *args)
+        args = tuple(a[None] if isinstance(a, np.ndarray) else a for a in args)
+        out = batch_method(self, q[None], *args)
+        return tuple(o[0] for o in out) if isinstance(out, tuple) else out[0]
+
+    method.__doc__ = batch_method.__doc__
+    return method
+
+
+class NumpyKernels:
+    """The interface of :class:`CompiledKernels` from the numpy batch code of ``kinematics``
+    (the fallback while ``_generated.py`` is stale): slower, the same numbers to rounding."""
+
+    def __init__(self, tables: PhaseTables):
+        self.tables = tables
+
+    def _by_phase(self, phase, fn, *arrays):
+        """``fn(phase, *arrays)`` -> tuple of (N, ...) arrays, split by phase when mixed."""
+        if isinstance(phase, int):
+            return fn(phase, *arrays)
+        out = None
+        for p in (0, 1):
+            idx = np.flatnonzero(phase == p)
+            if idx.size == 0:
+                continue
+            res = fn(p, *(a[idx] for a in arrays))
+            if out is None:
+                out = tuple(np.empty((phase.size, *r.shape[1:])) for r in res)
+            for o, r in zip(out, res):
+                o[idx] = r
+        return out if out is not None else fn(0, *arrays)
+
+    def _batch(self, name, phase, q, dq=None):
+        constants = self.tables.numpy_constants
+        if dq is None:
+            return self._by_phase(phase, lambda p, q: kinematics.batch(name, q, None, constants[p][name]), q)
+        return self._by_phase(phase, lambda p, q, dq: kinematics.batch(name, q, dq, constants[p][name]), q, dq)
+
+    @_one_robot
+    def dynamics(self, q, dq, phase):
+        constants = self.tables.numpy_constants
+        return self._by_phase(phase, lambda p, q, dq: kinematics.dynamics_batch(q, dq, constants[p]["mass_rows"]),
+                              q, dq)
+
+    @_one_robot
+    def mass_matrix(self, q, phase):
+        constants = self.tables.numpy_constants
+        D, = self._by_phase(phase, lambda p, q: kinematics.dynamics_batch(q, None, constants[p]["mass_rows"])[:1], q)
+        return D
+
+    @_one_robot
+    def points_jacobians(self, q, phase):
+        return tuple(self._batch("points_jacobians", phase, q))
+
+    @_one_robot
+    def dynamics_terms(self, q, dq, phase):
+        return tuple(self._batch("dynamics_terms", phase, q, dq))
+
+    @_one_robot
+    def skeleton(self, q, phase):
+        return self._batch("skeleton", phase, q)[0]
+
+    @_one_robot
+    def relabel(self, q):
+        rot, _ = kinematics.batch("shin", q, None, {})
+        q_plus, heading = np.empty_like(q), np.empty(q.shape[0])
+        for n in range(q.shape[0]):
+            heading[n] = relabel_from_rotation(q[n], rot[n].reshape(-1), q_plus[n])
+        return q_plus, heading
+
+    @_one_robot
+    def impact(self, q, dq, phase):
+        positions, jacobians = self.points_jacobians(q, phase)
+        rot, jac_w = kinematics.batch("shin", q, None, {})
+        masses = self.tables.masses[phase]
+        masses = np.broadcast_to(masses, (q.shape[0], N_MASSES)) if masses.ndim == 1 else masses
+        q_plus, dq_plus = np.empty_like(q), np.empty_like(q)
+        impulse, dq_e, heading = np.empty((q.shape[0], 4)), np.empty((q.shape[0], N_E)), np.empty(q.shape[0])
+        for n in range(q.shape[0]):
+            heading[n] = impact_from_kinematics(q[n], dq[n], positions[n], jacobians[n], rot[n].reshape(-1),
+                                                jac_w[n], np.ascontiguousarray(masses[n]),
+                                                q_plus[n], dq_plus[n], impulse[n], dq_e[n])
+        return q_plus, dq_plus, impulse, dq_e, heading
