@@ -99,7 +99,7 @@ def smallest_singular_value(A):
                     alpha += A[i, j] * A[i, j]
                     beta += A[i, k] * A[i, k]
                     gamma += A[i, j] * A[i, k]
-                if abs(gamma) <= 1e-15 * np.sqrt(alpha * beta) or gamma == 0.0:
+                if abs(gamma) <= 1e-12 * np.sqrt(alpha * beta):  # orthogonal to 1e-12: sigma to ~1e-12
                     continue
                 rotated = True
                 zeta = (beta - alpha) / (2.0 * gamma)

@@ -45,6 +45,8 @@ def single(mode: str, steps: int) -> dict:
     env = gym.make("AsymBiped-v0", mode=mode, reset_noise=BASIN_NOISE)
     policy = EventBasedController.from_env(env)
     obs, _ = env.reset(seed=0)
+    env.step(policy.predict(obs)[0])  # warm-up: numba's cache is loaded on first use
+    obs, _ = env.reset(seed=0)
     sim, t0 = 0.0, time.perf_counter()
     for _ in range(steps):
         obs, _, term, trunc, info = env.step(policy.predict(obs)[0])
@@ -58,6 +60,8 @@ def single(mode: str, steps: int) -> dict:
 def vector(n: int, steps: int) -> dict:
     vec = gym.make_vec("AsymBiped-v0", num_envs=n, reset_noise=BASIN_NOISE)
     policy = EventBasedController.from_env(vec)
+    obs, _ = vec.reset(seed=0)
+    vec.step(policy.predict(obs)[0])  # warm-up
     obs, _ = vec.reset(seed=0)
     sim, t0 = 0.0, time.perf_counter()
     for _ in range(steps):

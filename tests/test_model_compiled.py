@@ -255,7 +255,8 @@ def test_kernel_constants_drive_the_kernels():
     for stance in (Stance.LEFT, Stance.RIGHT):
         kc = model.kernel_constants(stance)
         np.testing.assert_array_equal(kc.sqrt_masses, np.sqrt(masses[stance]))
-        assert isinstance(kc, KernelConstants) and kc._fields == ("mass_rows", "points", "sqrt_masses")
+        np.testing.assert_array_equal(kc.masses, masses[stance])
+        assert isinstance(kc, KernelConstants) and kc._fields == ("mass_rows", "points", "sqrt_masses", "masses")
         q, dq = x["q"][3], x["dq"][3]
         D, H = np.empty((8, 8)), np.empty(8)
         kernels.dynamics_one(q, dq, kc.mass_rows, D, H)

@@ -52,10 +52,14 @@ def pack_roll(roll: RollProfile | None):
     """(breaks, coeffs, ends) of a roll profile; a flat zero profile when there is none."""
     if roll is None:
         return np.array([0.0, 1.0]), np.zeros((6, 1)), np.array([0.0, 1.0, 0.0, 0.0, 0.0, 0.0])
-    pp = PPoly.from_spline(roll._spline)
-    keep = np.flatnonzero(np.diff(pp.x) > 0)  # drop the zero-length end intervals
-    breaks = np.append(pp.x[keep], pp.x[keep[-1] + 1])
-    return np.ascontiguousarray(breaks), np.ascontiguousarray(pp.c[:, keep]), np.array(roll._ends, dtype=float)
+    packed = roll.__dict__.get("_packed")
+    if packed is None:  # built once per profile (the profile is immutable)
+        pp = PPoly.from_spline(roll._spline)
+        keep = np.flatnonzero(np.diff(pp.x) > 0)  # drop the zero-length end intervals
+        breaks = np.append(pp.x[keep], pp.x[keep[-1] + 1])
+        packed = (np.ascontiguousarray(breaks), np.ascontiguousarray(pp.c[:, keep]), np.array(roll._ends, dtype=float))
+        object.__setattr__(roll, "_packed", packed)
+    return packed
 
 
 def pack_constraint(constraint: StepConstraint) -> PackedConstraint:

@@ -9,8 +9,8 @@ The step is one compiled kernel per robot (``systems.py`` + ``integrate.py``): D
 its own adaptive step size, the guard located on its dense output, the validity figures
 taken at every accepted point (at most ``max_step`` apart). A batch of robots is a parallel
 loop over those kernels, so robots never share a step size and a failure stays with its
-robot. Then the impact map at ``x^-`` (Eq. 5 and the relabeling) gives the next step's
-``x+`` and its own checks. A physical failure is a result (``StepResult.failure``), never an
+robot. The kernel ends with the impact map at ``x^-`` (Eq. 5 and the relabeling), which
+gives the next step's ``x+``, and its checks (impulse inside the friction cone, lift-off). A physical failure is a result (``StepResult.failure``), never an
 exception.
 
 The section coordinate is ``z = (q2, dtheta, dq2)`` at the pre-impact state: on the guard,
@@ -22,6 +22,7 @@ from __future__ import annotations
 import sys
 import time
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -34,7 +35,9 @@ from asym_biped_env.hybrid.integrate import (FIRST_SYSTEM_STATUS, N_SETTINGS, NO
                                              STEP_SIZE_UNDERFLOW, make_event_integrator)
 from asym_biped_env.hybrid.integrate import SETTINGS as INTEGRATOR_SETTINGS
 from asym_biped_env.hybrid.systems import FAILURE_REASONS
+from asym_biped_env.model import _generated as kin
 from asym_biped_env.model.biped import N_Q, N_U, BipedModel, ImpactResult, Stance
+from asym_biped_env.model.kernels import impact_one
 from asym_biped_env.motion import MotionGains
 
 __all__ = ["FAILURE_REASONS", "StepOptions", "StepResult", "MonitoredOutputs", "simulate_step",
@@ -160,6 +163,21 @@ class MonitoredOutputs:
 
 
 # ------------------------------------------------------------------------------ kernels
+class ImpactArrays(NamedTuple):
+    """The impact map at every robot's pre-impact state (NaN for robots that did not reach it)."""
+
+    q_plus: NDArray  # (n, 8)
+    dq_plus: NDArray  # (n, 8)
+    impulse: NDArray  # (n, 4)
+    dq_extended_plus: NDArray  # (n, 12)
+    heading: NDArray  # (n,)
+    step_length: NDArray  # (n,)
+
+    @classmethod
+    def empty(cls, n: int) -> ImpactArrays:
+        return cls(*(np.full((n, *shape), np.nan) for shape in ((N_Q,), (N_Q,), (4,), (N_Q + 4,), (), ())))
+
+
 _integrate = make_event_integrator(systems.phase_rhs, systems.guard, systems.accept_point, systems.limit_step)
 
 
@@ -171,60 +189,84 @@ def _row(a, r):
 
 # The kernels' arguments, in this order (flat: parallel loops take no tuples of arrays).
 KERNEL_ARGS = ("mode", "x0", "robot", "bezier", "hc", "N", "M13", "roll_breaks", "roll_coeffs", "roll_ends",
-               "uses_roll", "monitor_N", "monitor_M13", "has_monitor", "mass_k", "points_k", "sqrt_m", "limits",
-               "settings", "stats")
+               "uses_roll", "monitor_N", "monitor_M13", "has_monitor", "mass_k", "points_k", "sqrt_m", "masses",
+               "limits", "settings", "stats")
+
+
+@jit
+def _impact(r, q_minus, dq_minus, points_k, masses, mu, points, impact):
+    """Eq. (5) and the relabeling at robot r's pre-impact state, into its row of ``impact``
+    (q+, dq+, impulse, dq_e+, heading, step length; ``IMPACT_FIELDS``); its status."""
+    q_plus, dq_plus = impact.q_plus[r], impact.dq_plus[r]
+    impulse, dq_e = impact.impulse[r], impact.dq_extended_plus[r]
+    impact.heading[r] = impact_one(q_minus, dq_minus, points_k, masses, q_plus, dq_plus, impulse, dq_e)
+    kin.points_jacobians(q_minus, points_k, points)
+    impact.step_length[r] = -points[3 * systems.FOOT]  # the robot walks toward -x
+    if not impulse[2] > 0.0:
+        return systems.IMPACT_IMPULSE
+    if np.hypot(impulse[0], impulse[1]) > mu * impulse[2]:
+        return systems.IMPACT_SLIP
+    if not dq_e[2] > 0.0:  # the trailing (old stance) foot's vertical speed
+        return systems.NO_LIFT_OFF
+    return REACHED_EVENT
 
 
 @jit
 def _step_robot(r, mode, x0, robot, bezier, hc, N, M13, roll_breaks, roll_coeffs, roll_ends, uses_roll, monitor_N,
-                monitor_M13, has_monitor, mass_k, points_k, sqrt_m, limits, settings, stats,
-                x_event, q_minus, dq_minus, status, t_end, n_rhs, effort):
-    """The step of robot r of a batch, with its own adaptive step size. Arrays with one
-    row (bezier, monitor, model constants) are shared by all robots."""
+                monitor_M13, has_monitor, mass_k, points_k, sqrt_m, masses, limits, settings, stats,
+                x_event, q_minus, dq_minus, status, t_end, n_rhs, effort, impact):
+    """The step of robot r of a batch, with its own adaptive step size, then its impact.
+    Arrays with one row (bezier, monitor, model constants) are shared by all robots."""
     p = systems.phase_params(mode, robot[r], _row(bezier, r), hc[r], N, M13, roll_breaks, roll_coeffs, roll_ends,
                              uses_roll, _row(monitor_N, r), _row(monitor_M13, r), has_monitor, _row(mass_k, r),
                              _row(points_k, r), _row(sqrt_m, r), limits, stats[r])
     st, t, count, integral, _ = _integrate(x0[r], p, settings, x_event[r], np.empty(0), np.empty((0, 1)))
-    status[r], t_end[r], n_rhs[r], effort[r] = st, t, count, integral
+    t_end[r], n_rhs[r], effort[r] = t, count, integral
     if st == REACHED_EVENT:
         systems.configuration(x_event[r], p, p.phi3, q_minus[r], dq_minus[r], p.Y)
+        st = _impact(r, q_minus[r], dq_minus[r], p.points_k, _row(masses, r), limits[systems.MU], p.points, impact)
+    status[r] = st
 
 
 @jit(parallel=True)
 def _step_parallel(mode, x0, robot, bezier, hc, N, M13, roll_breaks, roll_coeffs, roll_ends, uses_roll, monitor_N,
-                   monitor_M13, has_monitor, mass_k, points_k, sqrt_m, limits, settings, stats,
-                   x_event, q_minus, dq_minus, status, t_end, n_rhs, effort):
+                   monitor_M13, has_monitor, mass_k, points_k, sqrt_m, masses, limits, settings, stats,
+                   x_event, q_minus, dq_minus, status, t_end, n_rhs, effort, impact):
     """Every robot's step, in parallel over the cores."""
     for r in prange(x0.shape[0]):
         _step_robot(r, mode, x0, robot, bezier, hc, N, M13, roll_breaks, roll_coeffs, roll_ends, uses_roll,
-                    monitor_N, monitor_M13, has_monitor, mass_k, points_k, sqrt_m, limits, settings, stats,
-                    x_event, q_minus, dq_minus, status, t_end, n_rhs, effort)
+                    monitor_N, monitor_M13, has_monitor, mass_k, points_k, sqrt_m, masses, limits, settings, stats,
+                    x_event, q_minus, dq_minus, status, t_end, n_rhs, effort, impact)
 
 
 @jit
 def _step_serial(mode, x0, robot, bezier, hc, N, M13, roll_breaks, roll_coeffs, roll_ends, uses_roll, monitor_N,
-                 monitor_M13, has_monitor, mass_k, points_k, sqrt_m, limits, settings, stats,
-                 x_event, q_minus, dq_minus, status, t_end, n_rhs, effort):
+                 monitor_M13, has_monitor, mass_k, points_k, sqrt_m, masses, limits, settings, stats,
+                 x_event, q_minus, dq_minus, status, t_end, n_rhs, effort, impact):
     """Every robot's step in turn (one robot: no thread start-up)."""
     for r in range(x0.shape[0]):
         _step_robot(r, mode, x0, robot, bezier, hc, N, M13, roll_breaks, roll_coeffs, roll_ends, uses_roll,
-                    monitor_N, monitor_M13, has_monitor, mass_k, points_k, sqrt_m, limits, settings, stats,
-                    x_event, q_minus, dq_minus, status, t_end, n_rhs, effort)
+                    monitor_N, monitor_M13, has_monitor, mass_k, points_k, sqrt_m, masses, limits, settings, stats,
+                    x_event, q_minus, dq_minus, status, t_end, n_rhs, effort, impact)
 
 
 @jit
 def _step_recorded(mode, x0, robot, bezier, hc, N, M13, roll_breaks, roll_coeffs, roll_ends, uses_roll, monitor_N,
-                   monitor_M13, has_monitor, mass_k, points_k, sqrt_m, limits, settings, stats,
-                   x_event, record_t, record_x, witness):
-    """One robot's step with its trajectory sampled on the dense output, and the witnesses
-    (``systems.WITNESS``) at every sample."""
+                   monitor_M13, has_monitor, mass_k, points_k, sqrt_m, masses, limits, settings, stats,
+                   x_event, q_minus, dq_minus, impact, record_t, record_x, witness):
+    """One robot's step with its trajectory sampled on the dense output, the witnesses
+    (``systems.WITNESS``) at every sample, and its impact. Returns (status, t_end, n_rhs,
+    effort, n_record)."""
     p = systems.phase_params(mode, robot[0], bezier[0], hc[0], N, M13, roll_breaks, roll_coeffs, roll_ends,
                              uses_roll, monitor_N[0], monitor_M13[0], has_monitor, mass_k[0], points_k[0], sqrt_m[0],
                              limits, stats[0])
-    result = _integrate(x0[0], p, settings, x_event[0], record_t, record_x)
-    for k in range(result[4]):
+    st, t, count, integral, n_record = _integrate(x0[0], p, settings, x_event[0], record_t, record_x)
+    for k in range(n_record):
         systems.witnesses(record_x[k], p, witness[k])
-    return result
+    if st == REACHED_EVENT:
+        systems.configuration(x_event[0], p, p.phi3, q_minus[0], dq_minus[0], p.Y)
+        st = _impact(0, q_minus[0], dq_minus[0], p.points_k, masses[0], limits[systems.MU], p.points, impact)
+    return st, t, count, integral, n_record
 
 
 # ------------------------------------------------------------------------ the Python side
@@ -249,10 +291,10 @@ def _kernel_args(model: BipedModel, phase: PhaseSpec, constraint: StepConstraint
         mon_N = np.ascontiguousarray(np.reshape(monitor.N, (-1, N_U)), dtype=float)
         mon_M13 = np.ascontiguousarray(np.reshape(monitor.M13, (-1, N_U, N_U)), dtype=float)
         has_monitor = True
-    mass_k, points_k, sqrt_m = (np.ascontiguousarray(np.atleast_2d(a), dtype=float) for a in consts)
+    mass_k, points_k, sqrt_m, masses = (np.ascontiguousarray(np.atleast_2d(a), dtype=float) for a in consts)
     return (MODES.index(mode), packed.robot, packed.bezier, packed.hc, packed.N, packed.M13, packed.roll_breaks,
             packed.roll_coeffs, packed.roll_ends, packed.uses_roll, mon_N, mon_M13, has_monitor, mass_k, points_k,
-            sqrt_m, options.limits(phase.stance), options.settings(mode), systems.initial_stats(n))
+            sqrt_m, masses, options.limits(phase.stance), options.settings(mode), systems.initial_stats(n))
 
 
 def _failure(status: int) -> str | None:
@@ -286,72 +328,40 @@ def _check_inputs(q_plus, dq_plus, beta, mode, options):
 
 
 def _run(args: tuple, x0: NDArray, record: bool, t_max: float, record_dt: float):
-    """Call the kernel; returns (status, t_end, n_rhs, effort, q_minus, dq_minus, trajectory)."""
+    """Call the kernel; returns (status, t_end, n_rhs, effort, q_minus, dq_minus, impact, trajectory)."""
     n, d = x0.shape
     x_event = np.full((n, d), np.nan)
     q_minus, dq_minus = np.full((n, N_Q), np.nan), np.full((n, N_Q), np.nan)
+    impact = ImpactArrays.empty(n)
     started = announce_first_compile("simulation kernels")
     if not record:
         status, t_end = np.zeros(n, dtype=np.int64), np.zeros(n)
         n_rhs, effort = np.zeros(n, dtype=np.int64), np.zeros(n)
         kernel = _step_serial if n == 1 else _step_parallel
-        kernel(*args, x_event, q_minus, dq_minus, status, t_end, n_rhs, effort)
+        kernel(*args, x_event, q_minus, dq_minus, status, t_end, n_rhs, effort, impact)
         trajectory = None
     else:
-        size = int(t_max / record_dt) + 2
+        size = int(t_max / record_dt) + 3
         record_t, record_x = np.zeros(size), np.zeros((size, d))
         witness = np.zeros((size, len(systems.WITNESS)))
-        st, t, count, integral, n_record = _step_recorded(*args, x_event, record_t, record_x, witness)
+        st, t, count, integral, n_record = _step_recorded(*args, x_event, q_minus, dq_minus, impact, record_t,
+                                                          record_x, witness)
         status, t_end = np.array([st]), np.array([t])
         n_rhs, effort = np.array([count]), np.array([integral])
         w = witness[:n_record]
         trajectory = {"t": record_t[:n_record].copy(), "q": w[:, 0:8].copy(), "dq": w[:, 8:16].copy(),
                       "ddq": w[:, 16:24].copy(), "u": w[:, 24:30].copy(), "grf": w[:, 30:33].copy()}
-        if st == REACHED_EVENT:
-            q_minus[0], dq_minus[0] = w[-1, 0:8], w[-1, 8:16]
     if started is not None:
         print(f"asym-biped: compiled in {time.perf_counter() - started:.0f} s", file=sys.stderr, flush=True)
-    return status, t_end, n_rhs, effort, q_minus, dq_minus, trajectory
+    return status, t_end, n_rhs, effort, q_minus, dq_minus, impact, trajectory
 
 
-def _impact_checks(model: BipedModel, stance: Stance, q_minus, dq_minus, failure: list, mu: float):
-    """The impact map at the robots' pre-impact states and its validity: (impact, step length)."""
-    n = len(failure)
-    ok = np.flatnonzero([f is None for f in failure])
-    step_length = np.full(n, np.nan)
-    if not ok.size:
-        return None, step_length
-    qm, dqm = q_minus[ok], dq_minus[ok]
-    if isinstance(model, BipedModel):
-        step_length[ok] = -model.swing_foot_position(qm, stance)[:, 0]  # the robot walks toward -x
-        imp = model.impact(qm, dqm, stance)
-    else:  # one model per robot
-        step_length[ok] = [-model[i].swing_foot_position(qm[j], stance)[0] for j, i in enumerate(ok)]
-        each = [model[i].impact(qm[j], dqm[j], stance) for j, i in enumerate(ok)]
-        imp = ImpactResult(*(v if name == "stance_plus" else np.array(v) for name, v in
-                             zip(ImpactResult._fields, zip(*each))))
-        imp = imp._replace(stance_plus=each[0].stance_plus)
-    impulse = imp.impulse
-    tangential = np.hypot(impulse[:, 0], impulse[:, 1])
-    reasons = np.where(impulse[:, 2] <= 0, IMPACT_IMPULSE,
-                       np.where(tangential > mu * impulse[:, 2], IMPACT_SLIP,
-                                np.where(imp.trailing_foot_velocity[:, 2] <= 0, NO_LIFT_OFF, "")))
-    for j, i in enumerate(ok):
-        if reasons[j]:
-            failure[i] = str(reasons[j])
-    return _scatter_impact(imp, ok, n), step_length
-
-
-def _scatter_impact(imp: ImpactResult, k: NDArray, n: int) -> ImpactResult:
-    fields_ = []
-    for name, value in zip(imp._fields, imp):
-        if name == "stance_plus":
-            fields_.append(value)
-            continue
-        out = np.full((n, *np.shape(value)[1:]), np.nan)
-        out[k] = value
-        fields_.append(out)
-    return ImpactResult(*fields_)
+def _impact_result(impact: ImpactArrays, stance: Stance) -> ImpactResult | None:
+    """The ImpactResult of the robots that reached their impact (NaN rows for the others)."""
+    if not np.any(np.isfinite(impact.heading)):
+        return None
+    return ImpactResult(impact.q_plus, impact.dq_plus, impact.impulse, stance.other, impact.dq_extended_plus[:, :3],
+                        impact.heading, impact.dq_extended_plus)
 
 
 def simulate_steps(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus: NDArray,
@@ -386,16 +396,15 @@ def simulate_steps(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus
     args = _kernel_args(model, phase, constraint, mode, options, monitor, n)
     x0 = np.ascontiguousarray(_initial_state(mode, q_plus, dq_plus))
     args = args[:1] + (x0,) + args[1:]
-    status, t_end, n_rhs, effort, q_minus, dq_minus, trajectory = _run(args, x0, options.record, options.t_max,
-                                                                      options.record_dt)
+    status, t_end, n_rhs, effort, q_minus, dq_minus, impact, trajectory = _run(
+        args, x0, options.record, options.t_max, options.record_dt)
     failure = [_failure(int(s)) for s in status]
-    impact, step_length = _impact_checks(model, stance, q_minus, dq_minus, failure, options.friction_coefficient)
     stats = args[KERNEL_ARGS.index("stats")]
     figures = {name: np.where(np.isfinite(stats[:, i]), stats[:, i], np.nan) if name.startswith("min") or
                name.startswith("monitor") else stats[:, i].copy() for i, name in enumerate(systems.STATS[:9])}
     return StepResult(stance, failure, q_minus, dq_minus, section_coordinates(q_minus, dq_minus), t_end,
-                      step_length=step_length, impact=impact, trajectory=trajectory, effort=effort,
-                      rhs_evaluations=n_rhs, **figures)
+                      step_length=impact.step_length, impact=_impact_result(impact, stance),
+                      trajectory=trajectory, effort=effort, rhs_evaluations=n_rhs, **figures)
 
 
 def simulate_step(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus: NDArray,

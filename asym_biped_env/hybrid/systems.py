@@ -116,6 +116,7 @@ class PhaseParams(NamedTuple):
     w: NDArray  # (len(WITNESS),) the witnesses of a point
     x: NDArray  # (16,) an interpolated state
     work: NDArray  # (8, 8) linear-algebra scratch
+    square: NDArray  # (6, 6) the decoupling matrix's scratch
 
 
 @jit
@@ -129,7 +130,7 @@ def phase_params(mode, robot, bezier, hc, N, M13, roll_breaks, roll_coeffs, roll
                        np.empty((2, 3)), np.empty((3, N_U)), np.empty(N_Q), np.empty(N_Q), np.empty((N_Q, N_U + 1)),
                        np.empty((N_U, N_U + 1)), np.empty(N_U), np.empty(N_Q), np.empty(N_ROWS),
                        np.empty(3 * N_POINTS * (1 + N_Q)), np.empty(N_U), np.empty(len(WITNESS)), np.empty(2 * N_Q),
-                       np.empty((N_Q, N_Q)))
+                       np.empty((N_Q, N_Q)), np.empty((N_U, N_U)))
 
 
 def initial_stats(n: int) -> NDArray:
@@ -200,15 +201,6 @@ def _unactuated_rows(q, dq, Y, mass_k, R, R_flat, RY, m):
 
 
 @jit
-def _zero_dynamics_terms(x, p):
-    """(ok, ddtheta, ddq2) at xi; fills the work memory (q, dq, Y, R, RY)."""
-    w = p
-    _phi(x[0], p, w.phi3)
-    _manifold(x, p.N, w.phi3, w.q, w.dq, w.Y)
-    return _unactuated_rows(w.q, w.dq, w.Y, p.mass_k, w.R, w.R_flat, w.RY, w.M)
-
-
-@jit
 def _zero_dynamics_torques(R, RY, dd0, dd1, u, acc):
     """u = (D ddq + H)[2:] (6,) and the rows sqrt(m) (a + g e_z) (15,) of the zero dynamics."""
     for i in range(N_ROWS):
@@ -229,41 +221,58 @@ def _squared_norm(v):
 
 
 @jit
+def _zero_dynamics(x, f, robot, bezier, hc, N, roll_breaks, roll_coeffs, roll_ends, uses_roll, mass_k,
+                   R, R_flat, Y, RY, M, phi3, q, dq, u, acc):
+    """f = d/dt (theta, q2, dtheta, dq2), u and the acceleration rows; False if singular."""
+    phi_rows(x[0], robot, bezier, hc, N, roll_breaks, roll_coeffs, roll_ends, uses_roll, phi3)
+    _manifold(x, N, phi3, q, dq, Y)
+    ok, dd0, dd1 = _unactuated_rows(q, dq, Y, mass_k, R, R_flat, RY, M)
+    f[0], f[1], f[2], f[3] = x[2], x[3], dd0, dd1
+    _zero_dynamics_torques(R, RY, dd0, dd1, u, acc)
+    return ok
+
+
+@jit(inline=True)
 def zero_dynamics_rhs(x, p, f):
     """d/dt (theta, q2, dtheta, dq2); the integrand is |u|^2."""
-    ok, dd0, dd1 = _zero_dynamics_terms(x, p)
+    ok = _zero_dynamics(x, f, p.robot, p.bezier, p.hc, p.N, p.roll_breaks, p.roll_coeffs, p.roll_ends, p.uses_roll,
+                        p.mass_k, p.R, p.R_flat, p.Y, p.RY, p.M, p.phi3, p.q, p.dq, p.u, p.acc)
     if not ok:
         return SOLVER_FAILURE, 0.0
-    f[0], f[1], f[2], f[3] = x[2], x[3], dd0, dd1
-    w = p
-    _zero_dynamics_torques(w.R, w.RY, dd0, dd1, w.u, w.acc)
-    return 0, _squared_norm(w.u)
+    return 0, _squared_norm(p.u)
 
 
 @jit
-def _full_order_terms(x, p):
-    """Eq. (25) at [q, dq]: fills the work memory (u, ddq, X, JX); False if singular."""
-    w = p
-    q, dq = w.q, w.dq
+def _full_order(x, f, robot, bezier, hc, N, roll_breaks, roll_coeffs, roll_ends, uses_roll, mass_k, kp_eps2, kd_eps,
+                R, R_flat, phi3, q, dq, X, JX, u, ddq, work):
+    """f = d/dt [q, dq] under Eq. (25), with u, X = D^-1 [B | H], JX; False if singular."""
     q[:] = x[:N_Q]
     dq[:] = x[N_Q:]
-    _phi(-q[0] - 0.5 * q[2], p, w.phi3)
-    kin.mass_rows(q, dq, p.mass_k, w.R_flat)
-    return control_law(w.R, q, dq, w.phi3, p.N, p.limits[KP_EPS2], p.limits[KD_EPS], w.X, w.JX, w.u, w.ddq, w.work)
+    phi_rows(-q[0] - 0.5 * q[2], robot, bezier, hc, N, roll_breaks, roll_coeffs, roll_ends, uses_roll, phi3)
+    kin.mass_rows(q, dq, mass_k, R_flat)
+    if not control_law(R, q, dq, phi3, N, kp_eps2, kd_eps, X, JX, u, ddq, work):
+        return False
+    f[:N_Q] = dq
+    f[N_Q:] = ddq
+    return True
 
 
-@jit
+@jit(inline=True)
+def _full_order_terms(x, p, f):
+    return _full_order(x, f, p.robot, p.bezier, p.hc, p.N, p.roll_breaks, p.roll_coeffs, p.roll_ends, p.uses_roll,
+                       p.mass_k, p.limits[KP_EPS2], p.limits[KD_EPS], p.R, p.R_flat, p.phi3, p.q, p.dq, p.X, p.JX,
+                       p.u, p.ddq, p.work)
+
+
+@jit(inline=True)
 def full_order_rhs(x, p, f):
     """d/dt [q, dq] under the inner loop; the integrand is |u|^2."""
-    if not _full_order_terms(x, p):
+    if not _full_order_terms(x, p, f):
         return (SINGULAR_DECOUPLING if np.all(np.isfinite(x)) else SOLVER_FAILURE), 0.0
-    w = p
-    f[:N_Q] = x[N_Q:]
-    f[N_Q:] = w.ddq
-    return 0, _squared_norm(w.u)
+    return 0, _squared_norm(p.u)
 
 
-@jit
+@jit(inline=True)
 def phase_rhs(x, p, f):
     if p.mode == HZD:
         return zero_dynamics_rhs(x, p, f)
@@ -272,10 +281,9 @@ def phase_rhs(x, p, f):
 
 # --------------------------------------------------------------------------------- guard
 @jit
-def _swing_foot(q, dq, p):
+def _swing_foot(q, dq, points_k, out):
     """Swing-foot height, its rate, its lateral position, and the stance hip height."""
-    out = p.points
-    kin.points_jacobians(q, p.points_k, out)
+    kin.points_jacobians(q, points_k, out)
     pos = out[:3 * N_POINTS].reshape(N_POINTS, 3)
     jac = out[3 * N_POINTS:].reshape(N_POINTS, 3, N_Q)
     dz = 0.0
@@ -286,18 +294,29 @@ def _swing_foot(q, dq, p):
 
 
 @jit
-def _progress(q, p):
+def _progress(q, robot):
     theta = -q[0] - 0.5 * q[2]
-    return (theta - p.robot[THETA_INI]) / (p.robot[THETA_F] - p.robot[THETA_INI])
+    return (theta - robot[THETA_INI]) / (robot[THETA_F] - robot[THETA_INI])
 
 
 @jit
+def _guard(x, mode, robot, bezier, hc, N, roll_breaks, roll_coeffs, roll_ends, uses_roll, points_k, guard_fraction,
+           phi3, q, dq, Y, points):
+    if mode == HZD:
+        phi_rows(x[0], robot, bezier, hc, N, roll_breaks, roll_coeffs, roll_ends, uses_roll, phi3)
+        _manifold(x, N, phi3, q, dq, Y)
+    else:
+        q[:] = x[:N_Q]
+        dq[:] = x[N_Q:]
+    z, dz, _, _ = _swing_foot(q, dq, points_k, points)
+    return z, (_progress(q, robot) >= guard_fraction) and dz < 0.0
+
+
+@jit(inline=True)
 def guard(x, p):
     """(swing-foot height, armed): armed once s >= guard_fraction with the foot descending."""
-    w = p
-    configuration(x, p, w.phi3, w.q, w.dq, w.Y)
-    z, dz, _, _ = _swing_foot(w.q, w.dq, p)
-    return z, (_progress(w.q, p) >= p.limits[GUARD_FRACTION]) and dz < 0.0
+    return _guard(x, p.mode, p.robot, p.bezier, p.hc, p.N, p.roll_breaks, p.roll_coeffs, p.roll_ends, p.uses_roll,
+                  p.points_k, p.limits[GUARD_FRACTION], p.phi3, p.q, p.dq, p.Y, p.points)
 
 
 # ----------------------------------------------------------------------------- witnesses
@@ -320,25 +339,27 @@ def _monitor_sigma(p, X, JX, dphi, dq):
     for j in range(N_U):
         dphi_m[j] = dphi[j] + (p.monitor_N[j] - p.N[j]) * slope
     output_jacobian_times(X, p.monitor_N, dphi_m, JX)
-    return decoupling_sigma(p.monitor_M13, JX, p.work[:N_U, :N_U])
+    return decoupling_sigma(p.monitor_M13, JX, p.square)
 
 
 @jit
 def _zero_dynamics_witnesses(x, p, w):
-    ok, dd0, dd1 = _zero_dynamics_terms(x, p)
-    s = p
-    R, Y, phi3, dq, X, JX, acc = s.R, s.Y, s.phi3, s.dq, s.X, s.JX, s.acc
-    _zero_dynamics_torques(R, s.RY, dd0, dd1, w[W_U:W_U + N_U], acc)
+    f = p.x[:4]
+    ok = _zero_dynamics(x, f, p.robot, p.bezier, p.hc, p.N, p.roll_breaks, p.roll_coeffs, p.roll_ends, p.uses_roll,
+                        p.mass_k, p.R, p.R_flat, p.Y, p.RY, p.M, p.phi3, p.q, p.dq, p.u, p.acc)
+    R, Y, phi3, dq, X, JX, acc = p.R, p.Y, p.phi3, p.dq, p.X, p.JX, p.acc
+    dd0, dd1 = f[2], f[3]
+    w[W_U:W_U + N_U] = p.u
     for i in range(N_Q):
         w[W_DDQ + i] = Y[i, 0] * dd0 + Y[i, 1] * dd1 + Y[i, 2]
     _grf(p, acc, w)
     w[W_SIGMA], w[W_MONITOR] = np.inf, np.nan
     if p.limits[CHECK_DECOUPLING] > 0.0 or p.has_monitor:
-        if not mass_matrix_solve(R, X, s.work):
+        if not mass_matrix_solve(R, X, p.work):
             return False
         if p.limits[CHECK_DECOUPLING] > 0.0:
             output_jacobian_times(X, p.N, phi3[1], JX)
-            w[W_SIGMA] = decoupling_sigma(p.M13, JX, p.work[:N_U, :N_U])
+            w[W_SIGMA] = decoupling_sigma(p.M13, JX, p.square)
         if p.has_monitor:
             w[W_MONITOR] = _monitor_sigma(p, X, JX, phi3[1], dq)
     return ok
@@ -346,7 +367,7 @@ def _zero_dynamics_witnesses(x, p, w):
 
 @jit
 def _full_order_witnesses(x, p, w):
-    if not _full_order_terms(x, p):
+    if not _full_order_terms(x, p, p.x):
         return False
     s = p
     R, phi3, dq, X, JX, ddq, acc = s.R, s.phi3, s.dq, s.X, s.JX, s.ddq, s.acc
@@ -358,7 +379,7 @@ def _full_order_witnesses(x, p, w):
             a += R[i, j] * ddq[j]
         acc[i] = a
     _grf(p, acc, w)
-    w[W_SIGMA] = decoupling_sigma(p.M13, JX, p.work[:N_U, :N_U])
+    w[W_SIGMA] = decoupling_sigma(p.M13, JX, p.square)
     w[W_MONITOR] = _monitor_sigma(p, X, JX, phi3[1], dq) if p.has_monitor else np.nan
     return True
 
@@ -370,9 +391,9 @@ def witnesses(x, p, w):
     q, dq = p.q, p.dq
     w[W_Q:W_Q + N_Q] = q
     w[W_DQ:W_DQ + N_Q] = dq
-    w[W_Z], w[W_DZ], w[W_FOOT_Y], w[W_HIP_Z] = _swing_foot(q, dq, p)
+    w[W_Z], w[W_DZ], w[W_FOOT_Y], w[W_HIP_Z] = _swing_foot(q, dq, p.points_k, p.points)
     w[W_DTHETA] = -dq[0] - 0.5 * dq[2]
-    w[W_S] = _progress(q, p)
+    w[W_S] = _progress(q, p.robot)
     return ok
 
 
@@ -410,7 +431,7 @@ def _between_samples(x_prev, f_prev, x, f, h, p, w):
         xs = sc.x[:x.size]
         _hermite(x_prev, f_prev, x, f, h, (0.5 - s0) / (s1 - s0), xs)
         configuration(xs, p, sc.phi3, sc.q, sc.dq, sc.Y)
-        st[S_MID] = _swing_foot(sc.q, sc.dq, p)[0]
+        st[S_MID] = _swing_foot(sc.q, sc.dq, p.points_k, p.points)[0]
     if s0 < 0.9 and s1 > 0.1:
         ds = s1 - s0 if s1 > s0 else np.inf  # theta did not advance: the sample itself
         lo = min(max((0.1 - s0) / ds, 0.0), 1.0)

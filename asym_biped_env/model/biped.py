@@ -63,6 +63,7 @@ class KernelConstants(NamedTuple):
     mass_rows: NDArray[np.float64]  # k of mass_rows / mass_jac_rows (sqrt(m) and lengths folded in)
     points: NDArray[np.float64]  # k of points_jacobians / dynamics_terms
     sqrt_masses: NDArray[np.float64]  # (5,) stance shin, stance thigh, torso, swing thigh, swing shin
+    masses: NDArray[np.float64]  # (5,) kg, the same order
 
 
 _PHASE_OF_STANCE = {Stance.LEFT: 0, Stance.RIGHT: 1}  # also finds 1 and 2 (IntEnum hashes)
@@ -107,7 +108,8 @@ class BipedModel:
         """The phase's constants as the compiled kernels take them (see :class:`KernelConstants`)."""
         phase = self._phase(stance, ())
         t = self._tables
-        return KernelConstants(np.array(t.mass_rows[phase]), np.array(t.points[phase]), np.sqrt(t.masses[phase]))
+        return KernelConstants(np.array(t.mass_rows[phase]), np.array(t.points[phase]), np.sqrt(t.masses[phase]),
+                               np.array(t.masses[phase]))
 
     # ------------------------------------------------------------------ inputs
     def _phase(self, stance, batch_shape: tuple):
