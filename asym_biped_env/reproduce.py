@@ -148,9 +148,9 @@ def reproduce(out_dir: str | pathlib.Path, gait_path=None, n_cycles: int = N_CYC
     (out / "paper_results.json").write_text(json.dumps(results, indent=1, default=_json) + "\n")
     (out / "details.json").write_text(json.dumps(details, indent=1, default=_json) + "\n")
     if plots:  # from a tenth of the perturbation: from the full one every walk ends within two steps
-        # Recorded walks run fixed RK4 at 2.5 ms, whose validity checks are denser than the
-        # default integrator's accepted points: a walk at the friction limit can differ.
-        title = f" ({SMALL_SCALE} x the paper's perturbation, RK4 2.5 ms)"
+        # Recorded walks are the same walks: the default integrator, sampled every 1 ms on its
+        # dense output.
+        title = f" ({SMALL_SCALE} x the paper's perturbation)"
         policies = {"closed_loop": (heuristic, default.beta), "open_loop": (heuristic, None),
                     "actuated_closed_loop": (actuated, None), "actuated_event_based": (actuated, actuated_reference.beta)}
         recorded = {k: walk(g, pol, small, n_steps, record=True) for k, (g, pol) in policies.items()}

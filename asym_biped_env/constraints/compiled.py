@@ -82,7 +82,7 @@ def pack_constraint(constraint: StepConstraint) -> PackedConstraint:
                             bool(phase.outputs.uses_roll))
 
 
-@jit
+@jit(inline=True)
 def roll_profile(theta, breaks, coeffs, ends):
     """q2*(theta) and its two theta derivatives (``RollProfile.__call__``)."""
     lo, hi = ends[0], ends[1]
@@ -104,7 +104,7 @@ def roll_profile(theta, breaks, coeffs, ends):
     return value, first, second
 
 
-@jit
+@jit(inline=True)
 def _add_power_table(table, u, out):
     """out (3, 6) += value, d/dtheta, d^2/dtheta^2 of a power-basis table (K, 18) at u."""
     power = 1.0
@@ -115,7 +115,7 @@ def _add_power_table(table, u, out):
         power *= u
 
 
-@jit
+@jit(inline=True)
 def _add_hs(theta, robot, out):
     """out += h_s(theta, beta) and its theta derivatives, Eq. (24)."""
     span = HS_ZERO_FRACTION * (robot[THETA_F] - robot[THETA_INI])
@@ -133,7 +133,7 @@ def _add_hs(theta, robot, out):
         out[2, j] += beta * second
 
 
-@jit
+@jit(inline=True)
 def phi_rows(theta, robot, bezier, hc, N, roll_breaks, roll_coeffs, roll_ends, uses_roll, out):
     """phi(theta), phi'(theta), phi''(theta) of one robot into out (3, 6)."""
     out[:, :] = 0.0

@@ -145,7 +145,7 @@ def _phi(theta, p, phi3):
     phi_rows(theta, p.robot, p.bezier, p.hc, p.N, p.roll_breaks, p.roll_coeffs, p.roll_ends, p.uses_roll, phi3)
 
 
-@jit
+@jit(inline=True)
 def _manifold(xi, N, phi3, q, dq, Y):
     """Eq. (11) on the manifold: q, dq (8,) and Y = [Lambda | kappa] (8, 3) at xi, from
     phi3 = (phi, phi', phi'') at theta = xi[0]."""
@@ -176,7 +176,7 @@ def configuration(x, p, phi3, q, dq, Y):
 
 
 # ------------------------------------------------------------------------ right-hand sides
-@jit
+@jit(inline=True)
 def _unactuated_rows(q, dq, Y, mass_k, R, R_flat, RY, m):
     """Eq. (3)'s unactuated rows on the manifold, ``D[:2] (Lambda ddxi + kappa) + H[:2] = 0``,
     solved for ddxi = (ddtheta, ddq2); R and RY = R [Y | e_bias] are left in place."""
@@ -200,7 +200,7 @@ def _unactuated_rows(q, dq, Y, mass_k, R, R_flat, RY, m):
     return np.isfinite(dd0) and np.isfinite(dd1), dd0, dd1
 
 
-@jit
+@jit(inline=True)
 def _zero_dynamics_torques(R, RY, dd0, dd1, u, acc):
     """u = (D ddq + H)[2:] (6,) and the rows sqrt(m) (a + g e_z) (15,) of the zero dynamics."""
     for i in range(N_ROWS):
@@ -212,7 +212,7 @@ def _zero_dynamics_torques(R, RY, dd0, dd1, u, acc):
         u[j] = s
 
 
-@jit
+@jit(inline=True)
 def _squared_norm(v):
     s = 0.0
     for i in range(v.size):
