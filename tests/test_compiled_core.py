@@ -92,13 +92,10 @@ def test_a_batch_gives_every_robot_its_own_step(gait, mode):
     for k in range(n):
         one = simulate_step(model, gait.phase(Stance.LEFT), imp.q_plus, dq[k], beta[k], mode, options)
         assert batch.rhs_evaluations[k] == one.rhs_evaluations  # the robot's own step sizes
-        # Nothing is shared but the h_c fit, vectorised over the batch by numpy: its last
-        # bits differ. Measured: 1e-14 at x^-; up to 1.3e-8 relative in the extrema over the
-        # accepted points (their places move with the step sizes; the full order's torque
-        # changes fast after impact).
-        np.testing.assert_allclose(batch.q_minus[k], one.q_minus, rtol=0, atol=1e-12)
+        # Nothing is shared, and h_c is fitted inside each robot's kernel: bitwise equal.
+        np.testing.assert_array_equal(batch.q_minus[k], one.q_minus)
         for key in FIGURES:
-            assert abs(getattr(batch, key)[k] - getattr(one, key)) <= 1e-7 * max(1, abs(getattr(one, key))), key
+            assert getattr(batch, key)[k] == getattr(one, key), key
 
 
 def test_a_failing_robot_leaves_the_others_unchanged(gait):
@@ -111,10 +108,10 @@ def test_a_failing_robot_leaves_the_others_unchanged(gait):
     r = simulate_steps(model, gait.phase(Stance.LEFT), q, dq, options=OPTIONS)
     assert r.failure[0] is None and r.failure[1] == "theta reversal" and r.failure[2] == "solver failure"
     alone = simulate_step(model, gait.phase(Stance.LEFT), imp.q_plus, imp.dq_plus, options=OPTIONS)
-    np.testing.assert_allclose(r.q_minus[0], alone.q_minus, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(r.q_minus[0], alone.q_minus)
     assert r.rhs_evaluations[0] == alone.rhs_evaluations
     assert np.all(np.isnan(r.q_minus[1:])) and np.all(np.isnan(r.z[1:]))
-    np.testing.assert_allclose(r.impact.q_plus[0], alone.impact.q_plus, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(r.impact.q_plus[0], alone.impact.q_plus)
 
 
 def test_one_model_per_robot_matches_each_model_alone(gait):
@@ -127,8 +124,8 @@ def test_one_model_per_robot_matches_each_model_alone(gait):
     r = simulate_steps(models, gait.phase(Stance.LEFT), q, dq, options=OPTIONS)
     for k, m in enumerate(models):
         one = simulate_step(m, gait.phase(Stance.LEFT), imp.q_plus, imp.dq_plus, options=OPTIONS)
-        np.testing.assert_allclose(r.q_minus[k], one.q_minus, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(r.impact.dq_plus[k], one.impact.dq_plus, rtol=0, atol=1e-11)
+        np.testing.assert_array_equal(r.q_minus[k], one.q_minus)
+        np.testing.assert_array_equal(r.impact.dq_plus[k], one.impact.dq_plus)
     assert not np.allclose(r.q_minus[0], r.q_minus[1])  # the heavier torso walks differently
     with pytest.raises(ValueError, match="sequence of 2 BipedModels"):
         simulate_steps(models[:1], gait.phase(Stance.LEFT), q, dq, options=OPTIONS)

@@ -22,9 +22,11 @@ from numpy.typing import NDArray
 from scipy.interpolate import PPoly
 
 from asym_biped_env._jit import jit
-from asym_biped_env.constraints.virtual import HS_ZERO_FRACTION, RollProfile, StepConstraint
+from asym_biped_env.constraints.virtual import (FADE_SLOPE, FADE_VALUE, HS_ZERO_FRACTION, PhaseSpec, RollProfile,
+                                                StepConstraint)
 
-__all__ = ["ROBOT", "N_ROBOT", "PackedConstraint", "pack_constraint", "pack_roll", "phi_rows", "N_U"]
+__all__ = ["ROBOT", "N_ROBOT", "PackedConstraint", "pack_constraint", "pack_phase", "pack_roll", "phi_rows",
+           "fit_hc", "N_U"]
 
 N_U = 6
 # One robot's scalars of a step, in one float row; the names index it.
@@ -80,6 +82,51 @@ def pack_constraint(constraint: StepConstraint) -> PackedConstraint:
     return PackedConstraint(robot, bezier, np.ascontiguousarray(tab["hc"]), np.ascontiguousarray(phase.outputs.N),
                             np.ascontiguousarray(phase.outputs.M13), breaks, coeffs, ends,
                             bool(phase.outputs.uses_roll))
+
+
+def pack_phase(phase: PhaseSpec, beta: NDArray) -> PackedConstraint:
+    """The arrays of a batch of steps of ``phase`` (beta (n, 6)) before their post-impact
+    states are known: the kernel fits h_c to each (:func:`fit_hc`, Eq. 18)."""
+    n = beta.shape[0]
+    robot = np.empty((n, N_ROBOT))
+    robot[:, THETA0] = phase.theta_ini
+    robot[:, THETA_INI] = phase.theta_ini
+    robot[:, THETA_F] = phase.theta_f
+    robot[:, INV_SPAN] = 1.0 / (np.asarray(phase.theta_f) - phase.theta_ini)
+    robot[:, THETA_PLUS] = -np.inf  # until fitted: no h_c
+    robot[:, HC_SPAN] = 1.0
+    robot[:, BETA:] = beta
+    table = phase.power_table()
+    bezier = np.ascontiguousarray(table if table.ndim == 3 else table[None])
+    breaks, coeffs, ends = pack_roll(phase.roll if phase.outputs.uses_roll else None)
+    return PackedConstraint(robot, bezier, np.zeros((n, N_U, 3 * N_U)), np.ascontiguousarray(phase.outputs.N),
+                            np.ascontiguousarray(phase.outputs.M13), breaks, coeffs, ends,
+                            bool(phase.outputs.uses_roll))
+
+
+@jit
+def fit_hc(q_plus, dq_plus, robot, bezier, hc, N, roll_breaks, roll_coeffs, roll_ends, uses_roll, hc_fraction, phi3):
+    """Eq. (18): h_c that puts the post-impact state on the manifold (y = dy = 0, h_s
+    included) and fades out, with zero slope and curvature, over ``hc_fraction`` of the way
+    from theta+ to theta_f (the quintic of ``virtual._fade``). Fills ``robot``'s theta_plus
+    and hc_span and the power table ``hc`` (6, 18). A non-positive theta rate leaves the slope
+    at zero (the step then reports a theta reversal)."""
+    theta_p = -q_plus[0] - 0.5 * q_plus[2]
+    rate = -dq_plus[0] - 0.5 * dq_plus[2]
+    span = hc_fraction * (robot[THETA_F] - theta_p)
+    robot[THETA_PLUS], robot[HC_SPAN] = theta_p, span
+    hc[:, :] = 0.0
+    phi_rows(theta_p, robot, bezier, hc, N, roll_breaks, roll_coeffs, roll_ends, uses_roll, phi3)  # h_c = 0 here
+    for j in range(N_U):
+        value = q_plus[2 + j] + N[j] * q_plus[1] - phi3[0, j]
+        slope = (dq_plus[2 + j] + N[j] * dq_plus[1]) / rate - phi3[1, j] if rate > 1e-9 else 0.0
+        for m in range(6):  # the fade in powers of tau, then its theta derivatives
+            c = value * FADE_VALUE[m] + slope * span * FADE_SLOPE[m]
+            hc[m, j] = c
+            if m >= 1:
+                hc[m - 1, N_U + j] = m * c / span
+            if m >= 2:
+                hc[m - 2, 2 * N_U + j] = (m - 1) * m * c / (span * span)
 
 
 @jit(inline=True)

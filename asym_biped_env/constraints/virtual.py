@@ -27,8 +27,8 @@ from asym_biped_env.constraints.bezier import bezier_in_theta
 from asym_biped_env.constraints.outputs import OutputMatrices
 from asym_biped_env.model.biped import N_Q, N_U, Stance
 
-__all__ = ["RollProfile", "PhaseSpec", "StepConstraint", "theta_of", "hs_profile",
-           "HS_ZERO_FRACTION", "OFF_ORBIT_RULES"]
+__all__ = ["RollProfile", "PhaseSpec", "StepConstraint", "theta_of", "hs_profile", "bezier_power_table",
+           "HS_ZERO_FRACTION", "OFF_ORBIT_RULES", "FADE_VALUE", "FADE_SLOPE"]
 
 HS_ZERO_FRACTION = 0.9  # Eq. (24): h_s vanishes from 0.1 theta_ini + 0.9 theta_f on
 OFF_ORBIT_RULES = ("hc", "bezier")
@@ -130,6 +130,15 @@ class PhaseSpec:
     def degree(self) -> int:
         return self.alpha.shape[-2] - 1
 
+    def power_table(self) -> NDArray:
+        """:func:`bezier_power_table` of the nominal Bezier (built once for one gait)."""
+        table = self.__dict__.get("_power_table")
+        if table is None:
+            table = bezier_power_table(self.alpha, np.asarray(self.theta_f, dtype=float) - self.theta_ini)
+            if not self.batched:
+                object.__setattr__(self, "_power_table", table)
+        return table
+
     def nominal(self, theta):
         """phi(theta) of the nominal orbit (no h_c, no h_s) and its two theta derivatives."""
         return self._target(theta, self.alpha, self.theta_ini, np.zeros(N_U))
@@ -170,8 +179,9 @@ def hs_profile(theta, beta, theta_ini: float, theta_f: float):
             np.where(active, beta * second / span**2, 0.0))
 
 
-_FADE_F = np.array([1.0, 0.0, 0.0, -10.0, 15.0, -6.0])  # f of _fade in powers of tau
-_FADE_G = np.array([0.0, 1.0, 0.0, -6.0, 8.0, -3.0])  # g of _fade
+FADE_VALUE = np.array([1.0, 0.0, 0.0, -10.0, 15.0, -6.0])  # f of _fade in powers of tau (h_c's value)
+FADE_SLOPE = np.array([0.0, 1.0, 0.0, -6.0, 8.0, -3.0])  # g of _fade (h_c's slope)
+_FADE_F, _FADE_G = FADE_VALUE, FADE_SLOPE
 _FADE_EXPONENTS = np.arange(6)
 
 
@@ -198,6 +208,14 @@ def _derivative_table(coeffs: NDArray, span) -> NDArray:
     first[..., :K - 1, :] = (m[1:] * coeffs[..., 1:, :]) / span
     second[..., :K - 2, :] = (m[1:-1] * m[2:] * coeffs[..., 2:, :]) / span**2
     return np.concatenate([coeffs, first, second], axis=-1)
+
+
+def bezier_power_table(alpha: NDArray, span) -> NDArray:
+    """The Bezier q_a* (Eq. 45-46) of coefficients alpha (..., M + 1, 6) in powers of
+    s = (theta - theta_ini) / span: value | d/dtheta | d^2/dtheta^2, (..., M + 1, 18)."""
+    degree = alpha.shape[-2] - 1
+    power = np.einsum("mk,...kj->...mj", _bernstein_to_power(degree), alpha)
+    return _derivative_table(power, span)
 
 
 def _fade(tau):
@@ -318,8 +336,7 @@ class StepConstraint:
         degree = alpha.shape[-2] - 1
         theta0 = np.asarray(self.theta_ini, dtype=float)
         span = np.asarray(self.phase.theta_f, dtype=float) - theta0
-        power = np.einsum("mk,...kj->...mj", _bernstein_to_power(degree), alpha)  # (..., M + 1, 6)
-        bez = _derivative_table(power, span)
+        bez = bezier_power_table(alpha, span)
         n = self.theta_plus.shape[0]
         span_c = self.hc_span
         v0, s0 = self.hc_value, self.hc_slope * span_c[:, None]

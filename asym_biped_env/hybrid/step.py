@@ -28,8 +28,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from asym_biped_env._jit import announce_first_compile, jit, prange
-from asym_biped_env.constraints.compiled import pack_constraint
-from asym_biped_env.constraints.virtual import PhaseSpec, StepConstraint, theta_of
+from asym_biped_env.constraints.compiled import fit_hc, pack_constraint, pack_phase
+from asym_biped_env.constraints.virtual import OFF_ORBIT_RULES, PhaseSpec, StepConstraint, theta_of
 from asym_biped_env.hybrid import systems
 from asym_biped_env.hybrid.integrate import (FIRST_SYSTEM_STATUS, N_SETTINGS, NO_EVENT, REACHED_EVENT,
                                              STEP_SIZE_UNDERFLOW, make_event_integrator)
@@ -190,7 +190,7 @@ def _row(a, r):
 # The kernels' arguments, in this order (flat: parallel loops take no tuples of arrays).
 KERNEL_ARGS = ("mode", "x0", "robot", "bezier", "hc", "N", "M13", "roll_breaks", "roll_coeffs", "roll_ends",
                "uses_roll", "monitor_N", "monitor_M13", "has_monitor", "mass_k", "points_k", "sqrt_m", "masses",
-               "limits", "settings", "stats")
+               "limits", "settings", "stats", "q_plus", "dq_plus", "hc_fraction")
 
 
 @jit
@@ -213,13 +213,16 @@ def _impact(r, q_minus, dq_minus, points_k, masses, mu, points, impact):
 
 @jit
 def _step_robot(r, mode, x0, robot, bezier, hc, N, M13, roll_breaks, roll_coeffs, roll_ends, uses_roll, monitor_N,
-                monitor_M13, has_monitor, mass_k, points_k, sqrt_m, masses, limits, settings, stats,
-                x_event, q_minus, dq_minus, status, t_end, n_rhs, effort, impact):
+                monitor_M13, has_monitor, mass_k, points_k, sqrt_m, masses, limits, settings, stats, q_plus, dq_plus,
+                hc_fraction, x_event, q_minus, dq_minus, status, t_end, n_rhs, effort, impact):
     """The step of robot r of a batch, with its own adaptive step size, then its impact.
     Arrays with one row (bezier, monitor, model constants) are shared by all robots."""
     p = systems.phase_params(mode, robot[r], _row(bezier, r), hc[r], N, M13, roll_breaks, roll_coeffs, roll_ends,
                              uses_roll, _row(monitor_N, r), _row(monitor_M13, r), has_monitor, _row(mass_k, r),
                              _row(points_k, r), _row(sqrt_m, r), limits, stats[r])
+    if hc_fraction > 0.0:
+        fit_hc(q_plus[r], dq_plus[r], p.robot, p.bezier, p.hc, N, roll_breaks, roll_coeffs, roll_ends, uses_roll,
+               hc_fraction, p.phi3)
     st, t, count, integral, _ = _integrate(x0[r], p, settings, x_event[r], np.empty(0), np.empty((0, 1)))
     t_end[r], n_rhs[r], effort[r] = t, count, integral
     if st == REACHED_EVENT:
@@ -230,36 +233,39 @@ def _step_robot(r, mode, x0, robot, bezier, hc, N, M13, roll_breaks, roll_coeffs
 
 @jit(parallel=True)
 def _step_parallel(mode, x0, robot, bezier, hc, N, M13, roll_breaks, roll_coeffs, roll_ends, uses_roll, monitor_N,
-                   monitor_M13, has_monitor, mass_k, points_k, sqrt_m, masses, limits, settings, stats,
-                   x_event, q_minus, dq_minus, status, t_end, n_rhs, effort, impact):
+                   monitor_M13, has_monitor, mass_k, points_k, sqrt_m, masses, limits, settings, stats, q_plus, dq_plus,
+                   hc_fraction, x_event, q_minus, dq_minus, status, t_end, n_rhs, effort, impact):
     """Every robot's step, in parallel over the cores."""
     for r in prange(x0.shape[0]):
         _step_robot(r, mode, x0, robot, bezier, hc, N, M13, roll_breaks, roll_coeffs, roll_ends, uses_roll,
                     monitor_N, monitor_M13, has_monitor, mass_k, points_k, sqrt_m, masses, limits, settings, stats,
-                    x_event, q_minus, dq_minus, status, t_end, n_rhs, effort, impact)
+                    q_plus, dq_plus, hc_fraction, x_event, q_minus, dq_minus, status, t_end, n_rhs, effort, impact)
 
 
 @jit
 def _step_serial(mode, x0, robot, bezier, hc, N, M13, roll_breaks, roll_coeffs, roll_ends, uses_roll, monitor_N,
-                 monitor_M13, has_monitor, mass_k, points_k, sqrt_m, masses, limits, settings, stats,
-                 x_event, q_minus, dq_minus, status, t_end, n_rhs, effort, impact):
+                 monitor_M13, has_monitor, mass_k, points_k, sqrt_m, masses, limits, settings, stats, q_plus, dq_plus,
+                 hc_fraction, x_event, q_minus, dq_minus, status, t_end, n_rhs, effort, impact):
     """Every robot's step in turn (one robot: no thread start-up)."""
     for r in range(x0.shape[0]):
         _step_robot(r, mode, x0, robot, bezier, hc, N, M13, roll_breaks, roll_coeffs, roll_ends, uses_roll,
                     monitor_N, monitor_M13, has_monitor, mass_k, points_k, sqrt_m, masses, limits, settings, stats,
-                    x_event, q_minus, dq_minus, status, t_end, n_rhs, effort, impact)
+                    q_plus, dq_plus, hc_fraction, x_event, q_minus, dq_minus, status, t_end, n_rhs, effort, impact)
 
 
 @jit
 def _step_recorded(mode, x0, robot, bezier, hc, N, M13, roll_breaks, roll_coeffs, roll_ends, uses_roll, monitor_N,
-                   monitor_M13, has_monitor, mass_k, points_k, sqrt_m, masses, limits, settings, stats,
-                   x_event, q_minus, dq_minus, impact, record_t, record_x, witness):
+                   monitor_M13, has_monitor, mass_k, points_k, sqrt_m, masses, limits, settings, stats, q_plus, dq_plus,
+                   hc_fraction, x_event, q_minus, dq_minus, impact, record_t, record_x, witness):
     """One robot's step with its trajectory sampled on the dense output, the witnesses
     (``systems.WITNESS``) at every sample, and its impact. Returns (status, t_end, n_rhs,
     effort, n_record)."""
     p = systems.phase_params(mode, robot[0], bezier[0], hc[0], N, M13, roll_breaks, roll_coeffs, roll_ends,
                              uses_roll, monitor_N[0], monitor_M13[0], has_monitor, mass_k[0], points_k[0], sqrt_m[0],
                              limits, stats[0])
+    if hc_fraction > 0.0:
+        fit_hc(q_plus[0], dq_plus[0], p.robot, p.bezier, p.hc, N, roll_breaks, roll_coeffs, roll_ends, uses_roll,
+               hc_fraction, p.phi3)
     st, t, count, integral, n_record = _integrate(x0[0], p, settings, x_event[0], record_t, record_x)
     for k in range(n_record):
         systems.witnesses(record_x[k], p, witness[k])
@@ -276,10 +282,17 @@ def _initial_state(mode: str, q_plus: NDArray, dq_plus: NDArray) -> NDArray:
     return np.concatenate([q_plus, dq_plus], axis=1)
 
 
-def _kernel_args(model: BipedModel, phase: PhaseSpec, constraint: StepConstraint, mode: str,
-                 options: StepOptions, monitor: MonitoredOutputs | None, n: int) -> tuple:
-    """The kernels' arguments (:data:`KERNEL_ARGS`) but x0."""
-    packed = pack_constraint(constraint)
+def _kernel_args(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus: NDArray, beta: NDArray | None,
+                 mode: str, options: StepOptions, monitor: MonitoredOutputs | None) -> tuple:
+    """The kernels' arguments (:data:`KERNEL_ARGS`) but x0. With the paper's rule (Eq. 18)
+    the kernel fits h_c to each robot's post-impact state; the Bezier rule is fitted here."""
+    n = q_plus.shape[0]
+    beta = np.zeros((n, N_U)) if beta is None else np.broadcast_to(beta, (n, N_U))
+    if options.rule == "hc":
+        packed, hc_fraction = pack_phase(phase, beta), options.hc_fraction
+    else:
+        constraint = StepConstraint.from_post_impact(phase, q_plus, dq_plus, beta, options.rule, options.hc_fraction)
+        packed, hc_fraction = pack_constraint(constraint), 0.0
     if isinstance(model, BipedModel):
         consts = model.kernel_constants(phase.stance)
     else:  # one model per robot: their constants row by row
@@ -294,7 +307,8 @@ def _kernel_args(model: BipedModel, phase: PhaseSpec, constraint: StepConstraint
     mass_k, points_k, sqrt_m, masses = (np.ascontiguousarray(np.atleast_2d(a), dtype=float) for a in consts)
     return (MODES.index(mode), packed.robot, packed.bezier, packed.hc, packed.N, packed.M13, packed.roll_breaks,
             packed.roll_coeffs, packed.roll_ends, packed.uses_roll, mon_N, mon_M13, has_monitor, mass_k, points_k,
-            sqrt_m, masses, options.limits(phase.stance), options.settings(mode), systems.initial_stats(n))
+            sqrt_m, masses, options.limits(phase.stance), options.settings(mode), systems.initial_stats(n),
+            np.ascontiguousarray(q_plus), np.ascontiguousarray(dq_plus), hc_fraction)
 
 
 def _failure(status: int) -> str | None:
@@ -392,8 +406,11 @@ def simulate_steps(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus
         if len(model) != n or not all(isinstance(m, BipedModel) for m in model):
             raise ValueError(f"model must be a BipedModel or a sequence of {n} BipedModels (one per robot)")
     stance = phase.stance
-    constraint = StepConstraint.from_post_impact(phase, q_plus, dq_plus, beta, options.rule, options.hc_fraction)
-    args = _kernel_args(model, phase, constraint, mode, options, monitor, n)
+    if options.rule not in OFF_ORBIT_RULES:
+        raise ValueError(f"StepOptions.rule must be one of {OFF_ORBIT_RULES}, found {options.rule!r}")
+    if not 0.0 < options.hc_fraction <= 1.0:
+        raise ValueError(f"StepOptions.hc_fraction must be in (0, 1], found {options.hc_fraction}")
+    args = _kernel_args(model, phase, q_plus, dq_plus, beta, mode, options, monitor)
     x0 = np.ascontiguousarray(_initial_state(mode, q_plus, dq_plus))
     args = args[:1] + (x0,) + args[1:]
     status, t_end, n_rhs, effort, q_minus, dq_minus, impact, trajectory = _run(

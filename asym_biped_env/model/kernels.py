@@ -35,6 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from asym_biped_env._jit import jit, prange
+from asym_biped_env._linalg import lu_solve
 from asym_biped_env.model import kinematics
 
 __all__ = ["AVAILABLE", "PhaseTables", "phase_tables", "CompiledKernels", "NumpyKernels",
@@ -213,37 +214,11 @@ def relabel_batch(q, q_plus, heading):
 
 # ============================================================== Eq. 5: the linear algebra
 @jit
-def _eliminate_column(A, b, col):
-    """One step of Gaussian elimination with partial pivoting, on column ``col``."""
-    n = b.shape[0]
-    pivot, largest = col, abs(A[col, col])
-    for r in range(col + 1, n):
-        if abs(A[r, col]) > largest:
-            pivot, largest = r, abs(A[r, col])
-    if pivot != col:
-        for c in range(col, n):
-            A[col, c], A[pivot, c] = A[pivot, c], A[col, c]
-        b[col], b[pivot] = b[pivot], b[col]
-    for r in range(col + 1, n):
-        factor = A[r, col] / A[col, col]
-        if factor != 0.0:
-            for c in range(col + 1, n):
-                A[r, c] -= factor * A[col, c]
-            b[r] -= factor * b[col]
-
-
-@jit
 def solve_in_place(A, b):
-    """Solve A x = b by LU (Gaussian elimination with partial pivoting); A and b are
-    overwritten, b by x. A zero pivot gives inf / nan (``error_model="numpy"``)."""
-    n = b.shape[0]
-    for col in range(n):
-        _eliminate_column(A, b, col)
-    for r in range(n - 1, -1, -1):
-        s = b[r]
-        for c in range(r + 1, n):
-            s -= A[r, c] * b[c]
-        b[r] = s / A[r, r]
+    """Solve A x = b by LU (Gaussian elimination with partial pivoting, ``_linalg.lu_solve``);
+    A and b are overwritten, b by x. A singular A gives nan in x, never an exception."""
+    if not lu_solve(A, b):
+        b[:] = np.nan
 
 
 # ======================================================================= Eq. 5: the impact
