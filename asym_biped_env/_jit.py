@@ -4,7 +4,8 @@ Every kernel is ``@jit`` (or ``@jit(parallel=True)`` for the loops over robots):
 ``numba.njit`` with
 
 * ``cache=True``: the machine code persists in numba's on-disk cache, so only the first
-  process on a machine compiles (about a minute); later processes load it in about a second.
+  process on a machine compiles (about a minute and a half, announced by one line on
+  stderr); later processes load it in about a second.
   numba checks a cached kernel against its own source file only, not against the kernels
   it calls in other files, so the cache lives in a directory named after a hash of every
   kernel source of the package (:func:`cache_directory`): any change compiles afresh;
@@ -17,7 +18,9 @@ Every kernel is ``@jit`` (or ``@jit(parallel=True)`` for the loops over robots):
   other cores are busy).
 
 ``NUMBA_DISABLE_JIT=1`` runs the same source as plain Python (``prange`` is ``range``): slow,
-but every line can be stepped through, and the tests compare both.
+but every line can be stepped through, and the tests compare both. Small helpers on the hot
+path are ``@jit(inline=True)``: inlined at numba's level, so that the arrays they take are
+not reference-counted at every call.
 """
 
 from __future__ import annotations
@@ -26,11 +29,10 @@ import hashlib
 import os
 import pathlib
 import sys
-import time
 
 import numba
 
-__all__ = ["jit", "prange", "JIT_ENABLED", "announce_first_compile", "cache_directory"]
+__all__ = ["jit", "prange", "JIT_ENABLED", "cache_directory"]
 
 prange = numba.prange
 JIT_ENABLED = os.environ.get("NUMBA_DISABLE_JIT", "0") in ("", "0")
@@ -64,29 +66,27 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 def jit(fn=None, *, parallel: bool = False, inline: bool = False):
     """``numba.njit`` with the project's settings (see the module docstring); ``inline``
-    inlines a small helper into its callers at numba's level (it takes big tuples apart)."""
+    inlines a small helper into its callers at numba's level."""
     decorate = numba.njit(cache=True, nogil=True, error_model="numpy", parallel=parallel,
                           inline="always" if inline else "never")
     return decorate if fn is None else decorate(fn)
 
 
-_announced = False
+class _FirstCompileNotice(numba.core.event.Listener):
+    """Prints one line when numba starts compiling one of the package's kernels (a cache miss:
+    the first use of these sources on this machine), then stays silent."""
+
+    announced = False
+
+    def on_start(self, event):
+        module = getattr(getattr(event.data.get("dispatcher"), "py_func", None), "__module__", "") or ""
+        if not self.announced and module.startswith("asym_biped_env"):
+            type(self).announced = True
+            print(f"asym-biped: compiling the simulation kernels for this machine (a minute or two); this "
+                  f"happens once, they are cached in {numba.config.CACHE_DIR}", file=sys.stderr, flush=True)
+
+    def on_end(self, event):
+        pass
 
 
-def announce_first_compile(what: str) -> float | None:
-    """Print one line before the kernels are compiled for the first time on this machine
-    (their cache directory is still empty).
-
-    Returns the time the announcement was made (``perf_counter``), or None when numba's
-    cache already holds kernels of these sources (or the JIT is disabled).
-    """
-    global _announced
-    if _announced:
-        return None
-    _announced = True
-    directory = pathlib.Path(numba.config.CACHE_DIR)
-    if not JIT_ENABLED or (directory.is_dir() and any(directory.rglob("*.nbi"))):
-        return None
-    print(f"asym-biped: compiling the {what} for this machine; this happens once and is cached "
-          f"on disk (about a minute)", file=sys.stderr, flush=True)
-    return time.perf_counter()
+numba.core.event.register("numba:compile", _FirstCompileNotice())

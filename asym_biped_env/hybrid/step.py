@@ -19,15 +19,13 @@ theta follows from q2, so these three numbers chart ``S ∩ Z``.
 
 from __future__ import annotations
 
-import sys
-import time
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
-from asym_biped_env._jit import announce_first_compile, jit, prange
+from asym_biped_env._jit import jit, prange
 from asym_biped_env.constraints.compiled import fit_hc, pack_constraint, pack_phase
 from asym_biped_env.constraints.virtual import OFF_ORBIT_RULES, PhaseSpec, StepConstraint, theta_of
 from asym_biped_env.hybrid import systems
@@ -347,7 +345,6 @@ def _run(args: tuple, x0: NDArray, record: bool, t_max: float, record_dt: float)
     x_event = np.full((n, d), np.nan)
     q_minus, dq_minus = np.full((n, N_Q), np.nan), np.full((n, N_Q), np.nan)
     impact = ImpactArrays.empty(n)
-    started = announce_first_compile("simulation kernels")
     if not record:
         status, t_end = np.zeros(n, dtype=np.int64), np.zeros(n)
         n_rhs, effort = np.zeros(n, dtype=np.int64), np.zeros(n)
@@ -365,8 +362,6 @@ def _run(args: tuple, x0: NDArray, record: bool, t_max: float, record_dt: float)
         w = witness[:n_record]
         trajectory = {"t": record_t[:n_record].copy(), "q": w[:, 0:8].copy(), "dq": w[:, 8:16].copy(),
                       "ddq": w[:, 16:24].copy(), "u": w[:, 24:30].copy(), "grf": w[:, 30:33].copy()}
-    if started is not None:
-        print(f"asym-biped: compiled in {time.perf_counter() - started:.0f} s", file=sys.stderr, flush=True)
     return status, t_end, n_rhs, effort, q_minus, dq_minus, impact, trajectory
 
 
