@@ -119,8 +119,10 @@ def phase_jacobians(gait: Gait, stance, step_z: float = 1e-4, step_beta: float =
                     options: StepOptions | None = None) -> PhaseJacobians:
     """A_v and F_v by central differences, with a step-halving convergence figure.
 
-    All 2 x (2 x 3 + 2 x 6) perturbed steps run as one batch: with the adaptive integrator a
-    batch shares its step sizes, so the differences see no step-size noise.
+    All 2 x (2 x 3 + 2 x 6) perturbed steps run as one parallel batch. Each robot has its own
+    adaptive step sizes, which move continuously with the state between rejections: the
+    differences converge under step halving (``step_halving_change``, about 2e-5 on the
+    shipped gait).
     """
     stance = Stance(stance)
     z_prev = gait.z_star(stance.other)

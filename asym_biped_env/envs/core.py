@@ -45,7 +45,8 @@ def reward_terms(config: EnvConfig, dz_scaled: NDArray, beta: NDArray, failed: N
 
 
 class Walkers:
-    """n robots between steps, all in numpy. Every random draw comes from the rng passed in."""
+    """n robots between steps (their states in numpy arrays; each step is one compiled kernel
+    call per coming stance). Every random draw comes from the rng passed in."""
 
     def __init__(self, config: EnvConfig, n: int):
         self.config = config

@@ -1,9 +1,10 @@
-"""AsymBipedVectorEnv: ``num_envs`` robots batched in numpy (not a loop over single envs).
+"""AsymBipedVectorEnv: ``num_envs`` robots batched (not a loop over single envs).
 
 Per-env semantics equal :class:`AsymBipedEnv`'s; robots whose coming step has the same stance
-are integrated as one batch. Autoreset is ``NEXT_STEP``: after an env terminates or is
-truncated, its next ``step`` ignores the action, resets it and returns the reset observation
-with reward 0. With ``param_noise > 0`` every robot has its own model and is stepped alone.
+are integrated by one compiled kernel call, in parallel over the cores, each robot with its
+own adaptive step size. Autoreset is ``NEXT_STEP``: after an env terminates or is truncated,
+its next ``step`` ignores the action, resets it and returns the reset observation with
+reward 0. With ``param_noise > 0`` every robot has its own model (in the same kernel call).
 
 ``reset(seed=s)`` seeds env i like a single env with seed ``s + i`` (or takes a list of seeds).
 ``options["perturbation"]`` is (3,) for every env or (num_envs, 3); ``options["state"]`` is

@@ -145,6 +145,17 @@ def _partial_integral(q, q_new, step_integral, h, tau, fixed):
 
 
 @jit
+def _step_integral(q, h, fixed):
+    """The integrand's integral over an accepted step by the method's own weights."""
+    if fixed:
+        return h * (q[0] + 2.0 * q[1] + 2.0 * q[2] + q[3]) / 6.0
+    total = 0.0
+    for s in range(N_STAGES):
+        total += h * B[s] * q[s]
+    return total
+
+
+@jit
 def _step_factor(err):
     """SciPy's step-size factor after an error norm ``err`` (safety 0.9, within [0.2, 10])."""
     if err == 0.0:
@@ -164,18 +175,26 @@ def make_event_integrator(rhs, event, accept, limit_step):
     """
 
     @jit
-    def stages_dop853(x, f, h, p, K, q, x_new):
-        """Stages 1..11 into K (stage 0 is f) and the order-8 solution; the rhs status."""
+    def tableau_stages(x, h, p, K, q, first, stop):
+        """Stages first..stop-1 of the DOP853 tableau into K, their integrands into q; the
+        first non-zero rhs status, or 0."""
         tmp = np.empty(x.size)
-        K[0, :] = f
-        for s in range(1, N_STAGES):
+        for s in range(first, stop):
             _combine(x, h, A[s], K, s, tmp)
             status, integrand = rhs(tmp, p, K[s])
             q[s] = integrand
             if status != 0:
                 return status
-        _combine(x, h, B, K, N_STAGES, x_new)
         return 0
+
+    @jit
+    def stages_dop853(x, f, h, p, K, q, x_new):
+        """Stages 1..11 into K (stage 0 is f) and the order-8 solution; the rhs status."""
+        K[0, :] = f
+        status = tableau_stages(x, h, p, K, q, 1, N_STAGES)
+        if status == 0:
+            _combine(x, h, B, K, N_STAGES, x_new)
+        return status
 
     @jit
     def stages_rk4(x, f, h, p, K, q, x_new):
@@ -200,16 +219,11 @@ def make_event_integrator(rhs, event, accept, limit_step):
         if fixed:
             _hermite_coefficients(x, f, x_new, f_new, h, F)
             return 0
-        tmp = np.empty(x.size)
         K[N_STAGES, :] = f_new
-        for s in range(N_STAGES + 1, N_STAGES_EXTENDED):
-            _combine(x, h, A[s], K, s, tmp)
-            status, integrand = rhs(tmp, p, K[s])
-            q[s] = integrand
-            if status != 0:
-                return status
-        _dense_coefficients(x, x_new, f_new, K, h, F)
-        return 0
+        status = tableau_stages(x, h, p, K, q, N_STAGES + 1, N_STAGES_EXTENDED)
+        if status == 0:
+            _dense_coefficients(x, x_new, f_new, K, h, F)
+        return status
 
     @jit
     def locate(F, x, g0, g1, p, out):
@@ -261,16 +275,50 @@ def make_event_integrator(rhs, event, accept, limit_step):
         return n_record
 
     @jit
+    def attempt(x, f, h, p, K, q, x_new, f_new, fixed, rtol, atol):
+        """One step from x, retried with a smaller h while the error estimate rejects it.
+        Returns (status, h taken, error norm, rhs evaluations, integrand at x_new, rejected)."""
+        n_rhs, rejected = 0, False
+        while True:
+            if fixed:
+                status = stages_rk4(x, f, h, p, K, q, x_new)
+                n_rhs += 3
+            else:
+                status = stages_dop853(x, f, h, p, K, q, x_new)
+                n_rhs += N_STAGES - 1
+            q_new = 0.0
+            if status == 0:
+                status, q_new = rhs(x_new, p, f_new)
+                n_rhs += 1
+            if fixed:
+                err = 0.0 if status == 0 else np.inf
+            else:
+                err = _error_norm(K, f_new, x, x_new, h, rtol, atol) if status == 0 else np.inf
+            if err < 1.0:
+                return 0, h, err, n_rhs, q_new, rejected
+            if fixed or h <= H_MIN:
+                return (status if status != 0 else STEP_SIZE_UNDERFLOW), h, err, n_rhs, q_new, rejected
+            h = max(h * max(0.2, 0.9 * err ** (-1.0 / ORDER)), H_MIN)
+            rejected = True
+
+    @jit
+    def finish_at_event(F, x, f, t, h, g_prev, g_new, p, q, q_new, step_integral, fixed, x_event, f_event):
+        """Locate the event in the step, accept its point; (status, t_event, partial integral)."""
+        tau = locate(F, x, g_prev, g_new, p, x_event)
+        partial = _partial_integral(q, q_new, step_integral, h, tau, fixed)
+        status, _ = rhs(x_event, p, f_event)  # the event point is accepted like the others
+        if status == 0:
+            status = accept(t + tau * h, x, f, x_event, f_event, tau * h, p)
+        return (status if status != 0 else REACHED_EVENT), t + tau * h, partial
+
+    @jit
     def integrate(x0, p, settings, x_event, record_t, record_x):
         d = x0.size
         t_max, rtol, atol = settings[T_MAX], settings[RTOL], settings[ATOL]
         fixed_dt, record_dt = settings[FIXED_DT], settings[RECORD_DT]
         fixed = fixed_dt > 0.0
-        K = np.zeros((N_STAGES_EXTENDED, d))
-        q = np.zeros(N_STAGES_EXTENDED)  # the integrand at the stages
-        F = np.zeros((7, d))
-        x, f = x0.copy(), np.empty(d)
-        x_new, f_new = np.empty(d), np.empty(d)
+        K, q, F = np.zeros((N_STAGES_EXTENDED, d)), np.zeros(N_STAGES_EXTENDED), np.zeros((7, d))
+        x, f, x_new, f_new = x0.copy(), np.empty(d), np.empty(d), np.empty(d)
         status, integrand = rhs(x, p, f)
         q[0] = integrand
         n_rhs, n_record, integral, t = 1, 0, 0.0, 0.0
@@ -282,40 +330,16 @@ def make_event_integrator(rhs, event, accept, limit_step):
             return status, 0.0, n_rhs, 0.0, n_record
         g_prev, _ = event(x, p)
         h = fixed_dt if fixed else min(settings[INITIAL_STEP], settings[MAX_STEP])
-        grow = True
         while True:
             if (t + h > t_max + 1e-12) if fixed else (t >= t_max - 1e-12):
                 return NO_EVENT, t, n_rhs, integral, n_record
             if not fixed:
                 h = limit_step(x, f, p, min(h, settings[MAX_STEP], t_max - t))
-            # One step: retried with a smaller h while the error estimate rejects it.
-            while True:
-                if fixed:
-                    status = stages_rk4(x, f, h, p, K, q, x_new)
-                    n_rhs += 3
-                else:
-                    status = stages_dop853(x, f, h, p, K, q, x_new)
-                    n_rhs += N_STAGES - 1
-                q_new = 0.0
-                if status == 0:
-                    status, q_new = rhs(x_new, p, f_new)
-                    n_rhs += 1
-                if fixed:
-                    err = 0.0 if status == 0 else np.inf
-                else:
-                    err = _error_norm(K, f_new, x, x_new, h, rtol, atol) if status == 0 else np.inf
-                if err < 1.0:
-                    break
-                if fixed or h <= H_MIN:
-                    return (status if status != 0 else STEP_SIZE_UNDERFLOW), t, n_rhs, integral, n_record
-                h = max(h * max(0.2, 0.9 * err ** (-1.0 / ORDER)), H_MIN)
-                grow = False
-            if fixed:
-                step_integral = h * (q[0] + 2.0 * q[1] + 2.0 * q[2] + q[3]) / 6.0
-            else:
-                step_integral = 0.0
-                for s in range(N_STAGES):
-                    step_integral += h * B[s] * q[s]
+            status, h, err, count, q_new, rejected = attempt(x, f, h, p, K, q, x_new, f_new, fixed, rtol, atol)
+            n_rhs += count
+            if status != 0:
+                return status, t, n_rhs, integral, n_record
+            step_integral = _step_integral(q, h, fixed)
             g_new, armed = event(x_new, p)
             crossed = armed and g_prev > 0.0 and g_new <= 0.0
             if crossed or record_dt > 0.0:
@@ -324,17 +348,12 @@ def make_event_integrator(rhs, event, accept, limit_step):
                 if status != 0:
                     return status, t, n_rhs, integral, n_record
             if crossed:
-                tau = locate(F, x, g_prev, g_new, p, x_event)
-                partial = _partial_integral(q, q_new, step_integral, h, tau, fixed)
+                status, t_event, partial = finish_at_event(F, x, f, t, h, g_prev, g_new, p, q, q_new, step_integral,
+                                                           fixed, x_event, f_new)
                 if record_dt > 0.0:
-                    n_record = record(F, x, t, h, t + tau * h, record_dt, record_t, record_x, n_record)
-                    n_record = append(t + tau * h, x_event, record_t, record_x, n_record)
-                # The event point is the last point of the solution: accepted like the others.
-                status, _ = rhs(x_event, p, f_new)
-                n_rhs += 1
-                if status == 0:
-                    status = accept(t + tau * h, x, f, x_event, f_new, tau * h, p)
-                return (status if status != 0 else REACHED_EVENT), t + tau * h, n_rhs, integral + partial, n_record
+                    n_record = record(F, x, t, h, t_event, record_dt, record_t, record_x, n_record)
+                    n_record = append(t_event, x_event, record_t, record_x, n_record)
+                return status, t_event, n_rhs + 1, integral + partial, n_record
             if record_dt > 0.0:
                 n_record = record(F, x, t, h, t + h, record_dt, record_t, record_x, n_record)
             integral += step_integral
@@ -346,10 +365,8 @@ def make_event_integrator(rhs, event, accept, limit_step):
             t += h
             x[:] = x_new
             f[:] = f_new
-            q[0] = q_new
-            g_prev = g_new
-            if not fixed:
-                h *= _step_factor(err) if grow else min(1.0, _step_factor(err))
-                grow = True
+            q[0], g_prev = q_new, g_new
+            if not fixed:  # no growth right after a rejection (SciPy's rule)
+                h *= min(1.0, _step_factor(err)) if rejected else _step_factor(err)
 
     return integrate
