@@ -32,13 +32,12 @@ from asym_biped_env.hybrid.integrate import FIRST_SYSTEM_STATUS, H_MIN
 from asym_biped_env.model import _generated as kin
 from asym_biped_env.motion import control_law, decoupling_sigma, mass_matrix_solve, output_jacobian_times
 
-__all__ = ["HZD", "FULL", "STATE_SIZE", "PhaseParams", "FAILURE_REASONS", "LIMITS", "STATS", "WITNESS",
+__all__ = ["HZD", "FULL", "PhaseParams", "FAILURE_REASONS", "LIMITS", "STATS", "WITNESS",
            "zero_dynamics_rhs", "full_order_rhs", "phase_rhs", "guard", "accept_point", "limit_step",
            "witnesses", "configuration", "initial_stats", "phase_params"]
 
 N_Q, N_U = 8, 6
 HZD, FULL = 0, 1
-STATE_SIZE = (4, 2 * N_Q)  # by mode
 N_ROWS, N_COLS = 15, N_Q + 1  # mass rows: (xyz, mass) x [J | bias]
 FOOT = 5  # the swing foot among the points of points_jacobians (after the five masses)
 N_POINTS = 6
