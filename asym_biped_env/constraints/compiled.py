@@ -2,15 +2,17 @@
 
 ``phi = q_a*(theta) + h_c(theta) + h_s(theta, beta) + N q2*(theta)`` (see ``virtual.py``):
 
-* the Bezier ``q_a*`` (Eq. 45-46) and the correction ``h_c`` (Eq. 18) are evaluated from the
-  power-basis tables that :class:`~asym_biped_env.constraints.virtual.StepConstraint` builds
-  (value | d/dtheta | d^2/dtheta^2 in 18 columns);
+* the Bezier ``q_a*`` (Eq. 45-46) and the correction ``h_c`` (Eq. 18) are evaluated from
+  power-basis tables (value | d/dtheta | d^2/dtheta^2 in 18 columns): the phase's own
+  (``PhaseSpec.power_table``), and h_c's, which :func:`fit_hc` builds inside the step's kernel
+  from each robot's post-impact state;
 * ``h_s`` is the cubic of Eq. (24);
 * ``q2*`` is the roll profile's quintic spline as a piecewise polynomial, continued linearly
   beyond its smooth margin (``RollProfile``).
 
-:func:`pack_constraint` turns a StepConstraint into the arrays these kernels take: one row of
-:data:`ROBOT` floats per robot, the tables, and the phase's shared arrays.
+:func:`pack_phase` gives the arrays these kernels take (one row of :data:`ROBOT` floats per
+robot, the tables, and the phase's shared arrays); :func:`pack_constraint` does the same for a
+StepConstraint fitted in numpy (the Bezier rule).
 """
 
 from __future__ import annotations
@@ -64,44 +66,39 @@ def pack_roll(roll: RollProfile | None):
     return packed
 
 
+def _pack(phase: PhaseSpec, theta0, inv_span, theta_plus, hc_span, beta: NDArray, bezier: NDArray,
+          hc: NDArray) -> PackedConstraint:
+    """The robot rows (:data:`ROBOT`) and the phase's shared arrays around the given tables."""
+    n = beta.shape[0]
+    robot = np.empty((n, N_ROBOT))
+    robot[:, THETA0], robot[:, INV_SPAN] = theta0, inv_span
+    robot[:, THETA_PLUS], robot[:, HC_SPAN] = theta_plus, hc_span
+    robot[:, THETA_INI], robot[:, THETA_F] = phase.theta_ini, phase.theta_f
+    robot[:, BETA:] = beta
+    breaks, coeffs, ends = pack_roll(phase.roll if phase.outputs.uses_roll else None)
+    return PackedConstraint(robot, np.ascontiguousarray(bezier), np.ascontiguousarray(hc),
+                            np.ascontiguousarray(phase.outputs.N), np.ascontiguousarray(phase.outputs.M13), breaks,
+                            coeffs, ends, bool(phase.outputs.uses_roll))
+
+
 def pack_constraint(constraint: StepConstraint) -> PackedConstraint:
-    """The arrays of a batch of step constraints (copies: the kernels see no broadcasting)."""
+    """The arrays of a batch of fitted step constraints (the Bezier rule, fitted in numpy)."""
     tab = constraint._tables()
     n = constraint.theta_plus.shape[0]
-    phase = constraint.phase
-    robot = np.empty((n, N_ROBOT))
-    robot[:, THETA0] = tab["theta0"]
-    robot[:, INV_SPAN] = tab["inv_span"]
-    robot[:, THETA_PLUS] = constraint.theta_plus
-    robot[:, HC_SPAN] = constraint.hc_span
-    robot[:, THETA_INI] = phase.theta_ini
-    robot[:, THETA_F] = phase.theta_f
-    robot[:, BETA:] = constraint.beta
-    bezier = np.ascontiguousarray(np.broadcast_to(tab["bezier"], (n, *tab["bezier"].shape[-2:])))
-    breaks, coeffs, ends = pack_roll(phase.roll if phase.outputs.uses_roll else None)
-    return PackedConstraint(robot, bezier, np.ascontiguousarray(tab["hc"]), np.ascontiguousarray(phase.outputs.N),
-                            np.ascontiguousarray(phase.outputs.M13), breaks, coeffs, ends,
-                            bool(phase.outputs.uses_roll))
+    bezier = np.broadcast_to(tab["bezier"], (n, *tab["bezier"].shape[-2:]))
+    return _pack(constraint.phase, tab["theta0"], tab["inv_span"], constraint.theta_plus, constraint.hc_span,
+                 constraint.beta, bezier, tab["hc"])
 
 
 def pack_phase(phase: PhaseSpec, beta: NDArray) -> PackedConstraint:
     """The arrays of a batch of steps of ``phase`` (beta (n, 6)) before their post-impact
-    states are known: the kernel fits h_c to each (:func:`fit_hc`, Eq. 18)."""
-    n = beta.shape[0]
-    robot = np.empty((n, N_ROBOT))
-    robot[:, THETA0] = phase.theta_ini
-    robot[:, THETA_INI] = phase.theta_ini
-    robot[:, THETA_F] = phase.theta_f
-    robot[:, INV_SPAN] = 1.0 / (np.asarray(phase.theta_f) - phase.theta_ini)
-    robot[:, THETA_PLUS] = -np.inf  # until fitted: no h_c
-    robot[:, HC_SPAN] = 1.0
-    robot[:, BETA:] = beta
+    states are known: the kernel fits h_c to each (:func:`fit_hc`, Eq. 18). Until then
+    theta_plus = -inf: no h_c."""
     table = phase.power_table()
-    bezier = np.ascontiguousarray(table if table.ndim == 3 else table[None])
-    breaks, coeffs, ends = pack_roll(phase.roll if phase.outputs.uses_roll else None)
-    return PackedConstraint(robot, bezier, np.zeros((n, N_U, 3 * N_U)), np.ascontiguousarray(phase.outputs.N),
-                            np.ascontiguousarray(phase.outputs.M13), breaks, coeffs, ends,
-                            bool(phase.outputs.uses_roll))
+    bezier = table if table.ndim == 3 else table[None]  # one row: shared by every robot
+    inv_span = 1.0 / (np.asarray(phase.theta_f) - phase.theta_ini)
+    return _pack(phase, phase.theta_ini, inv_span, -np.inf, 1.0, beta, bezier,
+                 np.zeros((beta.shape[0], N_U, 3 * N_U)))
 
 
 @jit

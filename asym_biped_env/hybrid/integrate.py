@@ -31,9 +31,9 @@ from __future__ import annotations
 import numpy as np
 
 from asym_biped_env._jit import jit
-from asym_biped_env.hybrid.dop853 import A, B, C, D, E3, E5, N_STAGES, N_STAGES_EXTENDED, ORDER
+from asym_biped_env.hybrid.dop853 import A, B, D, E3, E5, N_STAGES, N_STAGES_EXTENDED, ORDER
 
-__all__ = ["make_event_integrator", "SETTINGS", "N_SETTINGS", "REACHED_EVENT", "NO_EVENT",
+__all__ = ["make_event_integrator", "hermite_value", "SETTINGS", "N_SETTINGS", "REACHED_EVENT", "NO_EVENT",
            "STEP_SIZE_UNDERFLOW", "FIRST_SYSTEM_STATUS", "H_MIN"]
 
 # Integrator settings, one float array; the names index it.
@@ -156,6 +156,14 @@ def _step_integral(q, h, fixed):
 
 
 @jit
+def hermite_value(x0, f0, x1, f1, h, tau, out):
+    """The cubic Hermite interpolant through (x0, f0) and (x1, f1) over a step h, at tau."""
+    F = np.empty((7, x0.size))
+    _hermite_coefficients(x0, f0, x1, f1, h, F)
+    _dense_value(F, x0, tau, out)
+
+
+@jit
 def _step_factor(err):
     """SciPy's step-size factor after an error norm ``err`` (safety 0.9, within [0.2, 10])."""
     if err == 0.0:
@@ -260,9 +268,7 @@ def make_event_integrator(rhs, event, accept, limit_step):
             if t_k > t_stop:
                 break
             _dense_value(F, x, (t_k - t) / h, tmp)
-            record_t[n_record] = t_k
-            record_x[n_record, :] = tmp
-            n_record += 1
+            n_record = append(t_k, tmp, record_t, record_x, n_record)
         return n_record
 
     @jit

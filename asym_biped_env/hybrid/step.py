@@ -10,8 +10,8 @@ its own adaptive step size, the guard located on its dense output, the validity 
 taken at every accepted point (at most ``max_step`` apart). A batch of robots is a parallel
 loop over those kernels, so robots never share a step size and a failure stays with its
 robot. The kernel ends with the impact map at ``x^-`` (Eq. 5 and the relabeling), which
-gives the next step's ``x+``, and its checks (impulse inside the friction cone, lift-off). A physical failure is a result (``StepResult.failure``), never an
-exception.
+gives the next step's ``x+``, and its checks (impulse inside the friction cone, lift-off).
+A physical failure is a result (``StepResult.failure``), never an exception.
 
 The section coordinate is ``z = (q2, dtheta, dq2)`` at the pre-impact state: on the guard,
 theta follows from q2, so these three numbers chart ``S ∩ Z``.
@@ -29,7 +29,7 @@ from asym_biped_env._jit import jit, prange
 from asym_biped_env.constraints.compiled import fit_hc, pack_constraint, pack_phase
 from asym_biped_env.constraints.virtual import OFF_ORBIT_RULES, PhaseSpec, StepConstraint, theta_of
 from asym_biped_env.hybrid import systems
-from asym_biped_env.hybrid.integrate import (FIRST_SYSTEM_STATUS, N_SETTINGS, NO_EVENT, REACHED_EVENT,
+from asym_biped_env.hybrid.integrate import (FIRST_SYSTEM_STATUS, NO_EVENT, REACHED_EVENT,
                                              STEP_SIZE_UNDERFLOW, make_event_integrator)
 from asym_biped_env.hybrid.integrate import SETTINGS as INTEGRATOR_SETTINGS
 from asym_biped_env.hybrid.systems import FAILURE_REASONS
@@ -68,7 +68,7 @@ class StepOptions:
     hc_fraction: float = 0.5  # h_c vanishes this far from theta+ to theta_f
     rtol: float = 1e-8  # adaptive DOP853: relative tolerance of the local error
     atol: float = 1e-8  # adaptive DOP853: absolute tolerance (rad, rad/s)
-    max_step: float = 0.015  # s, adaptive DOP853: largest step (larger steps fool the error estimate; figures sampled per step)
+    max_step: float = 0.015  # s, adaptive DOP853: largest step (longer ones fool the error estimate; checks per step)
 
     def __post_init__(self):
         positive = ("t_max", "friction_coefficient", "fall_height", "guard_fraction",

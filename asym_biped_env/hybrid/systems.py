@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 from asym_biped_env._jit import jit
 from asym_biped_env.constraints.compiled import BETA, HC_SPAN, THETA_F, THETA_INI, THETA_PLUS, phi_rows
 from asym_biped_env.constraints.virtual import HS_ZERO_FRACTION
-from asym_biped_env.hybrid.integrate import FIRST_SYSTEM_STATUS, H_MIN
+from asym_biped_env.hybrid.integrate import FIRST_SYSTEM_STATUS, H_MIN, hermite_value
 from asym_biped_env.model import _generated as kin
 from asym_biped_env.motion import control_law, decoupling_sigma, mass_matrix_solve, output_jacobian_times
 
@@ -398,14 +398,6 @@ def witnesses(x, p, w):
 
 # ------------------------------------------------------------------------ accepted points
 @jit
-def _hermite(x0, f0, x1, f1, h, tau, out):
-    t2, t3 = tau * tau, tau * tau * tau
-    for i in range(x0.size):
-        out[i] = ((2 * t3 - 3 * t2 + 1) * x0[i] + (t3 - 2 * t2 + tau) * h * f0[i]
-                  + (-2 * t3 + 3 * t2) * x1[i] + (t3 - t2) * h * f1[i])
-
-
-@jit
 def _cubic_minimum(z0, dz0, z1, dz1, h, lo, hi):
     """Minimum over tau in [lo, hi] of the cubic Hermite through (z0, dz0), (z1, dz1) on [0, h]."""
     c = h * dz0
@@ -428,7 +420,7 @@ def _between_samples(x_prev, f_prev, x, f, h, p, w):
     if s0 < 0.5 <= s1 and np.isnan(st[S_MID]):
         sc = p
         xs = sc.x[:x.size]
-        _hermite(x_prev, f_prev, x, f, h, (0.5 - s0) / (s1 - s0), xs)
+        hermite_value(x_prev, f_prev, x, f, h, (0.5 - s0) / (s1 - s0), xs)
         configuration(xs, p, sc.phi3, sc.q, sc.dq, sc.Y)
         st[S_MID] = _swing_foot(sc.q, sc.dq, p.points_k, p.points)[0]
     if s0 < 0.9 and s1 > 0.1:
