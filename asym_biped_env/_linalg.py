@@ -17,7 +17,8 @@ __all__ = ["cholesky_solve", "lu_solve", "smallest_singular_value"]
 @jit
 def cholesky_solve(A, B):
     """Solve A X = B for symmetric positive definite A (n, n), B (n, k), both overwritten:
-    A by its Cholesky factor, B by X. Returns False if A is not positive definite."""
+    A by its Cholesky factor (with the reciprocals of its diagonal on the diagonal), B by X.
+    Returns False if A is not positive definite."""
     n = A.shape[0]
     for j in range(n):
         s = A[j, j]
@@ -25,24 +26,24 @@ def cholesky_solve(A, B):
             s -= A[j, k] * A[j, k]
         if not s > 0.0:  # also catches NaN
             return False
-        ljj = np.sqrt(s)
-        A[j, j] = ljj
+        inv_ljj = 1.0 / np.sqrt(s)  # one division per column, not one per entry
+        A[j, j] = inv_ljj
         for i in range(j + 1, n):
             s = A[i, j]
             for k in range(j):
                 s -= A[i, k] * A[j, k]
-            A[i, j] = s / ljj
+            A[i, j] = s * inv_ljj
     for c in range(B.shape[1]):
         for i in range(n):  # L y = b
             s = B[i, c]
             for k in range(i):
                 s -= A[i, k] * B[k, c]
-            B[i, c] = s / A[i, i]
+            B[i, c] = s * A[i, i]
         for i in range(n - 1, -1, -1):  # L^T x = y
             s = B[i, c]
             for k in range(i + 1, n):
                 s -= A[k, i] * B[k, c]
-            B[i, c] = s / A[i, i]
+            B[i, c] = s * A[i, i]
     return True
 
 
@@ -99,7 +100,7 @@ def smallest_singular_value(A):
                     alpha += A[i, j] * A[i, j]
                     beta += A[i, k] * A[i, k]
                     gamma += A[i, j] * A[i, k]
-                if abs(gamma) <= 1e-12 * np.sqrt(alpha * beta):  # orthogonal to 1e-12: sigma to ~1e-12
+                if gamma * gamma <= 1e-24 * alpha * beta:  # orthogonal to 1e-12: sigma to ~1e-12
                     continue
                 rotated = True
                 zeta = (beta - alpha) / (2.0 * gamma)

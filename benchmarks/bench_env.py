@@ -4,7 +4,8 @@ Simulated seconds per wall second, timed in this one run, for:
 
 * the single env (mode "hzd" and mode "full"), reference policy;
 * the native vector env of 64 and of 1024 robots (one process), and its resident memory;
-* MuJoCo Walker2d-v5 with random actions, the speed peer.
+* MuJoCo Walker2d-v5 with random actions, the speed peer, run just before and just after each
+  configuration (the ratio is against the mean of the two).
 
 Resets start inside the shipped gait's basin (a tenth of the paper's perturbation), so that
 episodes are walks and not a stream of failures.
@@ -78,18 +79,30 @@ def main(argv=None) -> int:
     parser.add_argument("--steps", type=int, default=20, help="env steps per configuration (default 20)")
     parser.add_argument("--json", help="write the figures to this JSON file")
     args = parser.parse_args(argv)
-    peer = walker2d()
-    rows = [single("hzd", args.steps), single("full", max(5, args.steps // 2)),
-            vector(64, max(3, args.steps // 4)), vector(1024, 2)]
-    print(f"MuJoCo Walker2d-v5 (random actions): {peer:.1f} simulated s per wall s\n")
-    print("| configuration | walking steps / s | simulated s / wall s | vs Walker2d | max RSS (MB) |")
-    print("|---|---|---|---|---|")
+    # This shared machine drifts by tens of percent within a minute: every configuration is
+    # bracketed by two Walker2d-v5 runs, and its ratio is against their mean.
+    configs = [lambda: single("hzd", args.steps), lambda: single("full", max(5, args.steps // 2)),
+               lambda: vector(64, max(3, args.steps // 4)), lambda: vector(1024, max(2, args.steps // 100))]
+    before, rows = walker2d(2.0), []
+    for run in configs:
+        row = run()
+        after = walker2d(2.0)
+        row["walker2d_sim_s_per_wall_s"] = 0.5 * (before + after)
+        row["vs_walker2d"] = row["sim_s_per_wall_s"] / row["walker2d_sim_s_per_wall_s"]
+        rows.append(row)
+        before = after
+    peers = [r["walker2d_sim_s_per_wall_s"] for r in rows]
+    print(f"MuJoCo Walker2d-v5 (random actions): {min(peers):.1f}-{max(peers):.1f} simulated s per wall s "
+          f"(the mean of the runs just before and after each configuration)\n")
+    print("| configuration | walking steps / s | simulated s / wall s | Walker2d sim-s / wall s | vs Walker2d "
+          "| max RSS (MB) |")
+    print("|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['config']} | {r['walking_steps_per_s']:.1f} | {r['sim_s_per_wall_s']:.1f} | "
-              f"{r['sim_s_per_wall_s'] / peer:.2f}× | {r.get('max_rss_mb', float('nan')):.0f} |")
+              f"{r['walker2d_sim_s_per_wall_s']:.1f} | {r['vs_walker2d']:.2f}× | {r.get('max_rss_mb', float('nan')):.0f} |")
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"walker2d_sim_s_per_wall_s": peer, "rows": rows}, f, indent=1)
+            json.dump({"rows": rows}, f, indent=1)
     return 0
 
 

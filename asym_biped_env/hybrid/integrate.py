@@ -13,6 +13,9 @@ tuple of arrays the system defines), bound into an integrator by :func:`make_eve
 ``accept(t, x_prev, f_prev, x, f, h, p) -> status``
     called at the initial point (``h = 0``), at every accepted point and at the event point:
     validity checks and running figures (kept by the system in ``p``); a code > 0 stops.
+    It is called right after ``rhs`` was evaluated at its point (with at most ``event`` at
+    the same point in between), so a system may read the terms of that evaluation from its
+    work memory in ``p`` instead of computing them again.
 ``limit_step(x, f, p, h) -> h``
     may shorten the next step, so that it ends at a kink of the right-hand side ahead
     (an embedded error estimate rejects steps across a kink again and again).
@@ -362,6 +365,9 @@ def make_event_integrator(rhs, event, accept, limit_step):
                 return status, t_event, n_rhs + 1, integral + partial, n_record
             if record_dt > 0.0:
                 n_record = record(F, x, t, h, t + h, record_dt, record_t, record_x, n_record)
+                if not fixed:  # the dense output's stages came after x_new's evaluation
+                    rhs(x_new, p, f_new)
+                    n_rhs += 1
             integral += step_integral
             status = accept(t + h, x, f, x_new, f_new, h, p)
             if status != 0:
