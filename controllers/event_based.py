@@ -17,6 +17,19 @@ closed-loop Jacobian is ``A_e = (A_2 - F_2 K_2)(A_1 - F_1 K_1)`` (Eq. 40). Two g
   clipped to ``max_beta``. It trades the exact ``rho(A)/(m1 m2)`` for smaller gains;
   ``regularization="auto"`` takes the largest lambda whose linear closed loop still has
   ``rho(A_e) <= 0.8``.
+* ``design="lqr"``: the periodic discrete-time LQR of the two-phase linearisation
+  ``z_v = A_v z_{v-1} + F_v beta_v`` (Bittanti, Laub & Williams 1991), minimising
+  ``sum_v |W_z z_v|^2 + |W_beta beta_v|^2`` with ``W_z = diag(1 / lqr_z_unit)`` (deviations in
+  units of the paper's perturbation) and ``W_beta = sqrt(lqr_beta_weight) / 0.01 rad``. The
+  Riccati recursion runs backwards over the period until it is periodic:
+
+      K_v = (R + F_v^T P_v F_v)^-1 F_v^T P_v A_v
+      P_{v-1} = Q + A_v^T P_v (A_v - F_v K_v)
+
+  with ``P_v`` the cost-to-go after phase v. Unlike Eq. 42 it weighs every direction of z by
+  its cost and every beta by its price, so it neither inverts a weak direction of F_v (the
+  paper's design) nor drops it (the robust one), and it bounds the deviation in between the
+  two phases, which the product ``A_e`` alone does not.
 """
 
 from __future__ import annotations
@@ -30,9 +43,12 @@ from asym_biped_env.gait.gait import Gait
 from asym_biped_env.model.biped import N_U, Stance
 from asym_biped_env.poincare import PhaseJacobians, phase_jacobians, spectral_radius
 
-__all__ = ["EventBasedController", "ZeroAction", "DESIGNS", "RankDeficientError"]
+__all__ = ["EventBasedController", "ZeroAction", "DESIGNS", "RankDeficientError", "periodic_lqr"]
 
-DESIGNS = ("paper", "robust")
+DESIGNS = ("paper", "robust", "lqr")
+# The LQR weights' units: the paper's perturbation (rad, rad/s, rad/s) and 0.01 rad of beta.
+LQR_Z_UNIT = (0.01, 0.05, 0.05)
+LQR_BETA_UNIT = 0.01
 
 
 class RankDeficientError(ValueError):
@@ -64,9 +80,11 @@ class EventBasedController:
     gait: the gait (with its output selection) the controller is designed on.
     m: (m_1, m_2) of Eq. 42, default (4, 4); or ``target_rho`` in [0.3, 0.8] to solve
         ``m_1 = m_2 = sqrt(rho(A) / target_rho)`` (paper, end of Sect. 3.2).
-    design: ``"paper"`` or ``"robust"``.
+    design: ``"paper"``, ``"robust"`` or ``"lqr"``.
     regularization: the robust design's lambda as a fraction of sigma_max(F_v), or "auto".
-    max_beta: rad, the robust design's bound on every beta component (None: unbounded).
+    max_beta: rad, the robust and LQR designs' bound on every beta component (None: unbounded).
+    lqr_beta_weight: the LQR design's price of beta (per 0.01 rad) against z (per unit of the
+        paper's perturbation); smaller is stronger feedback.
     beta_scale: rad per unit of action, for :meth:`predict` (the env's ``beta_scale``).
     jacobians: precomputed phase Jacobians (left, right), to skip the differentiation.
     options: the StepOptions of the steps that are differentiated.
@@ -75,11 +93,13 @@ class EventBasedController:
     def __init__(self, gait: Gait, m: tuple[float, float] = (4.0, 4.0), target_rho: float | None = None,
                  design: str = "robust", regularization: float | str = "auto", max_beta: float | None = 0.3,
                  beta_scale: float = 0.3, jacobians: tuple[PhaseJacobians, PhaseJacobians] | None = None,
-                 observation_scale: NDArray | None = None, options=None):
+                 observation_scale: NDArray | None = None, options=None, lqr_beta_weight: float = 0.01):
         if design not in DESIGNS:
             raise ValueError(f"design must be one of {DESIGNS}, found {design!r}")
         if not (np.isfinite(beta_scale) and beta_scale > 0):
             raise ValueError(f"beta_scale must be positive, found {beta_scale}")
+        if not (np.isfinite(lqr_beta_weight) and lqr_beta_weight > 0):
+            raise ValueError(f"lqr_beta_weight must be positive, found {lqr_beta_weight}")
         if max_beta is not None and not (np.isfinite(max_beta) and max_beta > 0):
             raise ValueError(f"max_beta must be None or positive, found {max_beta}")
         if not (regularization == "auto" or (isinstance(regularization, (int, float))
@@ -89,6 +109,7 @@ class EventBasedController:
         self.design = design
         self.beta_scale = float(beta_scale)
         self.max_beta = None if design == "paper" else max_beta
+        self.lqr_beta_weight = float(lqr_beta_weight)
         self._regularization = regularization if design == "robust" else 0.0
         self.observation_scale = None if observation_scale is None else np.asarray(observation_scale, float)
         if jacobians is None:
@@ -107,8 +128,9 @@ class EventBasedController:
         if len(m) != 2 or not all(np.isfinite(v) and v > 0 for v in m):
             raise ValueError(f"m must be two positive numbers (m_1, m_2), found {m}")
         self.m = m
-        for j in (j1, j2):
-            _check_rank(j)
+        if design != "lqr":  # Eq. 42-43 need F_v of full row rank; the LQR needs stabilisability only
+            for j in (j1, j2):
+                _check_rank(j)
         if self._regularization == "auto":
             self.regularization = self._auto_regularization(j1, j2)
         else:
@@ -144,7 +166,13 @@ class EventBasedController:
         return float(max(stable)) if stable else 0.0
 
     def _design(self, j1: PhaseJacobians, j2: PhaseJacobians, regularization: float):
-        gains = {j.stance: self._gain(j, mv, regularization) for j, mv in zip((j1, j2), self.m)}
+        if self.design == "lqr":
+            Q = np.diag(1.0 / np.asarray(LQR_Z_UNIT) ** 2)
+            R = np.eye(N_U) * self.lqr_beta_weight / LQR_BETA_UNIT**2
+            K1, K2 = periodic_lqr((j1.A, j2.A), (j1.F, j2.F), Q, R)
+            gains = {j.stance: _PhaseGain(j.stance, K, j.A, j.F, 1.0) for j, K in zip((j1, j2), (K1, K2))}
+        else:
+            gains = {j.stance: self._gain(j, mv, regularization) for j, mv in zip((j1, j2), self.m)}
         g1, g2 = gains[Stance.LEFT], gains[Stance.RIGHT]
         A_closed = (g2.A - g2.F @ g2.K) @ (g1.A - g1.F @ g1.K)  # Eq. (40)
         return gains, A_closed, spectral_radius(A_closed)
@@ -195,10 +223,34 @@ class EventBasedController:
 
     def summary(self) -> dict:
         return {"design": self.design, "m": list(self.m), "regularization": self.regularization,
+                "lqr_beta_weight": self.lqr_beta_weight if self.design == "lqr" else None,
                 "rho_A": self.rho_open, "rho_Ae": self.rho_closed,
                 "K_max": float(max(np.max(np.abs(g.K)) for g in self.gains.values())),
                 "F_singular_values": {s.name.lower(): np.linalg.svd(g.F, compute_uv=False).tolist()
                                       for s, g in self.gains.items()}}
+
+
+def periodic_lqr(A: tuple, F: tuple, Q: NDArray, R: NDArray, tol: float = 1e-13,
+                 max_periods: int = 100_000) -> tuple:
+    """Gains (K_1, K_2) of the periodic LQR of ``z_v = A_v z_{v-1} + F_v beta_v``, v = 1, 2,
+    with stage cost ``z_v^T Q z_v + beta_v^T R beta_v``: the backward Riccati recursion over
+    the period, run until the cost-to-go repeats (see the module docstring).
+
+    Raises ValueError if it does not settle (the pair is not stabilisable)."""
+    P2 = np.array(Q, dtype=float)  # cost-to-go after phase 2
+    for _ in range(max_periods):
+        K2 = np.linalg.solve(R + F[1].T @ P2 @ F[1], F[1].T @ P2 @ A[1])
+        P1 = Q + A[1].T @ P2 @ (A[1] - F[1] @ K2)
+        K1 = np.linalg.solve(R + F[0].T @ P1 @ F[0], F[0].T @ P1 @ A[0])
+        P2_new = Q + A[0].T @ P1 @ (A[0] - F[0] @ K1)
+        P2_new = 0.5 * (P2_new + P2_new.T)
+        if not np.max(np.abs(P2_new)) < 1e12 * np.max(np.abs(Q)):  # growing without bound (or NaN)
+            break
+        if np.max(np.abs(P2_new - P2)) <= tol * np.max(np.abs(P2_new)):
+            return K1, K2
+        P2 = P2_new
+    raise ValueError("the periodic Riccati recursion did not settle: the linearised pair (A_v, F_v) is not "
+                     "stabilisable with these weights")
 
 
 def _env_config(env):

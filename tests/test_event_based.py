@@ -112,3 +112,81 @@ def test_predict_single_and_batched(rng):
     assert zero.shape == (4, N_U) and not zero.any()
     with pytest.raises(ValueError, match="at least 5 entries"):
         ctrl.predict(np.zeros(3))
+
+
+# ------------------------------------------------------------------------------- LQR
+def test_periodic_lqr_with_equal_phases_is_the_discrete_are(rng):
+    """Both phases alike: the periodic recursion settles on scipy's DARE solution."""
+    from scipy.linalg import solve_discrete_are
+
+    from controllers.event_based import periodic_lqr
+
+    A = 1.5 * rng.standard_normal((3, 3))
+    F = rng.standard_normal((3, N_U))
+    Q, R = np.diag([1.0, 2.0, 3.0]), 0.5 * np.eye(N_U)
+    K1, K2 = periodic_lqr((A, A), (F, F), Q, R)
+    P = solve_discrete_are(A, F, Q, R)
+    K = np.linalg.solve(R + F.T @ P @ F, F.T @ P @ A)
+    np.testing.assert_allclose(K1, K, rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(K2, K, rtol=1e-8, atol=1e-10)
+
+
+def test_lqr_gains_are_optimal_over_the_period(rng):
+    """The two-phase gains satisfy the periodic Riccati equations, and perturbing either gain
+    raises the cost of a closed-loop run from a random start (the gains are the minimisers)."""
+    from controllers.event_based import periodic_lqr
+
+    jac = _jacobians(rng)
+    A, F = (jac[0].A, jac[1].A), (jac[0].F, jac[1].F)
+    Q, R = np.diag([3.0, 1.0, 2.0]), 0.2 * np.eye(N_U)
+    K1, K2 = periodic_lqr(A, F, Q, R)
+
+    def cost(K1, K2, z0, periods=200):
+        z, total = z0.copy(), 0.0
+        for _ in range(periods):
+            for a, f, k in ((A[0], F[0], K1), (A[1], F[1], K2)):
+                beta = -k @ z
+                z = a @ z + f @ beta
+                total += z @ Q @ z + beta @ R @ beta
+        return total
+
+    z0 = rng.standard_normal(3)
+    best = cost(K1, K2, z0)
+    for _ in range(5):
+        dK = 1e-3 * rng.standard_normal(K1.shape)
+        assert cost(K1 + dK, K2, z0) > best
+        assert cost(K1, K2 + dK, z0) > best
+
+
+def test_lqr_design_stabilises_and_prices_beta(rng):
+    jac = _jacobians(rng, A_scale=3.0)
+    strong = EventBasedController(_gait_stub(), design="lqr", jacobians=jac, lqr_beta_weight=1e-4)
+    weak = EventBasedController(_gait_stub(), design="lqr", jacobians=jac, lqr_beta_weight=10.0)
+    assert strong.rho_open > 1.0
+    assert strong.rho_closed < 1.0 and weak.rho_closed < 1.0
+    k = {c: max(np.abs(g.K).max() for g in c.gains.values()) for c in (strong, weak)}
+    assert k[weak] < k[strong]  # a dearer beta gives smaller gains
+    # A_e is the product of the phases' closed loops, Eq. 40
+    g1, g2 = strong.gains[Stance.LEFT], strong.gains[Stance.RIGHT]
+    np.testing.assert_allclose(strong.A_closed, (g2.A - g2.F @ g2.K) @ (g1.A - g1.F @ g1.K), atol=1e-12)
+    with pytest.raises(ValueError, match="lqr_beta_weight"):
+        EventBasedController(_gait_stub(), design="lqr", jacobians=jac, lqr_beta_weight=0.0)
+
+
+def test_lqr_accepts_a_rank_deficient_F(rng):
+    """Eq. 42 needs F_v of full row rank; the LQR needs only a stabilisable pair."""
+    jac = _jacobians(rng, A_scale=0.5, rank=2)
+    with pytest.raises(RankDeficientError):
+        EventBasedController(_gait_stub(), design="paper", jacobians=jac)
+    ctrl = EventBasedController(_gait_stub(), design="lqr", jacobians=jac)
+    assert ctrl.rho_closed < 1.0
+
+
+def test_lqr_refuses_an_unstabilisable_pair():
+    """An unstable direction no beta reaches: the recursion does not settle."""
+    A = np.diag([2.0, 0.5, 0.5])
+    F = np.zeros((3, N_U))
+    F[1:, :2] = np.eye(2)
+    jac = (PhaseJacobians(Stance.LEFT, A, F, 0.0), PhaseJacobians(Stance.RIGHT, A, F, 0.0))
+    with pytest.raises(ValueError, match="stabilisable"):
+        EventBasedController(_gait_stub(), design="lqr", jacobians=jac)
