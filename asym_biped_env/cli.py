@@ -32,8 +32,8 @@ def _cmd_gait_design(args: argparse.Namespace) -> int:
     import json
     import time
 
-    from asym_biped_env.gait.pipeline import design_default_gait
     from asym_biped_env.gait.io import save_gait
+    from asym_biped_env.gait.pipeline import PIPELINES
     from asym_biped_env.params import BipedParams
 
     params = BipedParams()
@@ -41,7 +41,12 @@ def _cmd_gait_design(args: argparse.Namespace) -> int:
         params = BipedParams.from_dict(json.loads(open(args.params).read()))
     start = json.loads(open(args.resume).read()) if args.resume else None
     t0 = time.perf_counter()
-    data = design_default_gait(params, start=start, verbose=not args.quiet)
+    extra = {}
+    if args.gait == "default":  # resumable: a checkpoint after every stage
+        partial = f"{args.out}.partial.json"
+        extra["checkpoint"] = lambda data: save_gait(partial, data)
+        print(f"checkpoints go to {partial} (resume with --resume {partial})")
+    data = PIPELINES[args.gait](params, start=start, verbose=not args.quiet, **extra)
     save_gait(args.out, data)
     print(f"wrote {args.out} in {time.perf_counter() - t0:.0f} s")
     return 0
@@ -70,8 +75,12 @@ def _add_gait(subparsers: argparse._SubParsersAction) -> None:
     sub = p.add_subparsers(dest="gait_command", metavar="GAIT_COMMAND")
     d = sub.add_parser("design", help="design a periodic asymmetric gait (deterministic)")
     d.add_argument("--out", required=True, help="gait JSON file to write")
+    d.add_argument("--gait", choices=("default", "paper-x1"), default="default",
+                   help="which shipped gait's pipeline to run (default: the default gait; paper-x1 keeps x1^- "
+                        "at the published value)")
     d.add_argument("--params", help="JSON file of BipedParams fields (default: the paper's Fig. 1 robot)")
-    d.add_argument("--resume", metavar="GAIT", help="continue the design rounds from a gait file this command wrote")
+    d.add_argument("--resume", metavar="GAIT", help="continue the design from a gait file or checkpoint this command "
+                                                    "wrote")
     d.add_argument("--quiet", action="store_true")
     d.set_defaults(func=_cmd_gait_design)
     pl = sub.add_parser("plot", help="write the Fig. 3-5 analogues as PNGs")

@@ -103,7 +103,8 @@ def suite_conditions(suite: str = "paper", scales=BASIN_SCALES, output_sets=OUTP
 
 # -------------------------------------------------------------------- policies
 def reference_policy(gait, config):
-    """The event-based controller (robust design) for a gait, in the env's action units."""
+    """The event-based controller (its default design, the periodic LQR) for a gait, in the env's
+    action units."""
     from controllers import EventBasedController
 
     return EventBasedController(gait, beta_scale=config.beta_scale, observation_scale=config.observation_scale,
@@ -405,7 +406,7 @@ def run_suite(suite: str = "paper", agents=(), episodes: int = 20, seed: int = 0
 
 def _describe(policy) -> dict:
     if isinstance(policy, str):
-        return {"kind": "EventBasedController", "design": "robust", "gains": "designed on the nominal model, hzd"}
+        return {"kind": "EventBasedController", "design": "lqr", "gains": "designed on the nominal model, hzd"}
     if isinstance(policy, AgentPolicy):
         return {"kind": "sb3", "algo": policy.algo, "path": policy.path,
                 "train_env_kwargs": _jsonable(policy.train_env_kwargs)}

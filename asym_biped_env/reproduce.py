@@ -3,7 +3,7 @@
 Every walk starts at the end of right support at ``z_2* + d`` with the paper's perturbation
 ``d = (0.01 rad, 0.05 rad/s, 0.05 rad/s)`` and runs 25 cycles (50 steps):
 
-* ``closed_loop``: the default reference controller (robust design) on the heuristic outputs;
+* ``closed_loop``: the default reference controller (the periodic LQR) on the heuristic outputs;
 * ``paper_design_closed_loop``: Eq. 42 as printed;
 * ``open_loop``: beta = 0 on the heuristic outputs;
 * ``actuated_closed_loop``: the actuated outputs with no event feedback (Fig. 7);

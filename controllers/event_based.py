@@ -12,24 +12,16 @@ closed-loop Jacobian is ``A_e = (A_2 - F_2 K_2)(A_1 - F_1 K_1)`` (Eq. 40). Two g
   row rank, ``F_v F_v^+ = I`` and ``A_e = A / (m_1 m_2)`` exactly (Eq. 43). With a badly
   conditioned F_v the gains are large and the nonlinear loop can leave the region where
   the linearisation holds.
-* ``design="robust"`` (default): Eq. 42 with a Tikhonov-regularised pseudo-inverse
+* ``design="robust"``: Eq. 42 with a Tikhonov-regularised pseudo-inverse
   ``F^T (F F^T + lambda^2 I)^-1``, ``lambda = regularization * sigma_max(F_v)``, and beta
   clipped to ``max_beta``. It trades the exact ``rho(A)/(m1 m2)`` for smaller gains;
   ``regularization="auto"`` takes the largest lambda whose linear closed loop still has
   ``rho(A_e) <= 0.8``.
-* ``design="lqr"``: the periodic discrete-time LQR of the two-phase linearisation
-  ``z_v = A_v z_{v-1} + F_v beta_v`` (Bittanti, Laub & Williams 1991), minimising
-  ``sum_v |W_z z_v|^2 + |W_beta beta_v|^2`` with ``W_z = diag(1 / lqr_z_unit)`` (deviations in
-  units of the paper's perturbation) and ``W_beta = sqrt(lqr_beta_weight) / 0.01 rad``. The
-  Riccati recursion runs backwards over the period until it is periodic:
-
-      K_v = (R + F_v^T P_v F_v)^-1 F_v^T P_v A_v
-      P_{v-1} = Q + A_v^T P_v (A_v - F_v K_v)
-
-  with ``P_v`` the cost-to-go after phase v. Unlike Eq. 42 it weighs every direction of z by
-  its cost and every beta by its price, so it neither inverts a weak direction of F_v (the
-  paper's design) nor drops it (the robust one), and it bounds the deviation in between the
-  two phases, which the product ``A_e`` alone does not.
+* ``design="lqr"`` (default): the periodic discrete-time LQR of the two-phase linearisation
+  (:mod:`asym_biped_env.event_design`), with z weighed per unit of the paper's perturbation
+  and beta per 0.01 rad at the price ``lqr_beta_weight``. Unlike Eq. 42 it neither inverts a
+  weak direction of F_v (the paper's design) nor drops it (the robust one), and it bounds
+  the deviation in between the two phases, which the product ``A_e`` alone does not.
 """
 
 from __future__ import annotations
@@ -41,14 +33,12 @@ from numpy.typing import NDArray
 
 from asym_biped_env.gait.gait import Gait
 from asym_biped_env.model.biped import N_U, Stance
+from asym_biped_env.event_design import lqr_weights, periodic_lqr
 from asym_biped_env.poincare import PhaseJacobians, phase_jacobians, spectral_radius
 
-__all__ = ["EventBasedController", "ZeroAction", "DESIGNS", "RankDeficientError", "periodic_lqr"]
+__all__ = ["EventBasedController", "ZeroAction", "DESIGNS", "RankDeficientError"]
 
 DESIGNS = ("paper", "robust", "lqr")
-# The LQR weights' units: the paper's perturbation (rad, rad/s, rad/s) and 0.01 rad of beta.
-LQR_Z_UNIT = (0.01, 0.05, 0.05)
-LQR_BETA_UNIT = 0.01
 
 
 class RankDeficientError(ValueError):
@@ -91,7 +81,7 @@ class EventBasedController:
     """
 
     def __init__(self, gait: Gait, m: tuple[float, float] = (4.0, 4.0), target_rho: float | None = None,
-                 design: str = "robust", regularization: float | str = "auto", max_beta: float | None = 0.3,
+                 design: str = "lqr", regularization: float | str = "auto", max_beta: float | None = 0.3,
                  beta_scale: float = 0.3, jacobians: tuple[PhaseJacobians, PhaseJacobians] | None = None,
                  observation_scale: NDArray | None = None, options=None, lqr_beta_weight: float = 0.01):
         if design not in DESIGNS:
@@ -167,9 +157,7 @@ class EventBasedController:
 
     def _design(self, j1: PhaseJacobians, j2: PhaseJacobians, regularization: float):
         if self.design == "lqr":
-            Q = np.diag(1.0 / np.asarray(LQR_Z_UNIT) ** 2)
-            R = np.eye(N_U) * self.lqr_beta_weight / LQR_BETA_UNIT**2
-            K1, K2 = periodic_lqr((j1.A, j2.A), (j1.F, j2.F), Q, R)
+            K1, K2 = periodic_lqr((j1.A, j2.A), (j1.F, j2.F), *lqr_weights(self.lqr_beta_weight))
             gains = {j.stance: _PhaseGain(j.stance, K, j.A, j.F, 1.0) for j, K in zip((j1, j2), (K1, K2))}
         else:
             gains = {j.stance: self._gain(j, mv, regularization) for j, mv in zip((j1, j2), self.m)}
@@ -228,29 +216,6 @@ class EventBasedController:
                 "K_max": float(max(np.max(np.abs(g.K)) for g in self.gains.values())),
                 "F_singular_values": {s.name.lower(): np.linalg.svd(g.F, compute_uv=False).tolist()
                                       for s, g in self.gains.items()}}
-
-
-def periodic_lqr(A: tuple, F: tuple, Q: NDArray, R: NDArray, tol: float = 1e-13,
-                 max_periods: int = 100_000) -> tuple:
-    """Gains (K_1, K_2) of the periodic LQR of ``z_v = A_v z_{v-1} + F_v beta_v``, v = 1, 2,
-    with stage cost ``z_v^T Q z_v + beta_v^T R beta_v``: the backward Riccati recursion over
-    the period, run until the cost-to-go repeats (see the module docstring).
-
-    Raises ValueError if it does not settle (the pair is not stabilisable)."""
-    P2 = np.array(Q, dtype=float)  # cost-to-go after phase 2
-    for _ in range(max_periods):
-        K2 = np.linalg.solve(R + F[1].T @ P2 @ F[1], F[1].T @ P2 @ A[1])
-        P1 = Q + A[1].T @ P2 @ (A[1] - F[1] @ K2)
-        K1 = np.linalg.solve(R + F[0].T @ P1 @ F[0], F[0].T @ P1 @ A[0])
-        P2_new = Q + A[0].T @ P1 @ (A[0] - F[0] @ K1)
-        P2_new = 0.5 * (P2_new + P2_new.T)
-        if not np.max(np.abs(P2_new)) < 1e12 * np.max(np.abs(Q)):  # growing without bound (or NaN)
-            break
-        if np.max(np.abs(P2_new - P2)) <= tol * np.max(np.abs(P2_new)):
-            return K1, K2
-        P2 = P2_new
-    raise ValueError("the periodic Riccati recursion did not settle: the linearised pair (A_v, F_v) is not "
-                     "stabilisable with these weights")
 
 
 def _env_config(env):

@@ -161,3 +161,20 @@ def test_cli_evaluate_prints_the_short_table(env_kwargs, tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "heuristic/x1" in printed and "reference" in printed and "beta0" in printed
     assert json.loads((tmp_path / "results.json").read_text())["seeds"] == [4]
+
+
+def test_a_mismatched_plant_changes_the_walk(env_kwargs):
+    """The mismatch conditions simulate the altered plant in every phase, not only at the
+    impacts: a heavier torso moves the section coordinates after one step (it was the nominal
+    model's walk, bit for bit, when the phases ignored the plant)."""
+    from asym_biped_env.evaluation import run_condition
+    from controllers import ZeroAction
+
+    kw = {**env_kwargs, "reset_noise": (0.0, 0.0, 0.0)}
+    policies = {"beta0": ZeroAction()}
+    nominal = run_condition(Condition("paper"), policies, 2, 0, kw, max_steps=1)["beta0"]
+    heavy = run_condition(Condition("mismatch", "heuristic", 1.0, "torso_mass+20%"), policies, 2, 0, kw,
+                          max_steps=1)["beta0"]
+    assert nominal["mean_steps"] == 1.0  # the nominal orbit from its fixed point
+    assert nominal["initial_deviation"] == heavy["initial_deviation"]
+    assert heavy["steps"] != nominal["steps"] or heavy["final_deviation"] != nominal["final_deviation"]

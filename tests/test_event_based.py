@@ -70,10 +70,11 @@ def test_robust_design_bounds_gains_and_beta(rng):
 
 def test_auto_regularization_is_the_largest_stable_one(rng):
     jac = _jacobians(rng)
-    ctrl = EventBasedController(_gait_stub(), jacobians=jac)  # regularization="auto"
+    ctrl = EventBasedController(_gait_stub(), design="robust", jacobians=jac)  # regularization="auto"
     assert ctrl.rho_closed <= EventBasedController.AUTO_TARGET_RHO
     assert ctrl.regularization > 0
-    looser = EventBasedController(_gait_stub(), jacobians=jac, regularization=ctrl.regularization * 10 ** 0.1)
+    looser = EventBasedController(_gait_stub(), design="robust", jacobians=jac,
+                                  regularization=ctrl.regularization * 10 ** 0.1)
     assert looser.rho_closed > EventBasedController.AUTO_TARGET_RHO  # the next grid point is too loose
     paper = EventBasedController(_gait_stub(), design="paper", jacobians=jac)
     k = {c: max(np.abs(g.K).max() for g in c.gains.values()) for c in (ctrl, paper)}
@@ -82,7 +83,7 @@ def test_auto_regularization_is_the_largest_stable_one(rng):
 
 def test_rank_deficient_F_is_a_clear_error(rng):
     with pytest.raises(RankDeficientError, match="rank 2 < 3"):
-        EventBasedController(_gait_stub(), jacobians=_jacobians(rng, rank=2))
+        EventBasedController(_gait_stub(), design="robust", jacobians=_jacobians(rng, rank=2))
 
 
 def test_beta_is_eq30(rng):
@@ -119,7 +120,7 @@ def test_periodic_lqr_with_equal_phases_is_the_discrete_are(rng):
     """Both phases alike: the periodic recursion settles on scipy's DARE solution."""
     from scipy.linalg import solve_discrete_are
 
-    from controllers.event_based import periodic_lqr
+    from asym_biped_env.event_design import periodic_lqr
 
     A = 1.5 * rng.standard_normal((3, 3))
     F = rng.standard_normal((3, N_U))
@@ -134,7 +135,7 @@ def test_periodic_lqr_with_equal_phases_is_the_discrete_are(rng):
 def test_lqr_gains_are_optimal_over_the_period(rng):
     """The two-phase gains satisfy the periodic Riccati equations, and perturbing either gain
     raises the cost of a closed-loop run from a random start (the gains are the minimisers)."""
-    from controllers.event_based import periodic_lqr
+    from asym_biped_env.event_design import periodic_lqr
 
     jac = _jacobians(rng)
     A, F = (jac[0].A, jac[1].A), (jac[0].F, jac[1].F)

@@ -1,5 +1,6 @@
-"""The shipped gait: periodicity, validity re-checked by code independent of the optimiser,
-the file format and its parameter check, and a short design run (slow)."""
+"""The shipped gaits (every name of GAITS): periodicity, validity re-checked by code
+independent of the optimiser, the file format and its parameter check, and a short design run
+(slow)."""
 
 import json
 from dataclasses import replace
@@ -9,7 +10,7 @@ import pytest
 
 from asym_biped_env.constraints.virtual import theta_of
 from asym_biped_env.gait.design import DesignLimits, GaitDesignProblem, design_gait, project_to_ground
-from asym_biped_env.gait.io import DEFAULT_GAIT, GaitMismatchError, load_gait
+from asym_biped_env.gait.io import DEFAULT_GAIT, GAITS, GaitMismatchError, gait_path, load_gait
 from asym_biped_env.gait.pipeline import FAST, PUBLISHED_GUESS, PUBLISHED_X1_MINUS, TIGHT
 from asym_biped_env.hybrid.step import StepOptions, simulate_step
 from asym_biped_env.model.biped import Stance
@@ -19,9 +20,9 @@ from asym_biped_env.poincare import fixed_point_residual
 STANCES = (Stance.LEFT, Stance.RIGHT)
 
 
-@pytest.fixture(scope="module")
-def gait():
-    return load_gait(outputs="actuated")
+@pytest.fixture(scope="module", params=sorted(GAITS))
+def gait(request):
+    return load_gait(request.param, outputs="actuated")
 
 
 @pytest.fixture(scope="module")
@@ -115,16 +116,22 @@ def test_validity_rechecked_independently(gait, nominal_steps, stance):
 
 
 def test_design_record_matches_recheck(gait, nominal_steps):
-    design = load_gait().design
+    design = gait.design
     for stance, (_, r) in nominal_steps.items():
         key = stance.name.lower()
         assert design["step_time_s"][key] == pytest.approx(r.step_time, abs=2e-3)
-        assert design["peak_torque_Nm"][key] == pytest.approx(r.peak_torque, rel=0.02, abs=0.05)
-    # every design margin is met, except that the friction target of the last rounds (0.45)
-    # was not reached: the ratio must still stay below mu = 0.6
-    limits = DesignLimits(**design["rounds"][-1][1])
+        # The record's peak comes from the tight RK4 (every 0.5 ms); the step's own figure from
+        # its accepted points (up to 15 ms apart), which can miss a peak right after the impact
+        # (default gait, right support: 9.51 against 9.78 N m). The 1 ms trajectory sees it:
+        # measured 9.7773 against 9.7792, and 15.04999 against 15.04999 at an impact.
+        dense_peak = float(np.abs(r.trajectory["u"]).max())
+        assert design["peak_torque_Nm"][key] == pytest.approx(dense_peak, rel=1e-3)
+        assert r.peak_torque <= dense_peak + 1e-9
+    # every design margin is met, except that paper-x1 did not reach the friction target of its
+    # last rounds (0.45): its ratio must still stay below mu = 0.6
+    limits = DesignLimits(**design["limits"])
     for name, margin in design["margins"].items():
-        if name.endswith("friction_ratio"):
+        if name.endswith("friction_ratio") and "rounds" in design:  # the paper-x1 record
             assert limits.max_friction_ratio - margin <= 0.6, (name, margin)
         else:
             assert margin >= -1e-6, (name, margin)
@@ -166,3 +173,18 @@ def test_short_design_run_from_the_published_guess_improves_the_residual():
     before = np.linalg.norm(problem.evaluate(x0[None])["residual"][0])
     result = design_gait(problem, x0, max_iterations=8, stages=("periodic",))
     assert result.residual_norm < 0.5 * before
+
+
+def test_right_support_of_degree_above_three_uses_its_middle_rows():
+    """A right-support Bezier of degree 4 takes its middle row from the decision vector (it was
+    left NaN), in the simulation the optimiser sees as in the decoded gait."""
+    params = BipedParams()
+    gait = load_gait(outputs="actuated")
+    x1 = np.r_[gait.q_minus[Stance.LEFT], gait.dq_minus[Stance.LEFT]]
+    problem = GaitDesignProblem(params, x1, degrees=(5, 4))
+    middle_left = np.asarray(gait.phase(Stance.LEFT).alpha)[2:4]
+    row = np.linspace(-0.3, 0.3, 6)
+    V = problem.pack(np.r_[gait.q_minus[Stance.RIGHT], gait.dq_minus[Stance.RIGHT]], (middle_left, row[None]))
+    alpha = problem.simulate(V[None])["phases"][Stance.RIGHT].alpha
+    assert np.all(np.isfinite(alpha))
+    np.testing.assert_array_equal(alpha[0, 2], row)

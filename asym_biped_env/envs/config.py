@@ -112,7 +112,8 @@ class EnvConfig:
                              f"found {outputs!r}")
         gait = self.gait
         if gait is not None and not isinstance(gait, (Gait, str, pathlib.Path)):
-            raise ValueError(f"gait must be None (the shipped gait), a Gait or a path to a gait file, found "
+            raise ValueError(f"gait must be None (the default gait), a shipped gait's name, a Gait or a path to a "
+                             f"gait file, found "
                              f"{type(gait).__name__}")
         try:
             if isinstance(gait, Gait):  # "heuristic" keeps the gait's own selection
@@ -125,21 +126,25 @@ class EnvConfig:
         except GaitMismatchError as exc:
             raise ValueError(f"params: {exc}") from None
         except ValueError as exc:
-            if "gait file of format" in str(exc):
+            if "gait file of format" in str(exc) or str(exc).startswith("unknown gait"):
                 raise ValueError(f"gait: {exc}") from None
             raise ValueError(f"outputs must be one of {OUTPUT_CHOICES} or (left names, right names) of "
                              f"controlled variables, found {outputs!r}: {exc}") from None
         if self.params is not None and loaded.params != self.params:
             raise ValueError("params differ from the gait's design parameters; design a gait for them with "
                              "`asym-biped gait design --params ...`, or use param_noise for mismatch studies")
-        if outputs == "paper":
+        set_("loaded_gait", loaded)
+
+    def check_outputs_along_orbit(self) -> None:
+        """outputs='paper' (C1/C2) can be singular along a gait's orbit: the env checks it once, by
+        simulating the orbit (not in this constructor, which only validates)."""
+        if self.outputs == "paper":
             from asym_biped_env.gait.selection import decoupling_along_orbit
 
-            margins = decoupling_along_orbit(loaded)
+            margins = decoupling_along_orbit(self.loaded_gait)
             if min(margins.values()) < 1e-3:
                 raise ValueError(f"outputs='paper' (C1/C2) has no zero dynamics on this gait: the decoupling "
                                  f"matrix is singular along the orbit (smallest singular values {margins})")
-        set_("loaded_gait", loaded)
 
     def step_options(self) -> StepOptions:
         return StepOptions(dt=self.dt, friction_coefficient=self.friction_coefficient, torque_limit=self.torque_limit)

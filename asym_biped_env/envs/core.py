@@ -49,6 +49,7 @@ class Walkers:
     call per coming stance). Every random draw comes from the rng passed in."""
 
     def __init__(self, config: EnvConfig, n: int):
+        config.check_outputs_along_orbit()
         self.config = config
         self.gait = config.loaded_gait
         self.n = n
@@ -151,7 +152,8 @@ class Walkers:
         for group in self._groups(idx):
             prev = Stance(int(self.stance_prev[group[0]]))
             stance = prev.other
-            models = [self.models[i] for i in group] if self.config.param_noise > 0 else self.nominal
+            group_models = [self.models[i] for i in group]  # the plants: nominal, a mismatch, or per robot
+            models = group_models[0] if all(m is group_models[0] for m in group_models) else group_models
             q_plus, dq_plus = self._post_impact(group, prev)
             rows = np.array([pos[int(i)] for i in group])
             # One kernel call for the group: every robot has its own adaptive step size.

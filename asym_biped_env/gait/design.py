@@ -156,7 +156,7 @@ class GaitDesignProblem:
         x2p = np.concatenate([imp1.q_plus, imp1.dq_plus], axis=1)
         phases = {
             Stance.LEFT: self._phase(Stance.LEFT, self.degrees[0], x1p, x1m, middle[0]),
-            Stance.RIGHT: self._phase(Stance.RIGHT, self.degrees[1], x2p, x2m, None),
+            Stance.RIGHT: self._phase(Stance.RIGHT, self.degrees[1], x2p, x2m, middle[1]),
         }
         steps = {}
         for stance, xp, xm in ((Stance.LEFT, x1p, x1m), (Stance.RIGHT, x2p, x2m)):
@@ -319,7 +319,7 @@ def gait_from_vector(problem: GaitDesignProblem, vector: NDArray):
     x2p = np.concatenate([imp1.q_plus, imp1.dq_plus], axis=1)
     phases = {}
     for stance, degree, xp, xm, mid in ((Stance.LEFT, problem.degrees[0], x1p, x1m, middle[0]),
-                                        (Stance.RIGHT, problem.degrees[1], x2p, x2m, middle[1] if len(middle) > 1 else None)):
+                                        (Stance.RIGHT, problem.degrees[1], x2p, x2m, middle[1])):
         batched = problem._phase(stance, degree, xp, xm, mid)
         phases[stance] = replace(batched, alpha=batched.alpha[0], theta_ini=float(batched.theta_ini[0]),
                                  theta_f=float(batched.theta_f[0]))

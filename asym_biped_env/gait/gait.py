@@ -10,11 +10,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from asym_biped_env.constraints.outputs import output_matrices, resolve_selection
-from asym_biped_env.constraints.virtual import PhaseSpec, RollProfile
+from asym_biped_env.constraints.virtual import PhaseSpec
 from asym_biped_env.model.biped import BipedModel, Stance
 from asym_biped_env.params import BipedParams
 
-__all__ = ["Gait", "gait_from_reference_orbit", "orbit_roll_profiles"]
+__all__ = ["Gait", "gait_from_reference_orbit"]
 
 
 @dataclass(frozen=True)
@@ -77,38 +77,3 @@ def gait_from_reference_orbit(path: str | pathlib.Path, params: BipedParams | No
         lo, hi = data["theta_range"][rng]
         phases[stance] = PhaseSpec(stance, np.array(data[key]), float(lo), float(hi), outputs, roll)
     return Gait(params, phases, q_minus, dq_minus, (left, right), source=str(path))
-
-
-ROLL_KNOT_SPACING = 0.002  # rad of theta between the knots of q2*(theta) (~170 per step)
-
-
-def orbit_roll_profiles(gait: Gait, options=None) -> dict:
-    """q2*(theta) of each phase from the gait's own nominal steps (exact to the integrator).
-
-    Each phase is run from the impact of the previous phase's nominal pre-impact state with
-    the actuated outputs (on the orbit every selection gives the same motion).
-    """
-    from dataclasses import replace as _replace
-
-    from asym_biped_env.constraints.virtual import theta_of
-    from asym_biped_env.hybrid.step import StepOptions, simulate_step
-
-    base = gait.with_outputs("actuated")
-    options = _replace(options or StepOptions(), record=True)
-    model = gait.model
-    rolls = {}
-    for stance in (Stance.LEFT, Stance.RIGHT):
-        prev = stance.other
-        imp = model.impact(base.q_minus[prev], base.dq_minus[prev], prev)
-        result = simulate_step(model, base.phase(stance), imp.q_plus, imp.dq_plus, options=options)
-        q = result.trajectory["q"]
-        theta = np.append(theta_of(q), theta_of(result.q_minus))
-        q2 = np.append(q[:, 1], result.q_minus[1])
-        keep = np.concatenate([np.diff(theta) > 1e-9, [True]])
-        theta, q2 = theta[keep], q2[keep]
-        # Knots about every ROLL_KNOT_SPACING in theta, always the first and the last sample.
-        idx = np.unique(np.searchsorted(theta, np.arange(theta[0], theta[-1], ROLL_KNOT_SPACING)))
-        idx = idx[theta[-1] - theta[idx] > 0.5 * ROLL_KNOT_SPACING]  # no knot crowding the last
-        idx = np.append(idx, len(theta) - 1)
-        rolls[stance] = RollProfile(theta[idx], q2[idx])
-    return rolls

@@ -1,4 +1,4 @@
-"""The gait file format and ``load_gait``: the shipped gait is ``gait/data/default_gait.json``.
+"""The gait file format and ``load_gait``: the shipped gaits are in ``gait/data`` (:data:`GAITS`).
 
 A gait file holds the parameters it was designed for, per phase the Bezier coefficients and
 theta range, the q2*(theta) profile (spline knots), the fixed points ``z1*``, ``z2*`` and the
@@ -19,17 +19,41 @@ from asym_biped_env.gait.gait import Gait
 from asym_biped_env.model.biped import BipedModel, Stance
 from asym_biped_env.params import BipedParams
 
-__all__ = ["FORMAT", "DEFAULT_GAIT", "gait_to_dict", "save_gait", "load_gait", "GaitMismatchError"]
+__all__ = ["FORMAT", "DEFAULT_GAIT", "GAITS", "gait_path", "gait_to_dict", "save_gait", "load_gait",
+           "GaitMismatchError"]
 
 FORMAT = "asym-biped-gait/1"
 _KEYS = {Stance.LEFT: "left", Stance.RIGHT: "right"}
 
 
+# The shipped gaits, by name: their files in the package data.
+GAITS = {
+    "default": "default_gait.json",  # x1^- free, robust under the periodic LQR (gait.pipeline.design_default_gait)
+    "paper-x1": "paper_x1_gait.json",  # x1^- at the paper's published value (gait.pipeline.design_paper_x1_gait)
+}
+
+
+def _data_path(name: str) -> pathlib.Path:
+    return pathlib.Path(str(resources.files("asym_biped_env.gait") / "data" / GAITS[name]))
+
+
 def _default_path() -> pathlib.Path:
-    return pathlib.Path(str(resources.files("asym_biped_env.gait") / "data" / "default_gait.json"))
+    return _data_path("default")
 
 
 DEFAULT_GAIT = _default_path()
+
+
+def gait_path(gait: str | pathlib.Path | None) -> pathlib.Path:
+    """The file of a shipped gait's name (:data:`GAITS`), or a path as it is; None: the default."""
+    if gait is None:
+        return _default_path()
+    if isinstance(gait, str) and gait in GAITS:
+        return _default_path() if gait == "default" else _data_path(gait)
+    path = pathlib.Path(gait)
+    if isinstance(gait, str) and path.suffix != ".json" and len(path.parts) == 1 and not path.exists():
+        raise ValueError(f"unknown gait {gait!r}: the shipped gaits are {sorted(GAITS)}, or give a gait file's path")
+    return path
 
 
 class GaitMismatchError(ValueError):
@@ -60,13 +84,14 @@ def save_gait(path: str | pathlib.Path, data: dict) -> None:
 
 def load_gait(path: str | pathlib.Path | None = None, params: BipedParams | None = None,
               outputs="heuristic") -> Gait:
-    """Load a gait file (default: the shipped gait) with an output selection.
+    """Load a gait: a shipped gait's name (:data:`GAITS`), a gait file's path, or None (the
+    default gait), with an output selection.
 
     ``outputs``: ``"heuristic"`` (the gait's best heuristic selection), ``"paper"`` (C1/C2),
     ``"actuated"``, another named selection, or (left names, right names).
     ``params``: refuse the gait unless it was designed for these parameters.
     """
-    path = _default_path() if path is None else pathlib.Path(path)
+    path = gait_path(path)
     try:
         data = json.loads(path.read_text())
     except FileNotFoundError:

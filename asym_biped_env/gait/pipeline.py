@@ -21,14 +21,15 @@ from numpy.typing import NDArray
 from asym_biped_env.constraints.outputs import resolve_selection
 from asym_biped_env.gait.design import (DesignLimits, GaitDesignProblem, design_gait, gait_from_vector,
                                         project_to_ground)
-from asym_biped_env.gait.gait import orbit_roll_profiles
+from asym_biped_env.gait.orbit import orbit_roll_profiles
 from asym_biped_env.gait.io import gait_to_dict
 from asym_biped_env.hybrid.step import StepOptions
 from asym_biped_env.model.biped import BipedModel, Stance
 from asym_biped_env.params import BipedParams
 from asym_biped_env.published import ALPHA_LEFT_MIDDLE, PRE_IMPACT
 
-__all__ = ["PUBLISHED_X1_MINUS", "PUBLISHED_GUESS", "SEED", "TIGHT", "FAST", "design_default_gait"]
+__all__ = ["PUBLISHED_X1_MINUS", "PUBLISHED_GUESS", "SEED", "MARGINS_SEED", "TIGHT", "FAST", "ROBUST_STAGES",
+           "design_default_gait", "design_paper_x1_gait", "PIPELINES"]
 
 # Paper Sect. 4: x1^- (end of left support), the design's fixed boundary state, and the
 # published values of the free variables (x2^-, alpha_{1,2}, alpha_{1,3}).
@@ -64,6 +65,37 @@ ROUNDS = ((150, DesignLimits()), (100, replace(DesignLimits(), max_friction_rati
           (100, replace(DesignLimits(), max_friction_ratio=0.45)))
 
 
+# The default gait: x1^- free, nominal margins of 0.4 m g and a friction ratio of 0.35
+# (0.25 below mu = 0.6), and the closed loop's margins from the corners of the paper's box.
+DEFAULT_LIMITS = replace(DesignLimits(), min_normal_force=35.0, max_friction_ratio=0.35)
+# Its start: a period-2 orbit with those nominal margins met, found by an independent search on
+# a separate implementation of this model (the design notes' margins_orbit.json): x2^-, the
+# Bezier rows alpha_{1,2}, alpha_{1,3} of left support, and x1^-.
+MARGINS_SEED = {
+    "x1_minus": [-0.36611529994132297, 0.004573790392781721, 0.3160398942308384, -0.24708884915064566,
+                 0.04728253448562902, 0.06538269307448968, -0.547525430360703, 0.1858051110247737,
+                 -1.2018498759946648, -0.5226594650490722, 0.11357276364440931, 0.24147428386415773,
+                 -0.14549277614238423, 0.05314707042901058, 1.4277772985930037, -0.04568420731159333],
+    "x2_minus": [-0.34025967543904306, 0.031489445514416875, 0.32610105141094464, -0.42812061488022396,
+                 -0.008976744878231642, 0.015663801877544212, -0.825856497844579, 0.2894333652581036,
+                 -0.22551609036132955, 0.6331845968009144, -1.8319507861943307, -1.1824914881164341,
+                 0.8930207303858232, 0.4335589549302833, -2.413793860661586, -1.6776960001699925],
+    "alpha_1_2": [1.0267167612970898, -1.910822668164281, -0.1617469557740443, 0.4156438693895565,
+                  -0.5621561595594916, 0.21813822623562387],
+    "alpha_1_3": [0.9907748921220902, -0.8573133841506391, 0.05777876911609852, 0.300809674803742,
+                  -0.9342251374249125, 1.5883710927820178],
+}
+# Continuation of the closed-loop robustness: the corner boxes (x the paper's), SLSQP
+# iterations per stage, and the trust box of each stage.
+# A stage whose box has a corner walk that fails outright from the stage's start is replaced by
+# one halfway from the last box reached (at least MIN_SCALE_STEP larger), at most
+# MAX_ROBUST_STAGES stages in all.
+ROBUST_STAGES = ((0.3, 40), (0.5, 40), (0.6, 40), (0.7, 40), (0.8, 40), (0.9, 40), (1.0, 40))
+ROBUST_TRUST = 0.03
+MIN_SCALE_STEP = 0.02
+MAX_ROBUST_STAGES = 14
+
+
 def _start_vector(problem: GaitDesignProblem, data: dict) -> NDArray:
     """The decision vector of a gait file (x2^- and the middle Bezier rows), bit-exact."""
     right = data["x_minus"]["right"]
@@ -71,17 +103,15 @@ def _start_vector(problem: GaitDesignProblem, data: dict) -> NDArray:
     return problem.pack(np.r_[right["q"], right["dq"]], (middle,))
 
 
-def design_default_gait(params: BipedParams | None = None, rounds=ROUNDS, start: dict | None = None,
-                        verbose: bool = False) -> dict:
-    """Run the pipeline; returns the gait file's content (see :mod:`asym_biped_env.gait.io`).
+def design_paper_x1_gait(params: BipedParams | None = None, rounds=ROUNDS, start: dict | None = None,
+                         verbose: bool = False) -> dict:
+    """The pipeline of the gait ``"paper-x1"`` (x1^- fixed at the published value); returns the
+    gait file's content (see :mod:`asym_biped_env.gait.io`).
 
     ``rounds``: (SLSQP iterations, DesignLimits) per round. ``start``: the content of a gait
     file this pipeline wrote after its first k rounds; the run continues with the remaining
     rounds (the result is the same as a run from the start).
     """
-    from asym_biped_env.gait.selection import CANDIDATE_SELECTIONS, rank_output_selections
-    from asym_biped_env.poincare import fixed_point_residual
-
     t0 = time.perf_counter()
     params = params or BipedParams()
     model = BipedModel(params)
@@ -110,6 +140,133 @@ def design_default_gait(params: BipedParams | None = None, rounds=ROUNDS, start:
                    for st in result.stages + closed.stages]
     limits = rounds[-1][1]
     tight = GaitDesignProblem(params, x1, limits=limits, options=replace(problem.options, dt=TIGHT.dt))
+    record = {
+        "pipeline": f"{__name__}.design_paper_x1_gait",
+        "free_variables": ["x2_minus (q, dq)"] + [f"alpha_{{1,{k}}}" for k in range(2, tight.degrees[0] - 1)],
+        "rounds": [[n, asdict(lim)] for n, lim in rounds],
+        "fixed": "x1_minus: the published value projected onto the ground",
+        "stages": stages,
+    }
+    return _finish(tight, vector, record, runtime + time.perf_counter() - t0)
+
+
+def _close(params: BipedParams, vector: NDArray, limits: DesignLimits, verbose: bool) -> tuple:
+    """The orbit closed under the tight integrator (x1^- free); (vector, its stages)."""
+    x1 = vector[-16:]
+    tight = GaitDesignProblem(params, x1, free_x1=True, limits=limits,
+                              options=replace(GaitDesignProblem(params, x1).options, dt=TIGHT.dt))
+    closed = design_gait(tight, vector, max_iterations=20, stages=("periodic",), verbose=verbose)
+    return closed.vector, closed.stages
+
+
+def design_default_gait(params: BipedParams | None = None, stages=ROBUST_STAGES, start: dict | None = None,
+                        verbose: bool = False, checkpoint=None) -> dict:
+    """The pipeline of the default gait; returns the gait file's content.
+
+    1. Start from :data:`MARGINS_SEED`, x1^- free, and close it under the tight integrator.
+    2. For each (scale, iterations) of ``stages``, raise the smallest margin of the closed
+       loop (periodic LQR) walked from the corners of scale x the paper's box, keeping
+       periodicity and :data:`DEFAULT_LIMITS` (:func:`~asym_biped_env.gait.robust.maximise_robust_margin`);
+       a box with a corner walk that fails outright at the stage's start is approached in
+       smaller steps (:func:`_reachable_scale`).
+    3. Close the orbit under the tight integrator; q2* profiles, output ranking, record.
+
+    ``start``: a gait file, or a checkpoint, this pipeline wrote after some of the stages; the
+    run continues with the others. ``checkpoint(data)``, if given, is called after every stage
+    with a checkpoint (the decision vector's states and Bezier rows, and the log so far).
+    """
+    from asym_biped_env.gait.robust import RobustLimits, corner_margins, closed_loop_gains, maximise_robust_margin
+
+    t0 = time.perf_counter()
+    params = params or BipedParams()
+    seed = MARGINS_SEED
+    x1 = np.array(seed["x1_minus"])
+    problem = GaitDesignProblem(params, x1, free_x1=True, limits=DEFAULT_LIMITS)
+    log, runtime = [], 0.0
+    if start is None:
+        vector = problem.pack(np.array(seed["x2_minus"]), (np.array([seed["alpha_1_2"], seed["alpha_1_3"]]),), x1)
+        vector, closing = _close(params, vector, DEFAULT_LIMITS, verbose)
+        log += closing
+    else:
+        if BipedParams.from_dict(start["params"]) != params:
+            raise ValueError("the start gait was designed for other parameters")
+        vector = _start_vector_free_x1(problem, start)
+        log = list(start["design"]["stages"])
+        runtime = float(start["design"].get("runtime_s", 0.0))
+    reached = max([st["scale"] for st in log if st["stage"] == "robust"], default=0.0)
+    for _ in range(MAX_ROBUST_STAGES - sum(st["stage"] == "robust" for st in log)):
+        targets = [(scale, n) for scale, n in stages if scale > reached + 1e-12]
+        if not targets:
+            break
+        scale = _reachable_scale(problem, vector, reached, targets[0][0])
+        vector, trace = maximise_robust_margin(problem, vector, RobustLimits(scale=scale), targets[0][1],
+                                               ROBUST_TRUST, verbose)
+        log.append({"stage": "robust", "scale": scale, "iterations": len(trace), "final": trace[-1]})
+        reached = scale
+        if checkpoint is not None:
+            checkpoint(_checkpoint(problem, vector, params, log, runtime + time.perf_counter() - t0))
+    vector, closing = _close(params, vector, DEFAULT_LIMITS, verbose)
+    log += closing
+    tight = GaitDesignProblem(params, vector[-16:], free_x1=True, limits=DEFAULT_LIMITS,
+                              options=replace(problem.options, dt=TIGHT.dt))
+    gait = gait_from_vector(tight, vector)
+    robust_limits = RobustLimits(scale=stages[-1][0])
+    corner = corner_margins(gait, closed_loop_gains(gait, robust_limits.beta_weight), robust_limits)
+    record = {
+        "pipeline": f"{__name__}.design_default_gait",
+        "free_variables": ["x2_minus (q, dq)", "alpha_{1,2}", "alpha_{1,3}", "x1_minus (q, dq)"],
+        "start": "MARGINS_SEED (an independent search's orbit with the nominal margins met)",
+        "robust_stages": [list(st) for st in stages],
+        "robust_limits": asdict(robust_limits),
+        "corner_margins": corner.tolist(),
+        "stages": log,
+    }
+    return _finish(tight, vector, record, runtime + time.perf_counter() - t0)
+
+
+def _reachable_scale(problem: GaitDesignProblem, vector: NDArray, reached: float, target: float) -> float:
+    """The target box, or a smaller one halfway from the box already reached while some corner's
+    walk fails outright there (a failed walk gives the optimiser no gradient)."""
+    from asym_biped_env.gait.robust import FAILED, RobustLimits, closed_loop_gains, corner_margins
+
+    gait = gait_from_vector(problem, vector)
+    gains = closed_loop_gains(gait, RobustLimits().beta_weight)
+    scale = target
+    while scale - reached > MIN_SCALE_STEP:
+        if np.all(corner_margins(gait, gains, RobustLimits(scale=scale)) > FAILED):
+            return scale
+        scale = 0.5 * (reached + scale)
+    return scale
+
+
+def _checkpoint(problem: GaitDesignProblem, vector: NDArray, params: BipedParams, log: list, runtime: float) -> dict:
+    """What ``start`` needs to resume: the states and the left Bezier rows of ``vector``."""
+    x1m, x2m, middle = problem.unpack(vector[None])
+    alpha = np.zeros((problem.degrees[0] + 1, 6))
+    alpha[2:problem.degrees[0] - 1] = middle[0][0]
+    return {"format": "asym-biped-gait-checkpoint/1", "params": params.to_dict(),
+            "x_minus": {"left": {"q": x1m[0, :8].tolist(), "dq": x1m[0, 8:].tolist()},
+                        "right": {"q": x2m[0, :8].tolist(), "dq": x2m[0, 8:].tolist()}},
+            "phases": {"left": {"alpha": alpha.tolist()}}, "design": {"stages": log, "runtime_s": runtime}}
+
+
+def _start_vector_free_x1(problem: GaitDesignProblem, data: dict) -> NDArray:
+    """The decision vector (x2^-, the middle Bezier rows, x1^-) of a gait file."""
+    left, right = data["x_minus"]["left"], data["x_minus"]["right"]
+    middle = np.array(data["phases"]["left"]["alpha"])[2:problem.degrees[0] - 1]
+    return problem.pack(np.r_[right["q"], right["dq"]], (middle,), np.r_[left["q"], left["dq"]])
+
+
+PIPELINES = {"default": design_default_gait, "paper-x1": design_paper_x1_gait}
+
+
+def _finish(tight: GaitDesignProblem, vector: NDArray, record: dict, runtime: float) -> dict:
+    """The gait file of a closed orbit: q2* profiles, the output ranking and the design record."""
+    from asym_biped_env.gait.selection import CANDIDATE_SELECTIONS, rank_output_selections
+    from asym_biped_env.poincare import fixed_point_residual
+
+    t0 = time.perf_counter()
+    limits = tight.limits
     gait = gait_from_vector(tight, vector)
     rolls = orbit_roll_profiles(gait, TIGHT)
     gait = gait.with_outputs("actuated", rolls)
@@ -128,16 +285,12 @@ def design_default_gait(params: BipedParams | None = None, rounds=ROUNDS, start:
     period = float(sum(steps[s].step_time[0] for s in steps))
     lengths = {s.name.lower(): float(steps[s].step_length[0]) for s in steps}
     design = {
-        "pipeline": __name__,
-        "free_variables": ["x2_minus (q, dq)"] + [f"alpha_{{1,{k}}}" for k in range(2, tight.degrees[0] - 1)],
-        "rounds": [[n, asdict(lim)] for n, lim in rounds],
-        "fixed": "x1_minus: the published value projected onto the ground",
-        "degrees": list(problem.degrees),
+        **record,
+        "degrees": list(tight.degrees),
         "objective": "integral |u|^2 dt over both steps / sum of step lengths (N^2 m s)",
         "objective_value": float(evaluation["objective"][0]),
         "limits": asdict(limits),
         "margins": margins,
-        "stages": stages,
         "residual_tight": float(np.linalg.norm(evaluation["residual"][0])),
         "step_time_s": {s.name.lower(): float(steps[s].step_time[0]) for s in steps},
         "step_length_m": lengths,

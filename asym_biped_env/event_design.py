@@ -1,0 +1,57 @@
+"""Linear event-based feedback on the phase Jacobians: the periodic LQR of the two-phase map.
+
+The linearised restricted Poincare maps (paper Eq. 29, 39) of the two phases,
+
+    z_v = A_v z_{v-1} + F_v beta_v,    v = 1 (left support), 2 (right support),
+
+form a 2-periodic linear system. Its LQR (Bittanti, Laub & Williams 1991) minimises
+``sum_v z_v^T Q z_v + beta_v^T R beta_v`` by the backward Riccati recursion over the period,
+
+    K_v = (R + F_v^T P_v F_v)^-1 F_v^T P_v A_v
+    P_{v-1} = Q + A_v^T P_v (A_v - F_v K_v)
+
+(``P_v`` the cost-to-go after phase v) run until it repeats; then ``beta_v = -K_v z_{v-1}``.
+The weights are taken in units of the paper's perturbation for z and of ``LQR_BETA_UNIT`` for
+beta (:func:`lqr_weights`). The controllers use it (``design="lqr"``), and so does the gait
+design, whose robustness check walks the closed loop.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["LQR_Z_UNIT", "LQR_BETA_UNIT", "lqr_weights", "periodic_lqr"]
+
+LQR_Z_UNIT = (0.01, 0.05, 0.05)  # rad, rad/s, rad/s: the paper's perturbation of (q2, dtheta, dq2)
+LQR_BETA_UNIT = 0.01  # rad
+
+
+def lqr_weights(beta_weight: float) -> tuple[NDArray, NDArray]:
+    """(Q, R): z per unit of the paper's perturbation, beta per LQR_BETA_UNIT priced ``beta_weight``."""
+    Q = np.diag(1.0 / np.asarray(LQR_Z_UNIT) ** 2)
+    R = np.eye(6) * beta_weight / LQR_BETA_UNIT**2
+    return Q, R
+
+
+def periodic_lqr(A: tuple, F: tuple, Q: NDArray, R: NDArray, tol: float = 1e-13,
+                 max_periods: int = 100_000) -> tuple:
+    """Gains (K_1, K_2) of the periodic LQR of ``z_v = A_v z_{v-1} + F_v beta_v``, v = 1, 2,
+    with stage cost ``z_v^T Q z_v + beta_v^T R beta_v``: the backward Riccati recursion over
+    the period, run until the cost-to-go repeats (see the module docstring).
+
+    Raises ValueError if it does not settle (the pair is not stabilisable)."""
+    P2 = np.array(Q, dtype=float)  # cost-to-go after phase 2
+    for _ in range(max_periods):
+        K2 = np.linalg.solve(R + F[1].T @ P2 @ F[1], F[1].T @ P2 @ A[1])
+        P1 = Q + A[1].T @ P2 @ (A[1] - F[1] @ K2)
+        K1 = np.linalg.solve(R + F[0].T @ P1 @ F[0], F[0].T @ P1 @ A[0])
+        P2_new = Q + A[0].T @ P1 @ (A[0] - F[0] @ K1)
+        P2_new = 0.5 * (P2_new + P2_new.T)
+        if not np.max(np.abs(P2_new)) < 1e12 * np.max(np.abs(Q)):  # growing without bound (or NaN)
+            break
+        if np.max(np.abs(P2_new - P2)) <= tol * np.max(np.abs(P2_new)):
+            return K1, K2
+        P2 = P2_new
+    raise ValueError("the periodic Riccati recursion did not settle: the linearised pair (A_v, F_v) is not "
+                     "stabilisable with these weights")

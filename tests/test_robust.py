@@ -1,0 +1,107 @@
+"""Closed-loop robustness margins of a gait (gait/robust.py) and the named gaits of the loader."""
+
+import numpy as np
+import pytest
+
+from asym_biped_env.gait import robust
+from asym_biped_env.gait.io import GAITS, gait_path, load_gait
+from asym_biped_env.hybrid.step import simulate_steps
+from asym_biped_env.hybrid.walk import PAPER_PERTURBATION
+from asym_biped_env.model.biped import Stance
+
+
+@pytest.fixture(scope="module")
+def gait():
+    return load_gait(outputs="actuated")
+
+
+@pytest.fixture(scope="module")
+def gains(gait):
+    return robust.closed_loop_gains(gait, 0.01)
+
+
+def test_box_corners_are_the_scaled_paper_box():
+    c = robust.box_corners(3.0)
+    assert c.shape == (8, 3)
+    np.testing.assert_array_equal(np.abs(c), np.tile(3.0 * PAPER_PERTURBATION, (8, 1)))
+    assert len({tuple(np.sign(r)) for r in c}) == 8
+
+
+def test_corner_margins_at_scale_zero_are_the_nominal_steps(gait, gains):
+    """From the box's centre every walk is the nominal orbit: the margins are the nominal steps'
+    figures, computed here from the two steps directly."""
+    limits = robust.RobustLimits(scale=0.0, steps=2)
+    margins = robust.corner_margins(gait, gains, limits)
+    assert margins.shape == (8, len(robust.MARGINS))
+    model = gait.model
+    worst = {}
+    for stance in (Stance.LEFT, Stance.RIGHT):
+        prev = stance.other
+        imp = model.impact(gait.q_minus[prev], gait.dq_minus[prev], prev)
+        r = simulate_steps(model, gait.phase(stance), imp.q_plus[None], imp.dq_plus[None], None, "hzd",
+                           robust.RELAXED)
+        worst[stance] = r
+    fn = min(float(worst[s].min_normal_force[0]) for s in worst)
+    ratio = max(float(worst[s].max_friction_ratio[0]) for s in worst)
+    np.testing.assert_allclose(margins[:, 0], (fn - limits.min_normal_force) / 10.0, rtol=1e-6)
+    np.testing.assert_allclose(margins[:, 1], (limits.max_friction_ratio - ratio) / 0.1, rtol=1e-6)
+    assert np.all(margins > robust.FAILED)
+
+
+def test_corner_margins_grade_and_fail(gait, gains):
+    """Small boxes are measured (finite, above FAILED); a box far outside the basin has walks
+    that fail, scored FAILED, never NaN."""
+    small = robust.corner_margins(gait, gains, robust.RobustLimits(scale=0.01))
+    assert np.all(np.isfinite(small)) and np.all(small > robust.FAILED)
+    huge = robust.corner_margins(gait, gains, robust.RobustLimits(scale=20.0))
+    assert np.all(np.isfinite(huge))
+    assert np.any(np.all(huge == robust.FAILED, axis=1))
+
+
+def test_named_gaits_resolve_and_unknown_names_list_them(tmp_path):
+    assert gait_path(None) == gait_path("default")
+    assert gait_path("default").is_file()
+    for name in GAITS:
+        assert gait_path(name).is_file(), name
+    with pytest.raises(ValueError, match="unknown gait 'nope'.*default"):
+        gait_path("nope")
+    path = tmp_path / "mine.json"
+    assert gait_path(path) == path and gait_path(str(path)) == path
+
+
+@pytest.fixture(scope="module")
+def free_x1_problem_and_vector(gait):
+    """The design problem with x1^- free and the decision vector of a shipped gait."""
+    from asym_biped_env.gait.design import GaitDesignProblem
+    from asym_biped_env.gait.io import gait_to_dict
+    from asym_biped_env.gait.pipeline import DEFAULT_LIMITS, _start_vector_free_x1
+
+    x1 = np.r_[gait.q_minus[Stance.LEFT], gait.dq_minus[Stance.LEFT]]
+    problem = GaitDesignProblem(gait.params, x1, free_x1=True, limits=DEFAULT_LIMITS)
+    rolls = {s: gait.phase(s).roll for s in (Stance.LEFT, Stance.RIGHT)}
+    data = gait_to_dict(gait, rolls, gait.selection)
+    return problem, _start_vector_free_x1(problem, data)
+
+
+def test_checkpoint_resumes_the_exact_vector(free_x1_problem_and_vector):
+    import json
+
+    from asym_biped_env.gait.pipeline import _checkpoint, _start_vector_free_x1
+
+    problem, V = free_x1_problem_and_vector
+    data = json.loads(json.dumps(_checkpoint(problem, V, problem.params, [{"stage": "robust", "scale": 0.3}], 1.0)))
+    np.testing.assert_array_equal(_start_vector_free_x1(problem, data), V)
+    assert data["design"]["stages"][0]["scale"] == 0.3
+
+
+def test_reachable_scale_backs_off_from_a_box_with_failing_walks(gait, gains, free_x1_problem_and_vector):
+    """20x the box has walks that fail outright: the stage goes to a smaller box, halfway steps
+    from the one reached, where no walk fails (or to the smallest step)."""
+    from asym_biped_env.gait.pipeline import MIN_SCALE_STEP, _reachable_scale
+
+    problem, V = free_x1_problem_and_vector
+    scale = _reachable_scale(problem, V, 0.0, 20.0)
+    assert 0.0 < scale < 20.0
+    margins = robust.corner_margins(gait, gains, robust.RobustLimits(scale=scale))
+    assert np.all(margins > robust.FAILED) or scale <= MIN_SCALE_STEP
+    assert _reachable_scale(problem, V, 0.0, 0.01) == 0.01  # nothing fails there: the target itself
