@@ -84,11 +84,13 @@ def _add_gait(subparsers: argparse._SubParsersAction) -> None:
     d.add_argument("--quiet", action="store_true")
     d.set_defaults(func=_cmd_gait_design)
     pl = sub.add_parser("plot", help="write the Fig. 3-5 analogues as PNGs")
-    pl.add_argument("--gait", help="gait JSON file (default: the shipped gait)")
+    pl.add_argument("--gait", help="a shipped gait's name (default, paper-x1) or a gait JSON file "
+                                           "(default: the default gait)")
     pl.add_argument("--out", default="results", help="output directory (default ./results)")
     pl.set_defaults(func=_cmd_gait_plot)
     r = sub.add_parser("rank", help="rank output selections by decoupling margin and spectral radius")
-    r.add_argument("--gait", help="gait JSON file (default: the shipped gait)")
+    r.add_argument("--gait", help="a shipped gait's name (default, paper-x1) or a gait JSON file "
+                                           "(default: the default gait)")
     r.set_defaults(func=_cmd_gait_rank)
 
     def _no_sub(args):
@@ -117,7 +119,8 @@ def _add_reproduce(subparsers: argparse._SubParsersAction) -> None:
                               description="Spectral radii, event-based designs and 25-cycle walks from the "
                               "paper's perturbation; writes DIR/paper_results.json, DIR/details.json and PNGs.")
     p.add_argument("--out", required=True, help="output directory")
-    p.add_argument("--gait", help="gait JSON file (default: the shipped gait)")
+    p.add_argument("--gait", help="a shipped gait's name (default, paper-x1) or a gait JSON file "
+                                           "(default: the default gait)")
     p.add_argument("--cycles", type=int, default=25, help="cycles per walk (default 25, i.e. 50 steps)")
     p.add_argument("--no-plots", action="store_true", help="skip the phase-portrait PNGs")
     p.add_argument("--no-basins", action="store_true", help="skip the basin sweeps (the slowest part)")

@@ -10,7 +10,7 @@ import pytest
 
 from asym_biped_env.constraints.virtual import theta_of
 from asym_biped_env.gait.design import DesignLimits, GaitDesignProblem, design_gait, project_to_ground
-from asym_biped_env.gait.io import DEFAULT_GAIT, GAITS, GaitMismatchError, gait_path, load_gait
+from asym_biped_env.gait.io import DEFAULT_GAIT, GAITS, GaitMismatchError, load_gait
 from asym_biped_env.gait.pipeline import FAST, PUBLISHED_GUESS, PUBLISHED_X1_MINUS, TIGHT
 from asym_biped_env.hybrid.step import StepOptions, simulate_step
 from asym_biped_env.model.biped import Stance

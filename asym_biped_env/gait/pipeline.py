@@ -1,13 +1,25 @@
-"""``asym-biped gait design``: the deterministic pipeline that produces the shipped gait.
+"""``asym-biped gait design``: the deterministic pipelines that produce the shipped gaits.
+
+``design_default_gait`` (the gait ``"default"``):
+
+1. The start is :data:`MARGINS_SEED`, an orbit with the nominal margins met, with x1^- free.
+   It is closed under the tight integrator (RK4, 0.5 ms).
+2. Continuation over growing boxes of the paper's perturbation. At each stage SLSQP raises
+   the smallest margin of the closed loop (periodic LQR) walked from the box's corners
+   (:mod:`asym_biped_env.gait.robust`), keeping periodicity and :data:`DEFAULT_LIMITS`.
+3. The orbit is closed again; ``q2*(theta)`` is taken from the orbit, and the output
+   selections are ranked.
+
+A checkpoint after every stage lets ``--resume`` continue.
+
+``design_paper_x1_gait`` (the gait ``"paper-x1"``):
 
 1. ``x1^-`` is the paper's published pre-impact state, projected onto the ground (its
    3-decimal rounding leaves the foot 2e-6 m up).
 2. The free variables (``x2^-`` and ``alpha_{1,2}``, ``alpha_{1,3}``) start from ``SEED``.
 3. In each of the ``ROUNDS``, SLSQP minimises effort per distance under periodicity and
-   every validity margin, then the orbit is closed under the tight integrator (RK4, 0.5 ms)
-   by least squares. ``--resume`` continues from a file written after some of the rounds.
-4. ``q2*(theta)`` is taken from the orbit itself; the output selections are ranked and the
-   best heuristic one becomes the gait's default.
+   every validity margin. Then the orbit is closed under the tight integrator by least
+   squares.
 """
 
 from __future__ import annotations
