@@ -105,3 +105,13 @@ def test_reachable_scale_backs_off_from_a_box_with_failing_walks(gait, gains, fr
     margins = robust.corner_margins(gait, gains, robust.RobustLimits(scale=scale))
     assert np.all(margins > robust.FAILED) or scale <= MIN_SCALE_STEP
     assert _reachable_scale(problem, V, 0.0, 0.01) == 0.01  # nothing fails there: the target itself
+
+
+def test_closed_loop_success_is_seeded_and_graded(gait, gains):
+    """From the fixed point every walk succeeds; far outside the basin none does; the same
+    seed gives the same figure."""
+    assert robust.closed_loop_success(gait, gains, scale=0.0, walks=4, steps=4) == 1.0
+    assert robust.closed_loop_success(gait, gains, scale=20.0, walks=8, steps=4) < 0.5
+    a = robust.closed_loop_success(gait, gains, scale=1.0, walks=8, steps=4, seed=3)
+    assert a == robust.closed_loop_success(gait, gains, scale=1.0, walks=8, steps=4, seed=3)
+    assert 0.0 <= a <= 1.0

@@ -8,7 +8,8 @@
    the smallest margin of the closed loop (periodic LQR) walked from the box's corners
    (:mod:`asym_biped_env.gait.robust`), keeping periodicity and :data:`DEFAULT_LIMITS`.
 3. The orbit is closed again; ``q2*(theta)`` is taken from the orbit, and the output
-   selections are ranked.
+   selections are ranked. The gait's heuristic selection is the usable one whose closed loop
+   walks most often from the paper's box.
 
 A checkpoint after every stage lets ``--resume`` continue.
 
@@ -287,7 +288,11 @@ def _finish(tight: GaitDesignProblem, vector: NDArray, record: dict, runtime: fl
     ranking = rank_output_selections(gait, CANDIDATE_SELECTIONS, options=FAST)
     usable = [r for r in ranking if r["name"] != "actuated" and np.isfinite(r["rho"])
               and min(r["sigma_left"], r["sigma_right"]) >= limits.min_decoupling_sigma]
-    best = usable[0] if usable else next(r for r in ranking if r["name"] == "actuated")
+    success = {r["name"]: _closed_loop_success(gait, r, rolls) for r in usable}
+    # The gait's heuristic selection: the usable one whose closed loop walks most often from
+    # the paper's box (ties: the healthier decoupling), not the smallest rho(A) alone.
+    best = max(usable, key=lambda r: (success[r["name"]], min(r["sigma_left"], r["sigma_right"])), default=None)
+    best = best or next(r for r in ranking if r["name"] == "actuated")
     heuristic = resolve_selection((best["left"], best["right"]))
 
     evaluation = tight.evaluate(vector[None])
@@ -312,11 +317,25 @@ def _finish(tight: GaitDesignProblem, vector: NDArray, record: dict, runtime: fl
         "ranking": [{k: (v if k != "eigenvalues" else [[e.real, e.imag] for e in v]) for k, v in r.items()}
                     for r in ranking],
         "default_heuristic": best["name"],
+        "closed_loop_success_1x": success,
         "runtime_s": runtime + time.perf_counter() - t0,
     }
     data = gait_to_dict(gait, rolls, heuristic, design)
     data["design"]["fixed_point_residual_fast"] = _residuals(data, fixed_point_residual)
     return data
+
+
+def _closed_loop_success(gait, ranked: dict, rolls: dict) -> float:
+    """Success of the periodic LQR closed loop with one output selection: 100 seeded walks of
+    50 steps from the paper's box (:func:`~asym_biped_env.gait.robust.closed_loop_success`)."""
+    from asym_biped_env.gait.robust import RobustLimits, closed_loop_gains, closed_loop_success
+
+    selected = gait.with_outputs((ranked["left"], ranked["right"]), rolls)
+    try:
+        gains = closed_loop_gains(selected, RobustLimits().beta_weight)
+    except (RuntimeError, ValueError):  # no Jacobians (a perturbed step fails) or no LQR
+        return 0.0
+    return closed_loop_success(selected, gains, scale=1.0)
 
 
 def _residuals(data: dict, fixed_point_residual) -> dict:

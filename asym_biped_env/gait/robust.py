@@ -33,8 +33,8 @@ from asym_biped_env.hybrid.walk import PAPER_PERTURBATION
 from asym_biped_env.model.biped import Stance
 from asym_biped_env.poincare import phase_jacobians, pre_impact_state
 
-__all__ = ["RobustLimits", "MARGINS", "FAILED", "box_corners", "closed_loop_gains", "corner_margins",
-           "maximise_robust_margin"]
+__all__ = ["RobustLimits", "MARGINS", "FAILED", "box_corners", "closed_loop_gains", "walk_batch", "corner_margins",
+           "closed_loop_success", "maximise_robust_margin"]
 
 MARGINS = ("normal_force", "friction_ratio", "clearance", "dtheta", "impact_normal", "impact_friction", "lift_off")
 _MARGIN_SCALE = np.array([10.0, 0.1, 0.01, 0.5, 0.1, 0.1, 0.1])  # N, 1, m, rad/s, N s, N s, m/s
@@ -93,27 +93,45 @@ def _step_margins(result, limits: RobustLimits) -> NDArray:
     return np.maximum(np.where(values > -5.0, values, soft), FAILED + 1.0)
 
 
-def corner_margins(gait: Gait, gains: tuple[NDArray, NDArray], limits: RobustLimits) -> NDArray:
-    """(8, len(MARGINS)): each corner walk's smallest margins over its steps (FAILED once a
-    step fails)."""
+def walk_batch(gait: Gait, gains: tuple[NDArray, NDArray], deviations: NDArray, steps: int,
+               options: StepOptions) -> list:
+    """Closed-loop walks from z_2* + deviations (n, 3), beta by Eq. 30 with ``gains``; per step
+    (the batched StepResult, the mask of walks alive after it). A walk that fails stays in the
+    batch from the nominal fixed point, so every step is one call; it stays dead."""
     model = gait.model
-    corners = box_corners(limits.scale)
-    z_prev = gait.z_star(Stance.RIGHT) + corners
-    prev, alive = Stance.RIGHT, np.ones(len(corners), dtype=bool)
-    worst = np.full((len(corners), len(MARGINS)), np.inf)
-    for k in range(limits.steps):
+    z_prev = gait.z_star(Stance.RIGHT) + deviations
+    prev, alive, out = Stance.RIGHT, np.ones(len(deviations), dtype=bool), []
+    for _ in range(steps):
         stance = prev.other
         beta = -(z_prev - gait.z_star(prev)) @ gains[0 if stance == Stance.LEFT else 1].T  # Eq. 30
         q_m, dq_m, _ = pre_impact_state(model, gait.phase(prev), z_prev)
         impact = model.impact(q_m, dq_m, prev)
-        r = simulate_steps(model, gait.phase(stance), impact.q_plus, impact.dq_plus, beta, "hzd", RELAXED)
-        alive &= np.array([f is None for f in r.failure]) & np.all(np.isfinite(r.z), axis=1)
+        r = simulate_steps(model, gait.phase(stance), impact.q_plus, impact.dq_plus, beta, "hzd", options)
+        alive = alive & np.array([f is None for f in r.failure]) & np.all(np.isfinite(r.z), axis=1)
+        out.append((r, alive))
+        z_prev = np.where(alive[:, None], r.z, gait.z_star(stance))
+        prev = stance
+    return out
+
+
+def corner_margins(gait: Gait, gains: tuple[NDArray, NDArray], limits: RobustLimits) -> NDArray:
+    """(8, len(MARGINS)): each corner walk's smallest margins over its steps (FAILED once a
+    step fails)."""
+    worst = np.full((8, len(MARGINS)), np.inf)
+    for r, alive in walk_batch(gait, gains, box_corners(limits.scale), limits.steps, RELAXED):
         margins = _step_margins(r, limits)
         margins[~alive] = FAILED
         worst = np.minimum(worst, margins)
-        z_prev = np.where(alive[:, None], r.z, gait.z_star(stance))  # failed walks: any finite z
-        prev = stance
     return worst
+
+
+def closed_loop_success(gait: Gait, gains: tuple[NDArray, NDArray], scale: float = 1.0, walks: int = 100,
+                        steps: int = 50, seed: int = 0, options: StepOptions | None = None) -> float:
+    """Fraction of ``walks`` closed-loop walks from deviations uniform in ``scale`` x the
+    paper's box (seeded) that take ``steps`` valid steps (the env's limits by default)."""
+    rng = np.random.default_rng(seed)
+    deviations = rng.uniform(-1.0, 1.0, (walks, 3)) * PAPER_PERTURBATION * scale
+    return float(np.mean(walk_batch(gait, gains, deviations, steps, options or StepOptions())[-1][1]))
 
 
 class _Epigraph:
