@@ -495,8 +495,8 @@ def _episode(env, policy, seed):
     raise AssertionError("the TimeLimit never truncated")
 
 
-# A tenth of the paper's perturbation: inside the basin of the shipped gait at mu = 0.6 (from
-# the full perturbation every policy slips within two steps; see the README's closed-loop table).
+# A tenth of the paper's perturbation: well inside the default gait's basin at mu = 0.6 (the
+# reference walks 97 % of the episodes from the full box; see the README's env table).
 BASIN_NOISE = (0.001, 0.005, 0.005)
 
 
