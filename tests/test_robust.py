@@ -74,23 +74,23 @@ def free_x1_problem_and_vector(gait):
     """The design problem with x1^- free and the decision vector of a shipped gait."""
     from asym_biped_env.gait.design import GaitDesignProblem
     from asym_biped_env.gait.io import gait_to_dict
-    from asym_biped_env.gait.pipeline import DEFAULT_LIMITS, _start_vector_free_x1
+    from asym_biped_env.gait.pipeline import DEFAULT_LIMITS, _start_vector
 
     x1 = np.r_[gait.q_minus[Stance.LEFT], gait.dq_minus[Stance.LEFT]]
     problem = GaitDesignProblem(gait.params, x1, free_x1=True, limits=DEFAULT_LIMITS)
     rolls = {s: gait.phase(s).roll for s in (Stance.LEFT, Stance.RIGHT)}
     data = gait_to_dict(gait, rolls, gait.selection)
-    return problem, _start_vector_free_x1(problem, data)
+    return problem, _start_vector(problem, data)
 
 
 def test_checkpoint_resumes_the_exact_vector(free_x1_problem_and_vector):
     import json
 
-    from asym_biped_env.gait.pipeline import _checkpoint, _start_vector_free_x1
+    from asym_biped_env.gait.pipeline import _checkpoint, _start_vector
 
     problem, V = free_x1_problem_and_vector
     data = json.loads(json.dumps(_checkpoint(problem, V, problem.params, [{"stage": "robust", "scale": 0.3}], 1.0)))
-    np.testing.assert_array_equal(_start_vector_free_x1(problem, data), V)
+    np.testing.assert_array_equal(_start_vector(problem, data), V)
     assert data["design"]["stages"][0]["scale"] == 0.3
 
 

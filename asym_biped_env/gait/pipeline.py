@@ -110,10 +110,11 @@ MAX_ROBUST_STAGES = 14
 
 
 def _start_vector(problem: GaitDesignProblem, data: dict) -> NDArray:
-    """The decision vector of a gait file (x2^- and the middle Bezier rows), bit-exact."""
-    right = data["x_minus"]["right"]
+    """The decision vector of a gait file or checkpoint, bit-exact: x2^-, the middle Bezier
+    rows, and x1^- when the problem leaves it free."""
+    left, right = data["x_minus"]["left"], data["x_minus"]["right"]
     middle = np.array(data["phases"]["left"]["alpha"])[2:problem.degrees[0] - 1]
-    return problem.pack(np.r_[right["q"], right["dq"]], (middle,))
+    return problem.pack(np.r_[right["q"], right["dq"]], (middle,), np.r_[left["q"], left["dq"]])
 
 
 def design_paper_x1_gait(params: BipedParams | None = None, rounds=ROUNDS, start: dict | None = None,
@@ -203,7 +204,7 @@ def design_default_gait(params: BipedParams | None = None, stages=ROBUST_STAGES,
     else:
         if BipedParams.from_dict(start["params"]) != params:
             raise ValueError("the start gait was designed for other parameters")
-        vector = _start_vector_free_x1(problem, start)
+        vector = _start_vector(problem, start)
         log = list(start["design"]["stages"])
         runtime = float(start["design"].get("runtime_s", 0.0))
     reached = max([st["scale"] for st in log if st["stage"] == "robust"], default=0.0)
@@ -261,13 +262,6 @@ def _checkpoint(problem: GaitDesignProblem, vector: NDArray, params: BipedParams
             "x_minus": {"left": {"q": x1m[0, :8].tolist(), "dq": x1m[0, 8:].tolist()},
                         "right": {"q": x2m[0, :8].tolist(), "dq": x2m[0, 8:].tolist()}},
             "phases": {"left": {"alpha": alpha.tolist()}}, "design": {"stages": log, "runtime_s": runtime}}
-
-
-def _start_vector_free_x1(problem: GaitDesignProblem, data: dict) -> NDArray:
-    """The decision vector (x2^-, the middle Bezier rows, x1^-) of a gait file."""
-    left, right = data["x_minus"]["left"], data["x_minus"]["right"]
-    middle = np.array(data["phases"]["left"]["alpha"])[2:problem.degrees[0] - 1]
-    return problem.pack(np.r_[right["q"], right["dq"]], (middle,), np.r_[left["q"], left["dq"]])
 
 
 PIPELINES = {"default": design_default_gait, "paper-x1": design_paper_x1_gait}
