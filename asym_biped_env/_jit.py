@@ -25,6 +25,7 @@ not reference-counted at every call.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import pathlib
@@ -32,7 +33,7 @@ import sys
 
 import numba
 
-__all__ = ["jit", "prange", "JIT_ENABLED", "cache_directory"]
+__all__ = ["jit", "prange", "JIT_ENABLED", "cache_directory", "batch_threads", "SERIAL_BATCH"]
 
 prange = numba.prange
 JIT_ENABLED = os.environ.get("NUMBA_DISABLE_JIT", "0") in ("", "0")
@@ -62,6 +63,27 @@ numba.config.CACHE_DIR = str(cache_directory())  # read when each kernel's cache
 # other cores are busy (a learner, another process): a batch of 2 robots took 0.6 ms instead
 # of 0.02 ms with one core loaded. Passive waiting, unless the user chose otherwise.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+
+# Waking the passive OpenMP threads costs about 0.1 ms per parallel loop (measured here: a
+# batched kinematics call of 3 robots took 122 us on 2 threads, 10 us on 1), more than a
+# small batch of kinematics or impacts costs; such batches run on the calling thread.
+SERIAL_BATCH = 256
+
+
+@contextlib.contextmanager
+def batch_threads(n_items: int, serial_below: int = SERIAL_BATCH):
+    """The parallel loops inside run on the calling thread alone when the batch has fewer
+    than ``serial_below`` items (numba's thread count is thread-local and restored after)."""
+    if n_items >= serial_below or not JIT_ENABLED:
+        yield
+        return
+    previous = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        yield
+    finally:
+        numba.set_num_threads(previous)
 
 
 def jit(fn=None, *, parallel: bool = False, inline: bool = False):

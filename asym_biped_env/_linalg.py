@@ -79,6 +79,36 @@ def lu_solve(A, b):
 
 
 @jit
+def singular_values_exceed(A, bound, G):
+    """True when every singular value of A (m, n), m >= n, exceeds ``bound``: then and only
+    then is A^T A - bound^2 I positive definite, which its Cholesky factorisation decides.
+    G (n, n) is scratch. Exact up to rounding in A^T A (about 1e-16 ||A||^2 / bound), for
+    entries that do not underflow when squared."""
+    m, n = A.shape
+    for i in range(n):
+        for j in range(i + 1):
+            s = 0.0
+            for k in range(m):
+                s += A[k, i] * A[k, j]
+            G[i, j] = s
+        G[i, i] -= bound * bound
+    for j in range(n):
+        d = G[j, j]
+        for k in range(j):
+            d -= G[j, k] * G[j, k]
+        if not d > 0.0:  # also NaN
+            return False
+        d = np.sqrt(d)
+        G[j, j] = d
+        for i in range(j + 1, n):
+            s = G[i, j]
+            for k in range(j):
+                s -= G[i, k] * G[j, k]
+            G[i, j] = s / d
+    return True
+
+
+@jit
 def smallest_singular_value(A):
     """The smallest singular value of A (m, n), m >= n, overwritten; 0 if A is not finite.
 

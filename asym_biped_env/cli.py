@@ -33,7 +33,7 @@ def _cmd_gait_design(args: argparse.Namespace) -> int:
     import time
 
     from asym_biped_env.gait.io import save_gait
-    from asym_biped_env.gait.pipeline import PIPELINES
+    from asym_biped_env.gait.pipeline import PIPELINES, NoGaitFound
     from asym_biped_env.params import BipedParams
 
     params = BipedParams()
@@ -42,11 +42,17 @@ def _cmd_gait_design(args: argparse.Namespace) -> int:
     start = json.loads(open(args.resume).read()) if args.resume else None
     t0 = time.perf_counter()
     extra = {}
-    if args.gait == "default":  # resumable: a checkpoint after every stage
+    if args.gait != "paper-x1":  # resumable: a checkpoint after every stage
         partial = f"{args.out}.partial.json"
         extra["checkpoint"] = lambda data: save_gait(partial, data)
         print(f"checkpoints go to {partial} (resume with --resume {partial})")
-    data = PIPELINES[args.gait](params, start=start, verbose=not args.quiet, **extra)
+    try:
+        data = PIPELINES[args.gait](params, start=start, verbose=not args.quiet, **extra)
+    except NoGaitFound as exc:  # the candidate fails a requirement: kept for inspection, not as a gait
+        rejected = f"{args.out}.rejected.json"
+        save_gait(rejected, exc.data)
+        print(f"no gait: {exc}\nthe rejected candidate and its evidence are in {rejected}")
+        return 1
     save_gait(args.out, data)
     print(f"wrote {args.out} in {time.perf_counter() - t0:.0f} s")
     return 0
@@ -75,9 +81,9 @@ def _add_gait(subparsers: argparse._SubParsersAction) -> None:
     sub = p.add_subparsers(dest="gait_command", metavar="GAIT_COMMAND")
     d = sub.add_parser("design", help="design a periodic asymmetric gait (deterministic)")
     d.add_argument("--out", required=True, help="gait JSON file to write")
-    d.add_argument("--gait", choices=("default", "paper-x1"), default="default",
+    d.add_argument("--gait", choices=("default", "paper-x1", "paper-outputs"), default="default",
                    help="which shipped gait's pipeline to run (default: the default gait; paper-x1 keeps x1^- "
-                        "at the published value)")
+                        "at the published value; paper-outputs keeps the paper's C1/C2 decoupling non-singular)")
     d.add_argument("--params", help="JSON file of BipedParams fields (default: the paper's Fig. 1 robot)")
     d.add_argument("--resume", metavar="GAIT", help="continue the design from a gait file or checkpoint this command "
                                                     "wrote")

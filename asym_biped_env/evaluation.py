@@ -49,7 +49,7 @@ __all__ = ["CONVERGENCE_THRESHOLD", "CONTRACTION_FLOOR", "SUITES", "BASIN_SCALES
 
 CONVERGENCE_THRESHOLD = 0.05  # scaled deviation norm, see the module docstring
 CONTRACTION_FLOOR = 1e-3  # scaled deviation norm below which the per-cycle contraction is not measured
-BASIN_SCALES = (0.1, 0.3, 1, 2, 5, 10, 20)  # x the paper perturbation; below 1: inside the shipped gait basin
+BASIN_SCALES = (0.1, 0.3, 1, 2, 3, 5, 10, 20)  # x the paper perturbation box (3: the aim of the robust gait)
 SUITES = ("paper", "quick", "full")
 OUTPUT_SETS = ("heuristic", "actuated")
 # name -> (description, function BipedParams -> BipedParams)

@@ -20,9 +20,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from asym_biped_env._jit import jit
-from asym_biped_env._linalg import cholesky_solve, lu_solve, smallest_singular_value
+from asym_biped_env._linalg import cholesky_solve, lu_solve, smallest_singular_value, singular_values_exceed
 
-__all__ = ["MotionGains", "mass_matrix_solve", "output_jacobian_times", "control_law", "decoupling_sigma"]
+__all__ = ["MotionGains", "mass_matrix_solve", "output_jacobian_times", "control_law", "decoupling_sigma",
+           "decoupling_exceeds"]
 
 N_Q, N_U = 8, 6
 
@@ -100,14 +101,28 @@ def control_law(R, q, dq, phi3, N, kp_eps2, kd_eps, X, JX, u, ddq, work):
     return True
 
 
-@jit
-def decoupling_sigma(M13, JX, A):
-    """Smallest singular value of the paper's decoupling matrix ``M13 J D^-1 B`` (JX[:, :6]);
-    ``A`` (6, 6) is scratch."""
+@jit(inline=True)
+def _decoupling_matrix(M13, JX, A):
+    """The paper's decoupling matrix ``M13 J D^-1 B`` (JX[:, :6]) into A (6, 6)."""
     for i in range(N_U):
         for c in range(N_U):
             s = 0.0
             for k in range(N_U):
                 s += M13[i, k] * JX[k, c]
             A[i, c] = s
+
+
+@jit
+def decoupling_sigma(M13, JX, A):
+    """Smallest singular value of the decoupling matrix; ``A`` (6, 6) is scratch."""
+    _decoupling_matrix(M13, JX, A)
     return smallest_singular_value(A)
+
+
+@jit
+def decoupling_exceeds(M13, JX, bound, A, G):
+    """True when the decoupling matrix's smallest singular value exceeds ``bound``: the exact
+    test without the value (a Cholesky factorisation instead of Jacobi sweeps, about 10x
+    cheaper). ``A``, ``G`` (6, 6) are scratch."""
+    _decoupling_matrix(M13, JX, A)
+    return singular_values_exceed(A, bound, G)

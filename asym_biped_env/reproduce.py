@@ -9,9 +9,10 @@ Every walk starts at the end of right support at ``z_2* + d`` with the paper's p
 * ``actuated_closed_loop``: the actuated outputs with no event feedback (Fig. 7);
 * ``full_order_closed_loop``: the reference controller on the full-order model (finite epsilon).
 
-``paper_results.json`` holds exactly :data:`RESULT_KEYS`; ``details.json`` adds what the
-issue asks to report beside them (largest |beta|, basins, eigenvalues, gains) and the same
-walks from a tenth of the perturbation.
+``paper_results.json`` holds exactly :data:`RESULT_KEYS`; ``details.json`` adds the figures
+reported beside them (largest |beta|, basins, eigenvalues, gains, the walks from the corners
+of 1-3x the box, where the paper's C1/C2 decoupling collapses) and the same walks from a tenth
+of the perturbation.
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ RESULT_KEYS = ("rho_A_heuristic", "rho_A_actuated", "A", "A_actuated", "m1", "m2
 N_CYCLES = 25
 BASIN_SCALES = (0.05, 0.1, 0.2, 0.3, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0)
 SMALL_SCALE = 0.1
+CORNER_SCALES = (1.0, 2.0, 3.0)  # x the paper's box: its corners, the 3x aim of the robust gait
 
 
 def _converging(result: WalkResult) -> dict:
@@ -60,6 +62,8 @@ def reproduce(out_dir: str | pathlib.Path, gait_path=None, n_cycles: int = N_CYC
     """Run every experiment and write ``paper_results.json``, ``details.json`` and the figures."""
     from controllers.event_based import EventBasedController
     from asym_biped_env.gait.io import load_gait
+    from asym_biped_env.gait.robust import box_corners
+    from asym_biped_env.gait.selection import decoupling_collapse
     from asym_biped_env.poincare import phase_jacobians, spectral_radius
 
     t0 = time.perf_counter()
@@ -122,6 +126,8 @@ def reproduce(out_dir: str | pathlib.Path, gait_path=None, n_cycles: int = N_CYC
                          "default": walks["closed_loop"].max_abs_beta},
         "failures": {k: w.failure for k, w in walks.items()},
         "perturbation": PAPER_PERTURBATION.tolist(),
+        # Why there is no gait for the paper's C1/C2: where their decoupling matrix collapses.
+        "paper_outputs_decoupling": decoupling_collapse(heuristic, "paper"),
     }
     # The same experiments from a tenth of the perturbation, inside the shipped gait's basin.
     small = SMALL_SCALE * PAPER_PERTURBATION
@@ -138,6 +144,12 @@ def reproduce(out_dir: str | pathlib.Path, gait_path=None, n_cycles: int = N_CYC
         name: {"steps_completed": w.completed, "failure": w.failure, "final_deviation": w.final_deviation,
                "max_abs_beta": w.max_abs_beta} for name, w in small_walks.items()}
     log(f"x{SMALL_SCALE}: {details[f'perturbation_x{SMALL_SCALE}']}")
+    # The closed loop from the 8 corners of growing boxes (the robust design's check): where it fails first.
+    details["box_corners"] = {
+        f"x{scale:g}": [{"deviation": c.tolist(), "steps_completed": w.completed, "failure": w.failure}
+                        for c, w in ((c, walk(heuristic, default.beta, c, n_steps)) for c in box_corners(scale))]
+        for scale in CORNER_SCALES}
+    log(f"box corners: {[sum(w['steps_completed'] == n_steps for w in v) for v in details['box_corners'].values()]}")
     if basins:
         details["basin_scale"] = {"paper": basin_scale(heuristic, paper.beta, n_steps),
                                   "default": basin_scale(heuristic, default.beta, n_steps),

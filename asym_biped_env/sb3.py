@@ -68,12 +68,7 @@ def make_vec_env(n_envs: int = 8, max_episode_steps: int | None = 50, seed: int 
         def step_wait(self):
             obs, rewards, terminated, truncated, infos = self.native.step(self._actions)
             dones = terminated | truncated
-            out_infos = []
-            for i in range(self.num_envs):
-                info = {k: (v[i] if isinstance(v, np.ndarray) and v.shape[:1] == (self.num_envs,) else v)
-                        for k, v in infos.items() if not k.startswith("_")}
-                info["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
-                out_infos.append(info)
+            out_infos = self._split_infos(infos, truncated & ~terminated)
             done_idx = np.flatnonzero(dones)
             if done_idx.size:
                 for i in done_idx:
@@ -81,6 +76,18 @@ def make_vec_env(n_envs: int = 8, max_episode_steps: int | None = 50, seed: int 
                 obs = obs.copy()
                 obs[done_idx] = self.native.reset_envs(done_idx)
             return obs, rewards.astype(np.float32), dones, out_infos
+
+        def _split_infos(self, infos: dict, time_limit: np.ndarray) -> list:
+            """The native env's info arrays as one dict per env (SB3's format)."""
+            n = self.num_envs
+            public = {k: v for k, v in infos.items() if not k.startswith("_")}
+            per_env = [k for k, v in public.items() if isinstance(v, np.ndarray) and v.shape[:1] == (n,)]
+            shared = {k: v for k, v in public.items() if k not in per_env}
+            columns = [public[k] if public[k].ndim > 1 else public[k].tolist() for k in per_env]
+            out = [dict(zip(per_env, row), **shared) for row in zip(*columns)]
+            for info, flag in zip(out, time_limit.tolist()):
+                info["TimeLimit.truncated"] = flag
+            return out
 
         def close(self):
             self.native.close()

@@ -15,6 +15,7 @@ import os
 import pathlib
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -33,6 +34,8 @@ FIGURES = ("step_time", "max_friction_ratio", "min_normal_force", "min_clearance
 SCRIPT = """
 import json, sys
 import numpy as np
+from dataclasses import replace
+
 from asym_biped_env.gait import gait_from_reference_orbit
 from asym_biped_env.hybrid.step import StepOptions, simulate_step
 from asym_biped_env.model import Stance
@@ -115,8 +118,6 @@ def test_a_failing_robot_leaves_the_others_unchanged(gait):
 
 
 def test_one_model_per_robot_matches_each_model_alone(gait):
-    from dataclasses import replace
-
     from asym_biped_env.model import BipedModel
     models = [gait.model, BipedModel(replace(gait.params, m3=gait.params.m3 * 1.05))]
     imp = models[0].impact(gait.q_minus[Stance.RIGHT], gait.dq_minus[Stance.RIGHT], Stance.RIGHT)
@@ -129,3 +130,23 @@ def test_one_model_per_robot_matches_each_model_alone(gait):
     assert not np.allclose(r.q_minus[0], r.q_minus[1])  # the heavier torso walks differently
     with pytest.raises(ValueError, match="sequence of 2 BipedModels"):
         simulate_steps(models[:1], gait.phase(Stance.LEFT), q, dq, options=OPTIONS)
+
+
+@pytest.mark.parametrize("mode", ["hzd", "full"])
+def test_the_decoupling_test_decides_as_the_measured_sigma(gait, mode):
+    """measure_decoupling=False (the env's setting) tests sigma_min > tolerance without its
+    value: the same step, NaN for the figure, and the same failure once the tolerance is above it."""
+    imp = gait.model.impact(gait.q_minus[Stance.RIGHT], gait.dq_minus[Stance.RIGHT], Stance.RIGHT)
+    phase = gait.phase(Stance.LEFT)
+
+    def step(**kw):
+        return simulate_step(gait.model, phase, imp.q_plus, imp.dq_plus, mode=mode, options=replace(OPTIONS, **kw))
+
+    measured, tested = step(), step(measure_decoupling=False)
+    assert measured.failure is None and tested.failure is None
+    np.testing.assert_array_equal(tested.q_minus, measured.q_minus)
+    assert np.isfinite(measured.min_decoupling_sigma) and np.isnan(tested.min_decoupling_sigma)
+    tolerance = 1.01 * measured.min_decoupling_sigma
+    above = step(decoupling_tolerance=tolerance), step(decoupling_tolerance=tolerance, measure_decoupling=False)
+    assert above[0].failure == above[1].failure == "singular decoupling matrix"
+    assert above[0].step_time == above[1].step_time

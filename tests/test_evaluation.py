@@ -20,14 +20,14 @@ from asym_biped_env.evaluation import (BASIN_SCALES, CONVERGENCE_THRESHOLD, MISM
 
 
 # ------------------------------------------------------------ no simulation
-def test_suites_cover_issue_7_section_2():
+def test_suites_cover_the_scales_mismatches_and_the_full_order():
     assert suite_conditions() == [Condition("paper")]
     quick = suite_conditions("quick")
-    assert [c.scale for c in quick] == list(map(float, BASIN_SCALES)) == [0.1, 0.3, 1, 2, 5, 10, 20]
+    assert [c.scale for c in quick] == list(map(float, BASIN_SCALES)) == [0.1, 0.3, 1, 2, 3, 5, 10, 20]
     full = suite_conditions("full")
     for outputs in ("heuristic", "actuated"):
         mine = [c for c in full if c.outputs == outputs]
-        assert sorted(c.scale for c in mine if c.group in ("paper", "basin")) == [0.1, 0.3, 1, 2, 5, 10, 20]
+        assert sorted(c.scale for c in mine if c.group in ("paper", "basin")) == [0.1, 0.3, 1, 2, 3, 5, 10, 20]
         assert {c.mismatch for c in mine if c.group == "mismatch"} == set(MISMATCHES)
         assert [c.mode for c in mine if c.group == "full_order"] == ["full"]
     assert len({c.name for c in full}) == len(full)

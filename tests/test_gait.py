@@ -188,3 +188,39 @@ def test_right_support_of_degree_above_three_uses_its_middle_rows():
     alpha = problem.simulate(V[None])["phases"][Stance.RIGHT].alpha
     assert np.all(np.isfinite(alpha))
     np.testing.assert_array_equal(alpha[0, 2], row)
+
+
+def test_the_design_watches_one_selection_or_one_per_phase():
+    """The watched selection's sigma is a design constraint: a pair of selections is watched
+    phase by phase, and a wrong one is refused (it once read as sigma = 0)."""
+    from asym_biped_env.constraints.outputs import PAPER_C1, PAPER_C2, WALKING_COM
+
+    gait = load_gait(outputs="actuated")
+    x1 = np.r_[gait.q_minus[Stance.LEFT], gait.dq_minus[Stance.LEFT]]
+    assert GaitDesignProblem(BipedParams(), x1).watched == {Stance.LEFT: WALKING_COM, Stance.RIGHT: WALKING_COM}
+    pair = GaitDesignProblem(BipedParams(), x1, heuristic=(PAPER_C1, PAPER_C2))
+    assert pair.watched == {Stance.LEFT: PAPER_C1, Stance.RIGHT: PAPER_C2}
+    V = pair.pack(np.r_[gait.q_minus[Stance.RIGHT], gait.dq_minus[Stance.RIGHT]],
+                  (np.asarray(gait.phase(Stance.LEFT).alpha)[2:4],))
+    right = pair.simulate(V[None])["steps"][Stance.RIGHT]
+    assert 0.05 < right.monitor_decoupling_sigma[0] < 0.2  # C2 in right support: 0.082 on the dense output
+    with pytest.raises(ValueError, match="6 controlled variables"):
+        GaitDesignProblem(BipedParams(), x1, heuristic=("q3", "q4"))
+
+
+def test_a_candidate_whose_dense_decoupling_collapses_is_no_gait():
+    """The paper-outputs pipeline's last check, on the default orbit: its own heuristic passes,
+    the paper's C1/C2 is refused with the place where it collapses."""
+    import json
+
+    from asym_biped_env.constraints.outputs import PAPER_C1, PAPER_C2
+    from asym_biped_env.gait.io import gait_path
+    from asym_biped_env.gait.pipeline import NoGaitFound, _check_dense_decoupling
+
+    data = json.loads(gait_path("default").read_text())
+    _check_dense_decoupling(data, 0.05)
+    assert data["design"]["decoupling_dense"]["left"]["min_sigma"] > 2.0
+    data["heuristic_outputs"] = {"left": list(PAPER_C1), "right": list(PAPER_C2)}
+    with pytest.raises(NoGaitFound, match="of left support on the dense output") as exc:
+        _check_dense_decoupling(data, 0.05)
+    assert exc.value.data["design"]["decoupling_dense"]["left"]["det_sign_changes_at_s"]

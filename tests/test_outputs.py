@@ -212,3 +212,42 @@ def test_resolve_selection():
         resolve_selection("bogus")
     with pytest.raises(ValueError):
         resolve_selection(42)
+
+
+# ------------------------------------------------- decoupling along the orbit (dense output)
+@pytest.fixture(scope="module")
+def default_gait():
+    from asym_biped_env.gait.io import load_gait
+    return load_gait("default")
+
+
+def test_decoupling_profile_matches_the_kernels_witness(default_gait):
+    """numpy's SVD of the matrix assembled here against the step kernel's own Jacobi witness,
+    sample by sample, for the gait's heuristic selection (the same orbit)."""
+    from dataclasses import replace
+
+    from asym_biped_env.gait.selection import decoupling_profile
+    from asym_biped_env.hybrid.step import StepOptions, simulate_steps
+
+    gait, stance = default_gait, Stance.LEFT
+    profile = decoupling_profile(gait, gait.selection, stance, record_dt=1e-2)
+    imp = gait.model.impact(gait.q_minus[Stance.RIGHT], gait.dq_minus[Stance.RIGHT], Stance.RIGHT)
+    opts = replace(StepOptions(friction_coefficient=1e9, min_normal_force=-1e9), record=True, record_dt=1e-2)
+    witness = simulate_steps(gait.model, gait.phase(stance), imp.q_plus[None], imp.dq_plus[None],
+                             options=opts).trajectory
+    np.testing.assert_allclose(witness["s"], profile["s"], atol=1e-7)  # two orbits: integrator error apart
+    np.testing.assert_allclose(witness["decoupling_sigma"], profile["sigma"], rtol=1e-6)
+    assert np.all(np.sign(profile["det"]) == np.sign(profile["det"][0]))  # healthy: no sign change
+
+
+def test_the_papers_c1_decoupling_changes_sign_in_left_support(default_gait):
+    """The evidence against a gait for C1/C2: the determinant of C1's decoupling matrix has
+    opposite signs at the two ends of left support, so sigma_min vanishes in between."""
+    from asym_biped_env.gait.selection import decoupling_collapse
+
+    c = decoupling_collapse(default_gait, "paper", record_dt=1e-3)
+    left = c["left"]
+    assert left["det_at_start"] * left["det_at_end"] < 0
+    assert len(left["det_sign_changes_at_s"]) == 1 and 0.3 < left["det_sign_changes_at_s"][0] < 0.6
+    assert left["min_sigma"] < 0.02 and abs(left["at_s"] - left["det_sign_changes_at_s"][0]) < 0.01
+    assert c["right"]["det_sign_changes_at_s"] == [] and c["right"]["min_sigma"] > 0.05

@@ -147,4 +147,5 @@ class EnvConfig:
                                  f"matrix is singular along the orbit (smallest singular values {margins})")
 
     def step_options(self) -> StepOptions:
-        return StepOptions(dt=self.dt, friction_coefficient=self.friction_coefficient, torque_limit=self.torque_limit)
+        return StepOptions(dt=self.dt, friction_coefficient=self.friction_coefficient, torque_limit=self.torque_limit,
+                           measure_decoupling=False)  # the env tests the decoupling, it reports no sigma_min

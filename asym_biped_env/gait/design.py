@@ -35,7 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import optimize
 
-from asym_biped_env.constraints.outputs import WALKING_COM, output_matrices
+from asym_biped_env.constraints.outputs import WALKING_COM, M13ConditionError, output_matrices, resolve_selection
 from asym_biped_env.constraints.virtual import PhaseSpec, theta_of
 from asym_biped_env.hybrid.step import MonitoredOutputs, StepOptions, StepResult, simulate_steps
 from asym_biped_env.model.biped import N_Q, N_U, BipedModel, Stance
@@ -79,7 +79,7 @@ class GaitDesignProblem:
     x1_minus: NDArray  # (16,) [q, dq] at the end of left support
     degrees: tuple[int, int] = (5, 3)
     free_x1: bool = False
-    heuristic: tuple = WALKING_COM
+    heuristic: tuple = WALKING_COM  # the watched selection: six names for both phases, or (left, right)
     limits: DesignLimits = field(default_factory=DesignLimits)
     options: StepOptions = field(default_factory=lambda: StepOptions(
         friction_coefficient=1e9, min_normal_force=-1e9, fall_height=1e-3, decoupling_tolerance=1e-12,
@@ -93,6 +93,11 @@ class GaitDesignProblem:
                 raise ValueError(f"Bezier degrees must be >= 3 (four boundary coefficients), found {self.degrees}")
         self.n_middle = tuple(d - 3 for d in self.degrees)
         self.n_vars = 16 + N_U * sum(self.n_middle) + (16 if self.free_x1 else 0)
+        pair = len(self.heuristic) == 2 and not isinstance(self.heuristic[0], str)
+        self.watched = dict(zip((Stance.LEFT, Stance.RIGHT), resolve_selection(self.heuristic) if pair
+                                else (tuple(self.heuristic),) * 2))
+        for stance, names in self.watched.items():  # a misspelt selection fails here, not as sigma = 0
+            output_matrices(self.model, names, stance, self.x1_minus[:N_Q])
 
     # --------------------------------------------------------------- layout
     def pack(self, x2_minus: NDArray, middle: tuple, x1_minus: NDArray | None = None) -> NDArray:
@@ -138,10 +143,10 @@ class GaitDesignProblem:
         M13, N = [], []
         for q in q_minus:
             try:
-                om = output_matrices(self.model, self.heuristic, stance, q)
+                om = output_matrices(self.model, self.watched[stance], stance, q)
                 M13.append(om.M13)
                 N.append(om.N)
-            except ValueError:
+            except M13ConditionError:  # this candidate's selection does not determine q_a
                 M13.append(np.zeros((N_U, N_U)))
                 N.append(np.zeros(N_U))
         return MonitoredOutputs(np.array(M13), np.array(N))

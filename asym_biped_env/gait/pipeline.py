@@ -13,6 +13,10 @@
 
 A checkpoint after every stage lets ``--resume`` continue.
 
+``design_paper_outputs_gait`` (the gait ``"paper-outputs"``): from the default gait, SLSQP
+rounds keep the paper's C1/C2 decoupling non-singular along both steps (checked densely), with
+the default gait's nominal margins; then the orbit is closed. Its heuristic selection is C1/C2.
+
 ``design_paper_x1_gait`` (the gait ``"paper-x1"``):
 
 1. ``x1^-`` is the paper's published pre-impact state, projected onto the ground (its
@@ -25,6 +29,7 @@ A checkpoint after every stage lets ``--resume`` continue.
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import asdict, replace
 
@@ -42,7 +47,7 @@ from asym_biped_env.params import BipedParams
 from asym_biped_env.published import ALPHA_LEFT_MIDDLE, PRE_IMPACT
 
 __all__ = ["PUBLISHED_X1_MINUS", "PUBLISHED_GUESS", "SEED", "MARGINS_SEED", "TIGHT", "FAST", "ROBUST_STAGES",
-           "design_default_gait", "design_paper_x1_gait", "PIPELINES"]
+           "design_default_gait", "design_paper_x1_gait", "design_paper_outputs_gait", "PIPELINES", "NoGaitFound"]
 
 # Paper Sect. 4: x1^- (end of left support), the design's fixed boundary state, and the
 # published values of the free variables (x2^-, alpha_{1,2}, alpha_{1,3}).
@@ -264,11 +269,105 @@ def _checkpoint(problem: GaitDesignProblem, vector: NDArray, params: BipedParams
             "phases": {"left": {"alpha": alpha.tolist()}}, "design": {"stages": log, "runtime_s": runtime}}
 
 
-PIPELINES = {"default": design_default_gait, "paper-x1": design_paper_x1_gait}
+# The gait "paper-outputs": the paper's own C1/C2 as the heuristic outputs (Sect. 3.1). Their
+# decoupling matrix changes sign near the middle of left support on the default gait (sigma_min
+# 0.038 at s = 0.44 between the design's points, 4e-3 on a design checked only at those points),
+# so sigma_min >= 0.05 is checked at every accepted point of a step whose points are at most
+# PAPER_OUTPUTS_CHECK_STEP apart, and verified on the 1 ms dense output.
+PAPER_OUTPUTS_LIMITS = replace(DEFAULT_LIMITS, min_decoupling_sigma=0.05)
+PAPER_OUTPUTS_CHECK_STEP = 0.003  # s
+PAPER_OUTPUTS_ROUNDS = (100, 100, 100, 100)  # SLSQP iterations per round; a checkpoint after each
 
 
-def _finish(tight: GaitDesignProblem, vector: NDArray, record: dict, runtime: float) -> dict:
-    """The gait file of a closed orbit: q2* profiles, the output ranking and the design record."""
+def design_paper_outputs_gait(params: BipedParams | None = None, rounds=PAPER_OUTPUTS_ROUNDS,
+                              start: dict | None = None, verbose: bool = False, checkpoint=None) -> dict:
+    """The pipeline of the gait ``"paper-outputs"``; returns the gait file's content.
+
+    1. Start from the shipped default gait, x1^- free.
+    2. Each round: SLSQP minimises effort per distance under periodicity, :data:`PAPER_OUTPUTS_LIMITS`
+       and the paper's C1/C2 decoupling (sigma_min >= 0.05 on both steps, checked densely).
+    3. Close the orbit under the tight integrator; the gait's heuristic selection is C1/C2.
+
+    ``start``: a checkpoint this pipeline wrote; the run continues with the remaining rounds.
+    """
+    from asym_biped_env.constraints.outputs import PAPER_C1, PAPER_C2
+    from asym_biped_env.gait.io import gait_path
+
+    t0 = time.perf_counter()
+    params = params or BipedParams()
+    begin = start or json.loads(gait_path("default").read_text())
+    if BipedParams.from_dict(begin["params"]) != params:
+        raise ValueError("the start gait was designed for other parameters")
+    x1 = np.r_[begin["x_minus"]["left"]["q"], begin["x_minus"]["left"]["dq"]]
+    problem = GaitDesignProblem(params, x1, free_x1=True, heuristic=(PAPER_C1, PAPER_C2), limits=PAPER_OUTPUTS_LIMITS)
+    problem.options = replace(problem.options, max_step=PAPER_OUTPUTS_CHECK_STEP)
+    vector = _start_vector(problem, begin)
+    log = list(start["design"]["stages"]) if start else []
+    runtime = float(start["design"].get("runtime_s", 0.0)) if start else 0.0
+    for iterations in rounds[sum(st["stage"] == "optimal" for st in log):]:
+        result = design_gait(problem, vector, max_iterations=iterations, stages=("optimal",), verbose=verbose)
+        vector = result.vector
+        log += result.stages
+        if checkpoint is not None:
+            checkpoint(_checkpoint(problem, vector, params, log, runtime + time.perf_counter() - t0))
+    vector, closing = _close(params, vector, PAPER_OUTPUTS_LIMITS, verbose)
+    tight = GaitDesignProblem(params, vector[-16:], free_x1=True, heuristic=(PAPER_C1, PAPER_C2),
+                              limits=PAPER_OUTPUTS_LIMITS, options=replace(problem.options, dt=TIGHT.dt))
+    record = {
+        "pipeline": f"{__name__}.design_paper_outputs_gait",
+        "free_variables": ["x2_minus (q, dq)", "alpha_{1,2}", "alpha_{1,3}", "x1_minus (q, dq)"],
+        "start": "the shipped default gait",
+        "rounds": list(rounds),
+        "decoupling_check_step_s": PAPER_OUTPUTS_CHECK_STEP,
+        "stages": log + closing,
+    }
+    data = _finish(tight, vector, record, runtime + time.perf_counter() - t0, heuristic="paper (C1, C2)")
+    _check_dense_decoupling(data, PAPER_OUTPUTS_LIMITS.min_decoupling_sigma)
+    return data
+
+
+class NoGaitFound(RuntimeError):
+    """A pipeline's candidate fails a requirement; ``data`` is the candidate's file content with
+    the evidence in its design record."""
+
+    def __init__(self, message: str, data: dict):
+        super().__init__(message)
+        self.data = data
+
+
+def _check_dense_decoupling(data: dict, min_sigma: float) -> None:
+    """The heuristic decoupling of a gait file on the 0.5 ms dense output, into its record;
+    NoGaitFound when sigma_min falls below ``min_sigma`` anywhere."""
+    import pathlib
+    import tempfile
+
+    from asym_biped_env.gait.io import load_gait
+    from asym_biped_env.gait.selection import decoupling_collapse
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = pathlib.Path(tmp) / "gait.json"
+        path.write_text(json.dumps(data))
+        gait = load_gait(path, outputs="heuristic")
+    collapse = decoupling_collapse(gait, gait.selection)
+    data["design"]["decoupling_dense"] = collapse
+    worst = min(collapse, key=lambda phase: collapse[phase]["min_sigma"])
+    c = collapse[worst]
+    if c["min_sigma"] < min_sigma:
+        raise NoGaitFound(
+            f"the heuristic decoupling matrix's sigma_min is {c['min_sigma']:.2g} < {min_sigma} at s = "
+            f"{c['at_s']:.3f} of {worst} support on the dense output (its determinant changes sign at s = "
+            f"{c['det_sign_changes_at_s']}; the roll rate at s = {c['roll_rate_sign_changes_at_s']})", data)
+
+
+PIPELINES = {"default": design_default_gait, "paper-x1": design_paper_x1_gait,
+             "paper-outputs": design_paper_outputs_gait}
+
+
+def _finish(tight: GaitDesignProblem, vector: NDArray, record: dict, runtime: float,
+            heuristic: str | None = None) -> dict:
+    """The gait file of a closed orbit: q2* profiles, the output ranking and the design record.
+    ``heuristic``: the gait's heuristic selection (a name of the ranking); by default the
+    usable selection whose closed loop walks most often."""
     from asym_biped_env.gait.selection import CANDIDATE_SELECTIONS, rank_output_selections
     from asym_biped_env.poincare import fixed_point_residual
 
@@ -287,6 +386,9 @@ def _finish(tight: GaitDesignProblem, vector: NDArray, record: dict, runtime: fl
     # the paper's box (ties: the healthier decoupling), not the smallest rho(A) alone.
     best = max(usable, key=lambda r: (success[r["name"]], min(r["sigma_left"], r["sigma_right"])), default=None)
     best = best or next(r for r in ranking if r["name"] == "actuated")
+    if heuristic is not None:
+        best = next(r for r in ranking if r["name"] == heuristic)
+        success.setdefault(heuristic, _closed_loop_success(gait, best, rolls))
     heuristic = resolve_selection((best["left"], best["right"]))
 
     evaluation = tight.evaluate(vector[None])
@@ -334,7 +436,6 @@ def _closed_loop_success(gait, ranked: dict, rolls: dict) -> float:
 
 def _residuals(data: dict, fixed_point_residual) -> dict:
     """||P(z*) - z*|| of the saved gait under the tight and the fast integrators."""
-    import json
     import pathlib
     import tempfile
 

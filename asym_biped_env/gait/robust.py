@@ -42,7 +42,7 @@ FAILED = -10.0
 
 # Steps of the robustness walks: limits off, so that every margin is measured.
 RELAXED = StepOptions(friction_coefficient=1e9, min_normal_force=-1e9, fall_height=1e-3, decoupling_tolerance=1e-12,
-                      scuff_tolerance=0.05)
+                      measure_decoupling=False, scuff_tolerance=0.05)
 
 
 @dataclass(frozen=True)

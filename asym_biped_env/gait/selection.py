@@ -17,12 +17,15 @@ from dataclasses import replace
 
 import numpy as np
 
-from asym_biped_env.constraints.outputs import ACTUATED, PAPER_C1, PAPER_C2, WALKING_COM, M13ConditionError
+from asym_biped_env.constraints.outputs import (ACTUATED, PAPER_C1, PAPER_C2, WALKING_COM, M13ConditionError,
+                                              output_matrices, resolve_selection)
 from asym_biped_env.gait.gait import Gait
 from asym_biped_env.hybrid.step import StepOptions, simulate_steps
-from asym_biped_env.model.biped import Stance
+from asym_biped_env.model.biped import N_U, Stance
+from asym_biped_env.motion import output_jacobian_times
 
-__all__ = ["CANDIDATE_SELECTIONS", "decoupling_along_orbit", "rank_output_selections", "format_ranking"]
+__all__ = ["CANDIDATE_SELECTIONS", "decoupling_along_orbit", "decoupling_profile", "decoupling_collapse",
+           "rank_output_selections", "format_ranking"]
 
 
 def _swap(names, old, new):
@@ -60,6 +63,52 @@ def decoupling_along_orbit(gait: Gait, options: StepOptions | None = None) -> di
         r = simulate_steps(model, gait.phase(stance), imp.q_plus[None], imp.dq_plus[None], options=opts)
         margins[stance] = float(r.min_decoupling_sigma[0])
     return margins
+
+
+def decoupling_profile(gait: Gait, selection, stance, record_dt: float = 5e-4) -> dict:
+    """The decoupling matrix ``M13 (dy/dq) D^-1 B`` of ``selection`` along the gait's nominal
+    step, every ``record_dt`` s of the dense output of the actuated outputs' step (on the orbit
+    every selection yields that motion): s, its smallest singular value, its determinant, and
+    the roll-rate ratio dq2/dtheta.
+
+    On the orbit phi' = (dq_a + N dq2) / dtheta, so the matrix depends on the roll rate through
+    N: by the matrix determinant lemma its determinant is affine in phi'."""
+    stance = Stance(stance)
+    model, prev = gait.model, stance.other
+    outputs = output_matrices(model, resolve_selection(selection)[stance - 1], stance, gait.q_minus[stance])
+    imp = model.impact(gait.q_minus[prev], gait.dq_minus[prev], prev)
+    opts = replace(_orbit_options(None), record=True, record_dt=record_dt)
+    trajectory = simulate_steps(model, gait.with_outputs("actuated").phase(stance), imp.q_plus[None],
+                                imp.dq_plus[None], options=opts).trajectory
+    q, dq = trajectory["q"], trajectory["dq"]
+    dtheta = -dq[:, 0] - 0.5 * dq[:, 2]
+    D, H = model.dynamics(q, dq, stance)
+    X = np.linalg.solve(D, np.concatenate([np.broadcast_to(model.actuation_matrix, (len(q), 8, N_U)),
+                                           H[:, :, None]], axis=2))
+    A, JX = np.empty((len(q), N_U, N_U)), np.empty((N_U, N_U + 1))
+    for k in range(len(q)):
+        output_jacobian_times(X[k], outputs.N, (dq[k, 2:] + outputs.N * dq[k, 1]) / dtheta[k], JX)
+        A[k] = outputs.M13 @ JX[:, :N_U]
+    return {"s": trajectory["s"], "sigma": np.linalg.svd(A, compute_uv=False)[:, -1], "det": np.linalg.det(A),
+            "roll_rate": dq[:, 1] / dtheta}
+
+
+def decoupling_collapse(gait: Gait, selection, record_dt: float = 5e-4) -> dict:
+    """Per phase: where the decoupling matrix of ``selection`` is closest to singular along the
+    gait's nominal step, and where its determinant and the roll rate change sign."""
+    out = {}
+    for stance in (Stance.LEFT, Stance.RIGHT):
+        p = decoupling_profile(gait, selection, stance, record_dt)
+        s, k = p["s"], int(np.argmin(p["sigma"]))
+
+        def sign_changes(v):
+            return s[1:][np.sign(v[1:]) != np.sign(v[:-1])].round(4).tolist()
+
+        out[stance.name.lower()] = {"min_sigma": float(p["sigma"][k]), "at_s": float(s[k]),
+                                    "det_at_start": float(p["det"][0]), "det_at_end": float(p["det"][-1]),
+                                    "det_sign_changes_at_s": sign_changes(p["det"]),
+                                    "roll_rate_sign_changes_at_s": sign_changes(p["roll_rate"])}
+    return out
 
 
 def rank_output_selections(gait: Gait, selections: dict | None = None, options: StepOptions | None = None,

@@ -60,6 +60,9 @@ class StepOptions:
     torque_limit: float | None = None  # N m, full mode: |u| above this fails the step
     decoupling_tolerance: float = 1e-3  # smallest singular value of (dy/dq) D^-1 B
     check_decoupling: bool = True
+    # True: record sigma_min at every point (min_decoupling_sigma). False: the exact test
+    # sigma_min > decoupling_tolerance alone, about 2 us cheaper per point; min_decoupling_sigma is NaN.
+    measure_decoupling: bool = True
     scuff_tolerance: float = 1e-6  # m, swing foot below -this before the guard is armed
     gains: MotionGains = field(default_factory=MotionGains)
     record: bool = False  # keep trajectories (t, q, dq, ddq, u, grf) for plots, sampled every record_dt
@@ -97,7 +100,8 @@ class StepOptions:
                   "fall_height": self.fall_height, "guard_fraction": self.guard_fraction,
                   "torque_limit": np.inf if self.torque_limit is None else self.torque_limit,
                   "decoupling_tolerance": self.decoupling_tolerance,
-                  "check_decoupling": float(self.check_decoupling), "scuff_tolerance": self.scuff_tolerance,
+                  "check_decoupling": float(self.check_decoupling),
+                  "measure_decoupling": float(self.measure_decoupling), "scuff_tolerance": self.scuff_tolerance,
                   "kp_over_eps2": g.kp / g.epsilon**2, "kd_over_eps": g.kd / g.epsilon,
                   "side": 1.0 if stance == Stance.LEFT else -1.0}  # the swing foot is at +y in left support
         return np.array([values[name] for name in systems.LIMITS])
@@ -361,7 +365,9 @@ def _run(args: tuple, x0: NDArray, record: bool, t_max: float, record_dt: float)
         n_rhs, effort = np.array([count]), np.array([integral])
         w = witness[:n_record]
         trajectory = {"t": record_t[:n_record].copy(), "q": w[:, 0:8].copy(), "dq": w[:, 8:16].copy(),
-                      "ddq": w[:, 16:24].copy(), "u": w[:, 24:30].copy(), "grf": w[:, 30:33].copy()}
+                      "ddq": w[:, 16:24].copy(), "u": w[:, 24:30].copy(), "grf": w[:, 30:33].copy(),
+                      "s": w[:, systems.W_S].copy(), "decoupling_sigma": w[:, systems.W_SIGMA].copy(),
+                      "monitor_decoupling_sigma": w[:, systems.W_MONITOR].copy()}
     return status, t_end, n_rhs, effort, q_minus, dq_minus, impact, trajectory
 
 

@@ -30,7 +30,8 @@ from asym_biped_env.constraints.compiled import BETA, HC_SPAN, THETA_F, THETA_IN
 from asym_biped_env.constraints.virtual import HS_ZERO_FRACTION
 from asym_biped_env.hybrid.integrate import FIRST_SYSTEM_STATUS, H_MIN, hermite_value
 from asym_biped_env.model import _generated as kin
-from asym_biped_env.motion import control_law, decoupling_sigma, mass_matrix_solve, output_jacobian_times
+from asym_biped_env.motion import (control_law, decoupling_exceeds, decoupling_sigma, mass_matrix_solve,
+                                   output_jacobian_times)
 
 __all__ = ["HZD", "FULL", "PhaseParams", "FAILURE_REASONS", "LIMITS", "STATS", "WITNESS",
            "zero_dynamics_rhs", "full_order_rhs", "phase_rhs", "guard", "accept_point", "limit_step",
@@ -52,9 +53,9 @@ FAILURE_REASONS = ("no impact before t_max", "theta reversal", "negative normal 
 
 # Validity limits and gains of a step, one float array; the names index it.
 LIMITS = ("mu", "min_normal_force", "fall_height", "guard_fraction", "torque_limit", "decoupling_tolerance",
-          "check_decoupling", "scuff_tolerance", "kp_over_eps2", "kd_over_eps", "side")
+          "check_decoupling", "measure_decoupling", "scuff_tolerance", "kp_over_eps2", "kd_over_eps", "side")
 (MU, MIN_NORMAL_FORCE, FALL_HEIGHT, GUARD_FRACTION, TORQUE_LIMIT_, DECOUPLING_TOLERANCE, CHECK_DECOUPLING,
- SCUFF_TOLERANCE, KP_EPS2, KD_EPS, SIDE) = range(len(LIMITS))
+ MEASURE_DECOUPLING, SCUFF_TOLERANCE, KP_EPS2, KD_EPS, SIDE) = range(len(LIMITS))
 
 # Running figures of one robot's step (and the previous point's swing foot, for the samples
 # in between).
@@ -352,6 +353,17 @@ def _monitor(p, w):
 
 
 @jit(inline=True)
+def _decoupling_witness(p):
+    """The decoupling check's witness: sigma_min of the decoupling matrix, or, with
+    measure_decoupling off, the exact test sigma_min > tolerance alone (+inf: passed, 0:
+    failed), so that the step's min_decoupling_sigma reads NaN, not measured."""
+    if p.limits[MEASURE_DECOUPLING] > 0.0:
+        return decoupling_sigma(p.M13, p.JX, p.square)
+    passed = decoupling_exceeds(p.M13, p.JX, p.limits[DECOUPLING_TOLERANCE], p.square, p.work)
+    return np.inf if passed else 0.0
+
+
+@jit(inline=True)
 def _zero_dynamics_witnesses(f, p, w):
     """From the zero dynamics' last evaluation (f at the point): ddq = Y [ddxi; 1], D^-1 [B | H]
     only when a decoupling matrix is watched."""
@@ -366,7 +378,7 @@ def _zero_dynamics_witnesses(f, p, w):
             return False
         if p.limits[CHECK_DECOUPLING] > 0.0:
             output_jacobian_times(p.X, p.N, p.phi3[1], p.JX)
-            w[W_SIGMA] = decoupling_sigma(p.M13, p.JX, p.square)
+            w[W_SIGMA] = _decoupling_witness(p)
         _monitor(p, w)
     return True
 
@@ -383,7 +395,7 @@ def _full_order_witnesses(p, w):
             a += R[i, j] * ddq[j]
         acc[i] = a
     _grf(p.sqrt_m, acc, w)
-    w[W_SIGMA] = decoupling_sigma(p.M13, p.JX, p.square)
+    w[W_SIGMA] = _decoupling_witness(p)
     _monitor(p, w)
     return True
 

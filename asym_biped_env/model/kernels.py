@@ -34,7 +34,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from asym_biped_env._jit import jit, prange
+from asym_biped_env._jit import batch_threads, jit, prange
 from asym_biped_env._linalg import lu_solve
 from asym_biped_env.model import kinematics
 
@@ -414,7 +414,8 @@ class CompiledKernels:
             return D, H
         n = q.shape[0]
         D, H = np.empty((n, N_Q, N_Q)), np.empty((n, N_Q))
-        dynamics_batch(q, dq, self.tables.mass_rows, self._phases(phase, n), D, H)
+        with batch_threads(q.shape[0]):
+            dynamics_batch(q, dq, self.tables.mass_rows, self._phases(phase, n), D, H)
         return D, H
 
     def mass_matrix(self, q, phase):
@@ -424,7 +425,8 @@ class CompiledKernels:
             mass_matrix_one(q, self._mass_k[phase], D)
             return D
         D = np.empty((q.shape[0], N_Q, N_Q))
-        mass_matrix_batch(q, self.tables.mass_rows, self._phases(phase, q.shape[0]), D)
+        with batch_threads(q.shape[0]):
+            mass_matrix_batch(q, self.tables.mass_rows, self._phases(phase, q.shape[0]), D)
         return D
 
     def points_jacobians(self, q, phase):
@@ -435,8 +437,9 @@ class CompiledKernels:
             return flat[:POSITIONS_SIZE].reshape(N_POINTS, 3), flat[POSITIONS_SIZE:].reshape(N_POINTS, 3, N_Q)
         n = q.shape[0]
         positions, jacobians = np.empty((n, N_POINTS, 3)), np.empty((n, N_POINTS, 3, N_Q))
-        points_jacobians_batch(q, self.tables.points, self._phases(phase, n),
-                               positions.reshape(n, POSITIONS_SIZE), jacobians.reshape(n, JACOBIANS_SIZE))
+        with batch_threads(q.shape[0]):
+            points_jacobians_batch(q, self.tables.points, self._phases(phase, n),
+                                   positions.reshape(n, POSITIONS_SIZE), jacobians.reshape(n, JACOBIANS_SIZE))
         return positions, jacobians
 
     def dynamics_terms(self, q, dq, phase):
@@ -450,8 +453,9 @@ class CompiledKernels:
         n = q.shape[0]
         positions, bias = np.empty((n, N_POINTS, 3)), np.empty((n, N_POINTS, 3))
         jacobians = np.empty((n, N_POINTS, 3, N_Q))
-        dynamics_terms_batch(q, dq, self.tables.points, self._phases(phase, n), positions.reshape(n, POSITIONS_SIZE),
-                             jacobians.reshape(n, JACOBIANS_SIZE), bias.reshape(n, POSITIONS_SIZE))
+        with batch_threads(q.shape[0]):
+            dynamics_terms_batch(q, dq, self.tables.points, self._phases(phase, n), positions.reshape(n, POSITIONS_SIZE),
+                                 jacobians.reshape(n, JACOBIANS_SIZE), bias.reshape(n, POSITIONS_SIZE))
         return positions, jacobians, bias
 
     def skeleton(self, q, phase):
@@ -461,7 +465,8 @@ class CompiledKernels:
             skeleton(q, self._skeleton_k[phase], out)
             return out.reshape(SKELETON_SIZE // 3, 3)
         out = np.empty((q.shape[0], SKELETON_SIZE))
-        skeleton_batch(q, self.tables.skeleton, self._phases(phase, q.shape[0]), out)
+        with batch_threads(q.shape[0]):
+            skeleton_batch(q, self.tables.skeleton, self._phases(phase, q.shape[0]), out)
         return out.reshape(q.shape[0], SKELETON_SIZE // 3, 3)
 
     def relabel(self, q):
@@ -470,7 +475,8 @@ class CompiledKernels:
         if q.ndim == 1:
             return q_plus, np.float64(relabel_one(q, q_plus))
         heading = np.empty(q.shape[0])
-        relabel_batch(q, q_plus, heading)
+        with batch_threads(q.shape[0]):
+            relabel_batch(q, q_plus, heading)
         return q_plus, heading
 
     def impact(self, q, dq, phase):
@@ -481,8 +487,9 @@ class CompiledKernels:
             psi = impact_one(q, dq, self._point_k[phase], self._masses[phase], q_plus, dq_plus, impulse, dq_e)
             return q_plus, dq_plus, impulse, dq_e, np.float64(psi)
         heading = np.empty(q.shape[0])
-        impact_batch(q, dq, self.tables.points, self.tables.masses, self._phases(phase, q.shape[0]),
-                     q_plus, dq_plus, impulse, dq_e, heading)
+        with batch_threads(q.shape[0]):
+            impact_batch(q, dq, self.tables.points, self.tables.masses, self._phases(phase, q.shape[0]),
+                         q_plus, dq_plus, impulse, dq_e, heading)
         return q_plus, dq_plus, impulse, dq_e, heading
 
 
