@@ -65,10 +65,12 @@ numba.config.CACHE_DIR = str(cache_directory())  # read when each kernel's cache
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 
-# Waking the passive OpenMP threads costs about 0.1 ms per parallel loop (measured here: a
-# batched kinematics call of 3 robots took 122 us on 2 threads, 10 us on 1), more than a
-# small batch of kinematics or impacts costs; such batches run on the calling thread.
-SERIAL_BATCH = 256
+# Waking the passive OpenMP threads costs about 0.1 ms per parallel loop that follows a pause
+# (measured here: a batched kinematics call of 3 robots took 122 us on 2 threads, 10 us on 1),
+# more than a small batch of kinematics or impacts costs (about 0.4 us per robot); such
+# batches, as a reset's Newton solve makes, run on the calling thread. From 64 robots on, the
+# threads pay in loops of calls (bench_dynamics: 64 robots in 25 us on 2 threads).
+SERIAL_BATCH = 64
 
 
 @contextlib.contextmanager

@@ -82,8 +82,9 @@ def _add_gait(subparsers: argparse._SubParsersAction) -> None:
     d = sub.add_parser("design", help="design a periodic asymmetric gait (deterministic)")
     d.add_argument("--out", required=True, help="gait JSON file to write")
     d.add_argument("--gait", choices=("default", "paper-x1", "paper-outputs"), default="default",
-                   help="which shipped gait's pipeline to run (default: the default gait; paper-x1 keeps x1^- "
-                        "at the published value; paper-outputs keeps the paper's C1/C2 decoupling non-singular)")
+                   help="which gait's pipeline to run (default: the default gait; paper-x1 keeps x1^- "
+                        "at the published value; paper-outputs tries to keep the paper's C1/C2 decoupling "
+                        "non-singular, and on this model refuses its candidate with the evidence)")
     d.add_argument("--params", help="JSON file of BipedParams fields (default: the paper's Fig. 1 robot)")
     d.add_argument("--resume", metavar="GAIT", help="continue the design from a gait file or checkpoint this command "
                                                     "wrote")

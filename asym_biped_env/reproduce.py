@@ -145,10 +145,11 @@ def reproduce(out_dir: str | pathlib.Path, gait_path=None, n_cycles: int = N_CYC
                "max_abs_beta": w.max_abs_beta} for name, w in small_walks.items()}
     log(f"x{SMALL_SCALE}: {details[f'perturbation_x{SMALL_SCALE}']}")
     # The closed loop from the 8 corners of growing boxes (the robust design's check): where it fails first.
-    details["box_corners"] = {
-        f"x{scale:g}": [{"deviation": c.tolist(), "steps_completed": w.completed, "failure": w.failure}
-                        for c, w in ((c, walk(heuristic, default.beta, c, n_steps)) for c in box_corners(scale))]
-        for scale in CORNER_SCALES}
+    details["box_corners"] = {}
+    for scale in CORNER_SCALES:
+        walks_from_corners = [(c, walk(heuristic, default.beta, c, n_steps)) for c in box_corners(scale)]
+        details["box_corners"][f"x{scale:g}"] = [{"deviation": c.tolist(), "steps_completed": w.completed,
+                                                  "failure": w.failure} for c, w in walks_from_corners]
     log(f"box corners: {[sum(w['steps_completed'] == n_steps for w in v) for v in details['box_corners'].values()]}")
     if basins:
         details["basin_scale"] = {"paper": basin_scale(heuristic, paper.beta, n_steps),

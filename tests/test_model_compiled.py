@@ -436,3 +436,23 @@ if __name__ == "__main__":  # write the reference with the implementation on the
         data.update({f"{pid}/input/{k}": v for k, v in x.items()})
         data.update({f"{pid}/{k}": v for k, v in public_outputs(BipedModel(params), x).items()})
     np.savez_compressed(sys.argv[1], **data)
+
+
+def test_small_batches_run_on_the_calling_thread_with_the_same_numbers():
+    """Below SERIAL_BATCH robots the parallel kinematics run on one thread (waking the OpenMP
+    pool costs more than they do); numba's thread count comes back, and the numbers agree."""
+    import numba
+
+    from asym_biped_env._jit import JIT_ENABLED, SERIAL_BATCH, batch_threads
+
+    before = numba.get_num_threads()
+    with batch_threads(SERIAL_BATCH - 1):
+        assert numba.get_num_threads() == (1 if JIT_ENABLED else before)
+    assert numba.get_num_threads() == before
+    with batch_threads(SERIAL_BATCH):
+        assert numba.get_num_threads() == before
+    model = BipedModel()
+    q = np.random.default_rng(3).uniform(-0.5, 0.5, (SERIAL_BATCH + 5, 8))
+    small, large = model.points_and_jacobians(q[:3], 1), model.points_and_jacobians(q, 1)
+    for a, b in zip(small, large):
+        np.testing.assert_array_equal(a, b[:3])

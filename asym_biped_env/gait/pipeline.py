@@ -13,9 +13,10 @@
 
 A checkpoint after every stage lets ``--resume`` continue.
 
-``design_paper_outputs_gait`` (the gait ``"paper-outputs"``): from the default gait, SLSQP
-rounds keep the paper's C1/C2 decoupling non-singular along both steps (checked densely), with
-the default gait's nominal margins; then the orbit is closed. Its heuristic selection is C1/C2.
+``design_paper_outputs_gait`` (for a gait ``"paper-outputs"``): from the default gait, SLSQP
+rounds constrain the paper's C1/C2 decoupling along both steps, with the default gait's nominal
+margins; the closed orbit is then checked on the dense output. On this model that check fails
+(:class:`NoGaitFound`, with the evidence), so no such gait ships.
 
 ``design_paper_x1_gait`` (the gait ``"paper-x1"``):
 
@@ -269,11 +270,12 @@ def _checkpoint(problem: GaitDesignProblem, vector: NDArray, params: BipedParams
             "phases": {"left": {"alpha": alpha.tolist()}}, "design": {"stages": log, "runtime_s": runtime}}
 
 
-# The gait "paper-outputs": the paper's own C1/C2 as the heuristic outputs (Sect. 3.1). Their
-# decoupling matrix changes sign near the middle of left support on the default gait (sigma_min
-# 0.038 at s = 0.44 between the design's points, 4e-3 on a design checked only at those points),
-# so sigma_min >= 0.05 is checked at every accepted point of a step whose points are at most
-# PAPER_OUTPUTS_CHECK_STEP apart, and verified on the 1 ms dense output.
+# The gait "paper-outputs": the paper's own C1/C2 as the heuristic outputs (Sect. 3.1). The
+# design constrains their sigma_min >= 0.05 at accepted points at most PAPER_OUTPUTS_CHECK_STEP
+# apart; the result is then checked on the 0.5 ms dense output. On this model the determinant of
+# C1's decoupling matrix changes sign in left support on every orbit tried (default gait at
+# s = 0.442, paper-x1 at 0.374), and SLSQP only moves the collapse between its check points, so
+# the check refuses the candidate (NoGaitFound) and no such gait ships.
 PAPER_OUTPUTS_LIMITS = replace(DEFAULT_LIMITS, min_decoupling_sigma=0.05)
 PAPER_OUTPUTS_CHECK_STEP = 0.003  # s
 PAPER_OUTPUTS_ROUNDS = (100, 100, 100, 100)  # SLSQP iterations per round; a checkpoint after each

@@ -21,7 +21,7 @@ from asym_biped_env.constraints.outputs import (ACTUATED, PAPER_C1, PAPER_C2, WA
                                               output_matrices, resolve_selection)
 from asym_biped_env.gait.gait import Gait
 from asym_biped_env.hybrid.step import StepOptions, simulate_steps
-from asym_biped_env.model.biped import N_U, Stance
+from asym_biped_env.model.biped import N_Q, N_U, Stance
 from asym_biped_env.motion import output_jacobian_times
 
 __all__ = ["CANDIDATE_SELECTIONS", "decoupling_along_orbit", "decoupling_profile", "decoupling_collapse",
@@ -75,7 +75,8 @@ def decoupling_profile(gait: Gait, selection, stance, record_dt: float = 5e-4) -
     N: by the matrix determinant lemma its determinant is affine in phi'."""
     stance = Stance(stance)
     model, prev = gait.model, stance.other
-    outputs = output_matrices(model, resolve_selection(selection)[stance - 1], stance, gait.q_minus[stance])
+    left, right = resolve_selection(selection)
+    outputs = output_matrices(model, left if stance == Stance.LEFT else right, stance, gait.q_minus[stance])
     imp = model.impact(gait.q_minus[prev], gait.dq_minus[prev], prev)
     opts = replace(_orbit_options(None), record=True, record_dt=record_dt)
     trajectory = simulate_steps(model, gait.with_outputs("actuated").phase(stance), imp.q_plus[None],
@@ -83,7 +84,7 @@ def decoupling_profile(gait: Gait, selection, stance, record_dt: float = 5e-4) -
     q, dq = trajectory["q"], trajectory["dq"]
     dtheta = -dq[:, 0] - 0.5 * dq[:, 2]
     D, H = model.dynamics(q, dq, stance)
-    X = np.linalg.solve(D, np.concatenate([np.broadcast_to(model.actuation_matrix, (len(q), 8, N_U)),
+    X = np.linalg.solve(D, np.concatenate([np.broadcast_to(model.actuation_matrix, (len(q), N_Q, N_U)),
                                            H[:, :, None]], axis=2))
     A, JX = np.empty((len(q), N_U, N_U)), np.empty((N_U, N_U + 1))
     for k in range(len(q)):

@@ -61,7 +61,7 @@ class StepOptions:
     decoupling_tolerance: float = 1e-3  # smallest singular value of (dy/dq) D^-1 B
     check_decoupling: bool = True
     # True: record sigma_min at every point (min_decoupling_sigma). False: the exact test
-    # sigma_min > decoupling_tolerance alone, about 2 us cheaper per point; min_decoupling_sigma is NaN.
+    # sigma_min > decoupling_tolerance alone, 2 us cheaper per point; min_decoupling_sigma is NaN.
     measure_decoupling: bool = True
     scuff_tolerance: float = 1e-6  # m, swing foot below -this before the guard is armed
     gains: MotionGains = field(default_factory=MotionGains)
