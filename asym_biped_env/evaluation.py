@@ -217,21 +217,15 @@ class _Batch:
     """``n`` robots of the native vector env, stepped only while they walk.
 
     The single place that touches the vector env's walkers (the batched core it shares with
-    the single env): it steps a subset of robots and sets the plant model for mismatch runs.
+    the single env): it steps a subset of robots.
     """
 
-    def __init__(self, n: int, max_steps: int, env_kwargs: dict, plant_params=None):
+    def __init__(self, n: int, max_steps: int, env_kwargs: dict):
         from asym_biped_env.envs.vector import AsymBipedVectorEnv
 
         self.env = AsymBipedVectorEnv(n, max_steps, **env_kwargs)
         self.config = self.env.config
         self.walkers = self.env._walkers
-        if plant_params is not None:
-            from asym_biped_env.model.biped import BipedModel
-
-            if self.config.param_noise > 0:
-                raise ValueError("model-mismatch conditions need param_noise=0")
-            self.walkers.models = [BipedModel(plant_params)] * n
 
     def reset(self, seeds: list[int]) -> np.ndarray:
         obs, _ = self.env.reset(seed=list(seeds))
@@ -343,15 +337,14 @@ def run_condition(cond: Condition, policies: dict, episodes: int, seed: int, env
     base_noise = np.broadcast_to(np.asarray(kw.pop("reset_noise", PAPER_RESET_NOISE), float), (3,))
     kw.update(outputs=cond.outputs, mode=cond.mode, reset_noise=tuple(cond.scale * base_noise))
     seeds = [seed + i for i in range(episodes)]
-    plant = None
-    if cond.mismatch:
+    if cond.mismatch:  # the simulated robot differs; the gait and the reference stay nominal
         nominal = EnvConfig.from_kwargs(**{**kw, "mode": "hzd"}).loaded_gait.params
-        plant = MISMATCHES[cond.mismatch](nominal)
-    batch = _Batch(episodes, max_steps, kw, plant)
+        kw["plant_params"] = MISMATCHES[cond.mismatch](nominal)
+    batch = _Batch(episodes, max_steps, kw)
     out = {}
     for name, policy in policies.items():
         if isinstance(policy, str) and policy == "reference":
-            nominal_cfg = EnvConfig.from_kwargs(**{**kw, "mode": "hzd"})
+            nominal_cfg = EnvConfig.from_kwargs(**{**kw, "mode": "hzd", "plant_params": None})
             policy = _cached_reference(nominal_cfg)
             if reference_cache is not None:
                 reference_cache[id(policy)] = policy

@@ -128,6 +128,11 @@ BAD_KWARGS = [
     ("observation_scale", (1.0, 1.0), "3 positive"),
     ("observation_clip", 0.0, "positive"),
     ("dt", -0.01, "positive"),
+    ("plant_params", {"m3": 2.0}, "BipedParams"),
+    ("reset_scale_range", (2.0, 1.0), "low <= high"),
+    ("reset_scale_range", (0.0, 1.0), "0 < low"),
+    ("reset_scale_range", 3.0, "(low, high)"),
+    ("reset_scale_range", (0.1, 1.0, 10.0), "(low, high)"),
     ("not_an_argument", 1, "expected some of"),
 ]
 
@@ -549,3 +554,49 @@ def test_render_leaves_the_matplotlib_backend_alone(env_kwargs):
     e.reset(seed=0)
     e.render()
     assert matplotlib.get_backend() == before
+
+
+# ----------------------------------------------------- the simulated robot, the reset scale
+def test_plant_params_simulate_another_robot_on_the_nominal_gait(env_kwargs):
+    """A mismatch: the plant differs, the gait and the reference gains do not."""
+    from dataclasses import replace
+
+    nominal = gym.make(ENV_ID, **env_kwargs)
+    params = nominal.unwrapped.gait.params
+    same = gym.make(ENV_ID, plant_params=params, **env_kwargs)
+    heavy = gym.make(ENV_ID, plant_params=replace(params, m3=1.05 * params.m3), **env_kwargs)
+    policy = EventBasedController.from_env(nominal)
+    for env in (same, heavy):
+        assert env.unwrapped.gait.params == params
+        np.testing.assert_array_equal(EventBasedController.from_env(env).gains[Stance.LEFT].K,
+                                      policy.gains[Stance.LEFT].K)
+    z = {}
+    for name, env in (("nominal", nominal), ("same", same), ("heavy", heavy)):
+        obs, _ = env.reset(seed=3)
+        _, _, _, _, info = env.step(policy.predict(obs)[0])
+        z[name] = info["z"]
+    np.testing.assert_array_equal(z["same"], z["nominal"])
+    assert np.max(np.abs(z["heavy"] - z["nominal"])) > 1e-4  # 5 % more torso mass walks differently
+    walkers = heavy.unwrapped._walkers  # the impact too is the plant's (it once was the gait's model)
+    q_plus, dq_plus = walkers._post_impact(np.array([0]), Stance(int(walkers.stance_prev[0])))
+    own = walkers.plant.impact(walkers.q_minus[0], walkers.dq_minus[0], Stance(int(walkers.stance_prev[0])))
+    assert walkers.plant.params.m3 == 1.05 * params.m3
+    np.testing.assert_array_equal(dq_plus[0], own.dq_plus)
+
+
+def test_reset_scale_range_draws_each_episode_its_multiple(env_kwargs):
+    from gymnasium.envs.registration import make_vec
+
+    noise = np.array([0.01, 0.05, 0.05])
+    n = 400
+
+    def deviations(**kw):
+        vec = make_vec(ENV_ID, num_envs=n, reset_noise=tuple(noise), **kw, **env_kwargs)
+        obs, _ = vec.reset(seed=0)
+        return obs[:, :3] * np.asarray(vec.unwrapped.config.observation_scale) / noise  # in units of the noise
+
+    fixed = np.abs(deviations(reset_scale_range=(3.0, 3.0)))
+    assert fixed.max() <= 3.0 and fixed.max() > 2.5 and np.mean(fixed.max(axis=1) > 1.0) > 0.5
+    spread = np.abs(deviations(reset_scale_range=(0.1, 10.0))).max(axis=1)
+    assert spread.max() <= 10.0 and spread.min() < 0.1 and np.mean(spread > 1.0) > 0.3  # log-uniform: half above 1
+    assert np.abs(deviations()).max() <= 1.0  # the default: the box itself

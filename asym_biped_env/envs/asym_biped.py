@@ -58,8 +58,20 @@ class AsymBipedEnv(gym.Env):
 
     The end of right support at ``z_2* + U(-reset_noise, reset_noise)``, by default the
     paper's perturbation (±0.01 rad on q2, ±0.05 rad/s on dtheta and dq2). ``reset(options=
-    {"perturbation": (dq2, ddtheta, ddq2)})`` sets an exact deviation; ``options={"state": (q,
+    {"perturbation": (q2, dtheta, dq2) deviation})`` sets an exact deviation; ``options={"state": (q,
     dq)}`` an exact pre-impact state of right support. Randomness comes from ``np_random``.
+
+    ``reset_scale_range=(low, high)`` draws each episode's multiple of ``reset_noise``
+    log-uniformly from ``[low, high]`` (for example (0.1, 10)), then the deviation within it;
+    the default None keeps the multiple at 1.
+
+    ## The simulated robot
+
+    ``plant_params`` (a ``BipedParams``) is the robot that is simulated, when it differs from the
+    one the gait was designed for: a model mismatch. The gait, its constraints and the
+    reference gains stay nominal. ``param_noise`` (a relative spread, < 0.5) draws each
+    episode's robot around it (or around the gait's robot): each link length, the hip width
+    and each mass, uniform within ±spread.
 
     ## Episode End
 
@@ -74,7 +86,8 @@ class AsymBipedEnv(gym.Env):
 
     ``gym.make("AsymBiped-v0", mode="hzd"|"full", params=BipedParams(...), gait=path or Gait,
     beta_scale=0.3, reset_noise=(0.01, 0.05, 0.05), outputs="heuristic"|"paper"|"actuated"|
-    (left names, right names), param_noise=0.0, friction_coefficient=0.6, torque_limit=None,
+    (left names, right names), param_noise=0.0, plant_params=None, reset_scale_range=None,
+    friction_coefficient=0.6, torque_limit=None,
     alive_bonus=1.0, deviation_weight=0.1, beta_weight=0.1, fall_penalty=10.0,
     observation_scale=(0.05, 0.25, 0.25), observation_clip=10.0, dt=None, render_mode=None)``.
 

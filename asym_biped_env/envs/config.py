@@ -51,6 +51,8 @@ class EnvConfig:
     reset_noise: tuple = (0.01, 0.05, 0.05)
     outputs: object = "heuristic"
     param_noise: float = 0.0
+    plant_params: BipedParams | None = None
+    reset_scale_range: tuple | None = None
     friction_coefficient: float = 0.6
     torque_limit: float | None = None
     alive_bonus: float = 1.0
@@ -90,6 +92,18 @@ class EnvConfig:
         set_("param_noise", _non_negative("param_noise", self.param_noise))
         if self.param_noise >= 0.5:
             raise ValueError(f"param_noise is a relative spread and must be < 0.5, found {self.param_noise}")
+        if self.plant_params is not None and not isinstance(self.plant_params, BipedParams):
+            raise ValueError(f"plant_params must be None (the gait's own robot) or a BipedParams, found "
+                             f"{type(self.plant_params).__name__}")
+        if self.reset_scale_range is not None:
+            try:
+                low, high = (_positive("reset_scale_range", v) for v in self.reset_scale_range)
+            except (TypeError, ValueError):
+                low = high = np.nan
+            if not low <= high:
+                raise ValueError(f"reset_scale_range must be None or (low, high) with 0 < low <= high (x reset_noise), "
+                                 f"found {self.reset_scale_range!r}")
+            set_("reset_scale_range", (low, high))
         set_("friction_coefficient", _positive("friction_coefficient", self.friction_coefficient))
         set_("torque_limit", _positive("torque_limit", self.torque_limit, allow_none=True))
         if self.torque_limit is not None and self.mode != "full":

@@ -54,8 +54,11 @@ class Walkers:
         self.gait = config.loaded_gait
         self.n = n
         self.options = config.step_options()
-        self.nominal = self.gait.model
-        self.models = [self.nominal] * n
+        # The simulated robot: the gait's own, or plant_params (a mismatch: the gait and the
+        # reference gains stay nominal); param_noise draws each episode's robot around it.
+        plant = config.plant_params
+        self.plant = self.gait.model if plant is None or plant == self.gait.params else BipedModel(plant)
+        self.models = [self.plant] * n
         self.stance_prev = np.full(n, int(Stance.RIGHT))
         self.q_minus = np.zeros((n, N_Q))
         self.dq_minus = np.zeros((n, N_Q))
@@ -65,7 +68,7 @@ class Walkers:
 
     # ---------------------------------------------------------------- reset
     def _sample_params(self, rng: np.random.Generator) -> BipedParams:
-        p = self.gait.params
+        p = self.plant.params
         spread = self.config.param_noise
         values = {f: getattr(p, f) * (1.0 + rng.uniform(-spread, spread)) for f in _RANDOMISED}
         return replace(p, **values)
@@ -88,7 +91,7 @@ class Walkers:
             if self.config.param_noise > 0:
                 self.models[i] = BipedModel(self._sample_params(g))
             if state is None and perturbation is None:
-                devs[k] = g.uniform(-noise, noise, size=3)
+                devs[k] = self._episode_scale(g) * g.uniform(-noise, noise, size=3)
         if state is not None:
             q, dq = (np.asarray(v, dtype=float) for v in state)
             shapes = ((N_Q,), (len(idx), N_Q))
@@ -114,6 +117,13 @@ class Walkers:
                 self.q_minus[group], self.dq_minus[group] = q, dq
             self.z_prev[idx] = z
         self.stance_prev[idx] = int(Stance.RIGHT)
+
+    def _episode_scale(self, rng: np.random.Generator) -> float:
+        """The episode's multiple of reset_noise: 1, or log-uniform in reset_scale_range."""
+        if self.config.reset_scale_range is None:
+            return 1.0
+        low, high = self.config.reset_scale_range
+        return float(np.exp(rng.uniform(np.log(low), np.log(high))))
 
     def _groups(self, idx, by_stance=True):
         """Robots that share a phase (the same coming stance), or one group when not by stance;
@@ -174,7 +184,7 @@ class Walkers:
     def _post_impact(self, group, prev: Stance):
         """Impact and relabeling of the robots' pre-impact states (their own models)."""
         if self.config.param_noise == 0:
-            imp = self.nominal.impact(self.q_minus[group], self.dq_minus[group], prev)
+            imp = self.plant.impact(self.q_minus[group], self.dq_minus[group], prev)
             return imp.q_plus, imp.dq_plus
         q_plus, dq_plus = np.empty((len(group), N_Q)), np.empty((len(group), N_Q))
         for k, i in enumerate(group):
