@@ -116,23 +116,30 @@ class AgentPolicy:
 
     If the agent was trained with another ``observation_scale`` or ``beta_scale`` (read from
     the run's ``config.yml``), observations and actions are converted, so beta means the
-    same in radians. VecNormalize statistics are applied when the run saved them.
+    same in radians. VecNormalize statistics are applied when the run saved them. A residual
+    agent (``residual_scale`` in its run) acts as beta = beta_ref(z) + residual_scale * action,
+    with the reference designed for the evaluation env.
     """
 
-    def __init__(self, model, obs_rms=None, train_env_kwargs: dict | None = None, path: str = "", algo: str = ""):
+    def __init__(self, model, obs_rms=None, train_env_kwargs: dict | None = None, path: str = "", algo: str = "",
+                 residual_scale: float | None = None):
         self.model = model
+        self.residual_scale = None if residual_scale is None else float(residual_scale)  # rad per action unit
         self.vecnormalize = obs_rms
         self.train_env_kwargs = dict(train_env_kwargs or {})
         self.path = path
         self.algo = algo
         self._eval_scale = None
         self._eval_beta = None
+        self._reference = None
 
     def bind(self, config) -> AgentPolicy:
-        """Set the evaluation env's units (an EnvConfig)."""
+        """Set the evaluation env's units (an EnvConfig), and a residual agent's reference."""
         self._eval_scale = np.asarray(config.observation_scale, float)
         self._eval_beta = float(config.beta_scale)
         self._eval_clip = float(config.observation_clip)
+        if self.residual_scale is not None:
+            self._reference = reference_policy(config.loaded_gait, config)
         return self
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
@@ -147,7 +154,11 @@ class AgentPolicy:
         actions, state = self.model.predict(obs, state=state, episode_start=episode_start,
                                             deterministic=deterministic)
         actions = np.asarray(actions, dtype=np.float64)
-        if self._eval_beta is not None:
+        if self.residual_scale is not None:
+            if self._reference is None:
+                raise RuntimeError("a residual agent needs bind(env config) first: its reference is designed there")
+            actions = self._reference.predict(observation)[0] + actions * self.residual_scale / self._eval_beta
+        elif self._eval_beta is not None:
             actions = actions * float(self.train_env_kwargs.get("beta_scale", self._eval_beta)) / self._eval_beta
         return np.clip(actions, -1.0, 1.0).astype(np.float32), state
 
@@ -209,7 +220,7 @@ def load_agent(path: str | pathlib.Path, algo: str | None = None) -> AgentPolicy
             with open(cand, "rb") as fh:
                 obs_rms = pickle.load(fh)  # a VecNormalize without its venv: normalize_obs works
             break
-    return AgentPolicy(model, obs_rms, run_cfg.get("env_kwargs") or {}, str(p), algo)
+    return AgentPolicy(model, obs_rms, run_cfg.get("env_kwargs") or {}, str(p), algo, run_cfg.get("residual_scale"))
 
 
 # --------------------------------------------------------------------- running
@@ -360,6 +371,8 @@ def default_policies(agents=()) -> dict:
     policies = {"reference": "reference", "beta0": ZeroAction()}
     for a in agents:
         name = a.algo or "agent"
+        if a.residual_scale is not None:
+            name = f"residual-{name}"
         base, k = name, 2
         while name in policies:
             name, k = f"{base}_{k}", k + 1
@@ -401,7 +414,7 @@ def _describe(policy) -> dict:
     if isinstance(policy, str):
         return {"kind": "EventBasedController", "design": "lqr", "gains": "designed on the nominal model, hzd"}
     if isinstance(policy, AgentPolicy):
-        return {"kind": "sb3", "algo": policy.algo, "path": policy.path,
+        return {"kind": "sb3", "algo": policy.algo, "path": policy.path, "residual_scale": policy.residual_scale,
                 "train_env_kwargs": _jsonable(policy.train_env_kwargs)}
     return {"kind": type(policy).__name__}
 

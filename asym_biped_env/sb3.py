@@ -24,13 +24,19 @@ def _vec_env_base():
     return VecEnv
 
 
-def make_vec_env(n_envs: int = 8, max_episode_steps: int | None = 50, seed: int | None = None, **kwargs):
-    """An SB3 ``VecEnv`` of ``n_envs`` robots batched in numpy; kwargs as for AsymBiped-v0."""
+def make_vec_env(n_envs: int = 8, max_episode_steps: int | None = 50, seed: int | None = None, wrapper=None,
+                 **kwargs):
+    """An SB3 ``VecEnv`` of ``n_envs`` robots batched in numpy; kwargs as for AsymBiped-v0.
+
+    ``wrapper``: a function applied to the native vector env first, which returns a Gymnasium
+    ``VectorWrapper`` with the native env's ``reset_envs`` (for example
+    ``controllers.residual.ResidualVectorWrapper``)."""
     VecEnv = _vec_env_base()
 
     class _SB3VecEnv(VecEnv):
         def __init__(self):
-            self.native = AsymBipedVectorEnv(n_envs, max_episode_steps, **kwargs)
+            native = AsymBipedVectorEnv(n_envs, max_episode_steps, **kwargs)
+            self.native = native if wrapper is None else wrapper(native)
             super().__init__(n_envs, self.native.single_observation_space, self.native.single_action_space)
             if seed is not None:
                 self.seed(seed)  # env i gets seed + i, as SB3's own VecEnvs
@@ -92,14 +98,18 @@ def make_vec_env(n_envs: int = 8, max_episode_steps: int | None = 50, seed: int 
         def close(self):
             self.native.close()
 
+        def _owner(self, attr_name):
+            """The wrapper when it has the attribute, else the native env beneath."""
+            return self.native if hasattr(self.native, attr_name) else self.native.unwrapped
+
         def get_attr(self, attr_name, indices=None):
-            return [getattr(self.native, attr_name) for _ in self._get_indices(indices)]
+            return [getattr(self._owner(attr_name), attr_name) for _ in self._get_indices(indices)]
 
         def set_attr(self, attr_name, value, indices=None):
-            setattr(self.native, attr_name, value)
+            setattr(self._owner(attr_name), attr_name, value)
 
         def env_method(self, method_name, *args, indices=None, **kw):
-            return [getattr(self.native, method_name)(*args, **kw) for _ in self._get_indices(indices)]
+            return [getattr(self._owner(method_name), method_name)(*args, **kw) for _ in self._get_indices(indices)]
 
         def env_is_wrapped(self, wrapper_class, indices=None):
             return [False for _ in self._get_indices(indices)]

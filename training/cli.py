@@ -34,6 +34,16 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, found {text!r}") from None
+    if not (value > 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a positive number, found {text!r}")
+    return value
+
+
 def _non_negative_int(text: str) -> int:
     return 0 if text.strip() == "0" else _timesteps(text)
 
@@ -84,6 +94,9 @@ def add_train_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
     p.add_argument("--n-eval-episodes", type=_positive_int, default=16, help="episodes per evaluation (default 16)")
     p.add_argument("--checkpoint-freq", type=_non_negative_int, default=20_000,
                    help="walking steps between checkpoints, 0 for none (default 20000)")
+    p.add_argument("--residual-scale", type=_positive_float, default=None, metavar="RAD",
+                   help="train a residual agent: beta = beta_ref(z) + RAD * action, beta_ref the reference "
+                   "policy (controllers.residual; 0.05 is DEFAULT_RESIDUAL_SCALE)")
     p.add_argument("--verbose", type=int, default=0, help="SB3 verbosity (default 0)")
     p.set_defaults(func=_cmd_train)
     return p

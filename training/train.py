@@ -58,6 +58,7 @@ class TrainConfig:
     n_eval_episodes: int = 16
     checkpoint_freq: int = 20_000  # walking steps between checkpoints (0: none)
     max_episode_steps: int = 50
+    residual_scale: float | None = None  # rad per action unit: a residual agent (controllers.residual)
     torch_threads: int = 1
     verbose: int = 0
 
@@ -229,8 +230,16 @@ def train(cfg: TrainConfig, callbacks=(), log=print) -> TrainResult:
     normalize = run["normalize"]
     off_policy = cfg.algo in OFF_POLICY
 
+    wrapper = None
+    if cfg.residual_scale is not None:  # beta = beta_ref(z) + residual_scale * action
+        from controllers.residual import ResidualVectorWrapper
+
+        def wrapper(native):
+            return ResidualVectorWrapper(native, cfg.residual_scale)
+
     def make(n, seed):
-        return VecMonitor(make_vec_env(n, max_episode_steps=cfg.max_episode_steps, seed=seed, **env_kwargs))
+        return VecMonitor(make_vec_env(n, max_episode_steps=cfg.max_episode_steps, seed=seed, wrapper=wrapper,
+                                       **env_kwargs))
 
     venv = make(n_envs, cfg.seed)
     resume = pathlib.Path(cfg.resume) if cfg.resume else None
@@ -256,7 +265,7 @@ def train(cfg: TrainConfig, callbacks=(), log=print) -> TrainResult:
 
     record = {
         "algo": cfg.algo, "env_id": ENV_ID, "seed": cfg.seed, "total_timesteps": total, "n_envs": n_envs,
-        "env_kwargs": env_kwargs, "max_episode_steps": cfg.max_episode_steps,
+        "env_kwargs": env_kwargs, "max_episode_steps": cfg.max_episode_steps, "residual_scale": cfg.residual_scale,
         "hyperparams_file": str(pathlib.Path(cfg.config) if cfg.config else HYPERPARAMS_DIR / f"{cfg.algo}.yml"),
         "hyperparams": hp, "eval_freq": cfg.eval_freq, "n_eval_episodes": cfg.n_eval_episodes,
         "checkpoint_freq": cfg.checkpoint_freq, "resume": str(resume) if resume else None,

@@ -1,0 +1,98 @@
+"""Residual reinforcement learning on AsymBiped-v0: the agent corrects the reference's beta.
+
+The wrapped env's action ``a`` in [-1, 1]^6 is a correction to the reference policy:
+
+    beta = beta_ref(z) + residual_scale * a
+
+(residual RL: Johannink et al. 2019, "Residual Reinforcement Learning for Robot Control";
+Silver et al. 2018, "Residual Policy Learning"). With ``a = 0`` the wrapped env walks exactly
+as the reference does, so the agent starts from a stabilising policy and learns what the
+linear event controller misses. The observation, reward and episode end are the env's.
+
+:class:`ResidualWrapper` wraps ``gym.make("AsymBiped-v0", ...)``; :class:`ResidualVectorWrapper`
+wraps the native vector env (``gym.make_vec``), and through ``make_vec_env(wrapper=...)`` of
+:mod:`asym_biped_env.sb3` the SB3 adapter. ``EventBasedController.from_env`` works through both.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import VectorWrapper
+
+from controllers.event_based import EventBasedController, _env_config
+
+__all__ = ["DEFAULT_RESIDUAL_SCALE", "ResidualWrapper", "ResidualVectorWrapper"]
+
+# rad of beta per unit of action. The reference's own beta from the paper's box reaches
+# 0.02-0.07 rad per joint at its 99th percentile (0.19 rad at most, in the first step).
+DEFAULT_RESIDUAL_SCALE = 0.05
+
+
+class _Residual:
+    """The correction shared by both wrappers: the env action of a residual action."""
+
+    def _init_residual(self, env, residual_scale: float, reference) -> None:
+        config = _env_config(env)
+        try:
+            scale = float(residual_scale)
+        except (TypeError, ValueError):
+            scale = np.nan
+        if not (np.isfinite(scale) and scale > 0):
+            raise ValueError(f"residual_scale must be a positive number of rad per action unit, found "
+                             f"{residual_scale!r}")
+        self.reference = EventBasedController.from_env(env) if reference is None else reference
+        self.residual_scale = scale
+        self._per_unit = scale / config.beta_scale  # env action units per residual action unit
+        self._obs = None
+
+    def _env_action(self, action) -> np.ndarray:
+        """beta_ref(z) / beta_scale + (residual_scale / beta_scale) a: the env clips it to [-1, 1]."""
+        if self._obs is None:
+            raise RuntimeError("reset the residual env before stepping it")
+        action = np.asarray(action, dtype=float)
+        return self.reference.predict(self._obs)[0] + self._per_unit * action
+
+
+class ResidualWrapper(_Residual, gym.Wrapper):
+    """AsymBiped-v0 whose action corrects the reference policy's beta (see the module)."""
+
+    def __init__(self, env: gym.Env, residual_scale: float = DEFAULT_RESIDUAL_SCALE,
+                 reference: EventBasedController | None = None):
+        gym.Wrapper.__init__(self, env)
+        self._init_residual(env, residual_scale, reference)
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self._obs = obs
+        return obs, info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(self._env_action(action))
+        self._obs = obs
+        return obs, reward, terminated, truncated, {**info, "residual_action": np.asarray(action, dtype=float)}
+
+
+class ResidualVectorWrapper(_Residual, VectorWrapper):
+    """The native vector env whose actions correct the reference policy's beta, robot by robot."""
+
+    def __init__(self, env, residual_scale: float = DEFAULT_RESIDUAL_SCALE,
+                 reference: EventBasedController | None = None):
+        VectorWrapper.__init__(self, env)
+        self._init_residual(env, residual_scale, reference)
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self._obs = obs.copy()
+        return obs, info
+
+    def step(self, actions):
+        obs, rewards, terminated, truncated, info = self.env.step(self._env_action(actions))
+        self._obs = obs.copy()
+        return obs, rewards, terminated, truncated, info
+
+    def reset_envs(self, idx) -> np.ndarray:
+        """As the native env's (same-step autoreset for the SB3 adapter)."""
+        obs = self.env.reset_envs(idx)
+        self._obs[np.atleast_1d(idx)] = obs
+        return obs
