@@ -96,7 +96,7 @@ def add_train_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
                    help="walking steps between checkpoints, 0 for none (default 20000)")
     p.add_argument("--residual-scale", type=_positive_float, default=None, metavar="RAD",
                    help="train a residual agent: beta = beta_ref(z) + RAD * action, beta_ref the reference "
-                   "policy (controllers.residual; 0.05 is DEFAULT_RESIDUAL_SCALE)")
+                   "policy (controllers.residual; its DEFAULT_RESIDUAL_SCALE is 0.02)")
     p.add_argument("--verbose", type=int, default=0, help="SB3 verbosity (default 0)")
     p.set_defaults(func=_cmd_train)
     return p
