@@ -25,12 +25,11 @@ from controllers.event_based import EventBasedController, _env_config
 __all__ = ["DEFAULT_RESIDUAL_SCALE", "ResidualWrapper", "ResidualVectorWrapper"]
 
 # rad of beta per unit of action, chosen by measurement on the default gait (100 episodes of
-# 50 steps from the paper's box, benchmarks/bench_exploration.py): the reference with uniform
-# noise added to its beta on every
-# joint at every step walks 97 % at +-0.01 rad (as without noise), 29 % at +-0.03, 0 % at
-# +-0.1. With the policies' log_std_init = -1 (std 0.37 per unit) this scale explores with a
-# std of 0.0074 rad, inside that tolerance. (The reference's own beta reaches 0.02-0.07 rad
-# per joint at its 99th percentile there.)
+# 50 steps from the paper's box, benchmarks/bench_exploration.py). With uniform noise added to
+# its beta on every joint at every step, the reference walks 97 % at +-0.01 rad (as without
+# noise), 29 % at +-0.03 and 0 % at +-0.1. With the policies' log_std_init = -1 (std 0.37 per
+# unit) this scale explores with a std of 0.0074 rad, inside that tolerance. (The reference's
+# own beta reaches 0.02-0.07 rad per joint at its 99th percentile there.)
 DEFAULT_RESIDUAL_SCALE = 0.02
 
 
