@@ -139,7 +139,7 @@ class AgentPolicy:
         self._eval_beta = float(config.beta_scale)
         self._eval_clip = float(config.observation_clip)
         if self.residual_scale is not None:
-            self._reference = reference_policy(config.loaded_gait, config)
+            self._reference = _cached_reference(config)
         return self
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):

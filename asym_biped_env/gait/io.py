@@ -20,7 +20,7 @@ from asym_biped_env.model.biped import BipedModel, Stance
 from asym_biped_env.params import BipedParams
 
 __all__ = ["FORMAT", "DEFAULT_GAIT", "GAITS", "gait_path", "gait_to_dict", "save_gait", "load_gait",
-           "GaitMismatchError"]
+           "gait_from_dict", "GaitMismatchError"]
 
 FORMAT = "asym-biped-gait/1"
 _KEYS = {Stance.LEFT: "left", Stance.RIGHT: "right"}
@@ -49,7 +49,7 @@ def gait_path(gait: str | pathlib.Path | None) -> pathlib.Path:
     if gait is None:
         return _default_path()
     if isinstance(gait, str) and gait in GAITS:
-        return _default_path() if gait == "default" else _data_path(gait)
+        return _data_path(gait)
     path = pathlib.Path(gait)
     if isinstance(gait, str) and path.suffix != ".json" and len(path.parts) == 1 and not path.exists():
         raise ValueError(f"unknown gait {gait!r}: the shipped gaits are {sorted(GAITS)}, or give a gait file's path")
@@ -96,8 +96,16 @@ def load_gait(path: str | pathlib.Path | None = None, params: BipedParams | None
         data = json.loads(path.read_text())
     except FileNotFoundError:
         raise FileNotFoundError(f"no gait file at {path}") from None
+    return gait_from_dict(data, params, outputs, source=path)
+
+
+def gait_from_dict(data: dict, params: BipedParams | None = None, outputs="heuristic",
+                   source: str | pathlib.Path = "gait data") -> Gait:
+    """The Gait of a gait file's content (:func:`load_gait` without the file); ``source`` names
+    it in errors and in ``Gait.source``."""
+    name = pathlib.Path(source).name
     if data.get("format") != FORMAT:
-        raise ValueError(f"{path} is not a gait file of format {FORMAT!r} (found {data.get('format')!r})")
+        raise ValueError(f"{source} is not a gait file of format {FORMAT!r} (found {data.get('format')!r})")
     designed = BipedParams.from_dict(data["params"])
     if params is not None:
         if not isinstance(params, BipedParams):
@@ -105,7 +113,7 @@ def load_gait(path: str | pathlib.Path | None = None, params: BipedParams | None
         if params != designed:
             diff = {k: (v, getattr(designed, k)) for k, v in params.to_dict().items() if v != getattr(designed, k)}
             raise GaitMismatchError(
-                f"the gait {path.name} was designed for other parameters (yours vs the gait's: {diff}); "
+                f"the gait {name} was designed for other parameters (yours vs the gait's: {diff}); "
                 f"design a gait for yours with `asym-biped gait design --params PARAMS.json --out GAIT.json`")
     if isinstance(outputs, str) and outputs == "heuristic":
         selection = (tuple(data["heuristic_outputs"]["left"]), tuple(data["heuristic_outputs"]["right"]))
@@ -121,4 +129,4 @@ def load_gait(path: str | pathlib.Path | None = None, params: BipedParams | None
         outputs_v = output_matrices(model, names, stance, q_minus[stance])
         phases[stance] = PhaseSpec(stance, np.array(ph["alpha"]), ph["theta_ini"], ph["theta_f"], outputs_v,
                                    RollProfile.from_dict(ph["roll"]))
-    return Gait(designed, phases, q_minus, dq_minus, selection, source=str(path), design=data.get("design", {}))
+    return Gait(designed, phases, q_minus, dq_minus, selection, source=str(source), design=data.get("design", {}))

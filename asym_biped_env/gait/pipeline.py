@@ -115,6 +115,14 @@ MIN_SCALE_STEP = 0.02
 MAX_ROBUST_STAGES = 14
 
 
+def _resumed(start: dict, params: BipedParams) -> tuple[list, float]:
+    """The design log and runtime of a gait file or checkpoint a pipeline wrote; refused when it
+    was designed for other parameters."""
+    if BipedParams.from_dict(start["params"]) != params:
+        raise ValueError("the start gait was designed for other parameters")
+    return list(start["design"]["stages"]), float(start["design"].get("runtime_s", 0.0))
+
+
 def _start_vector(problem: GaitDesignProblem, data: dict) -> NDArray:
     """The decision vector of a gait file or checkpoint, bit-exact: x2^-, the middle Bezier
     rows, and x1^- when the problem leaves it free."""
@@ -143,12 +151,9 @@ def design_paper_x1_gait(params: BipedParams | None = None, rounds=ROUNDS, start
         vector = problem.pack(np.r_[SEED["x2_minus_q"], SEED["x2_minus_dq"]],
                               (np.array([SEED["alpha_1_2"], SEED["alpha_1_3"]]),))
     else:
-        if BipedParams.from_dict(start["params"]) != params:
-            raise ValueError("the start gait was designed for other parameters")
+        stages, runtime = _resumed(start, params)
         vector = _start_vector(problem, start)
-        stages = list(start["design"]["stages"])
         done = sum(1 for st in stages if st["stage"] == "optimal")
-        runtime = float(start["design"].get("runtime_s", 0.0))
     for iterations, limits in rounds[done:]:
         problem = GaitDesignProblem(params, x1, limits=limits)
         result = design_gait(problem, vector, max_iterations=iterations, stages=("optimal",), verbose=verbose)
@@ -208,11 +213,8 @@ def design_default_gait(params: BipedParams | None = None, stages=ROBUST_STAGES,
         vector, closing = _close(params, vector, DEFAULT_LIMITS, verbose)
         log += closing
     else:
-        if BipedParams.from_dict(start["params"]) != params:
-            raise ValueError("the start gait was designed for other parameters")
+        log, runtime = _resumed(start, params)
         vector = _start_vector(problem, start)
-        log = list(start["design"]["stages"])
-        runtime = float(start["design"].get("runtime_s", 0.0))
     reached = max([st["scale"] for st in log if st["stage"] == "robust"], default=0.0)
     for _ in range(MAX_ROBUST_STAGES - sum(st["stage"] == "robust" for st in log)):
         targets = [(scale, n) for scale, n in stages if scale > reached + 1e-12]
@@ -298,14 +300,13 @@ def design_paper_outputs_gait(params: BipedParams | None = None, rounds=PAPER_OU
     t0 = time.perf_counter()
     params = params or BipedParams()
     begin = start or json.loads(gait_path("default").read_text())
-    if BipedParams.from_dict(begin["params"]) != params:
-        raise ValueError("the start gait was designed for other parameters")
+    log, runtime = _resumed(begin, params)
+    if start is None:  # the default gait's own record is not this pipeline's
+        log, runtime = [], 0.0
     x1 = np.r_[begin["x_minus"]["left"]["q"], begin["x_minus"]["left"]["dq"]]
     problem = GaitDesignProblem(params, x1, free_x1=True, heuristic=(PAPER_C1, PAPER_C2), limits=PAPER_OUTPUTS_LIMITS)
     problem.options = replace(problem.options, max_step=PAPER_OUTPUTS_CHECK_STEP)
     vector = _start_vector(problem, begin)
-    log = list(start["design"]["stages"]) if start else []
-    runtime = float(start["design"].get("runtime_s", 0.0)) if start else 0.0
     for iterations in rounds[sum(st["stage"] == "optimal" for st in log):]:
         result = design_gait(problem, vector, max_iterations=iterations, stages=("optimal",), verbose=verbose)
         vector = result.vector
@@ -340,16 +341,10 @@ class NoGaitFound(RuntimeError):
 def _check_dense_decoupling(data: dict, min_sigma: float) -> None:
     """The heuristic decoupling of a gait file on the 0.5 ms dense output, into its record;
     NoGaitFound when sigma_min falls below ``min_sigma`` anywhere."""
-    import pathlib
-    import tempfile
-
-    from asym_biped_env.gait.io import load_gait
+    from asym_biped_env.gait.io import gait_from_dict
     from asym_biped_env.gait.selection import decoupling_collapse
 
-    with tempfile.TemporaryDirectory() as tmp:
-        path = pathlib.Path(tmp) / "gait.json"
-        path.write_text(json.dumps(data))
-        gait = load_gait(path, outputs="heuristic")
+    gait = gait_from_dict(data, outputs="heuristic")
     collapse = decoupling_collapse(gait, gait.selection)
     data["design"]["decoupling_dense"] = collapse
     worst = min(collapse, key=lambda phase: collapse[phase]["min_sigma"])
@@ -438,14 +433,8 @@ def _closed_loop_success(gait, ranked: dict, rolls: dict) -> float:
 
 def _residuals(data: dict, fixed_point_residual) -> dict:
     """||P(z*) - z*|| of the saved gait under the tight and the fast integrators."""
-    import pathlib
-    import tempfile
+    from asym_biped_env.gait.io import gait_from_dict
 
-    from asym_biped_env.gait.io import load_gait
-
-    with tempfile.TemporaryDirectory() as tmp:
-        path = pathlib.Path(tmp) / "gait.json"
-        path.write_text(json.dumps(data))
-        gait = load_gait(path, outputs="actuated")
-        return {name: float(np.linalg.norm(fixed_point_residual(gait, opts)["return"]))
-                for name, opts in (("tight", TIGHT), ("fast", FAST))}
+    gait = gait_from_dict(data, outputs="actuated")
+    return {name: float(np.linalg.norm(fixed_point_residual(gait, opts)["return"]))
+            for name, opts in (("tight", TIGHT), ("fast", FAST))}
