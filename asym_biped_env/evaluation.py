@@ -8,7 +8,8 @@ batch, so a fall costs no further simulation.
 Metrics of one method on one condition (``episodes`` seeded episodes of ``max_steps`` = 50
 walking steps, the registered time limit):
 
-* ``success_rate``: fraction of episodes that take all ``max_steps`` steps without a failure;
+* ``success_rate``: fraction of episodes that take all ``max_steps`` steps without a failure,
+  and ``success_interval``: its 95 % Wilson interval;
 * ``convergence_rate``: fraction of episodes that succeed *and* end with a scaled section
   deviation ``||(z - z*) / observation_scale||_2`` below :data:`CONVERGENCE_THRESHOLD`
   (0.05: about 2.5 mrad on q2 and 12.5 mrad/s on the rates with the default scale; the
@@ -20,10 +21,14 @@ walking steps, the registered time limit):
 * ``mean_steps``: mean number of successful steps (the steps before a fall);
 * ``failures``: counts of ``StepResult.failure`` reasons.
 
-Conditions (issue 7, section 2): the paper's perturbation (``x1``), the basin sweep (the
-reset noise scaled x1, x2, x5, x10, x20), model mismatch (torso mass +-20 %, leg lengths
-+-5 %, left and right legs swapped; the reference gains stay designed on the nominal model),
-the full-order mode, each for the heuristic and the actuated output sets.
+Conditions: the paper's perturbation (``x1``), the basin sweep (:data:`BASIN_SCALES` times the
+paper's box), model mismatch (torso mass +-20 %, leg lengths +-5 %, left and right legs
+swapped; the gait and the reference gains stay those of the nominal model), a lower friction
+coefficient (:data:`LOW_FRICTION`), the full-order mode, each for the heuristic and the
+actuated output sets.
+
+Aggregates over the conditions (IQM and mean with stratified-bootstrap intervals, rliable) come
+from :mod:`asym_biped_env.statistics` when the ``stats`` extra is installed.
 
 Suites: ``"paper"`` (the default of ``asym-biped evaluate``: x1, heuristic outputs),
 ``"quick"`` (the basin sweep, heuristic outputs) and ``"full"`` (everything).
@@ -43,7 +48,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-__all__ = ["CONVERGENCE_THRESHOLD", "CONTRACTION_FLOOR", "SUITES", "BASIN_SCALES", "MISMATCHES", "Condition",
+from asym_biped_env.statistics import aggregate, wilson_interval
+
+__all__ = ["CONVERGENCE_THRESHOLD", "CONTRACTION_FLOOR", "SUITES", "BASIN_SCALES", "MISMATCHES", "LOW_FRICTION",
+           "Condition", "method_groups", "PRETRAINED", "pretrained_dir",
            "suite_conditions", "run_condition", "run_suite", "load_agent", "AgentPolicy", "reference_policy",
            "format_table", "write_results", "parse_env_kwargs", "evaluate_main"]
 
@@ -61,6 +69,10 @@ MISMATCHES = {
     "swapped_asymmetry": lambda p: p.mirrored(),
 }
 PAPER_RESET_NOISE = (0.01, 0.05, 0.05)  # rad, rad/s, rad/s: the paper's perturbation
+# The lower friction coefficient of the "friction" condition. The default gait's friction ratio
+# peaks at 0.347; at 1x the reference walks 97 % of 100 episodes at mu = 0.45, 73 % at 0.4
+# (the others slip) and 6 % at 0.35.
+LOW_FRICTION = 0.4
 
 
 # ------------------------------------------------------------------ conditions
@@ -68,17 +80,20 @@ PAPER_RESET_NOISE = (0.01, 0.05, 0.05)  # rad, rad/s, rad/s: the paper's perturb
 class Condition:
     """One evaluation setting: output set, perturbation scale, plant mismatch, mode."""
 
-    group: str  # "paper", "basin", "mismatch" or "full_order"
+    group: str  # "paper", "basin", "mismatch", "friction" or "full_order"
     outputs: str = "heuristic"
     scale: float = 1.0
     mismatch: str | None = None
     mode: str = "hzd"
+    friction: float | None = None  # None: the env's friction coefficient
 
     @property
     def name(self) -> str:
         parts = [self.outputs, f"x{self.scale:g}"]
         if self.mismatch:
             parts.append(self.mismatch)
+        if self.friction is not None:
+            parts.append(f"mu{self.friction:g}")
         if self.mode != "hzd":
             parts.append(self.mode)
         return "/".join(parts)
@@ -97,6 +112,7 @@ def suite_conditions(suite: str = "paper", scales=BASIN_SCALES, output_sets=OUTP
     for outputs in output_sets:
         out += [Condition("paper" if s == 1 else "basin", outputs, float(s)) for s in scales]
         out += [Condition("mismatch", outputs, 1.0, m) for m in mismatches]
+        out.append(Condition("friction", outputs, 1.0, friction=LOW_FRICTION))
         out.append(Condition("full_order", outputs, 1.0, None, "full"))
     return out
 
@@ -132,6 +148,12 @@ class AgentPolicy:
         self._eval_scale = None
         self._eval_beta = None
         self._reference = None
+
+    @property
+    def method(self) -> str:
+        """The method's name: the algorithm, ``residual-<algo>`` for a residual agent."""
+        name = self.algo or "agent"
+        return f"residual-{name}" if self.residual_scale is not None else name
 
     def bind(self, config) -> AgentPolicy:
         """Set the evaluation env's units (an EnvConfig), and a residual agent's reference."""
@@ -174,8 +196,24 @@ def _read_run_config(directory: pathlib.Path) -> dict:
     return yaml.safe_load(cfg.read_text()) or {}
 
 
+PRETRAINED = ("ppo", "sac", "residual-ppo")
+
+
+def pretrained_dir(name: str) -> pathlib.Path:
+    """The directory of a shipped agent (``training/agents/<name>``: model, statistics, config)."""
+    import importlib.resources
+
+    if name not in PRETRAINED:
+        raise ValueError(f"no pretrained agent {name!r}; the shipped ones are {list(PRETRAINED)}")
+    path = pathlib.Path(str(importlib.resources.files("training") / "agents" / name))
+    if not (path / "model.zip").exists():
+        raise FileNotFoundError(f"the pretrained agent {name!r} is missing from this install ({path})")
+    return path
+
+
 def load_agent(path: str | pathlib.Path, algo: str | None = None) -> AgentPolicy:
-    """Load an SB3 agent: a ``model.zip`` (or a run directory holding one), ``[algo:]PATH``.
+    """Load an SB3 agent: a ``model.zip`` (or a run directory holding one), ``[algo:]PATH``, or
+    ``pretrained:NAME`` for a shipped agent (:data:`PRETRAINED`).
 
     The algorithm comes from ``algo``, a ``ppo:`` prefix, the run's ``config.yml``, or else
     each of PPO, SAC, TD3, A2C is tried. ``vecnormalize.pkl`` next to the model is applied.
@@ -187,6 +225,8 @@ def load_agent(path: str | pathlib.Path, algo: str | None = None) -> AgentPolicy
                           '`pip install "asym-biped[train]"`') from exc
 
     text = str(path)
+    if text.startswith("pretrained:"):
+        text = str(pretrained_dir(text.split(":", 1)[1]))
     if algo is None and ":" in text and text.split(":", 1)[0].lower() in ("ppo", "sac", "td3", "a2c"):
         algo, text = text.split(":", 1)
     p = pathlib.Path(text)
@@ -304,6 +344,7 @@ def run_policy(policy, batch: _Batch, seeds: list[int], max_steps: int, record: 
     counts = collections.Counter(f for f in failures if f is not None)
     return {
         "success_rate": float(success.mean()),
+        "success_interval": list(wilson_interval(int(success.sum()), n)),
         "convergence_rate": float(converged.mean()),
         "contraction_per_cycle": float(np.median(contraction)) if contraction else None,
         "mean_abs_beta": abs_beta_sum / beta_count if beta_count else 0.0,
@@ -347,6 +388,8 @@ def run_condition(cond: Condition, policies: dict, episodes: int, seed: int, env
     kw = dict(env_kwargs or {})
     base_noise = np.broadcast_to(np.asarray(kw.pop("reset_noise", PAPER_RESET_NOISE), float), (3,))
     kw.update(outputs=cond.outputs, mode=cond.mode, reset_noise=tuple(cond.scale * base_noise))
+    if cond.friction is not None:
+        kw["friction_coefficient"] = cond.friction
     seeds = [seed + i for i in range(episodes)]
     if cond.mismatch:  # the simulated robot differs; the gait and the reference stay nominal
         nominal = EnvConfig.from_kwargs(**{**kw, "mode": "hzd"}).loaded_gait.params
@@ -370,10 +413,8 @@ def default_policies(agents=()) -> dict:
 
     policies = {"reference": "reference", "beta0": ZeroAction()}
     for a in agents:
-        name = a.algo or "agent"
-        if a.residual_scale is not None:
-            name = f"residual-{name}"
-        base, k = name, 2
+        name = base = a.method
+        k = 2
         while name in policies:
             name, k = f"{base}_{k}", k + 1
         policies[name] = a
@@ -392,7 +433,7 @@ def run_suite(suite: str = "paper", agents=(), episodes: int = 20, seed: int = 0
         "seeds": [seed + i for i in range(episodes)],
         "convergence_threshold": CONVERGENCE_THRESHOLD, "contraction_floor": CONTRACTION_FLOOR,
         "env_kwargs": {k: _jsonable(v) for k, v in (env_kwargs or {}).items()},
-        "methods": {n: _describe(p) for n, p in policies.items()},
+        "methods": {n: {**_describe(p), "group": getattr(p, "method", n)} for n, p in policies.items()},
         "conditions": [],
     }
     t0 = time.perf_counter()
@@ -402,12 +443,31 @@ def run_suite(suite: str = "paper", agents=(), episodes: int = 20, seed: int = 0
         res = run_condition(cond, policies, episodes, seed, env_kwargs, max_steps,
                             record if cond.group == "paper" else 0, cache)
         results["conditions"].append({"name": cond.name, "group": cond.group, "outputs": cond.outputs,
-                                      "scale": cond.scale, "mismatch": cond.mismatch, "mode": cond.mode,
-                                      "results": res})
+                                      "scale": cond.scale, "mismatch": cond.mismatch, "friction": cond.friction,
+                                      "mode": cond.mode, "results": res})
     for ref in cache.values():
         results["methods"]["reference"].setdefault("designs", []).append(_jsonable(ref.summary()))
     results["wall_time"] = time.perf_counter() - t0
     return results
+
+
+def method_groups(results: dict) -> dict[str, list[str]]:
+    """The methods of a result, pooled by method (the seeds of one algorithm form one group)."""
+    groups: dict[str, list[str]] = {}
+    for name, info in results["methods"].items():
+        groups.setdefault(info.get("group", name), []).append(name)
+    return groups
+
+
+def add_aggregates(results: dict, reps: int = 2000) -> bool:
+    """Put rliable's IQM and mean over the conditions into ``results["aggregates"]``; False
+    (with a note in the results) when the stats extra is missing."""
+    try:
+        results["aggregates"] = aggregate(results, method_groups(results), reps=reps)
+    except ImportError as exc:
+        results["aggregates_note"] = str(exc)
+        return False
+    return True
 
 
 def _describe(policy) -> dict:
@@ -445,15 +505,23 @@ def format_table(results: dict) -> str:
     lines = [f"Suite `{results['suite']}`: {results['episodes']} episodes of {results['max_steps']} steps, "
              f"seeds {results['seed']}..{results['seed'] + results['episodes'] - 1}; converged = success and final "
              f"scaled deviation < {results['convergence_threshold']}.", "",
-             "| condition | method | success | converged | contraction / cycle | mean abs(beta) (rad) | "
-             "mean steps | failures |",
+             "| condition | method | success [95 % Wilson] | converged | contraction / cycle | "
+             "mean abs(beta) (rad) | mean steps | failures |",
              "|---|---|---|---|---|---|---|---|"]
     for c in results["conditions"]:
         for m, r in c["results"].items():
             fails = ", ".join(f"{k}: {v}" for k, v in r["failures"].items()) or "-"
-            lines.append(f"| {c['name']} | {m} | {_fmt(r['success_rate'], True)} | "
+            lo, hi = r["success_interval"]
+            lines.append(f"| {c['name']} | {m} | {_fmt(r['success_rate'], True)} [{100 * lo:.0f}, {100 * hi:.0f}] | "
                          f"{_fmt(r['convergence_rate'], True)} | {_fmt(r['contraction_per_cycle'])} | "
                          f"{_fmt(r['mean_abs_beta'])} | {r['mean_steps']:.1f} | {fails} |")
+    if results.get("aggregates"):
+        lines += ["", "Over all conditions (rliable; score = share of the steps walked per episode; 95 % "
+                  "stratified-bootstrap intervals):", "",
+                  "| method | runs x conditions | IQM | mean |", "|---|---|---|---|"]
+        for name, a in results["aggregates"].items():
+            lines.append(f"| {name} | {a['runs']} x {a['conditions']} | {a['iqm'][1]:.3f} [{a['iqm'][0]:.3f}, "
+                         f"{a['iqm'][2]:.3f}] | {a['mean'][1]:.3f} [{a['mean'][0]:.3f}, {a['mean'][2]:.3f}] |")
     return "\n".join(lines) + "\n"
 
 
@@ -462,6 +530,14 @@ def _save(plt, fig, path: pathlib.Path, written: list) -> None:
     fig.savefig(path, dpi=120)
     plt.close(fig)
     written.append(path)
+
+
+def _pooled_success(condition: dict, members: list[str]) -> tuple[float, float, float]:
+    """(rate, Wilson low, Wilson high) of the episodes of ``members`` pooled."""
+    runs = [condition["results"][m] for m in members]
+    n = sum(len(r["steps"]) for r in runs)
+    wins = sum(round(r["success_rate"] * len(r["steps"])) for r in runs)
+    return (wins / n, *wilson_interval(wins, n))
 
 
 def write_plots(results: dict, out: pathlib.Path, training_logs: dict | None = None) -> list[pathlib.Path]:
@@ -484,15 +560,18 @@ def write_plots(results: dict, out: pathlib.Path, training_logs: dict | None = N
         fig, axes = plt.subplots(1, len(by_outputs), figsize=(5 * len(by_outputs), 3.6), squeeze=False)
         for ax, (outputs, conds) in zip(axes[0], sorted(by_outputs.items())):
             conds = sorted(conds, key=lambda c: c["scale"])
-            for m in conds[0]["results"]:
-                ax.plot([c["scale"] for c in conds], [100 * c["results"][m]["success_rate"] for c in conds],
-                        marker="o", label=m)
+            scales = [c["scale"] for c in conds]
+            for group, members in method_groups(results).items():
+                rate, low, high = np.array([_pooled_success(c, members) for c in conds]).T
+                line, = ax.plot(scales, 100 * rate, marker="o", label=f"{group} ({len(members)})"
+                                if len(members) > 1 else group)
+                ax.fill_between(scales, 100 * low, 100 * high, color=line.get_color(), alpha=0.15)
             ax.set_xscale("log")
             ax.set_xticks([c["scale"] for c in conds], [f"x{c['scale']:g}" for c in conds])
             ax.set_xlabel("perturbation scale (x paper's)")
             ax.set_ylabel(f"success over {results['max_steps']} steps (%)")
             ax.set_ylim(-5, 105)
-            ax.set_title(f"outputs = {outputs}")
+            ax.set_title(f"outputs = {outputs} (bands: 95 % Wilson)")
             ax.grid(alpha=0.3)
             ax.legend()
         _save(plt, fig, out / "success_vs_scale.png", written)
@@ -594,6 +673,8 @@ def evaluate_main(agent_paths=(), suite: str | None = None, out: str = "results"
     say = print if verbose else None
     results = run_suite(suite, agents, episodes, seed, env_kwargs, max_steps, conditions,
                         progress=say)
+    if not add_aggregates(results) and verbose:
+        print(f"no aggregates over the conditions: {results['aggregates_note']}")
     paths = write_results(results, out, agents, plots)
     if verbose:
         print(short_table(results))

@@ -15,8 +15,9 @@ import sys
 import numpy as np
 import pytest
 
-from asym_biped_env.evaluation import (BASIN_SCALES, CONVERGENCE_THRESHOLD, MISMATCHES, Condition, evaluate_main,
-                                       format_table, parse_env_kwargs, suite_conditions)
+from asym_biped_env.evaluation import (BASIN_SCALES, CONVERGENCE_THRESHOLD, LOW_FRICTION, MISMATCHES, Condition,
+                                       evaluate_main, format_table, method_groups, parse_env_kwargs, suite_conditions)
+from asym_biped_env.statistics import wilson_interval
 
 
 # ------------------------------------------------------------ no simulation
@@ -30,7 +31,9 @@ def test_suites_cover_the_scales_mismatches_and_the_full_order():
         assert sorted(c.scale for c in mine if c.group in ("paper", "basin")) == [0.1, 0.3, 1, 2, 3, 5, 10, 20]
         assert {c.mismatch for c in mine if c.group == "mismatch"} == set(MISMATCHES)
         assert [c.mode for c in mine if c.group == "full_order"] == ["full"]
+        assert [c.friction for c in mine if c.group == "friction"] == [LOW_FRICTION]
     assert len({c.name for c in full}) == len(full)
+    assert Condition("friction", "actuated", 1.0, friction=0.4).name == "actuated/x1/mu0.4"
     with pytest.raises(ValueError, match="suite must be one of"):
         suite_conditions("huge")
 
@@ -134,6 +137,7 @@ def test_metrics_are_consistent(quick_run):
             assert 0 <= r["convergence_rate"] <= r["success_rate"]
             assert sum(r["failures"].values()) == sum(f is not None for f in r["episode_failure"])
             assert sum(r["failures"].values()) == np.sum(steps < 2)
+            assert r["success_interval"] == list(wilson_interval(int(np.sum(steps >= 2)), len(steps)))
             if name == "beta0":
                 assert r["mean_abs_beta"] == 0.0
     ref = results["conditions"][0]["results"]["reference"]
@@ -161,6 +165,24 @@ def test_cli_evaluate_prints_the_short_table(env_kwargs, tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "heuristic/x1" in printed and "reference" in printed and "beta0" in printed
     assert json.loads((tmp_path / "results.json").read_text())["seeds"] == [4]
+
+
+def test_methods_are_grouped_by_their_method_name():
+    results = {"methods": {"reference": {"group": "reference"}, "ppo": {"group": "ppo"}, "ppo_2": {"group": "ppo"},
+                           "residual-ppo": {"group": "residual-ppo"}}}
+    assert method_groups(results) == {"reference": ["reference"], "ppo": ["ppo", "ppo_2"],
+                                      "residual-ppo": ["residual-ppo"]}
+
+
+def test_the_friction_condition_sets_the_friction_coefficient(env_kwargs):
+    """At mu = 0.05 the first step of the nominal orbit slips (its friction ratio is 0.35)."""
+    from asym_biped_env.evaluation import run_condition
+    from controllers import ZeroAction
+
+    kw = {**env_kwargs, "reset_noise": (0.0, 0.0, 0.0)}
+    slippery = run_condition(Condition("friction", "heuristic", 1.0, friction=0.05), {"beta0": ZeroAction()}, 1, 0,
+                             kw, max_steps=1)["beta0"]
+    assert slippery["failures"] == {"slip": 1}
 
 
 def test_a_mismatched_plant_changes_the_walk(env_kwargs):

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["MissingExtraError", "require_sb3", "INSTALL_HINT"]
+__all__ = ["MissingExtraError", "require_sb3", "require_optuna", "INSTALL_HINT"]
 
 INSTALL_HINT = 'pip install "asym-biped[train]"'
 
@@ -22,3 +22,13 @@ def require_sb3(what: str = "asym-biped train") -> None:
     if missing:
         raise MissingExtraError(f"{what} needs the 'train' extra ({', '.join(missing)} missing): "
                                 f"install it with `{INSTALL_HINT}`")
+
+
+def require_optuna() -> None:
+    """``asym-biped search`` needs optuna too (part of the ``train`` extra)."""
+    require_sb3("asym-biped search")
+    try:
+        __import__("optuna")
+    except ImportError:
+        raise MissingExtraError(f"asym-biped search needs optuna (part of the 'train' extra): install it with "
+                                f"`{INSTALL_HINT}`") from None

@@ -11,7 +11,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-__all__ = ["add_train_parser", "add_evaluate_parser", "standalone_main"]
+__all__ = ["add_train_parser", "add_evaluate_parser", "add_search_parser", "standalone_main"]
 
 
 def _timesteps(text: str) -> int:
@@ -102,6 +102,54 @@ def add_train_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
     return p
 
 
+# --------------------------------------------------------------------- search
+def _cmd_search(args: argparse.Namespace) -> int:
+    from training._deps import MissingExtraError, require_optuna
+
+    try:
+        require_optuna()
+        from training.search import run_search, write_best
+
+        study = run_search(args.algo, args.storage, args.trials, args.timesteps, args.out, args.residual_scale,
+                           args.study_name, args.seed)
+        best = study.best_trial
+        print(f"best of {len(study.trials)} trials: trial {best.number}, objective {best.value:.3f}, {best.params}")
+        if args.write:
+            print(f"wrote {write_best(study)}")
+    except MissingExtraError as exc:
+        print(f"asym-biped search: error: {exc}", file=sys.stderr)
+        return 1
+    except ValueError as exc:
+        print(f"asym-biped search: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def add_search_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Register ``asym-biped search``."""
+    p = subparsers.add_parser(
+        "search", help="optuna hyper-parameter search for PPO or SAC (resumable, distributable)",
+        description="Sample hyper-parameters with optuna's TPE, train each trial through asym-biped train's code "
+        "path, score it on seeded episodes at 1x, 3x and 5x the paper's perturbation. The study lives in "
+        "--storage: run the same command again to resume it, or on several machines sharing the database "
+        "to spread it. Needs the train extra.")
+    p.add_argument("--algo", choices=("ppo", "sac"), default="ppo", help="algorithm (default ppo)")
+    p.add_argument("--trials", type=_positive_int, default=10, help="trials this process runs (default 10)")
+    p.add_argument("--timesteps", type=_timesteps, default=100_000,
+                   help="walking steps each trial trains (default 100000)")
+    p.add_argument("--storage", default="sqlite:///search.db", help="optuna storage URL (default sqlite:///search.db)")
+    p.add_argument("--study-name", default=None, help="study name (default: the algorithm, residual_<algo> "
+                   "with --residual-scale)")
+    p.add_argument("--out", default="runs/search", help="directory of the trials' runs (default runs/search)")
+    p.add_argument("--residual-scale", type=_positive_float, default=None, metavar="RAD",
+                   help="search for a residual agent with this scale (see asym-biped train)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the sampler; trial k trains with seed + k")
+    p.add_argument("--write", action="store_true",
+                   help="write the best trial to training/hyperparams/<algo>.yml (residual_<algo>.yml)")
+    p.set_defaults(func=_cmd_search)
+    return p
+
+
 # ------------------------------------------------------------------- evaluate
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from asym_biped_env.evaluation import evaluate_main, parse_env_kwargs
@@ -128,7 +176,8 @@ def add_evaluate_parser(subparsers: argparse._SubParsersAction) -> argparse.Argu
         "--suite full: also model mismatch, full-order mode and both output sets. Writes results.json, "
         "results.md and plots to --out.")
     p.add_argument("--agent", nargs="+", action="extend", default=[], metavar="PATH",
-                   help="SB3 model.zip or run directory, optionally prefixed by the algorithm (ppo:PATH)")
+                   help="SB3 model.zip or run directory, optionally prefixed by the algorithm (ppo:PATH), or "
+                   "a shipped agent: pretrained:ppo, pretrained:sac, pretrained:residual-ppo")
     p.add_argument("--suite", choices=("quick", "full"), default=None,
                    help="quick: basin sweep; full: the whole suite (default: the paper's perturbation only)")
     p.add_argument("--out", default="results", help="output directory (default ./results)")
@@ -149,6 +198,7 @@ def standalone_main(argv: Sequence[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     add_train_parser(sub)
     add_evaluate_parser(sub)
+    add_search_parser(sub)
     args = parser.parse_args(argv)
     if getattr(args, "func", None) is None:
         parser.print_usage(sys.stderr)

@@ -31,7 +31,8 @@ from dataclasses import asdict, dataclass, field
 
 from training._deps import require_sb3
 
-__all__ = ["ENV_ID", "ALGOS", "TrainConfig", "TrainResult", "load_hyperparams", "train", "HYPERPARAMS_DIR"]
+__all__ = ["ENV_ID", "ALGOS", "TrainConfig", "TrainResult", "hyperparams_file", "load_hyperparams", "train",
+           "HYPERPARAMS_DIR"]
 
 ENV_ID = "AsymBiped-v0"
 ALGOS = ("ppo", "sac", "td3", "a2c")
@@ -74,13 +75,20 @@ class TrainResult:
 
 
 # ------------------------------------------------------------- hyperparameters
+def hyperparams_file(algo: str, residual: bool = False) -> pathlib.Path:
+    """The shipped zoo file of a method: ``residual_<algo>.yml`` for a residual agent when it
+    ships, else ``<algo>.yml``."""
+    residual_file = HYPERPARAMS_DIR / f"residual_{algo}.yml"
+    return residual_file if residual and residual_file.exists() else HYPERPARAMS_DIR / f"{algo}.yml"
+
+
 def load_hyperparams(algo: str, config: str | pathlib.Path | None = None, env_id: str = ENV_ID) -> dict:
     """The raw zoo-format hyper-parameters of ``algo`` for ``env_id``."""
     import yaml
 
     if algo not in ALGOS:
         raise ValueError(f"algo must be one of {ALGOS}, found {algo!r}")
-    path = pathlib.Path(config) if config else HYPERPARAMS_DIR / f"{algo}.yml"
+    path = pathlib.Path(config) if config else hyperparams_file(algo)
     if not path.exists():
         raise ValueError(f"no hyper-parameter file at {path}")
     data = yaml.safe_load(path.read_text()) or {}
@@ -213,7 +221,8 @@ def train(cfg: TrainConfig, callbacks=(), log=print) -> TrainResult:
         raise ValueError(f"algo must be one of {ALGOS}, found {cfg.algo!r}")
     classes = {"ppo": PPO, "sac": SAC, "td3": TD3, "a2c": A2C}
     cls = classes[cfg.algo]
-    hp = load_hyperparams(cfg.algo, cfg.config)
+    config_file = pathlib.Path(cfg.config) if cfg.config else hyperparams_file(cfg.algo, cfg.residual_scale is not None)
+    hp = load_hyperparams(cfg.algo, config_file)
     run, algo_kwargs = split_hyperparams(cfg.algo, hp)
     n_envs = int(cfg.n_envs or run["n_envs"] or 8)
     total = cfg.total_timesteps if cfg.total_timesteps is not None else run["n_timesteps"]
@@ -266,7 +275,7 @@ def train(cfg: TrainConfig, callbacks=(), log=print) -> TrainResult:
     record = {
         "algo": cfg.algo, "env_id": ENV_ID, "seed": cfg.seed, "total_timesteps": total, "n_envs": n_envs,
         "env_kwargs": env_kwargs, "max_episode_steps": cfg.max_episode_steps, "residual_scale": cfg.residual_scale,
-        "hyperparams_file": str(pathlib.Path(cfg.config) if cfg.config else HYPERPARAMS_DIR / f"{cfg.algo}.yml"),
+        "hyperparams_file": str(config_file),
         "hyperparams": hp, "eval_freq": cfg.eval_freq, "n_eval_episodes": cfg.n_eval_episodes,
         "checkpoint_freq": cfg.checkpoint_freq, "resume": str(resume) if resume else None,
         "command": " ".join(sys.argv), "versions": _versions(),

@@ -31,6 +31,16 @@ class AsymBipedEnv(gym.Env):
     joint q3..q8. Out-of-range actions are clipped (``info["action_clipped"]``); NaN, inf or a
     wrong shape raise ``ValueError``.
 
+    The default ``beta_scale`` = 0.3 rad is the range the reference policy needs, measured on
+    the default gait by ``benchmarks/bench_exploration.py`` (200 episodes per scale). In the
+    first step from 5x the paper's perturbation, the reference's |beta| reaches its bound of
+    0.3 rad on q3..q7 (90th percentile 0.30) and 0.19 rad on q8. From 1x, its 99th percentile
+    over all steps is 0.02-0.07 rad. The joints differ by at most 1.5x, so one scale serves them
+    all. The gait tolerates far less random beta than that range: uniform noise of +-0.01 rad
+    on every joint on top of the reference keeps 97 % of the walks from the paper's box, but
+    +-0.03 rad keeps 29 % and +-0.1 rad none. So the policies' initial standard deviation
+    (``log_std_init`` in ``training/hyperparams``) comes from a search, not from this range.
+
     ## Observation Space
 
     ``Box(-clip, clip, (5,), float32)``, ``clip = observation_clip`` (default 10):

@@ -1,0 +1,206 @@
+"""The RL benchmark: PPO, SAC and residual PPO against the reference policy, in one command.
+
+    python benchmarks/bench_rl.py [--out runs/rl] [--jobs 2] [--episodes 50] [--stage all]
+
+Stages (``--stage``, default ``all`` runs them in order):
+
+1. ``train``: every (method, seed) of :data:`METHODS` through ``asym-biped train`` in a fresh
+   process (the users' code path), with the shipped hyper-parameters
+   (``training/hyperparams/<algo>.yml``, ``residual_<algo>.yml``) and each episode's
+   perturbation drawn log-uniform in 0.1-10x the paper's box. A run that finished is skipped;
+   one that stopped resumes from its last checkpoint, so the command resumes as a whole.
+   ``--jobs 2`` trains two runs at once, each with one numba thread.
+2. ``curves``: success rate (episodes that walk all 50 steps) and return of the runs'
+   EvalCallback evaluations against walking steps, mean and std over seeds:
+   ``docs/figures/learning_curves.png``.
+3. ``ship``: the best seed of each method (by the search objective of
+   :func:`training.search.objective_score`, on seeds the evaluation does not use) is copied
+   into ``training/agents/<method>/`` (model, VecNormalize statistics, config).
+4. ``evaluate``: ``asym-biped evaluate --suite full`` with every seed of every method on the same
+   seeded episodes, with rliable's aggregates; the results in ``docs/results/rl/``.
+
+The budget is printed at the start.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import shutil
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+TRAIN_ENV_KWARGS = ["reset_scale_range=(0.1, 10.0)"]
+EVAL_FREQ = 20_000  # walking steps between the runs' evaluations
+EVAL_EPISODES = 32
+CHECKPOINT_FREQ = 50_000
+# method -> (algo, residual scale in rad or None, seeds, walking steps per seed)
+METHODS = {
+    "ppo": ("ppo", None, (0, 1, 2), 1_000_000),
+    "sac": ("sac", None, (0, 1), 200_000),
+    "residual-ppo": ("ppo", 0.02, (0, 1, 2), 500_000),
+}
+STAGES = ("train", "curves", "ship", "evaluate")
+
+
+def _hyperparams(algo: str, residual: float | None) -> pathlib.Path:
+    from training.train import hyperparams_file
+
+    return hyperparams_file(algo, residual is not None)
+
+
+def run_dir(out: pathlib.Path, method: str, seed: int) -> pathlib.Path:
+    return out / method / f"seed{seed}"
+
+
+def _train_command(out: pathlib.Path, method: str, seed: int) -> list[str]:
+    algo, residual, _, steps = METHODS[method]
+    directory = run_dir(out, method, seed)
+    command = [sys.executable, "-m", "asym_biped_env", "train", "--algo", algo, "--seed", str(seed),
+               "--out", str(directory), "--total-timesteps", str(steps), "--config", str(_hyperparams(algo, residual)),
+               "--eval-freq", str(EVAL_FREQ), "--n-eval-episodes", str(EVAL_EPISODES),
+               "--checkpoint-freq", str(CHECKPOINT_FREQ), "--no-progress", "--env-kwargs", *TRAIN_ENV_KWARGS]
+    if residual is not None:
+        command += ["--residual-scale", str(residual)]
+    checkpoints = sorted((directory / "checkpoints").glob("model_*_steps.zip"),
+                         key=lambda p: int(p.stem.split("_")[1]))
+    if checkpoints:
+        command += ["--resume", str(checkpoints[-1])]
+    return command
+
+
+def stage_train(out: pathlib.Path, jobs: int, methods) -> None:
+    pending = [(m, s) for m in methods for s in METHODS[m][2] if not (run_dir(out, m, s) / "done.json").exists()]
+    running: list[tuple[subprocess.Popen, object, str, int, float]] = []
+    env = {**os.environ, "NUMBA_NUM_THREADS": "1"} if jobs > 1 else dict(os.environ)
+    while pending or running:
+        while pending and len(running) < jobs:
+            method, seed = pending.pop(0)
+            directory = run_dir(out, method, seed)
+            directory.mkdir(parents=True, exist_ok=True)
+            log = open(directory / "train.log", "a")  # noqa: SIM115 - closed when the run ends
+            command = _train_command(out, method, seed)
+            print(f"start {method} seed {seed}: {' '.join(command[1:])}", flush=True)
+            running.append((subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=env), log, method,
+                            seed, time.perf_counter()))
+        time.sleep(5)
+        for item in list(running):
+            proc, log, method, seed, t0 = item
+            if proc.poll() is None:
+                continue
+            running.remove(item)
+            log.close()
+            wall = time.perf_counter() - t0
+            if proc.returncode != 0:
+                raise SystemExit(f"{method} seed {seed} failed (exit {proc.returncode}); see its train.log")
+            steps = METHODS[method][3]
+            (run_dir(out, method, seed) / "done.json").write_text(json.dumps({"wall_s": wall, "timesteps": steps}))
+            print(f"done {method} seed {seed} in {wall:.0f} s", flush=True)
+
+
+def _evaluations(directory: pathlib.Path):
+    d = np.load(directory / "evaluations.npz")
+    lengths = np.asarray(d["ep_lengths"])
+    return np.asarray(d["timesteps"]), (lengths >= 50).mean(axis=1), np.asarray(d["results"]).mean(axis=1)
+
+
+def stage_curves(out: pathlib.Path, methods, figure: pathlib.Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_s, ax_r) = plt.subplots(1, 2, figsize=(11, 3.8))
+    for k, method in enumerate(methods):
+        runs = [_evaluations(run_dir(out, method, s)) for s in METHODS[method][2]
+                if (run_dir(out, method, s) / "evaluations.npz").exists()]
+        if not runs:
+            continue
+        n = min(len(r[0]) for r in runs)
+        t = runs[0][0][:n]
+        for ax, index, scale in ((ax_s, 1, 100.0), (ax_r, 2, 1.0)):
+            values = np.stack([r[index][:n] for r in runs]) * scale
+            mean, std = values.mean(axis=0), values.std(axis=0)
+            ax.plot(t, mean, color=f"C{k}", label=f"{method} ({len(runs)} seeds)")
+            ax.fill_between(t, mean - std, mean + std, color=f"C{k}", alpha=0.2)
+    ax_s.set_ylabel("success over 50 steps (%)")
+    ax_r.set_ylabel("return")
+    for ax in (ax_s, ax_r):
+        ax.set_xlabel("walking steps")
+        ax.grid(alpha=0.3)
+        ax.legend()
+    fig.suptitle(f"EvalCallback: {EVAL_EPISODES} episodes, perturbation log-uniform 0.1-10x (mean ± std over seeds)")
+    fig.tight_layout()
+    figure.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(figure, dpi=120)
+    print(f"wrote {figure}")
+
+
+def stage_ship(out: pathlib.Path, methods, agents_dir: pathlib.Path) -> None:
+    from training.search import objective_score
+
+    for method in methods:
+        scores = {}
+        for seed in METHODS[method][2]:
+            directory = run_dir(out, method, seed)
+            if (directory / "done.json").exists():
+                scores[seed] = objective_score(directory)
+        if not scores:
+            continue
+        best = max(scores, key=lambda s: scores[s]["score"])
+        target = agents_dir / method
+        target.mkdir(parents=True, exist_ok=True)
+        source = run_dir(out, method, best)
+        for name in ("model.zip", "vecnormalize.pkl", "config.yml"):
+            if (source / name).exists():
+                shutil.copy2(source / name, target / name)
+        (target / "selection.json").write_text(json.dumps({"best_seed": best, "scores": scores}, indent=1))
+        print(f"{method}: shipped seed {best} ({scores[best]['score']:.3f}; "
+              f"{ {s: round(v['score'], 3) for s, v in scores.items()} })")
+
+
+def stage_evaluate(out: pathlib.Path, methods, episodes: int, results: pathlib.Path) -> None:
+    agents = [f"{METHODS[m][0]}:{run_dir(out, m, s)}" for m in methods for s in METHODS[m][2]
+              if (run_dir(out, m, s) / "done.json").exists()]
+    command = [sys.executable, "-m", "asym_biped_env", "evaluate", "--suite", "full", "--episodes", str(episodes),
+               "--out", str(results), "--agent", *agents]
+    print(" ".join(command[1:]), flush=True)
+    subprocess.run(command, check=True)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default=str(ROOT / "runs" / "rl"), help="run directories (default runs/rl)")
+    parser.add_argument("--jobs", type=int, default=2, help="training runs at once (default 2)")
+    parser.add_argument("--episodes", type=int, default=50, help="evaluation episodes per condition (default 50)")
+    parser.add_argument("--methods", nargs="+", choices=tuple(METHODS), default=list(METHODS))
+    parser.add_argument("--stage", choices=("all", *STAGES), default="all")
+    parser.add_argument("--agents-dir", default=str(ROOT / "training" / "agents"))
+    parser.add_argument("--results", default=str(ROOT / "docs" / "results" / "rl"))
+    parser.add_argument("--figure", default=str(ROOT / "docs" / "figures" / "learning_curves.png"))
+    args = parser.parse_args(argv)
+    out = pathlib.Path(args.out)
+    total = sum(len(METHODS[m][2]) * METHODS[m][3] for m in args.methods)
+    print("Budget: " + "; ".join(f"{m} {len(METHODS[m][2])} seeds x {METHODS[m][3]:.0e} walking steps"
+                                 for m in args.methods) + f"; {total:.2e} walking steps in all, {args.jobs} at once. "
+          f"Evaluation: --suite full, {args.episodes} episodes per condition.", flush=True)
+    stages = STAGES if args.stage == "all" else (args.stage,)
+    if "train" in stages:
+        stage_train(out, args.jobs, args.methods)
+    if "curves" in stages:
+        stage_curves(out, args.methods, pathlib.Path(args.figure))
+    if "ship" in stages:
+        stage_ship(out, args.methods, pathlib.Path(args.agents_dir))
+    if "evaluate" in stages:
+        stage_evaluate(out, args.methods, args.episodes, pathlib.Path(args.results))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
