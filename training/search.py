@@ -48,7 +48,7 @@ TRAINING_DISTRIBUTION = {"reset_scale_range": (0.1, 10.0)}  # each episode's mul
 def _sample_ppo(trial) -> dict:
     n_steps = trial.suggest_categorical("n_steps", [8, 16, 32])
     arch = trial.suggest_categorical("net_arch", ["64x64", "128x128"])
-    log_std = trial.suggest_float("log_std_init", -4.0, -1.0)
+    log_std = trial.suggest_float("log_std_init", -4.0, 0.0)
     return {"n_envs": 64, "n_steps": n_steps, "batch_size": trial.suggest_categorical("batch_size", [256, 512, 1024]),
             "n_epochs": trial.suggest_categorical("n_epochs", [5, 10]),
             "learning_rate": trial.suggest_float("learning_rate", 1e-4, 2e-3, log=True),
