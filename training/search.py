@@ -59,19 +59,23 @@ def _sample_ppo(trial) -> dict:
 
 
 def _sample_sac(trial) -> dict:
+    """SAC's exploration is set by its entropy target (its actor learns log_std; SB3 uses
+    log_std_init only with gSDE): -6 (SB3's default, -dim A) is a std of about 0.09 per action
+    unit before the tanh, -18 about 0.012."""
     arch = trial.suggest_categorical("net_arch", ["64x64", "128x128", "256x256"])
-    log_std = trial.suggest_float("log_std_init", -5.0, -1.5)
     return {"learning_rate": trial.suggest_float("learning_rate", 1e-4, 2e-3, log=True),
             "batch_size": trial.suggest_categorical("batch_size", [128, 256, 512]),
             "gamma": trial.suggest_categorical("gamma", [0.9, 0.95, 0.98, 0.99]),
             "tau": trial.suggest_categorical("tau", [0.005, 0.01, 0.02]),
             "gradient_steps": trial.suggest_categorical("gradient_steps", [2, 4, 8]),
-            "policy_kwargs": _policy(arch, log_std)}
+            "target_entropy": trial.suggest_float("target_entropy", -24.0, -3.0),
+            "policy_kwargs": _policy(arch)}
 
 
-def _policy(arch: str, log_std_init: float) -> str:
+def _policy(arch: str, log_std_init: float | None = None) -> str:
     layers = [int(w) for w in arch.split("x")]
-    return f"dict(net_arch={layers}, log_std_init={log_std_init:.3f})"
+    std = "" if log_std_init is None else f", log_std_init={log_std_init:.3f}"
+    return f"dict(net_arch={layers}{std})"
 
 
 SEARCH_SPACES = {"ppo": _sample_ppo, "sac": _sample_sac}
