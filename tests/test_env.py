@@ -2,9 +2,9 @@
 
 Gait used by the fast tests: the shipped default gait when it exists; otherwise the tests that
 need a gait are skipped. ``ASYM_BIPED_TEST_GAIT=PATH`` (with ``ASYM_BIPED_TEST_MU``, default
-2.0) points them at another gait file for development. The walking claims of the issue
-(reference policy 50 steps, beta = 0 falls with actuated outputs) always use the shipped gait
-and are marked ``slow`` (one of them also ``ci_subset``).
+2.0) points them at another gait file for development. The walking tests (the reference
+policy walks 50 steps; with beta = 0 and the actuated outputs the robot falls before 50 steps)
+always use the shipped gait and are marked ``slow`` (two of them also ``ci_subset``).
 
 One env step is one walking step (about 0.5-1 s of wall time here), so the fast tests take few
 steps; 300-step and 50-step runs are ``slow``.

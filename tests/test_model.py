@@ -2,9 +2,9 @@
 
 The oracles do not reuse the implementation's expressions:
 
-* ``fk`` below is a forward kinematics written straight from the conventions table of
-  ``model-conventions.md`` with numpy rotation matrices (the model uses generated
-  straight-line code from a symbolic derivation);
+* ``fk`` below is a forward kinematics written straight from the frame table of
+  ``docs/conventions.md`` ("Geometry and frames") with numpy rotation matrices (the model
+  uses generated straight-line code from a symbolic derivation);
 * derivatives are checked by central finite differences, which must converge under step
   halving;
 * the dynamics are checked by physical laws: the Lagrangian identity, energy conservation,
@@ -212,7 +212,8 @@ def test_mass_matrix_spd_at_published_states(case):
     lam = np.linalg.eigvalsh(D)
     assert lam.min() > 0
     if case.startswith("x1"):
-        # model-conventions: "The smallest eigenvalue of D(q) at q1^- is about 2e-4 kg m^2."
+        # docs/conventions.md, "Impact (Eq. 5)": the smallest eigenvalue of D(q) at q1^- is
+        # about 2e-4 kg m^2.
         assert 1e-4 < lam.min() < 5e-4, lam.min()
 
 
@@ -555,7 +556,8 @@ def test_impact_published_states_are_physical(case):
     res = BipedModel().impact(q, dq, stance)
     assert res.impulse[2] > 0, res.impulse  # the ground pushes, it does not pull
     assert res.trailing_foot_velocity[2] > 0, res.trailing_foot_velocity  # old stance foot lifts off
-    # model-conventions: "impact gives joint velocities of 10-15 rad/s" (up to ~23 at x2^-).
+    # docs/conventions.md, "Impact (Eq. 5)": the impact gives joint velocities of about
+    # 15 rad/s at x1^- and 23 rad/s at x2^-.
     assert 5 < np.abs(res.dq_plus).max() < 40
 
 

@@ -2,9 +2,9 @@
 
 Oracles:
 
-* the numbers checked in the design notes (model conventions) at the paper's published
-  pre-impact configurations (cond(M13) about 110 for C1 and 41 for C2 with the lateral COM,
-  about 4.8e3 for C2 with the walking-axis COM; N = [0, 0, 25, 25, 0, 0] for C1);
+* the numbers of ``docs/conventions.md`` ("Heuristic controlled variables") at the paper's
+  published pre-impact configurations (cond(M13) about 114 for C1 and 41 for C2 with the
+  lateral COM, about 4.8e3 for C2 with the walking-axis COM; N = [0, 0, 25, 25, 0, 0] for C1);
 * the COM rows against central finite differences of ``model.com_position``;
 * ``[M11 M12 M13]`` against the variables' definitions written out here and evaluated on
   ``q1 = -theta - q3 / 2`` (Eq. 11), differenced in (theta, q2, q_a).

@@ -43,13 +43,14 @@ def theta_of(q: NDArray) -> NDArray:
 class RollProfile:
     """q2*(theta): the nominal orbit's roll as a C4 quintic spline through orbit samples.
 
-    Low-degree polynomial fits break periodicity (model-conventions); a spline through the
-    integrator's samples is exact to the integrator's accuracy. It is quintic so that the
-    zero dynamics stays smooth enough for a high-order adaptive integrator (a cubic's
-    third-derivative jumps at every knot cost accuracy and step rejections). Outside the
-    knots the spline's end pieces continue for ``SMOOTH_MARGIN`` (so that an integrator stage
-    just past the pre-impact knot sees no kink), then the profile continues linearly with the
-    slope there, so perturbed steps stay defined.
+    Low-degree polynomial fits break periodicity (``docs/conventions.md``, "Heuristic
+    controlled variables"); a spline through the integrator's samples is exact to the
+    integrator's accuracy. It is quintic so that the zero dynamics stays smooth enough for a
+    high-order adaptive integrator (a cubic's third-derivative jumps at every knot cost
+    accuracy and step rejections). Outside the knots the spline's end pieces continue for
+    ``SMOOTH_MARGIN`` (so that an integrator stage just past the pre-impact knot sees no
+    kink), then the profile continues linearly with the slope there, so perturbed steps stay
+    defined.
     """
 
     SMOOTH_MARGIN = 0.02  # rad of theta beyond each end knot
@@ -253,8 +254,8 @@ class StepConstraint:
 
         ``rule="hc"`` (the paper's Eq. 18): the polynomial correction h_c.
         ``rule="bezier"``: instead recompute alpha_0, alpha_1 and theta_ini from the state.
-        A non-positive post-impact theta rate leaves h_c at zero; the step then reports a
-        theta reversal.
+        A non-positive post-impact theta rate leaves the slope of h_c at zero (its value is
+        still fitted); the step then reports a theta reversal.
         """
         if rule not in OFF_ORBIT_RULES:
             raise ValueError(f"rule must be one of {OFF_ORBIT_RULES}, found {rule!r}")
@@ -458,7 +459,9 @@ class StepConstraint:
         return maps
 
     def outputs(self, q: NDArray, dq: NDArray):
-        """y/M13 = q_a + N q2 - phi(theta) and its rate, and d(y/M13)/dq: (n, 6), (n, 6), (n, 6, 8)."""
+        """Four arrays: y/M13 = q_a + N q2 - phi(theta) (n, 6), its rate (n, 6), its Jacobian
+        d(y/M13)/dq (n, 6, 8), and phi''(theta) dtheta^2 (n, 6), so that
+        d^2(y/M13)/dt^2 = (d(y/M13)/dq) ddq - phi'' dtheta^2."""
         N = self.phase.outputs.N
         theta = theta_of(q)
         dtheta = -dq[:, 0] - 0.5 * dq[:, 2]

@@ -61,10 +61,11 @@ PUBLISHED_GUESS = {
 }
 
 # Starting point of the free variables: a periodic orbit near the published guess, found by
-# an independent implementation of this model (reference_orbit.json of the design notes):
-# x2^- and the Bezier rows alpha_{1,2}, alpha_{1,3}. The paper's own x2^-, alpha_{1,2},
-# alpha_{1,3} are not periodic here; least squares from them reaches an orbit of the family
-# with a negative normal force, which SLSQP does not leave within a practical budget.
+# an independent implementation of this model (tests/data/reference_orbit.json; see
+# docs/conventions.md, "Orbits in the repository"): x2^- and the Bezier rows alpha_{1,2},
+# alpha_{1,3}. The paper's own x2^-, alpha_{1,2}, alpha_{1,3} are not periodic here; least
+# squares from them reaches an orbit of the family with a negative normal force, which SLSQP
+# does not leave within a practical budget.
 SEED = {
     "x2_minus_q": [-0.342726, 0.045049, 0.322218, -0.455513, -0.059478, 0.016027, -0.819277, 0.270173],
     "x2_minus_dq": [-0.27965, 0.598777, -1.882974, -1.138102, 0.846882, 0.419675, -2.458942, -1.667538],
@@ -88,8 +89,8 @@ ROUNDS = ((150, DesignLimits()), (100, replace(DesignLimits(), max_friction_rati
 # (0.25 below mu = 0.6), and the closed loop's margins from the corners of the paper's box.
 DEFAULT_LIMITS = replace(DesignLimits(), min_normal_force=35.0, max_friction_ratio=0.35)
 # Its start: a period-2 orbit with those nominal margins met, found by an independent search on
-# a separate implementation of this model (the design notes' margins_orbit.json): x2^-, the
-# Bezier rows alpha_{1,2}, alpha_{1,3} of left support, and x1^-.
+# a separate implementation of this model (docs/conventions.md, "Orbits in the repository"):
+# x2^-, the Bezier rows alpha_{1,2}, alpha_{1,3} of left support, and x1^-.
 MARGINS_SEED = {
     "x1_minus": [-0.36611529994132297, 0.004573790392781721, 0.3160398942308384, -0.24708884915064566,
                  0.04728253448562902, 0.06538269307448968, -0.547525430360703, 0.1858051110247737,

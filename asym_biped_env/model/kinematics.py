@@ -17,7 +17,8 @@ the robot's geometry. One algorithm (:class:`_Chain`) evaluates it; it runs in t
   traced code performs the same IEEE operations in the same order, so both agree to rounding
   (bitwise where ``np.sin``/``np.cos`` agree with libm's ``sin``/``cos``).
 
-Frames follow ``model-conventions`` (stance foot at the origin, heading q0 = 0, z up)::
+Frames follow ``docs/conventions.md`` ("Geometry and frames"; stance foot at the origin,
+heading q0 = 0, z up)::
 
     R1 = Ry(q1) Rx(q2)                 stance shin,  knee  = foot + l_st_shin R1 e_z
     R2 = R1 Ry(q3)                     stance thigh, hip   = knee + l_st_thigh R2 e_z
