@@ -5,6 +5,7 @@ from gymnasium.envs.registration import register, registry
 from asym_biped_env.gait.io import load_gait
 from asym_biped_env.model import BipedModel, ImpactResult, Stance
 from asym_biped_env.params import BipedParams
+from asym_biped_env.published import PAPER_WALK_STEPS
 
 __all__ = ["BipedParams", "BipedModel", "ImpactResult", "Stance", "load_gait"]
 __version__ = "0.1.0"
@@ -14,5 +15,5 @@ if "AsymBiped-v0" not in registry:
         id="AsymBiped-v0",
         entry_point="asym_biped_env.envs.asym_biped:AsymBipedEnv",
         vector_entry_point="asym_biped_env.envs.vector:AsymBipedVectorEnv",
-        max_episode_steps=50,  # 25 walking cycles, as in the paper's Figs. 6-7
+        max_episode_steps=PAPER_WALK_STEPS,  # 25 walking cycles, as in the paper's Fig. 6
     )

@@ -12,6 +12,8 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from asym_biped_env.published import PAPER_WALK_STEPS
+
 
 def _cmd_demo(args: argparse.Namespace) -> int:
     from asym_biped_env.model.demo import run_demo
@@ -128,7 +130,8 @@ def _add_reproduce(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--gait", help="a shipped gait's name (default, paper-x1) or a gait JSON file "
                                            "(default: the default gait)")
-    p.add_argument("--cycles", type=int, default=25, help="cycles per walk (default 25, i.e. 50 steps)")
+    p.add_argument("--cycles", type=int, default=PAPER_WALK_STEPS // 2,
+                   help=f"cycles per walk (default {PAPER_WALK_STEPS // 2}, i.e. {PAPER_WALK_STEPS} steps)")
     p.add_argument("--no-plots", action="store_true", help="skip the phase-portrait PNGs")
     p.add_argument("--no-basins", action="store_true", help="skip the basin sweeps (the slowest part)")
     p.add_argument("--quiet", action="store_true")

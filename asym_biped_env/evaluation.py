@@ -48,6 +48,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from asym_biped_env.published import PAPER_PERTURBATION, PAPER_WALK_STEPS
 from asym_biped_env.statistics import aggregate, wilson_interval
 
 __all__ = ["CONVERGENCE_THRESHOLD", "CONTRACTION_FLOOR", "SUITES", "BASIN_SCALES", "MISMATCHES", "LOW_FRICTION",
@@ -68,7 +69,6 @@ MISMATCHES = {
     "leg_lengths-5%": lambda p: replace(p, L1=0.95 * p.L1, L2=0.95 * p.L2, L4=0.95 * p.L4, L5=0.95 * p.L5),
     "swapped_asymmetry": lambda p: p.mirrored(),
 }
-PAPER_RESET_NOISE = (0.01, 0.05, 0.05)  # rad, rad/s, rad/s: the paper's perturbation
 # The lower friction coefficient of the "friction" condition. The default gait's friction ratio
 # peaks at 0.347; at 1x the reference walks 97 % of 100 episodes at mu = 0.45, 73 % at 0.4
 # (the others slip) and 6 % at 0.35.
@@ -377,7 +377,7 @@ def _cached_reference(config):
 
 
 def run_condition(cond: Condition, policies: dict, episodes: int, seed: int, env_kwargs: dict | None = None,
-                  max_steps: int = 50, record: int = 0, reference_cache: dict | None = None) -> dict:
+                  max_steps: int = PAPER_WALK_STEPS, record: int = 0, reference_cache: dict | None = None) -> dict:
     """All methods on one condition, on the same seeds ``seed .. seed + episodes - 1``.
 
     ``policies`` maps a method name to a policy, or to ``"reference"`` (the event-based
@@ -386,7 +386,7 @@ def run_condition(cond: Condition, policies: dict, episodes: int, seed: int, env
     from asym_biped_env.envs.config import EnvConfig
 
     kw = dict(env_kwargs or {})
-    base_noise = np.broadcast_to(np.asarray(kw.pop("reset_noise", PAPER_RESET_NOISE), float), (3,))
+    base_noise = np.broadcast_to(np.asarray(kw.pop("reset_noise", PAPER_PERTURBATION), float), (3,))
     kw.update(outputs=cond.outputs, mode=cond.mode, reset_noise=tuple(cond.scale * base_noise))
     if cond.friction is not None:
         kw["friction_coefficient"] = cond.friction
@@ -422,7 +422,7 @@ def default_policies(agents=()) -> dict:
 
 
 def run_suite(suite: str = "paper", agents=(), episodes: int = 20, seed: int = 0, env_kwargs: dict | None = None,
-              max_steps: int = 50, conditions: list[Condition] | None = None, record: int = 5,
+              max_steps: int = PAPER_WALK_STEPS, conditions: list[Condition] | None = None, record: int = 5,
               progress=None) -> dict:
     """Run the reference, beta = 0 and each agent on every condition of a suite."""
     conditions = suite_conditions(suite) if conditions is None else conditions
@@ -661,7 +661,7 @@ def short_table(results: dict) -> str:
 
 
 def evaluate_main(agent_paths=(), suite: str | None = None, out: str = "results", episodes: int | None = None,
-                  seed: int = 0, env_kwargs: dict | None = None, max_steps: int = 50, plots: bool = True,
+                  seed: int = 0, env_kwargs: dict | None = None, max_steps: int = PAPER_WALK_STEPS, plots: bool = True,
                   conditions: list[Condition] | None = None, verbose: bool = True) -> dict:
     """``asym-biped evaluate``: run the suite, print the short table, write results; the results."""
     suite = suite or "paper"

@@ -21,9 +21,11 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from asym_biped_env.published import PAPER_PERTURBATION
+
 __all__ = ["LQR_Z_UNIT", "LQR_BETA_UNIT", "lqr_weights", "periodic_lqr"]
 
-LQR_Z_UNIT = (0.01, 0.05, 0.05)  # rad, rad/s, rad/s: the paper's perturbation of (q2, dtheta, dq2)
+LQR_Z_UNIT = tuple(PAPER_PERTURBATION)  # rad, rad/s, rad/s: z is priced per unit of the paper's perturbation
 LQR_BETA_UNIT = 0.01  # rad
 
 

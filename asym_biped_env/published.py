@@ -7,7 +7,16 @@ import numpy as np
 
 from asym_biped_env.model.biped import Stance
 
-__all__ = ["PRE_IMPACT", "ALPHA_LEFT_MIDDLE", "RESULTS"]
+__all__ = ["PRE_IMPACT", "ALPHA_LEFT_MIDDLE", "RESULTS", "PAPER_PERTURBATION", "PAPER_WALK_STEPS"]
+
+# The initial deviation of Figs. 6-7 from the fixed point z_2*, in the section coordinates
+# (q2 rad, dtheta rad/s, dq2 rad/s): 0.01 rad on the underactuated variable and 0.05 rad/s on
+# each underactuated velocity. The env's reset box, the evaluation's scales and the LQR's
+# units are multiples of it.
+PAPER_PERTURBATION = np.array([0.01, 0.05, 0.05])
+PAPER_PERTURBATION.setflags(write=False)
+# Fig. 6 walks 25 cycles of two steps: the length of an episode, a walk and an evaluation.
+PAPER_WALK_STEPS = 50
 
 # Nominal pre-impact states x1^- (end of left support) and x2^- (end of right support), as
 # (q, dq). The paper prints the right-support velocity under the label q2^- (a typo).

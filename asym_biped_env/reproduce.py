@@ -23,7 +23,8 @@ import time
 
 import numpy as np
 
-from asym_biped_env.hybrid.walk import PAPER_PERTURBATION, WalkResult, walk
+from asym_biped_env.hybrid.walk import WalkResult, walk
+from asym_biped_env.published import PAPER_PERTURBATION
 from asym_biped_env.model.biped import Stance
 
 __all__ = ["RESULT_KEYS", "reproduce", "basin_scale", "plot_phase_portraits"]

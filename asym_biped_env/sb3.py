@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from asym_biped_env.envs.vector import AsymBipedVectorEnv
+from asym_biped_env.published import PAPER_WALK_STEPS
 
 __all__ = ["make_vec_env", "SB3VecEnv"]
 
@@ -24,7 +25,7 @@ def _vec_env_base():
     return VecEnv
 
 
-def make_vec_env(n_envs: int = 8, max_episode_steps: int | None = 50, seed: int | None = None, wrapper=None,
+def make_vec_env(n_envs: int = 8, max_episode_steps: int | None = PAPER_WALK_STEPS, seed: int | None = None, wrapper=None,
                  **kwargs):
     """An SB3 ``VecEnv`` of ``n_envs`` robots batched in numpy; kwargs as for AsymBiped-v0.
 

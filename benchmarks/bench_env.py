@@ -24,9 +24,10 @@ import gymnasium as gym
 import numpy as np
 
 import asym_biped_env  # noqa: F401  (registers AsymBiped-v0)
+from asym_biped_env.published import PAPER_PERTURBATION
 from controllers import EventBasedController
 
-BASIN_NOISE = (0.001, 0.005, 0.005)
+BASIN_NOISE = tuple(float(v) for v in 0.1 * PAPER_PERTURBATION)
 
 
 def walker2d(seconds: float = 3.0) -> float:

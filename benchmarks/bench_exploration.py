@@ -20,10 +20,11 @@ import gymnasium as gym
 import numpy as np
 
 import asym_biped_env  # noqa: F401  (registers AsymBiped-v0)
+from asym_biped_env.published import PAPER_PERTURBATION, PAPER_WALK_STEPS
 from controllers import EventBasedController, ResidualVectorWrapper
 
 
-def tolerated(noise: float, episodes: int, steps: int = 50) -> tuple[float, float]:
+def tolerated(noise: float, episodes: int, steps: int = PAPER_WALK_STEPS) -> tuple[float, float]:
     """(share of episodes that walk ``steps`` steps, mean steps walked) with noise +-``noise`` rad."""
     vec = ResidualVectorWrapper(gym.make_vec("AsymBiped-v0", num_envs=episodes), residual_scale=noise)
     rng = np.random.default_rng(0)
@@ -36,11 +37,9 @@ def tolerated(noise: float, episodes: int, steps: int = 50) -> tuple[float, floa
     return float(alive.mean()), float(walked.mean())
 
 
-def reference_beta(scale: float, episodes: int = 200, steps: int = 50) -> dict:
+def reference_beta(scale: float, episodes: int = 200, steps: int = PAPER_WALK_STEPS) -> dict:
     """Percentiles of the reference's |beta| (rad) per joint from ``scale`` x the paper's box."""
-    from asym_biped_env.evaluation import PAPER_RESET_NOISE
-
-    vec = gym.make_vec("AsymBiped-v0", num_envs=episodes, reset_noise=tuple(scale * np.asarray(PAPER_RESET_NOISE)))
+    vec = gym.make_vec("AsymBiped-v0", num_envs=episodes, reset_noise=tuple(scale * PAPER_PERTURBATION))
     policy = EventBasedController.from_env(vec)
     obs, _ = vec.reset(seed=list(range(episodes)))
     alive, betas = np.ones(episodes, dtype=bool), []

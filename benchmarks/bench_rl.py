@@ -35,6 +35,8 @@ import time
 
 import numpy as np
 
+from asym_biped_env.published import PAPER_WALK_STEPS
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 TRAIN_ENV_KWARGS = ["reset_scale_range=(0.1, 10.0)"]
 EVAL_FREQ = 20_000  # walking steps between the runs' evaluations
@@ -107,7 +109,7 @@ def stage_train(out: pathlib.Path, jobs: int, methods) -> None:
 def _evaluations(directory: pathlib.Path):
     d = np.load(directory / "evaluations.npz")
     lengths = np.asarray(d["ep_lengths"])
-    return np.asarray(d["timesteps"]), (lengths >= 50).mean(axis=1), np.asarray(d["results"]).mean(axis=1)
+    return np.asarray(d["timesteps"]), (lengths >= PAPER_WALK_STEPS).mean(axis=1), np.asarray(d["results"]).mean(axis=1)
 
 
 def stage_curves(out: pathlib.Path, methods, figure: pathlib.Path) -> None:
@@ -129,7 +131,7 @@ def stage_curves(out: pathlib.Path, methods, figure: pathlib.Path) -> None:
             mean, std = values.mean(axis=0), values.std(axis=0)
             ax.plot(t, mean, color=f"C{k}", label=f"{method} ({len(runs)} seeds)")
             ax.fill_between(t, mean - std, mean + std, color=f"C{k}", alpha=0.2)
-    ax_s.set_ylabel("success over 50 steps (%)")
+    ax_s.set_ylabel(f"success over {PAPER_WALK_STEPS} steps (%)")
     ax_r.set_ylabel("return")
     for ax in (ax_s, ax_r):
         ax.set_xlabel("walking steps")

@@ -6,7 +6,7 @@ import pytest
 from asym_biped_env.gait import robust
 from asym_biped_env.gait.io import GAITS, gait_path, load_gait
 from asym_biped_env.hybrid.step import simulate_steps
-from asym_biped_env.hybrid.walk import PAPER_PERTURBATION
+from asym_biped_env.published import PAPER_PERTURBATION
 from asym_biped_env.model.biped import Stance
 
 

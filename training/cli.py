@@ -11,6 +11,8 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from asym_biped_env.published import PAPER_WALK_STEPS
+
 __all__ = ["add_train_parser", "add_evaluate_parser", "add_search_parser", "standalone_main"]
 
 
@@ -185,8 +187,9 @@ def add_evaluate_parser(subparsers: argparse._SubParsersAction) -> argparse.Argu
     p.add_argument("--seed", type=int, default=0, help="first seed; episode i uses seed + i (default 0)")
     p.add_argument("--env-kwargs", nargs="*", default=[], metavar="K=V",
                    help="AsymBiped-v0 kwargs for every condition (e.g. gait=my_gait.json)")
-    p.add_argument("--max-steps", type=_positive_int, default=50,
-                   help="walking steps per episode (default 50, the registered limit; lower only for smoke tests)")
+    p.add_argument("--max-steps", type=_positive_int, default=PAPER_WALK_STEPS,
+                   help=f"walking steps per episode (default {PAPER_WALK_STEPS}, the registered limit; lower only for "
+                   "smoke tests)")
     p.add_argument("--no-plots", action="store_true", help="do not write the PNG plots")
     p.set_defaults(func=_cmd_evaluate)
     return p

@@ -25,13 +25,8 @@ import json
 import pathlib
 import time
 
-from training.train import (
-    HYPERPARAMS_DIR,
-    TrainConfig,
-    hyperparams_file,
-    load_hyperparams,
-    train,
-)
+from asym_biped_env.published import PAPER_WALK_STEPS
+from training.train import HYPERPARAMS_DIR, TrainConfig, hyperparams_file, load_hyperparams, train
 
 __all__ = ["SEARCH_SPACES", "OBJECTIVE_SCALES", "OBJECTIVE_EPISODES", "OBJECTIVE_SEED", "OBJECTIVE_STEPS",
            "objective_score", "run_search", "write_best"]
@@ -39,7 +34,7 @@ __all__ = ["SEARCH_SPACES", "OBJECTIVE_SCALES", "OBJECTIVE_EPISODES", "OBJECTIVE
 OBJECTIVE_SCALES = (1.0, 3.0, 5.0)  # x the paper's perturbation box
 OBJECTIVE_EPISODES = 32  # seeded episodes per scale
 OBJECTIVE_SEED = 100_000
-OBJECTIVE_STEPS = 50
+OBJECTIVE_STEPS = PAPER_WALK_STEPS
 HEARTBEAT_S = 60
 GRACE_PERIOD_S = 300
 TRAINING_DISTRIBUTION = {"reset_scale_range": (0.1, 10.0)}  # each episode's multiple of the paper's box

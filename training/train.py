@@ -29,6 +29,7 @@ import threading
 import time
 from dataclasses import asdict, dataclass, field
 
+from asym_biped_env.published import PAPER_WALK_STEPS
 from training._deps import require_sb3
 
 __all__ = ["ENV_ID", "ALGOS", "TrainConfig", "TrainResult", "hyperparams_file", "load_hyperparams", "train",
@@ -58,7 +59,7 @@ class TrainConfig:
     eval_freq: int = 10_000  # walking steps between evaluations (0: no EvalCallback)
     n_eval_episodes: int = 16
     checkpoint_freq: int = 20_000  # walking steps between checkpoints (0: none)
-    max_episode_steps: int = 50
+    max_episode_steps: int = PAPER_WALK_STEPS
     residual_scale: float | None = None  # rad per action unit: a residual agent (controllers.residual)
     torch_threads: int = 1
     verbose: int = 0

@@ -10,6 +10,7 @@ import numpy as np
 from asym_biped_env.gait.gait import Gait
 from asym_biped_env.hybrid.step import MODES, StepOptions
 from asym_biped_env.params import BipedParams
+from asym_biped_env.published import PAPER_PERTURBATION
 
 __all__ = ["EnvConfig", "OUTPUT_CHOICES", "DEFAULT_OBSERVATION_SCALE"]
 
@@ -48,7 +49,7 @@ class EnvConfig:
     params: BipedParams | None = None
     gait: Gait | str | pathlib.Path | None = None
     beta_scale: float = 0.3
-    reset_noise: tuple = (0.01, 0.05, 0.05)
+    reset_noise: tuple = tuple(float(v) for v in PAPER_PERTURBATION)
     outputs: object = "heuristic"
     param_noise: float = 0.0
     plant_params: BipedParams | None = None

@@ -21,6 +21,7 @@ from gymnasium.vector.utils import batch_space
 from asym_biped_env.envs.config import EnvConfig
 from asym_biped_env.envs.core import OBS_DIM, Walkers, reward_terms, validate_actions
 from asym_biped_env.model.biped import N_U
+from asym_biped_env.published import PAPER_WALK_STEPS
 
 __all__ = ["AsymBipedVectorEnv"]
 
@@ -28,7 +29,7 @@ __all__ = ["AsymBipedVectorEnv"]
 class AsymBipedVectorEnv(VectorEnv):
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
 
-    def __init__(self, num_envs: int = 1, max_episode_steps: int | None = 50, **kwargs):
+    def __init__(self, num_envs: int = 1, max_episode_steps: int | None = PAPER_WALK_STEPS, **kwargs):
         if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, found {num_envs!r}")
         if max_episode_steps is not None and (not isinstance(max_episode_steps, (int, np.integer))

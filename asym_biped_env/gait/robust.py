@@ -29,7 +29,7 @@ from asym_biped_env.event_design import lqr_weights, periodic_lqr
 from asym_biped_env.gait.design import _INEQUALITY_SCALE, _RESIDUAL_SCALE, GaitDesignProblem, gait_from_vector
 from asym_biped_env.gait.gait import Gait
 from asym_biped_env.hybrid.step import StepOptions, simulate_steps
-from asym_biped_env.hybrid.walk import PAPER_PERTURBATION
+from asym_biped_env.published import PAPER_PERTURBATION, PAPER_WALK_STEPS
 from asym_biped_env.model.biped import Stance
 from asym_biped_env.poincare import phase_jacobians, pre_impact_state
 
@@ -126,7 +126,7 @@ def corner_margins(gait: Gait, gains: tuple[NDArray, NDArray], limits: RobustLim
 
 
 def closed_loop_success(gait: Gait, gains: tuple[NDArray, NDArray], scale: float = 1.0, walks: int = 100,
-                        steps: int = 50, seed: int = 0, options: StepOptions | None = None) -> float:
+                        steps: int = PAPER_WALK_STEPS, seed: int = 0, options: StepOptions | None = None) -> float:
     """Fraction of ``walks`` closed-loop walks from deviations uniform in ``scale`` x the
     paper's box (seeded) that take ``steps`` valid steps (the env's limits by default)."""
     rng = np.random.default_rng(seed)

@@ -17,12 +17,9 @@ from numpy.typing import NDArray
 from asym_biped_env.gait.gait import Gait
 from asym_biped_env.hybrid.step import StepOptions, simulate_step
 from asym_biped_env.model.biped import N_U, Stance
+from asym_biped_env.published import PAPER_PERTURBATION, PAPER_WALK_STEPS
 
-__all__ = ["PAPER_PERTURBATION", "WalkResult", "walk"]
-
-# Sect. 4: 0.01 rad on the unactuated position and 0.05 rad/s on each unactuated velocity,
-# in the chart z = (q2, dtheta, dq2).
-PAPER_PERTURBATION = np.array([0.01, 0.05, 0.05])
+__all__ = ["WalkResult", "walk"]
 
 Policy = Callable[[Stance, NDArray], NDArray]
 
@@ -51,8 +48,8 @@ class WalkResult:
         return float(np.max(np.abs(self.beta))) if self.beta else 0.0
 
 
-def walk(gait: Gait, policy: Policy | None = None, deviation: NDArray = PAPER_PERTURBATION, n_steps: int = 50,
-         mode: str = "hzd", options: StepOptions | None = None, record: bool = False) -> WalkResult:
+def walk(gait: Gait, policy: Policy | None = None, deviation: NDArray = PAPER_PERTURBATION,
+         n_steps: int = PAPER_WALK_STEPS, mode: str = "hzd", options: StepOptions | None = None, record: bool = False) -> WalkResult:
     """Walk ``n_steps`` steps from ``z_2* + deviation``; a failure ends the walk (a result, not an error)."""
     from asym_biped_env.poincare import pre_impact_state
 
