@@ -1,6 +1,7 @@
 """The RL benchmark: PPO, SAC and residual PPO against the reference policy, in one command.
 
     python benchmarks/bench_rl.py [--out runs/rl] [--jobs 2] [--episodes 50] [--stage all]
+                                  [--steps-scale 1.0] [--suite full]
 
 Stages (``--stage``, default ``all`` runs them in order):
 
@@ -19,7 +20,8 @@ Stages (``--stage``, default ``all`` runs them in order):
 4. ``evaluate``: ``asym-biped evaluate --suite full`` with every seed of every method on the same
    seeded episodes, with rliable's aggregates; the results in ``docs/results/rl/``.
 
-The budget is printed at the start.
+The budget is printed at the start; ``--steps-scale`` multiplies every run's walking steps
+(for a quick look on a laptop).
 """
 
 from __future__ import annotations
@@ -61,8 +63,13 @@ def run_dir(out: pathlib.Path, method: str, seed: int) -> pathlib.Path:
     return out / method / f"seed{seed}"
 
 
-def _train_command(out: pathlib.Path, method: str, seed: int) -> list[str]:
-    algo, residual, _, steps = METHODS[method]
+def _steps(method: str, scale: float) -> int:
+    return max(1, round(METHODS[method][3] * scale))
+
+
+def _train_command(out: pathlib.Path, method: str, seed: int, scale: float) -> list[str]:
+    algo, residual, _, _ = METHODS[method]
+    steps = _steps(method, scale)
     directory = run_dir(out, method, seed)
     command = [sys.executable, "-m", "asym_biped_env", "train", "--algo", algo, "--seed", str(seed),
                "--out", str(directory), "--total-timesteps", str(steps), "--config", str(_hyperparams(algo, residual)),
@@ -77,7 +84,7 @@ def _train_command(out: pathlib.Path, method: str, seed: int) -> list[str]:
     return command
 
 
-def stage_train(out: pathlib.Path, jobs: int, methods) -> None:
+def stage_train(out: pathlib.Path, jobs: int, methods, scale: float) -> None:
     pending = [(m, s) for m in methods for s in METHODS[m][2] if not (run_dir(out, m, s) / "done.json").exists()]
     running: list[tuple[subprocess.Popen, object, str, int, float]] = []
     env = {**os.environ, "NUMBA_NUM_THREADS": "1"} if jobs > 1 else dict(os.environ)
@@ -87,7 +94,7 @@ def stage_train(out: pathlib.Path, jobs: int, methods) -> None:
             directory = run_dir(out, method, seed)
             directory.mkdir(parents=True, exist_ok=True)
             log = open(directory / "train.log", "a")  # noqa: SIM115 - closed when the run ends
-            command = _train_command(out, method, seed)
+            command = _train_command(out, method, seed, scale)
             print(f"start {method} seed {seed}: {' '.join(command[1:])}", flush=True)
             running.append((subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=env), log, method,
                             seed, time.perf_counter()))
@@ -101,7 +108,7 @@ def stage_train(out: pathlib.Path, jobs: int, methods) -> None:
             wall = time.perf_counter() - t0
             if proc.returncode != 0:
                 raise SystemExit(f"{method} seed {seed} failed (exit {proc.returncode}); see its train.log")
-            steps = METHODS[method][3]
+            steps = _steps(method, scale)
             (run_dir(out, method, seed) / "done.json").write_text(json.dumps({"wall_s": wall, "timesteps": steps}))
             print(f"done {method} seed {seed} in {wall:.0f} s", flush=True)
 
@@ -118,10 +125,13 @@ def stage_curves(out: pathlib.Path, methods, figure: pathlib.Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    evaluated = {m: [_evaluations(run_dir(out, m, s)) for s in METHODS[m][2]
+                     if (run_dir(out, m, s) / "evaluations.npz").exists()] for m in methods}
+    if not any(evaluated.values()):
+        print("no EvalCallback evaluations yet: no learning curves")
+        return
     fig, (ax_s, ax_r) = plt.subplots(1, 2, figsize=(11, 3.8))
-    for k, method in enumerate(methods):
-        runs = [_evaluations(run_dir(out, method, s)) for s in METHODS[method][2]
-                if (run_dir(out, method, s) / "evaluations.npz").exists()]
+    for k, (method, runs) in enumerate(evaluated.items()):
         if not runs:
             continue
         n = min(len(r[0]) for r in runs)
@@ -157,7 +167,8 @@ def stage_ship(out: pathlib.Path, methods, agents_dir: pathlib.Path) -> None:
             continue
         best = max(scores, key=lambda s: scores[s]["score"])
         target = agents_dir / method
-        target.mkdir(parents=True, exist_ok=True)
+        shutil.rmtree(target, ignore_errors=True)
+        target.mkdir(parents=True)
         source = run_dir(out, method, best)
         for name in ("model.zip", "vecnormalize.pkl", "config.yml"):
             if (source / name).exists():
@@ -167,10 +178,10 @@ def stage_ship(out: pathlib.Path, methods, agents_dir: pathlib.Path) -> None:
               f"{ {s: round(v['score'], 3) for s, v in scores.items()} })")
 
 
-def stage_evaluate(out: pathlib.Path, methods, episodes: int, results: pathlib.Path) -> None:
+def stage_evaluate(out: pathlib.Path, methods, episodes: int, results: pathlib.Path, suite: str) -> None:
     agents = [f"{METHODS[m][0]}:{run_dir(out, m, s)}" for m in methods for s in METHODS[m][2]
               if (run_dir(out, m, s) / "done.json").exists()]
-    command = [sys.executable, "-m", "asym_biped_env", "evaluate", "--suite", "full", "--episodes", str(episodes),
+    command = [sys.executable, "-m", "asym_biped_env", "evaluate", "--suite", suite, "--episodes", str(episodes),
                "--out", str(results), "--agent", *agents]
     print(" ".join(command[1:]), flush=True)
     subprocess.run(command, check=True)
@@ -183,24 +194,26 @@ def main(argv=None) -> int:
     parser.add_argument("--episodes", type=int, default=50, help="evaluation episodes per condition (default 50)")
     parser.add_argument("--methods", nargs="+", choices=tuple(METHODS), default=list(METHODS))
     parser.add_argument("--stage", choices=("all", *STAGES), default="all")
+    parser.add_argument("--steps-scale", type=float, default=1.0, help="multiply every run's walking steps")
+    parser.add_argument("--suite", choices=("paper", "quick", "full"), default="full", help="evaluation suite")
     parser.add_argument("--agents-dir", default=str(ROOT / "training" / "agents"))
     parser.add_argument("--results", default=str(ROOT / "docs" / "results" / "rl"))
     parser.add_argument("--figure", default=str(ROOT / "docs" / "figures" / "learning_curves.png"))
     args = parser.parse_args(argv)
     out = pathlib.Path(args.out)
-    total = sum(len(METHODS[m][2]) * METHODS[m][3] for m in args.methods)
-    print("Budget: " + "; ".join(f"{m} {len(METHODS[m][2])} seeds x {METHODS[m][3]:.0e} walking steps"
+    total = sum(len(METHODS[m][2]) * _steps(m, args.steps_scale) for m in args.methods)
+    print("Budget: " + "; ".join(f"{m} {len(METHODS[m][2])} seeds x {_steps(m, args.steps_scale):.2g} walking steps"
                                  for m in args.methods) + f"; {total:.2e} walking steps in all, {args.jobs} at once. "
-          f"Evaluation: --suite full, {args.episodes} episodes per condition.", flush=True)
+          f"Evaluation: --suite {args.suite}, {args.episodes} episodes per condition.", flush=True)
     stages = STAGES if args.stage == "all" else (args.stage,)
     if "train" in stages:
-        stage_train(out, args.jobs, args.methods)
+        stage_train(out, args.jobs, args.methods, args.steps_scale)
     if "curves" in stages:
         stage_curves(out, args.methods, pathlib.Path(args.figure))
     if "ship" in stages:
         stage_ship(out, args.methods, pathlib.Path(args.agents_dir))
     if "evaluate" in stages:
-        stage_evaluate(out, args.methods, args.episodes, pathlib.Path(args.results))
+        stage_evaluate(out, args.methods, args.episodes, pathlib.Path(args.results), args.suite)
     return 0
 
 

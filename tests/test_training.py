@@ -231,21 +231,31 @@ def test_sac_with_vecnormalize_saves_stats_and_replay_buffer(env_kwargs, tmp_pat
 
 
 @pytest.mark.slow
-@pytest.mark.filterwarnings("ignore:You have specified a mini-batch size")  # --n-envs 2 with the shipped YAML
-def test_bench_training_runs_on_a_tiny_budget(env_kwargs, tmp_path):
+def test_bench_rl_trains_resumes_ships_and_evaluates_on_a_tiny_budget(env_kwargs, tmp_path):
+    """benchmarks/bench_rl.py end to end with every run cut to a few hundred steps."""
     import importlib.util
     import json
     import pathlib
 
-    path = pathlib.Path(__file__).resolve().parent.parent / "benchmarks" / "bench_training.py"
-    spec = importlib.util.spec_from_file_location("bench_training", path)
+    if env_kwargs:
+        pytest.skip("bench_rl trains on the shipped gait")
+    path = pathlib.Path(__file__).resolve().parent.parent / "benchmarks" / "bench_rl.py"
+    spec = importlib.util.spec_from_file_location("bench_rl", path)
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
-    kw = [f"{k}={v}" for k, v in env_kwargs.items()]
-    assert bench.main(["--budget", "1", "--algos", "ppo", "sac", "--n-envs", "2", "--episodes", "1", "--suite", "paper",
-                       "--max-steps", "1", "--eval-freq", "0", "--checkpoint-freq", "0", "--out", str(tmp_path),
-                       *(["--env-kwargs", *kw] if kw else [])]) == 0
-    record = json.loads((tmp_path / "training.json").read_text())
-    assert set(record["runs"]) == {"ppo", "sac"} and record["runs"]["ppo"]["timesteps"] >= 2
-    results = json.loads((tmp_path / "results.json").read_text())
-    assert set(results["methods"]) == {"reference", "beta0", "ppo", "sac"}
+    args = ["--out", str(tmp_path / "runs"), "--steps-scale", "3e-4", "--agents-dir", str(tmp_path / "agents"),
+            "--results", str(tmp_path / "results"), "--figure", str(tmp_path / "curves.png"), "--episodes", "1",
+            "--suite", "paper"]
+    assert bench.main(args + ["--stage", "train"]) == 0
+    done = sorted(p.parent.name + "/" + p.parent.parent.name for p in (tmp_path / "runs").glob("*/*/done.json"))
+    assert len(done) == 8
+    assert bench.main(args) == 0  # every run is done: the train stage is skipped, the rest runs
+    for method in bench.METHODS:
+        shipped = tmp_path / "agents" / method
+        assert (shipped / "model.zip").exists() and (shipped / "config.yml").exists()
+        selection = json.loads((shipped / "selection.json").read_text())
+        assert selection["best_seed"] in bench.METHODS[method][2]
+    results = json.loads((tmp_path / "results" / "results.json").read_text())
+    groups = {info["group"] for info in results["methods"].values()}
+    assert groups == {"reference", "beta0", "ppo", "sac", "residual-ppo"}
+    assert set(results["aggregates"]) == groups

@@ -180,8 +180,9 @@ def add_evaluate_parser(subparsers: argparse._SubParsersAction) -> argparse.Argu
     p.add_argument("--agent", nargs="+", action="extend", default=[], metavar="PATH",
                    help="SB3 model.zip or run directory, optionally prefixed by the algorithm (ppo:PATH), or "
                    "a shipped agent: pretrained:ppo, pretrained:sac, pretrained:residual-ppo")
-    p.add_argument("--suite", choices=("quick", "full"), default=None,
-                   help="quick: basin sweep; full: the whole suite (default: the paper's perturbation only)")
+    p.add_argument("--suite", choices=("paper", "quick", "full"), default=None,
+                   help="paper (the default): the paper's perturbation only; quick: basin sweep; full: the whole "
+                   "suite")
     p.add_argument("--out", default="results", help="output directory (default ./results)")
     p.add_argument("--episodes", type=_positive_int, default=None, help="seeded episodes per condition (default 20)")
     p.add_argument("--seed", type=int, default=0, help="first seed; episode i uses seed + i (default 0)")
