@@ -21,11 +21,10 @@ import numpy as np
 
 from asym_biped_env._jit import jit
 from asym_biped_env._linalg import cholesky_solve, lu_solve, smallest_singular_value, singular_values_exceed
+from asym_biped_env.coordinates import N_Q, N_U, phase_variable
 
 __all__ = ["MotionGains", "mass_matrix_solve", "output_jacobian_times", "control_law", "decoupling_sigma",
            "decoupling_exceeds"]
-
-N_Q, N_U = 8, 6
 
 
 @dataclass(frozen=True)
@@ -83,7 +82,7 @@ def control_law(R, q, dq, phi3, N, kp_eps2, kd_eps, X, JX, u, ddq, work):
     if not mass_matrix_solve(R, X, work):
         return False
     output_jacobian_times(X, N, phi3[1], JX)
-    dtheta = -dq[0] - 0.5 * dq[2]
+    dtheta = phase_variable(dq)
     decoupling = work[:N_U, :N_U]
     for i in range(N_U):
         y = q[2 + i] + N[i] * q[1] - phi3[0, i]

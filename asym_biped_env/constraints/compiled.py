@@ -26,11 +26,11 @@ from scipy.interpolate import PPoly
 from asym_biped_env._jit import jit
 from asym_biped_env.constraints.virtual import (FADE_SLOPE, FADE_VALUE, HS_ZERO_FRACTION, PhaseSpec, RollProfile,
                                                 StepConstraint)
+from asym_biped_env.coordinates import N_U, phase_variable
 
 __all__ = ["ROBOT", "N_ROBOT", "PackedConstraint", "pack_constraint", "pack_phase", "pack_roll", "phi_rows",
            "fit_hc", "N_U"]
 
-N_U = 6
 # One robot's scalars of a step, in one float row; the names index it.
 ROBOT = ("theta0", "inv_span", "theta_plus", "hc_span", "theta_ini", "theta_f") + tuple(f"beta{i}" for i in range(N_U))
 THETA0, INV_SPAN, THETA_PLUS, HC_SPAN, THETA_INI, THETA_F, BETA = range(7)
@@ -108,8 +108,7 @@ def fit_hc(q_plus, dq_plus, robot, bezier, hc, N, roll_breaks, roll_coeffs, roll
     from theta+ to theta_f (the quintic of ``virtual._fade``). Fills ``robot``'s theta_plus
     and hc_span and the power table ``hc`` (6, 18). A non-positive theta rate leaves the slope
     at zero (the step then reports a theta reversal)."""
-    theta_p = -q_plus[0] - 0.5 * q_plus[2]
-    rate = -dq_plus[0] - 0.5 * dq_plus[2]
+    theta_p, rate = phase_variable(q_plus), phase_variable(dq_plus)
     span = hc_fraction * (robot[THETA_F] - theta_p)
     robot[THETA_PLUS], robot[HC_SPAN] = theta_p, span
     hc[:, :] = 0.0

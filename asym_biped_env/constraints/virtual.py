@@ -25,18 +25,13 @@ from scipy.interpolate import make_interp_spline
 
 from asym_biped_env.constraints.bezier import bezier_in_theta
 from asym_biped_env.constraints.outputs import OutputMatrices
-from asym_biped_env.model.biped import N_Q, N_U, Stance
+from asym_biped_env.coordinates import N_Q, N_U, Stance, theta_of
 
 __all__ = ["RollProfile", "PhaseSpec", "StepConstraint", "theta_of", "hs_profile", "bezier_power_table",
            "HS_ZERO_FRACTION", "OFF_ORBIT_RULES", "FADE_VALUE", "FADE_SLOPE"]
 
 HS_ZERO_FRACTION = 0.9  # Eq. (24): h_s vanishes from 0.1 theta_ini + 0.9 theta_f on
 OFF_ORBIT_RULES = ("hc", "bezier")
-
-
-def theta_of(q: NDArray) -> NDArray:
-    """theta = -q1 - q3 / 2 (Sect. 3.1), increasing during a step."""
-    return -q[..., 0] - 0.5 * q[..., 2]
 
 
 @dataclass(frozen=True)
@@ -267,7 +262,7 @@ class StepConstraint:
         beta = np.zeros((n, N_U)) if beta is None else np.broadcast_to(np.asarray(beta, float), (n, N_U)).copy()
         N = phase.outputs.N
         theta_p = theta_of(q_plus)
-        dtheta_p = -dq_plus[:, 0] - 0.5 * dq_plus[:, 2]
+        dtheta_p = theta_of(dq_plus)
         safe_rate = np.where(dtheta_p > 1e-9, dtheta_p, np.inf)
         lhs = q_plus[:, 2:] + N * q_plus[:, 1:2]  # q_a + N q2 at theta+
         dlhs = (dq_plus[:, 2:] + N * dq_plus[:, 1:2]) / safe_rate[:, None]  # d/dtheta
@@ -463,8 +458,7 @@ class StepConstraint:
         d(y/M13)/dq (n, 6, 8), and phi''(theta) dtheta^2 (n, 6), so that
         d^2(y/M13)/dt^2 = (d(y/M13)/dq) ddq - phi'' dtheta^2."""
         N = self.phase.outputs.N
-        theta = theta_of(q)
-        dtheta = -dq[:, 0] - 0.5 * dq[:, 2]
+        theta, dtheta = theta_of(q), theta_of(dq)
         phi, dphi, ddphi = self.phi(theta)
         y = q[:, 2:] + N * q[:, 1:2] - phi
         dy = dq[:, 2:] + N * dq[:, 1:2] - dphi * dtheta[:, None]

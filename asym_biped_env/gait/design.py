@@ -36,9 +36,10 @@ from numpy.typing import NDArray
 from scipy import optimize
 
 from asym_biped_env.constraints.outputs import WALKING_COM, M13ConditionError, output_matrices, resolve_selection
-from asym_biped_env.constraints.virtual import PhaseSpec, theta_of
+from asym_biped_env.constraints.virtual import PhaseSpec
+from asym_biped_env.coordinates import N_Q, N_U, Stance, section_coordinates, theta_of
 from asym_biped_env.hybrid.step import MonitoredOutputs, StepOptions, StepResult, simulate_steps
-from asym_biped_env.model.biped import N_Q, N_U, BipedModel, Stance
+from asym_biped_env.model.biped import BipedModel
 from asym_biped_env.params import BipedParams
 
 __all__ = ["DesignLimits", "GaitDesignProblem", "DesignResult", "design_gait", "gait_from_vector", "project_to_ground"]
@@ -124,8 +125,7 @@ class GaitDesignProblem:
         qp, dqp = x_plus[:, :N_Q], x_plus[:, N_Q:]
         qm, dqm = x_minus[:, :N_Q], x_minus[:, N_Q:]
         th_ini, th_f = theta_of(qp), theta_of(qm)
-        rate_p = -dqp[:, 0] - 0.5 * dqp[:, 2]
-        rate_m = -dqm[:, 0] - 0.5 * dqm[:, 2]
+        rate_p, rate_m = theta_of(dqp), theta_of(dqm)
         span = (th_f - th_ini)[:, None]
         n = len(qp)
         alpha = np.empty((n, degree + 1, N_U))
@@ -183,7 +183,7 @@ class GaitDesignProblem:
         for stance in (Stance.LEFT, Stance.RIGHT):
             r = steps[stance]
             target = x_minus[stance]
-            z_target = np.stack([target[:, 1], -target[:, N_Q] - 0.5 * target[:, N_Q + 2], target[:, N_Q + 1]], 1)
+            z_target = section_coordinates(target[:, :N_Q], target[:, N_Q:])
             res = np.concatenate([r.z - z_target, (theta_of(r.q_minus) - theta_of(target[:, :N_Q]))[:, None]], axis=1)
             failed = ~np.all(np.isfinite(r.z), axis=1)  # impact-check failures still have a residual
             residual.append(np.where(failed[:, None] | ~np.isfinite(res), 1.0, res))

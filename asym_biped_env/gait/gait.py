@@ -11,7 +11,8 @@ from numpy.typing import NDArray
 
 from asym_biped_env.constraints.outputs import output_matrices, resolve_selection
 from asym_biped_env.constraints.virtual import PhaseSpec
-from asym_biped_env.model.biped import BipedModel, Stance
+from asym_biped_env.coordinates import Stance, section_coordinates
+from asym_biped_env.model.biped import BipedModel
 from asym_biped_env.params import BipedParams
 
 __all__ = ["Gait", "gait_from_reference_orbit"]
@@ -39,7 +40,7 @@ class Gait:
     def z_star(self, stance) -> NDArray:
         """Nominal section coordinate (q2, dtheta, dq2) at the end of phase ``stance``."""
         q, dq = self.q_minus[Stance(stance)], self.dq_minus[Stance(stance)]
-        return np.array([q[1], -dq[0] - 0.5 * dq[2], dq[1]])
+        return section_coordinates(q, dq)
 
     def with_outputs(self, selection, rolls: dict | None = None) -> Gait:
         """The same orbit with another output selection (named, or (left, right) name lists).

@@ -6,9 +6,9 @@ import pathlib
 
 import numpy as np
 
+from asym_biped_env.coordinates import Stance, theta_of
 from asym_biped_env.gait.gait import Gait
 from asym_biped_env.hybrid.step import StepOptions, simulate_step
-from asym_biped_env.model.biped import Stance
 
 __all__ = ["two_step_trajectory", "plot_gait", "require_matplotlib"]
 
@@ -67,7 +67,7 @@ def plot_gait(gait: Gait, out_dir: str | pathlib.Path, options: StepOptions | No
             ax.axvline(b, color="k", lw=0.6, ls=":")
 
     fig, axes = plt.subplots(3, 3, figsize=(11, 7), sharex=True)
-    theta = -tr["q"][:, 0] - 0.5 * tr["q"][:, 2]
+    theta = theta_of(tr["q"])
     series = [("theta", theta)] + [(f"q{i + 1}", tr["q"][:, i]) for i in range(8)]
     for ax, (name, y) in zip(axes.flat, series):
         ax.plot(t, y)

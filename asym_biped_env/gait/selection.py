@@ -21,7 +21,7 @@ from asym_biped_env.constraints.outputs import (ACTUATED, PAPER_C1, PAPER_C2, WA
                                               output_matrices, resolve_selection)
 from asym_biped_env.gait.gait import Gait
 from asym_biped_env.hybrid.step import StepOptions, simulate_steps
-from asym_biped_env.model.biped import N_Q, N_U, Stance
+from asym_biped_env.coordinates import N_Q, N_U, Stance, theta_of
 from asym_biped_env.motion import output_jacobian_times
 
 __all__ = ["CANDIDATE_SELECTIONS", "decoupling_along_orbit", "decoupling_profile", "decoupling_collapse",
@@ -82,7 +82,7 @@ def decoupling_profile(gait: Gait, selection, stance, record_dt: float = 5e-4) -
     trajectory = simulate_steps(model, gait.with_outputs("actuated").phase(stance), imp.q_plus[None],
                                 imp.dq_plus[None], options=opts).trajectory
     q, dq = trajectory["q"], trajectory["dq"]
-    dtheta = -dq[:, 0] - 0.5 * dq[:, 2]
+    dtheta = theta_of(dq)
     D, H = model.dynamics(q, dq, stance)
     X = np.linalg.solve(D, np.concatenate([np.broadcast_to(model.actuation_matrix, (len(q), N_Q, N_U)),
                                            H[:, :, None]], axis=2))

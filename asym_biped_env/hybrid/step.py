@@ -27,14 +27,15 @@ from numpy.typing import NDArray
 
 from asym_biped_env._jit import jit, prange
 from asym_biped_env.constraints.compiled import fit_hc, pack_constraint, pack_phase
-from asym_biped_env.constraints.virtual import OFF_ORBIT_RULES, PhaseSpec, StepConstraint, theta_of
+from asym_biped_env.constraints.virtual import OFF_ORBIT_RULES, PhaseSpec, StepConstraint
+from asym_biped_env.coordinates import N_Q, N_U, Stance, section_coordinates, theta_of
 from asym_biped_env.hybrid import systems
 from asym_biped_env.hybrid.integrate import (FIRST_SYSTEM_STATUS, NO_EVENT, REACHED_EVENT,
                                              STEP_SIZE_UNDERFLOW, make_event_integrator)
 from asym_biped_env.hybrid.integrate import SETTINGS as INTEGRATOR_SETTINGS
 from asym_biped_env.hybrid.systems import FAILURE_REASONS
 from asym_biped_env.model import _generated as kin
-from asym_biped_env.model.biped import N_Q, N_U, BipedModel, ImpactResult, Stance
+from asym_biped_env.model.biped import BipedModel, ImpactResult
 from asym_biped_env.model.kernels import impact_one
 from asym_biped_env.motion import MotionGains
 
@@ -144,11 +145,6 @@ class StepResult:
         if isinstance(self.failure, list):
             return np.array([f is None for f in self.failure])
         return self.failure is None
-
-
-def section_coordinates(q: NDArray, dq: NDArray) -> NDArray:
-    """z = (q2, dtheta, dq2) of states (..., 8)."""
-    return np.stack([q[..., 1], -dq[..., 0] - 0.5 * dq[..., 2], dq[..., 1]], axis=-1)
 
 
 @dataclass(frozen=True)
@@ -280,7 +276,7 @@ def _step_recorded(mode, x0, robot, bezier, hc, N, M13, roll_breaks, roll_coeffs
 # ------------------------------------------------------------------------ the Python side
 def _initial_state(mode: str, q_plus: NDArray, dq_plus: NDArray) -> NDArray:
     if mode == "hzd":
-        return np.stack([theta_of(q_plus), q_plus[:, 1], -dq_plus[:, 0] - 0.5 * dq_plus[:, 2], dq_plus[:, 1]], axis=1)
+        return np.stack([theta_of(q_plus), q_plus[:, 1], theta_of(dq_plus), dq_plus[:, 1]], axis=1)
     return np.concatenate([q_plus, dq_plus], axis=1)
 
 

@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 from asym_biped_env._jit import jit
 from asym_biped_env.constraints.compiled import BETA, HC_SPAN, THETA_F, THETA_INI, THETA_PLUS, phi_rows
 from asym_biped_env.constraints.virtual import HS_ZERO_FRACTION
+from asym_biped_env.coordinates import N_Q, N_U, phase_variable
 from asym_biped_env.hybrid.integrate import FIRST_SYSTEM_STATUS, H_MIN, hermite_value
 from asym_biped_env.model import _generated as kin
 from asym_biped_env.motion import (control_law, decoupling_exceeds, decoupling_sigma, mass_matrix_solve,
@@ -37,7 +38,6 @@ __all__ = ["HZD", "FULL", "PhaseParams", "FAILURE_REASONS", "LIMITS", "STATS", "
            "zero_dynamics_rhs", "full_order_rhs", "phase_rhs", "guard", "accept_point", "limit_step",
            "witnesses", "configuration", "initial_stats", "phase_params"]
 
-N_Q, N_U = 8, 6
 HZD, FULL = 0, 1
 N_ROWS, N_COLS = 15, N_Q + 1  # mass rows: (xyz, mass) x [J | bias]
 FOOT = 5  # the swing foot among the points of points_jacobians (after the five masses)
@@ -172,7 +172,7 @@ def configuration(x, p, phi3, q, dq, Y):
     else:
         q[:] = x[:N_Q]
         dq[:] = x[N_Q:]
-        _phi(-q[0] - 0.5 * q[2], p, phi3)
+        _phi(phase_variable(q), p, phi3)
 
 
 # ------------------------------------------------------------------------ right-hand sides
@@ -248,7 +248,7 @@ def _full_order(x, f, robot, bezier, hc, N, roll_breaks, roll_coeffs, roll_ends,
     """f = d/dt [q, dq] under Eq. (25), with u, X = D^-1 [B | H], JX; False if singular."""
     q[:] = x[:N_Q]
     dq[:] = x[N_Q:]
-    phi_rows(-q[0] - 0.5 * q[2], robot, bezier, hc, N, roll_breaks, roll_coeffs, roll_ends, uses_roll, phi3)
+    phi_rows(phase_variable(q), robot, bezier, hc, N, roll_breaks, roll_coeffs, roll_ends, uses_roll, phi3)
     kin.mass_rows(q, dq, mass_k, R_flat)
     if not control_law(R, q, dq, phi3, N, kp_eps2, kd_eps, X, JX, u, ddq, work):
         return False
@@ -295,7 +295,7 @@ def _swing_foot(q, dq, points_k, out):
 
 @jit
 def _progress(q, robot):
-    theta = -q[0] - 0.5 * q[2]
+    theta = phase_variable(q)
     return (theta - robot[THETA_INI]) / (robot[THETA_F] - robot[THETA_INI])
 
 
@@ -337,7 +337,7 @@ def _grf(sqrt_m, acc, w):
 @jit
 def _monitor_sigma(X, JX, dphi, dq, N, monitor_N, monitor_M13, dphi_m, square):
     """Decoupling margin of the monitored selection: its N times q2*' = dq2 / dtheta."""
-    dtheta = -dq[0] - 0.5 * dq[2]
+    dtheta = phase_variable(dq)
     slope = dq[1] / dtheta
     for j in range(N_U):
         dphi_m[j] = dphi[j] + (monitor_N[j] - N[j]) * slope
@@ -409,7 +409,7 @@ def _evaluated_witnesses(f, p, w):
     w[W_Q:W_Q + N_Q] = q
     w[W_DQ:W_DQ + N_Q] = dq
     w[W_Z], w[W_DZ], w[W_FOOT_Y], w[W_HIP_Z] = _swing_foot(q, dq, p.points_k, p.points)
-    w[W_DTHETA] = -dq[0] - 0.5 * dq[2]
+    w[W_DTHETA] = phase_variable(dq)
     w[W_S] = _progress(q, p.robot)
     return ok
 
@@ -537,7 +537,7 @@ def accept_point(t, x_prev, f_prev, x, f, h, p):
 def _theta_rates(x, f, mode):
     if mode == HZD:
         return x[0], x[2], f[2]
-    return -x[0] - 0.5 * x[2], -x[N_Q] - 0.5 * x[N_Q + 2], -f[N_Q] - 0.5 * f[N_Q + 2]
+    return phase_variable(x[:N_Q]), phase_variable(x[N_Q:]), phase_variable(f[N_Q:])
 
 
 @jit(inline=True)

@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 
 from asym_biped_env.gait.gait import Gait
 from asym_biped_env.hybrid.step import StepOptions, simulate_step
-from asym_biped_env.model.biped import N_U, Stance
+from asym_biped_env.coordinates import N_U, Stance, theta_of
 from asym_biped_env.published import PAPER_PERTURBATION, PAPER_WALK_STEPS
 
 __all__ = ["WalkResult", "walk"]
@@ -72,7 +72,7 @@ def walk(gait: Gait, policy: Policy | None = None, deviation: NDArray = PAPER_PE
         if record and r.trajectory is not None and len(r.trajectory["t"]):
             q, dq = r.trajectory["q"], r.trajectory["dq"]
             out.trajectories.append({"stance": int(stance),
-                                     "theta": -q[:, 0] - 0.5 * q[:, 2], "dtheta": -dq[:, 0] - 0.5 * dq[:, 2],
+                                     "theta": theta_of(q), "dtheta": theta_of(dq),
                                      "q2": q[:, 1], "dq2": dq[:, 1]})
         if r.failure is not None and r.impact is None:
             out.failure = r.failure

@@ -18,31 +18,17 @@ code of ``kinematics.py`` instead (with a warning at import).
 
 from __future__ import annotations
 
-import enum
 from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from asym_biped_env.coordinates import N_Q, N_U, Stance
 from asym_biped_env.model import kernels
 from asym_biped_env.model.kinematics import FOOT
 from asym_biped_env.params import BipedParams
 
 __all__ = ["Stance", "ImpactResult", "KernelConstants", "BipedModel", "N_Q", "N_U"]
-
-N_Q = 8  # generalised coordinates in single support
-N_U = 6  # actuated joints q3..q8
-
-
-class Stance(enum.IntEnum):
-    """The support leg, the paper's v: 1 is left support, 2 is right support."""
-
-    LEFT = 1
-    RIGHT = 2
-
-    @property
-    def other(self) -> Stance:
-        return Stance.RIGHT if self is Stance.LEFT else Stance.LEFT
 
 
 class ImpactResult(NamedTuple):
