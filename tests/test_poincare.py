@@ -87,7 +87,8 @@ def de_casteljau(alpha, s):
 # --------------------------------------------------------- reference orbit
 def test_fixed_point_residual(gait, orbit):
     res = fixed_point_residual(gait, BEZIER)
-    # the file is rounded to 1e-6, so the orbit closes to about 1e-5
+    # the file is rounded to 1e-6, so the orbit closes to about 1e-5 (measured 3.3e-6 return,
+    # 1.8e-6 left, 5.0e-6 right)
     assert np.linalg.norm(res["return"]) < 2e-5, res
     assert np.linalg.norm(res[LEFT]) < 2e-5, res
     assert np.linalg.norm(res[RIGHT]) < 2e-5, res
@@ -99,23 +100,31 @@ def test_fixed_point_residual(gait, orbit):
 def test_poincare_jacobian_matches_reference_orbit(jacobians, orbit):
     A, j1, j2 = jacobians("bezier")
     rho = spectral_radius(A)
+    # the file's implementation: 5.744868, ours 5.746204 (1.3e-3 apart). Ours moves by 3e-6
+    # from step h = 1e-4 to h/2 and not at all with rtol 1e-10.
     assert abs(rho - 5.745) < 0.01, rho
+    assert abs(rho - 5.746204) < 3e-5, rho
     np.testing.assert_allclose(A, orbit["poincare"]["jacobian"], rtol=0, atol=0.01)
     eig = np.sort(np.abs(np.linalg.eigvals(A)))
     np.testing.assert_allclose(eig, np.sort(np.abs(orbit["poincare"]["eigenvalues"])), rtol=0, atol=0.01)
     assert j1.stance == LEFT and j2.stance == RIGHT
     assert j1.A.shape == j2.A.shape == (3, 3) and j1.F.shape == j2.F.shape == (3, 6)
     np.testing.assert_array_equal(A, j2.A @ j1.A)  # Eq. (22)
-    assert j1.step_halving_change < 1e-3 and j2.step_halving_change < 1e-3, (j1.step_halving_change,
+    # measured 8.1e-6 and 4.1e-5
+    assert j1.step_halving_change < 4e-4 and j2.step_halving_change < 4e-4, (j1.step_halving_change,
                                                                              j2.step_halving_change)
 
 
 @pytest.mark.slow
 def test_poincare_jacobian_with_hc_rule(jacobians):
-    """The paper's h_c rule gives about 5.68 on this orbit (the file's rule 5.745)."""
+    """The paper's h_c rule gives about 5.68 on this orbit (the file's rule 5.745).
+
+    Measured: rho = 5.676486 at the default step h = 1e-4; 5.676482 at h = 5e-5, 5.676505 at
+    2e-4; 5.676487 with rtol 1e-10 (the differences' and the integrator's errors, ~5e-6).
+    Step-halving change 4.9e-4 (A_1) and 4.7e-5 (A_2)."""
     A, j1, j2 = jacobians("hc")
     rho = spectral_radius(A)
-    assert abs(rho - 5.7) < 0.2, rho
+    assert abs(rho - 5.676486) < 5e-5, rho
     assert j1.step_halving_change < 1e-3 and j2.step_halving_change < 1e-3
 
 
@@ -126,8 +135,8 @@ def test_return_map_differences_equal_chain_rule(gait, jacobians):
     A, j1, j2 = jacobians("bezier")
     A_direct = _central_jacobian(lambda pts: return_map(gait, pts, options=BEZIER), gait.z_star(RIGHT),
                                  np.full(3, 1e-4))
-    np.testing.assert_allclose(A_direct, A, rtol=0, atol=1e-3)
-    assert np.max(np.abs(A_direct - j1.A @ j2.A)) > 0.1
+    np.testing.assert_allclose(A_direct, A, rtol=0, atol=1e-3)  # measured 6.5e-5
+    assert np.max(np.abs(A_direct - j1.A @ j2.A)) > 1.0  # measured 6.5
 
 
 # --------------------------------------------------- Jacobian convergence
@@ -148,8 +157,9 @@ def test_jacobian_converges_under_step_halving(gait, stance):
     J = _jacobian_sequence(gait, stance, (1e-3, 5e-4, 2.5e-4))
     d1 = np.max(np.abs(J[0] - J[1]))
     d2 = np.max(np.abs(J[1] - J[2]))
-    # central differences: the change falls by about 4 per halving (measured 4.0 and 3.9)
-    assert d2 < 0.5 * d1, (d1, d2)
+    # central differences: the change falls by about 4 per halving (measured 4.00 and 4.00;
+    # d2 = 2.0e-4 left, 1.0e-3 right)
+    assert d2 < 0.3 * d1, (d1, d2)
     assert d2 < 5e-3, (d1, d2)
 
 
@@ -157,9 +167,10 @@ def test_jacobian_converges_under_step_halving(gait, stance):
 def test_phase_jacobians_step_halving_figure(gait):
     """phase_jacobians' own convergence figure is small, and is max |J(h) - J(h/2)|.
 
-    With a fixed step every robot of a batch integrates alone, so the A of phase_jacobians
-    (one batch for everything) equals a separate central difference to rounding; the default
-    adaptive integrator shares its steps within a batch, so there they agree to its tolerance."""
+    Every robot of a batch integrates alone, with a fixed step and with the default adaptive
+    one (its own step sizes), so the A of phase_jacobians (one batch for everything) equals a
+    separate central difference to rounding. Measured: halving change 8.2e-4 (both), and the
+    two A equal bitwise (both)."""
     fixed = replace(BEZIER, dt=2.5e-3)
     j = phase_jacobians(gait, LEFT, step_z=1e-3, step_beta=1e-3, options=fixed)
     assert j.step_halving_change < 1e-2
@@ -168,7 +179,7 @@ def test_phase_jacobians_step_halving_figure(gait):
     j = phase_jacobians(gait, LEFT, step_z=1e-3, step_beta=1e-3, options=BEZIER)
     assert j.step_halving_change < 1e-2
     J = _jacobian_sequence(gait, LEFT, (5e-4,))[0]
-    np.testing.assert_allclose(j.A, J, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(j.A, J, rtol=0, atol=1e-9)
 
 
 # ------------------------------------------------------ pre-impact states
@@ -177,14 +188,15 @@ def test_pre_impact_state_reproduces_nominal(gait, model, stance):
     phase = gait.phase(stance)
     q, dq, height = pre_impact_state(model, phase, gait.z_star(stance))
     q, dq = q[0], dq[0]
-    assert abs(height[0]) < 1e-12
-    assert abs(model.swing_foot_position(q, stance)[2]) < 1e-12
+    # measured: height 2.2e-16, chart 2.2e-16, Bezier 2.3e-14 (left) / 7.8e-16 (right)
+    assert abs(height[0]) < 1e-14
+    assert abs(model.swing_foot_position(q, stance)[2]) < 1e-14
     # the chart coordinates are reproduced exactly
-    np.testing.assert_allclose([q[1], -dq[0] - 0.5 * dq[2], dq[1]], gait.z_star(stance), rtol=0, atol=1e-12)
+    np.testing.assert_allclose([q[1], -dq[0] - 0.5 * dq[2], dq[1]], gait.z_star(stance), rtol=0, atol=1e-14)
     # the state is on the nominal surface: q_a = Bezier(s), q1 = -theta - q3 / 2
     theta = -q[0] - 0.5 * q[2]
     s = (theta - phase.theta_ini) / (phase.theta_f - phase.theta_ini)
-    np.testing.assert_allclose(q[2:], de_casteljau(phase.alpha, s), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(q[2:], de_casteljau(phase.alpha, s), rtol=0, atol=3e-13)
     # and it is the file's pre-impact state. q to 1e-5; dq only to about 3e-4: the file is
     # rounded to 1e-6, which moves the guard's theta by ~1e-6, and d^2 q_a / dtheta^2 ~ 200
     # turns that into ~2.5e-4 rad/s (measured 8.7e-5 left, 2.5e-4 right).
@@ -198,8 +210,9 @@ def test_pre_impact_state_reproduces_a_simulated_step(gait, model):
     r = simulate_step(model, gait.phase(LEFT), imp.q_plus, imp.dq_plus, options=HC)
     assert r.failure is None
     q, dq, height = pre_impact_state(model, gait.phase(LEFT), r.z)
-    np.testing.assert_allclose(q[0], r.q_minus, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(dq[0], r.dq_minus, rtol=0, atol=1e-8)
+    # measured 1.1e-14 (q) and 5.2e-13 (dq)
+    np.testing.assert_allclose(q[0], r.q_minus, rtol=0, atol=2e-13)
+    np.testing.assert_allclose(dq[0], r.dq_minus, rtol=0, atol=5e-12)
 
 
 def test_pre_impact_state_is_batched(gait, model):
@@ -209,15 +222,16 @@ def test_pre_impact_state_is_batched(gait, model):
     for i in range(3):
         qi, dqi, hi = pre_impact_state(model, gait.phase(LEFT), z[i])
         np.testing.assert_allclose(qi[0], q[i], rtol=0, atol=1e-13)
-        np.testing.assert_allclose(dqi[0], dq[i], rtol=0, atol=1e-12)
-    assert np.all(np.abs(height) < 1e-12)
+        np.testing.assert_allclose(dqi[0], dq[i], rtol=0, atol=1e-12)  # measured 2.4e-15 (q), 2.7e-13 (dq)
+    assert np.all(np.abs(height) < 1e-14)  # measured 3.3e-16
 
 
 # --------------------------------------------------------------- phase map
-@pytest.mark.parametrize("dt, atol", [(2.5e-3, 1e-12), (None, 1e-8)], ids=["fixed-rk4", "adaptive"])
+@pytest.mark.parametrize("dt, atol", [(2.5e-3, 1e-12), (None, 1e-12)], ids=["fixed-rk4", "adaptive"])
 def test_phase_map_is_batched(gait, dt, atol):
-    """Batched equals looped: to rounding with a fixed step; to the integration tolerance with
-    the adaptive integrator, whose step sizes a batch shares."""
+    """Batched equals looped, to rounding: every robot of a batch integrates alone, also with
+    the adaptive integrator (its own step sizes). Measured: 3.0e-14 (fixed), 1.7e-14 (adaptive)
+    in z, q^- and the step time."""
     options = replace(BEZIER, dt=dt)
     z = gait.z_star(RIGHT) + np.array([[0.0, 0.0, 0.0], [0.002, 0.01, -0.02], [-0.002, -0.01, 0.03]])
     batch = phase_map(gait, LEFT, z, options=options)

@@ -56,9 +56,13 @@ ORBIT_PATH = pathlib.Path(__file__).resolve().parent / "data" / "reference_orbit
 MU = 0.7  # the reference orbit's peak friction ratio is 0.6028 (right after impact)
 NOMINAL = StepOptions(friction_coefficient=MU)
 
-# The reference orbit's figures (model-conventions.md, reference_orbit.json).
+# The reference orbit's figures (reference_orbit.json; docs/conventions.md, "Orbits in the
+# repository").
 STEP_TIME = {LEFT: 0.3994, RIGHT: 0.3755}  # s
 STEP_LENGTH = {LEFT: 0.156, RIGHT: 0.212}  # m
+# Figures of the nominal steps measured at the time of writing (default adaptive integrator).
+MIN_NORMAL_FORCE = {LEFT: 24.1300, RIGHT: 47.1960}  # N, at the impacts (24.130047 / 47.196044)
+PEAK_TORQUE = {LEFT: 10.727, RIGHT: 7.853}  # N m, on the accepted points (10.72710 / 7.85323)
 
 
 # ------------------------------------------------------------------ fixtures
@@ -202,7 +206,7 @@ def test_hs_profile_conditions(rng, theta_ini, theta_f):
     np.testing.assert_allclose(v[0], 0.5 * beta, rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(v[1], beta, rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(v[2], 0.0, atol=1e-14)
-    np.testing.assert_allclose(d1[2], 0.0, atol=1e-12)
+    np.testing.assert_allclose(d1[2], 0.0, atol=5e-14)  # measured 5.8e-15
     # zero after 0.1 theta_ini + 0.9 theta_f, with all derivatives
     after = np.linspace(zero_at + 1e-9, theta_f + 0.2, 7)
     va, da, dda = hs_profile(after, np.tile(beta, (7, 1)), theta_ini, theta_f)
@@ -222,14 +226,15 @@ def test_hs_profile_is_a_cubic_with_consistent_derivatives(rng):
     h = 1e-5
     vp, _, _ = hs_profile(th + h, np.tile(beta, (9, 1)), theta_ini, theta_f)
     vm, _, _ = hs_profile(th - h, np.tile(beta, (9, 1)), theta_ini, theta_f)
-    np.testing.assert_allclose(d1, (vp - vm) / (2 * h), rtol=1e-6, atol=1e-7)
-    np.testing.assert_allclose(d2, (vp - 2 * v + vm) / h**2, rtol=1e-3, atol=1e-3)
+    # measured 1.1e-8 (|d1| up to 9.8) and 2.5e-6 (|d2| up to 137): the differences' error
+    np.testing.assert_allclose(d1, (vp - vm) / (2 * h), rtol=0, atol=1e-7)
+    np.testing.assert_allclose(d2, (vp - 2 * v + vm) / h**2, rtol=0, atol=3e-5)
     # a cubic: the four conditions determine it, so compare with the interpolant solved here
     t0, tm, t9 = theta_ini, 0.5 * (theta_ini + theta_f), zero_at
     A = np.array([[1, t0, t0**2, t0**3], [1, tm, tm**2, tm**3], [1, t9, t9**2, t9**3], [0, 1, 2 * t9, 3 * t9**2]])
     for j in range(6):
         c = np.linalg.solve(A, [0.5 * beta[j], beta[j], 0.0, 0.0])
-        np.testing.assert_allclose(v[:, j], np.polyval(c[::-1], th), rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(v[:, j], np.polyval(c[::-1], th), rtol=0, atol=5e-15)  # measured 3.1e-16
 
 
 # ---------------------------------------------------------- hybrid invariance
@@ -245,8 +250,10 @@ def test_post_impact_state_is_on_the_manifold(gaits, post_impact, rng, outputs, 
     beta = rng.normal(scale=0.1, size=(1, 6)) if with_beta else np.zeros((1, 6))
     c = StepConstraint.from_post_impact(phase, q, dq, beta, rule=rule)
     y, dy, _, _ = c.outputs(q, dq)
-    assert np.max(np.abs(y)) < 1e-10, y
-    assert np.max(np.abs(dy)) < 1e-10, dy
+    # measured over the 48 cases: |y| 2.2e-16, |dy| 5.3e-15, the FD slope below 2.1e-7, the
+    # chart 2.2e-16 (q) and 4.8e-15 (dq), phi(theta_f) 2.0e-14
+    assert np.max(np.abs(y)) < 1e-14, y
+    assert np.max(np.abs(dy)) < 1e-13, dy
 
     # Independent of the library's dy: y along the post-impact velocity is O(h^2). One-sided
     # (second-order forward stencil), because h_c is defined from theta+ on only.
@@ -258,15 +265,15 @@ def test_post_impact_state_is_on_the_manifold(gaits, post_impact, rng, outputs, 
     # The manifold chart reproduces the post-impact state.
     xi = np.array([[theta_of(q[0]), q[0, 1], -dq[0, 0] - 0.5 * dq[0, 2], dq[0, 1]]])
     qm, dqm, _, _ = c.manifold_state(xi)
-    np.testing.assert_allclose(qm, q, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(dqm, dq, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(qm, q, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(dqm, dq, rtol=0, atol=1e-13)
 
     # h_c and h_s have vanished by theta_f: the step ends on the nominal target alpha_M + N q2*.
     phi_f, _, _ = c.phi(np.array([phase.theta_f]))
     target = phase.alpha[-1].copy()
     if phase.outputs.uses_roll:
         target = target + phase.outputs.N * phase.roll(phase.theta_f)[0]
-    np.testing.assert_allclose(phi_f[0], target, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(phi_f[0], target, rtol=0, atol=2e-13)
 
 
 @pytest.mark.parametrize("rule", OFF_ORBIT_RULES)
@@ -280,8 +287,10 @@ def test_phi_derivatives_match_finite_differences(gait, post_impact, rng, rule):
         v, d1, d2 = c.phi(np.array([theta]))
         vp, _, _ = c.phi(np.array([theta + h]))
         vm, _, _ = c.phi(np.array([theta - h]))
-        np.testing.assert_allclose(d1, (vp - vm) / (2 * h), rtol=1e-5, atol=1e-6)
-        np.testing.assert_allclose(d2, (vp - 2 * v + vm) / h**2, rtol=1e-2, atol=2e-2)
+        # measured 1.1e-7 on d1 (|d1| up to 23) and 5.1e-3 on d2 (|d2| up to 440; the worst at
+        # one theta of the h_c rule, 1e-5 to 1e-4 elsewhere): no rtol, which would add up to 4
+        np.testing.assert_allclose(d1, (vp - vm) / (2 * h), rtol=0, atol=1e-6)
+        np.testing.assert_allclose(d2, (vp - 2 * v + vm) / h**2, rtol=0, atol=2e-2)
 
 
 def test_bezier_rule_changes_only_the_first_two_coefficients(gait, post_impact):
@@ -290,7 +299,7 @@ def test_bezier_rule_changes_only_the_first_two_coefficients(gait, post_impact):
     c = StepConstraint.from_post_impact(phase, q, dq, rule="bezier")
     np.testing.assert_array_equal(c.alpha[0, 2:], phase.alpha[2:])
     np.testing.assert_allclose(np.asarray(c.theta_ini).reshape(-1), theta_of(q), rtol=0, atol=1e-15)
-    np.testing.assert_allclose(c.alpha[0, 0], q[0, 2:], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(c.alpha[0, 0], q[0, 2:], rtol=0, atol=1e-15)  # measured 0 (exact)
 
 
 def test_phase_map_with_zero_beta_is_the_unparametrised_map(gait):
@@ -306,51 +315,61 @@ def test_phase_map_with_zero_beta_is_the_unparametrised_map(gait):
 
 # ------------------------------------------------------ integrators vs oracles
 @pytest.mark.parametrize("stance", STANCES, ids=STANCE_IDS)
-def test_hzd_step_matches_tight_reference(gait, model, post_impact, nominal, stance):
-    """RK4 at the default dt against DOP853 (rtol 1e-11). Measured: q 2.4e-9 / 1.2e-8,
-    dq 3.7e-7 / 8.6e-7 (left / right), so the bound 1e-6 has little margin on dq."""
+def test_hzd_step_matches_tight_reference(gait, model, post_impact, stance):
+    """Fixed-step RK4 at dt = 2.5 ms against DOP853 (rtol 1e-11). Measured: q 2.4e-9 / 1.2e-8,
+    dq 3.7e-7 / 8.6e-7, step time 7.6e-9 / 9.0e-9 (left / right), so the bound 1e-6 has
+    little margin on dq. The reference's touch-down height: 1.7e-16 m.
+
+    (RK4 is no longer the default: ``StepOptions.dt`` None is the adaptive DOP853, which the
+    ``nominal`` fixture runs and test_adaptive_step_matches_tight_reference checks.)"""
     q_plus, dq_plus = post_impact[stance]
     q_ref, dq_ref, t_ref = reference_step(model, gait.phase(stance), q_plus, dq_plus)
-    result = nominal(stance)
+    result = simulate_step(model, gait.phase(stance), q_plus, dq_plus, options=replace(NOMINAL, dt=2.5e-3))
     assert result.failure is None
     err_q = np.max(np.abs(result.q_minus - q_ref))
     err_dq = np.max(np.abs(result.dq_minus - dq_ref))
-    assert err_q < 1e-6 and err_dq < 1e-6, (err_q, err_dq)
-    assert abs(result.step_time - t_ref) < 1e-6
-    assert abs(model.swing_foot_position(q_ref, stance)[2]) < 1e-10
+    assert err_q < 1e-7 and err_dq < 1e-6, (err_q, err_dq)
+    assert abs(result.step_time - t_ref) < 1e-7
+    assert abs(model.swing_foot_position(q_ref, stance)[2]) < 1e-14
 
 
 @pytest.mark.parametrize("mode", MODES)
 @pytest.mark.parametrize("stance", STANCES, ids=STANCE_IDS)
 def test_adaptive_step_matches_tight_reference(gait, model, post_impact, stance, mode):
     """The default integrator (adaptive DOP853, no recording) against DOP853 at rtol 1e-11;
-    full mode with a small epsilon, started on the manifold. Measured about 6e-8 (hzd)."""
+    full mode with a small epsilon, started on the manifold. Measured (left / right): hzd q
+    1.1e-10 / 4.4e-10, dq 1.7e-8 / 3.4e-8, step time 6.4e-11 / 2.8e-10; full q 2.7e-11 /
+    5.3e-11, dq 3.2e-9 / 7.8e-9, step time 2.1e-11 / 1.2e-11; touch-down height 4.4e-16 m.
+
+    Its sparse figures against the fixed 2.5 ms RK4 grid, recorded at 1 ms (measured worst
+    of the four cases): friction ratio 5.1e-4 (right, full), min clearance 4.1e-5 m, mid
+    clearance 5.3e-8 m, peak torque 1.7 % (right, hzd: the peak falls between the adaptive
+    steps' points), effort 9.5e-8 (relative)."""
     q_plus, dq_plus = post_impact[stance]
     q_ref, dq_ref, t_ref = reference_step(model, gait.phase(stance), q_plus, dq_plus)
     options = StepOptions(friction_coefficient=MU, gains=MotionGains(epsilon=0.02))
     assert options.adaptive
     result = simulate_step(model, gait.phase(stance), q_plus, dq_plus, mode=mode, options=options)
     assert result.failure is None
-    tol = 1e-6 if mode == "hzd" else 1e-4
-    assert np.max(np.abs(result.q_minus - q_ref)) < tol
-    assert np.max(np.abs(result.dq_minus - dq_ref)) < tol
-    assert abs(result.step_time - t_ref) < tol
-    assert abs(model.swing_foot_position(result.q_minus, stance)[2]) < 1e-10
+    assert np.max(np.abs(result.q_minus - q_ref)) < 5e-9
+    assert np.max(np.abs(result.dq_minus - dq_ref)) < 4e-7
+    assert abs(result.step_time - t_ref) < 3e-9
+    assert abs(model.swing_foot_position(result.q_minus, stance)[2]) < 1e-14
     # the sparse samples still see the figures of the 2.5 ms grid
-    fixed = nominal_record = simulate_step(model, gait.phase(stance), q_plus, dq_plus, mode="hzd",
-                                           options=replace(options, record=True))
-    assert abs(result.max_friction_ratio - fixed.max_friction_ratio) < 0.01
-    assert abs(result.min_clearance - nominal_record.min_clearance) < 1e-3
-    assert abs(result.mid_clearance - fixed.mid_clearance) < 2e-3
+    fixed = simulate_step(model, gait.phase(stance), q_plus, dq_plus, mode="hzd",
+                          options=replace(options, record=True, dt=2.5e-3))
+    assert abs(result.max_friction_ratio - fixed.max_friction_ratio) < 5e-3
+    assert abs(result.min_clearance - fixed.min_clearance) < 4e-4
+    assert abs(result.mid_clearance - fixed.mid_clearance) < 5e-7
     assert abs(result.peak_torque - fixed.peak_torque) < 0.05 * fixed.peak_torque
-    assert abs(result.effort - fixed.effort) < 0.02 * fixed.effort
+    assert abs(result.effort - fixed.effort) < 1e-6 * fixed.effort
 
 
 @pytest.mark.parametrize("stance", STANCES, ids=STANCE_IDS)
 def test_adaptive_step_off_the_orbit_matches_tight_reference(gait, model, post_impact, stance):
     """Perturbed post-impact velocities (a large h_c, whose fade ends with a jump in the third
     derivative of phi) under the default integrator: still within 1e-6 of DOP853 at rtol 1e-11
-    (measured below 4e-8)."""
+    (measured 8.2e-8 at worst, in q and dq; step time 2.6e-9)."""
     q_plus, dq_plus = post_impact[stance]
     rng = np.random.default_rng(3)
     for _ in range(3):
@@ -360,7 +379,7 @@ def test_adaptive_step_off_the_orbit_matches_tight_reference(gait, model, post_i
         assert r.failure is None, r.failure
         err = max(np.max(np.abs(r.q_minus - q_ref)), np.max(np.abs(r.dq_minus - dq_ref)))
         assert err < 1e-6, err
-        assert abs(r.step_time - t_ref) < 1e-6
+        assert abs(r.step_time - t_ref) < 3e-8
 
 
 @pytest.mark.slow
@@ -382,10 +401,11 @@ def _full_vs_hzd(gait, model, post_impact, stance):
     full = simulate_step(model, gait.phase(stance), q_plus, dq_plus, mode="full", options=options)
     hzd = simulate_step(model, gait.phase(stance), q_plus, dq_plus, mode="hzd", options=options)
     assert full.failure is None and hzd.failure is None
-    # measured 1.5e-8 (q) and 1.5e-6 (dq)
-    np.testing.assert_allclose(full.q_minus, hzd.q_minus, rtol=0, atol=1e-4)
-    np.testing.assert_allclose(full.dq_minus, hzd.dq_minus, rtol=0, atol=1e-4)
-    assert abs(full.step_time - hzd.step_time) < 1e-4
+    # measured (left / right): q 1.2e-10 / 4.5e-10, dq 2.0e-8 / 2.6e-8, step time 8.6e-11 /
+    # 2.9e-10, peak torque 0.2 % / 1.6 %
+    np.testing.assert_allclose(full.q_minus, hzd.q_minus, rtol=0, atol=5e-9)
+    np.testing.assert_allclose(full.dq_minus, hzd.dq_minus, rtol=0, atol=3e-7)
+    assert abs(full.step_time - hzd.step_time) < 3e-9
     assert abs(full.peak_torque - hzd.peak_torque) < 0.05 * hzd.peak_torque
 
 
@@ -403,22 +423,27 @@ def test_full_order_matches_hzd_right(gait, model, post_impact):
 # ------------------------------------------------------------- StepResult
 @pytest.mark.parametrize("stance", STANCES, ids=STANCE_IDS)
 def test_nominal_step_result(gait, model, nominal, stance):
+    """Measured (left / right): step time 0.399431 / 0.375474 s (the figures 0.3994 / 0.3755
+    are rounded to 1e-4), step length 0.156391 / 0.212194 m (figures rounded to 1e-3), min
+    clearance 5.98 / 5.84 mm ("about 6 mm"). Against the fixed 2.5 ms RK4 grid the adaptive
+    figures differ by: step time 9e-9 s, min normal force 3.3e-6 N, peak torque 0.14 N m
+    (right; the peak falls between accepted points)."""
     r = nominal(stance)
     assert r.failure is None and r.ok
     assert r.stance == stance
-    assert abs(r.step_time - STEP_TIME[stance]) < 2e-3, r.step_time
-    assert 0.0 < r.min_clearance < 0.02, r.min_clearance
-    assert abs(r.step_length - STEP_LENGTH[stance]) < 2e-3, r.step_length
+    assert abs(r.step_time - STEP_TIME[stance]) < 3e-4, r.step_time  # measured 3.1e-5 / 2.6e-5
+    assert abs(r.min_clearance - 0.006) < 5e-4, r.min_clearance  # measured 1.6e-5 / 1.6e-4
+    assert abs(r.step_length - STEP_LENGTH[stance]) < 1e-3, r.step_length  # measured 3.9e-4 / 1.9e-4
     assert r.min_dtheta > 0
     assert 0.0 < r.max_friction_ratio < MU
-    assert 20.0 < r.min_normal_force < 131.0
-    assert 0.0 < r.peak_torque < 12.0
+    assert abs(r.min_normal_force - MIN_NORMAL_FORCE[stance]) < 1e-4, r.min_normal_force  # measured 4.7e-5
+    assert abs(r.peak_torque - PEAK_TORQUE[stance]) < 0.5, r.peak_torque
     # the step ends on the nominal pre-impact state (the file is rounded to 1e-6; dq a little
     # more, because d2q/dtheta2 is large there)
     np.testing.assert_allclose(r.q_minus, gait.q_minus[stance], rtol=0, atol=1e-5)
     np.testing.assert_allclose(r.dq_minus, gait.dq_minus[stance], rtol=0, atol=1e-3)
     np.testing.assert_array_equal(r.z, section_coordinates(r.q_minus, r.dq_minus))
-    assert abs(model.swing_foot_position(r.q_minus, stance)[2]) < 1e-10
+    assert abs(model.swing_foot_position(r.q_minus, stance)[2]) < 1e-14  # measured 4.4e-16
     assert model.swing_foot_velocity(r.q_minus, r.dq_minus, stance)[2] < 0
     # the impact is the model's
     imp = model.impact(r.q_minus, r.dq_minus, stance)
@@ -431,7 +456,7 @@ def test_left_support_friction_peak_is_right_after_impact(nominal):
     r = nominal(LEFT)
     grf = r.trajectory["grf"]
     ratio = np.hypot(grf[:, 0], grf[:, 1]) / grf[:, 2]
-    assert abs(r.max_friction_ratio - 0.6028) < 1e-3
+    assert abs(r.max_friction_ratio - 0.6028) < 5e-5  # measured 0.602806 (the figure is rounded to 1e-4)
     assert np.argmax(ratio) < 3
 
 
@@ -460,12 +485,13 @@ def test_recorded_trajectory_is_consistent(gait, model, nominal, stance):
 
     np.testing.assert_allclose(derivative(tr["q"]), tr["dq"][2:-3], rtol=0, atol=2e-5)
     np.testing.assert_allclose(derivative(tr["dq"]), tr["ddq"][2:-3], rtol=0, atol=2e-3)
-    # Eq. (3) holds with the recorded torques, and the recorded GRF is the model's
+    # Eq. (3) holds with the recorded torques, and the recorded GRF is the model's (measured:
+    # residual 5.3e-14, GRF 1.0e-13 N)
     D, H = model.dynamics(tr["q"], tr["dq"], stance)
     residual = np.einsum("kij,kj->ki", D, tr["ddq"]) + H - tr["u"] @ model.actuation_matrix.T
-    assert np.max(np.abs(residual)) < 1e-9
+    assert np.max(np.abs(residual)) < 1e-12
     np.testing.assert_allclose(tr["grf"], model.ground_reaction_force(tr["q"], tr["dq"], tr["ddq"], stance),
-                               rtol=1e-12, atol=1e-9)
+                               rtol=0, atol=1e-12)
     # The summary figures come from the integrator's accepted points (at most max_step =
     # 15 ms apart, and the impact): the 1 ms samples bound them. The normal force is lowest
     # at the impacts, which both sample; the friction ratio and the torque of right support
@@ -475,12 +501,12 @@ def test_recorded_trajectory_is_consistent(gait, model, nominal, stance):
     assert np.max(ratio) - 1e-4 <= r.max_friction_ratio <= np.max(ratio) + 1e-12
     assert np.min(tr["grf"][:, 2]) - 1e-12 <= r.min_normal_force <= np.min(tr["grf"][:, 2]) + 1e-9
     assert np.max(np.abs(tr["u"])) - 0.2 <= r.peak_torque <= np.max(np.abs(tr["u"])) + 1e-12
-    # the outputs stay at zero along the step (HZD)
+    # the outputs stay at zero along the step (HZD; measured |y| 7.1e-15, |dy| 6.5e-14)
     q_plus, dq_plus = tr["q"][:1], tr["dq"][:1]
     c = StepConstraint.from_post_impact(gait.phase(stance), q_plus, dq_plus)
     for i in range(0, k, 20):
         y, dy, _, _ = c.outputs(tr["q"][i:i + 1], tr["dq"][i:i + 1])
-        assert np.max(np.abs(y)) < 1e-12 and np.max(np.abs(dy)) < 1e-10
+        assert np.max(np.abs(y)) < 1e-13 and np.max(np.abs(dy)) < 1e-12
 
 
 # ------------------------------------------------------------ failure reasons
@@ -650,7 +676,7 @@ def test_failure_no_lift_off(gait, model):
     assert 0.5 < s0 < 0.6
     r = _run(gait, model, RIGHT, q0, dq0, friction_coefficient=3.0, record=False)
     _assert_failed(r, step_module.NO_LIFT_OFF)
-    np.testing.assert_allclose(r.z, z, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(r.z, z, rtol=0, atol=1e-10)  # measured 9.3e-12
     imp = model.impact(r.q_minus, r.dq_minus, RIGHT)
     assert imp.impulse[2] > 0 and _impulse_ratio(imp.impulse) < 3.0
     assert imp.trailing_foot_velocity[2] < -1e-3

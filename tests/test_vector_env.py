@@ -257,15 +257,64 @@ def test_sb3_adapter_is_a_vec_env_with_sb3_semantics(env_kwargs, sb3):
 
 @pytest.mark.slow
 def test_sb3_ppo_trains_a_few_steps_on_the_adapter(env_kwargs, sb3):
+    """PPO collects one rollout (8 steps x 4 envs) through the adapter and updates its policy.
+
+    Oracles: the rollout PPO recorded is what a fresh adapter with the same seeds gives for the
+    same (clipped) actions, step by step: observations bitwise, rewards exactly (float32; none
+    is a time-limit truncation, which PPO would bootstrap), episode starts = the previous
+    step's dones. The first observations are the single envs' resets with seeds 0..3 (PPO's
+    seed reseeds the envs). One gradient epoch changes the policy's parameters.
+    """
+    import torch
+    from stable_baselines3.common.callbacks import BaseCallback
+
     from asym_biped_env.sb3 import make_vec_env
+
+    class RecordRollout(BaseCallback):
+        rollout = None
+
+        def _on_step(self):
+            return True
+
+        def _on_rollout_end(self):  # before PPO's train() flattens the buffer
+            buf = self.model.rollout_buffer
+            self.rollout = {k: getattr(buf, k).copy() for k in ("observations", "actions", "rewards", "episode_starts")}
 
     venv = make_vec_env(4, seed=0, **env_kwargs)
     model = sb3.PPO("MlpPolicy", venv, n_steps=8, batch_size=16, n_epochs=1, seed=0, device="cpu")
-    model.learn(total_timesteps=32)
+    before = [p.detach().clone() for p in model.policy.parameters()]
+    record = RecordRollout()
+    model.learn(total_timesteps=32, callback=record)
+    assert model.num_timesteps == 32
+    assert any(not torch.equal(b, a.detach()) for b, a in zip(before, model.policy.parameters()))
+
+    r = record.rollout
+    assert r["observations"].shape == (8, 4, 5) and r["actions"].shape == (8, 4, 6)
+    starts = np.stack([AsymBipedEnv(**env_kwargs).reset(seed=i)[0] for i in range(4)])
+    np.testing.assert_array_equal(r["observations"][0], starts)
+    np.testing.assert_array_equal(r["episode_starts"][0], 1.0)
+    replay = make_vec_env(4, seed=0, **env_kwargs)
+    obs = replay.reset()
+    low, high = replay.action_space.low, replay.action_space.high
+    for t in range(8):
+        np.testing.assert_array_equal(obs, r["observations"][t])
+        obs, rewards, dones, infos = replay.step(np.clip(r["actions"][t], low, high))
+        assert not any(info["TimeLimit.truncated"] for info in infos)  # 8 steps < the 50-step limit
+        np.testing.assert_array_equal(r["rewards"][t], rewards)
+        if t + 1 < 8:
+            np.testing.assert_array_equal(r["episode_starts"][t + 1], dones)
 
 
 @pytest.mark.slow
 def test_evaluate_policy_runs_the_reference_controller(env_kwargs, sb3):
+    """SB3's evaluate_policy through the adapter gives the mean and std of the returns of the
+    same two episodes (seeds 0 and 1, 4 steps) run here on single envs with the same controller.
+
+    The adapter's rewards are float32 (SB3's format), which moves a 4-step return by up to
+    4 x 6e-8; batched and single integration differ less (1e-4 in the scaled observation at
+    most, test_batched_robots_match_single_envs). Measured: mean 3.99156 and std 0.00205
+    (both episodes walk the 4 steps); |mean - oracle| 1.5e-8, |std - oracle| 8.5e-9.
+    """
     from stable_baselines3.common.evaluation import evaluate_policy
 
     from asym_biped_env.sb3 import make_vec_env
@@ -273,7 +322,21 @@ def test_evaluate_policy_runs_the_reference_controller(env_kwargs, sb3):
     venv = make_vec_env(2, max_episode_steps=4, seed=0, **env_kwargs)
     controller = EventBasedController.from_env(venv)
     mean, std = evaluate_policy(controller, venv, n_eval_episodes=2)
-    assert np.isfinite(mean)
+    returns = []
+    for seed in (0, 1):
+        env = gym.make(ENV_ID, max_episode_steps=4, **env_kwargs)
+        obs, _ = env.reset(seed=seed)
+        total, steps, terminated, truncated = 0.0, 0, False, False
+        while not (terminated or truncated):
+            action, _ = controller.predict(obs)
+            obs, reward, terminated, truncated, _ = env.step(action)
+            total += reward
+            steps += 1
+        assert steps == 4 and not terminated  # the reference controller walks the episode
+        returns.append(total)
+    assert mean == pytest.approx(np.mean(returns), abs=2.5e-7)
+    assert std == pytest.approx(np.std(returns), abs=2.5e-7)
+    assert std > 1e-3  # the two episodes differ (two seeds, not one twice)
 
 
 def test_sb3_adapter_seed_and_set_options(env_kwargs, sb3):
