@@ -81,12 +81,13 @@ def _base_hyperparams(algo: str, residual: bool) -> dict:
     return load_hyperparams(algo, hyperparams_file(algo, residual))
 
 
-def objective_score(run_dir: pathlib.Path, episodes: int = OBJECTIVE_EPISODES, seed: int = OBJECTIVE_SEED,
+def objective_score(run_dir: pathlib.Path | str, episodes: int = OBJECTIVE_EPISODES, seed: int = OBJECTIVE_SEED,
                     scales=OBJECTIVE_SCALES) -> dict:
-    """The trained agent's mean share of the steps walked over the scales; per-scale figures too."""
+    """A trained agent's (or, for ``"reference"``, the reference policy's) mean share of the steps
+    walked over the scales; per-scale figures too."""
     from asym_biped_env.evaluation import Condition, load_agent, run_condition
 
-    agent = load_agent(run_dir)
+    agent = "reference" if run_dir == "reference" else load_agent(run_dir)
     per_scale = {}
     for scale in scales:
         res = run_condition(Condition("basin", "heuristic", float(scale)), {"agent": agent}, episodes, seed,
@@ -121,6 +122,8 @@ def run_search(algo: str, storage: str, n_trials: int, timesteps: int, out: str 
     study = optuna.create_study(study_name=name, storage=rdb, direction="maximize", sampler=sampler,
                                 load_if_exists=True)
     base = _base_hyperparams(algo, residual)
+    if "reference_score" not in study.user_attrs:
+        study.set_user_attr("reference_score", objective_score("reference", objective_episodes))
     study.set_user_attr("algo", algo)
     study.set_user_attr("residual", residual)
     study.set_user_attr("budget", {"timesteps_per_trial": timesteps, "objective_scales": list(OBJECTIVE_SCALES),
@@ -153,9 +156,10 @@ def run_search(algo: str, storage: str, n_trials: int, timesteps: int, out: str 
     return study
 
 
-def write_best(study, path: str | pathlib.Path | None = None) -> pathlib.Path:
+def write_best(study, path: str | pathlib.Path | None = None, n_timesteps: int | None = None) -> pathlib.Path:
     """The best trial's hyper-parameters as a zoo file (default: the method's shipped file), with
-    the search's budget and best objective as a comment."""
+    the search's budget and best objective as a comment; ``n_timesteps`` sets the file's
+    training length (default: the one it had)."""
     import optuna
     import yaml
 
@@ -166,15 +170,21 @@ def write_best(study, path: str | pathlib.Path | None = None) -> pathlib.Path:
     algo, residual = study.user_attrs["algo"], study.user_attrs["residual"]
     path = pathlib.Path(path) if path else HYPERPARAMS_DIR / (f"residual_{algo}.yml" if residual else f"{algo}.yml")
     hp = _trial_hyperparams(study, best)
+    if n_timesteps is not None:
+        hp["n_timesteps"] = float(n_timesteps)
     budget = study.user_attrs.get("budget", {})
+    reference = study.user_attrs.get("reference_score") or {}
+    command = f"asym-biped search --algo {algo}" + (f" --residual-scale {budget['residual_scale']:g}" if residual else "")
     header = (f"# rl-baselines3-zoo format, keyed by env id. One timestep is one walking step.\n"
-              f"# Found by `asym-biped search --algo {algo}` (optuna TPE, study {study.study_name!r}): "
+              f"# Found by `{command}` (optuna TPE, study {study.study_name!r}): "
               f"{len(done)} complete trials of {budget.get('timesteps_per_trial')} walking steps each, trained with "
               f"{budget.get('training_env_kwargs')}.\n"
               f"# Objective: mean share of {OBJECTIVE_STEPS} steps walked over {budget.get('objective_episodes')} seeded "
               f"episodes at "
               f"each of {list(OBJECTIVE_SCALES)} x the paper's perturbation. Best: {best.value:.3f} "
-              f"(trial {best.number}; {best.user_attrs.get('figures', {}).get('per_scale')}).\n")
+              f"(trial {best.number}; {best.user_attrs.get('figures', {}).get('per_scale')}).\n"
+              f"# The reference policy scores {reference.get('score', float('nan')):.3f} on the same episodes "
+              f"({reference.get('per_scale')}).\n")
     path.write_text(header + yaml.safe_dump({"AsymBiped-v0": hp}, sort_keys=False))
     return path
 
