@@ -30,12 +30,16 @@ import hashlib
 import os
 import pathlib
 import sys
+from collections.abc import Callable
+from typing import Any, TypeVar, overload
 
 import numba
 
 __all__ = ["jit", "prange", "JIT_ENABLED", "cache_directory", "batch_threads", "SERIAL_BATCH"]
 
 prange = numba.prange
+# numba sets its options at runtime (into the module's globals), out of a type checker's sight
+_CONFIG: Any = numba.config
 JIT_ENABLED = os.environ.get("NUMBA_DISABLE_JIT", "0") in ("", "0")
 _PACKAGE = pathlib.Path(__file__).resolve().parent
 
@@ -58,7 +62,7 @@ def cache_directory() -> pathlib.Path:
     return pathlib.Path(base) / f"kernels-{_kernel_sources_hash()}"
 
 
-numba.config.CACHE_DIR = str(cache_directory())  # read when each kernel's cache is created
+_CONFIG.CACHE_DIR = str(cache_directory())  # read when each kernel's cache is created
 # numba's parallel loops run on OpenMP. Its default, spinning threads, is slow whenever the
 # other cores are busy (a learner, another process): a batch of 2 robots took 0.6 ms instead
 # of 0.02 ms with one core loaded. Passive waiting, unless the user chose otherwise.
@@ -88,9 +92,21 @@ def batch_threads(n_items: int, serial_below: int = SERIAL_BATCH):
         numba.set_num_threads(previous)
 
 
+_Function = TypeVar("_Function", bound=Callable[..., Any])
+
+
+@overload
+def jit(fn: _Function, *, parallel: bool = False, inline: bool = False) -> _Function: ...
+@overload
+def jit(fn: None = None, *, parallel: bool = False, inline: bool = False) -> Callable[[_Function], _Function]: ...
+
+
 def jit(fn=None, *, parallel: bool = False, inline: bool = False):
     """``numba.njit`` with the project's settings (see the module docstring); ``inline``
-    inlines a small helper into its callers at numba's level."""
+    inlines a small helper into its callers at numba's level.
+
+    Typed as returning the function itself: a kernel takes the arguments and returns the
+    values of its Python source, compiled (a numba ``Dispatcher``) or not (``NUMBA_DISABLE_JIT=1``)."""
     decorate = numba.njit(cache=True, nogil=True, error_model="numpy", parallel=parallel,
                           inline="always" if inline else "never")
     return decorate if fn is None else decorate(fn)
@@ -107,7 +123,7 @@ class _FirstCompileNotice(numba.core.event.Listener):
         if not self.announced and module.startswith("asym_biped_env"):
             type(self).announced = True
             print(f"asym-biped: compiling the simulation kernels for this machine (a minute or two); this "
-                  f"happens once, they are cached in {numba.config.CACHE_DIR}", file=sys.stderr, flush=True)
+                  f"happens once, they are cached in {_CONFIG.CACHE_DIR}", file=sys.stderr, flush=True)
 
     def on_end(self, event):
         pass

@@ -32,6 +32,7 @@ def _add_demo(subparsers: argparse._SubParsersAction) -> None:
 
 def _cmd_gait_design(args: argparse.Namespace) -> int:
     import json
+    import pathlib
     import time
 
     from asym_biped_env.gait.io import save_gait
@@ -40,8 +41,8 @@ def _cmd_gait_design(args: argparse.Namespace) -> int:
 
     params = BipedParams()
     if args.params:
-        params = BipedParams.from_dict(json.loads(open(args.params).read()))
-    start = json.loads(open(args.resume).read()) if args.resume else None
+        params = BipedParams.from_dict(json.loads(pathlib.Path(args.params).read_text()))
+    start = json.loads(pathlib.Path(args.resume).read_text()) if args.resume else None
     t0 = time.perf_counter()
     extra = {}
     if args.gait != "paper-x1":  # resumable: a checkpoint after every stage

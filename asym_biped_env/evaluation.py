@@ -45,11 +45,15 @@ import json
 import pathlib
 import time
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from asym_biped_env.published import PAPER_PERTURBATION, PAPER_WALK_STEPS
 from asym_biped_env.statistics import aggregate, wilson_interval
+
+if TYPE_CHECKING:
+    from stable_baselines3.common.base_class import BaseAlgorithm
 
 __all__ = ["CONVERGENCE_THRESHOLD", "CONTRACTION_FLOOR", "SUITES", "BASIN_SCALES", "MISMATCHES", "LOW_FRICTION",
            "Condition", "method_groups", "PRETRAINED", "pretrained_dir",
@@ -145,8 +149,8 @@ class AgentPolicy:
         self.train_env_kwargs = dict(train_env_kwargs or {})
         self.path = path
         self.algo = algo
-        self._eval_scale = None
-        self._eval_beta = None
+        self._eval_scale: np.ndarray | None = None
+        self._eval_beta: float | None = None
         self._reference = None
 
     @property
@@ -237,7 +241,7 @@ def load_agent(path: str | pathlib.Path, algo: str | None = None) -> AgentPolicy
     run_dir = p.parent if p.parent.name != "checkpoints" else p.parent.parent
     run_cfg = _read_run_config(run_dir)
     algo = (algo or run_cfg.get("algo") or "").lower() or None
-    classes = {"ppo": sb3.PPO, "sac": sb3.SAC, "td3": sb3.TD3, "a2c": sb3.A2C}
+    classes: dict[str, type[BaseAlgorithm]] = {"ppo": sb3.PPO, "sac": sb3.SAC, "td3": sb3.TD3, "a2c": sb3.A2C}
     tried = [algo] if algo else list(classes)
     model, errors = None, []
     for name in tried:
@@ -260,7 +264,8 @@ def load_agent(path: str | pathlib.Path, algo: str | None = None) -> AgentPolicy
             with open(cand, "rb") as fh:
                 obs_rms = pickle.load(fh)  # a VecNormalize without its venv: normalize_obs works
             break
-    return AgentPolicy(model, obs_rms, run_cfg.get("env_kwargs") or {}, str(p), algo, run_cfg.get("residual_scale"))
+    return AgentPolicy(model, obs_rms, run_cfg.get("env_kwargs") or {}, str(p), algo or "",
+                       run_cfg.get("residual_scale"))
 
 
 # --------------------------------------------------------------------- running
@@ -288,7 +293,7 @@ class _Batch:
     def deviation(self, idx) -> np.ndarray:
         return self.walkers.scaled_deviation(idx)
 
-    def step(self, actions: np.ndarray, idx: np.ndarray) -> list:
+    def step(self, actions: np.ndarray, idx: np.ndarray) -> tuple[list, np.ndarray]:
         from asym_biped_env.envs.core import validate_actions
 
         clipped, _ = validate_actions(actions, (len(idx), actions.shape[-1]))
@@ -396,8 +401,9 @@ def run_condition(cond: Condition, policies: dict, episodes: int, seed: int, env
         kw["plant_params"] = MISMATCHES[cond.mismatch](nominal)
     batch = _Batch(episodes, max_steps, kw)
     out = {}
-    for name, policy in policies.items():
-        if isinstance(policy, str) and policy == "reference":
+    for name, given in policies.items():
+        policy = given
+        if isinstance(given, str) and given == "reference":
             nominal_cfg = EnvConfig.from_kwargs(**{**kw, "mode": "hzd", "plant_params": None})
             policy = _cached_reference(nominal_cfg)
             if reference_cache is not None:
@@ -428,7 +434,7 @@ def run_suite(suite: str = "paper", agents=(), episodes: int = 20, seed: int = 0
     conditions = suite_conditions(suite) if conditions is None else conditions
     policies = default_policies(agents)
     cache: dict = {}
-    results = {
+    results: dict[str, Any] = {
         "suite": suite, "episodes": episodes, "seed": seed, "max_steps": max_steps,
         "seeds": [seed + i for i in range(episodes)],
         "convergence_threshold": CONVERGENCE_THRESHOLD, "contraction_floor": CONTRACTION_FLOOR,
@@ -502,11 +508,11 @@ def _fmt(v, pct=False):
 
 def format_table(results: dict) -> str:
     """A markdown table: one row per condition and method."""
-    lines = [f"Suite `{results['suite']}`: {results['episodes']} episodes of {results['max_steps']} steps, "
-             f"seeds {results['seed']}..{results['seed'] + results['episodes'] - 1}; converged = success and final "
-             f"scaled deviation < {results['convergence_threshold']}.", "",
-             "| condition | method | success [95 % Wilson] | converged | contraction / cycle | "
-             "mean abs(beta) (rad) | mean steps | failures |",
+    lines = [(f"Suite `{results['suite']}`: {results['episodes']} episodes of {results['max_steps']} steps, "
+              f"seeds {results['seed']}..{results['seed'] + results['episodes'] - 1}; converged = success and final "
+              f"scaled deviation < {results['convergence_threshold']}."), "",
+             ("| condition | method | success [95 % Wilson] | converged | contraction / cycle | "
+              "mean abs(beta) (rad) | mean steps | failures |"),
              "|---|---|---|---|---|---|---|---|"]
     for c in results["conditions"]:
         for m, r in c["results"].items():
@@ -515,14 +521,33 @@ def format_table(results: dict) -> str:
             lines.append(f"| {c['name']} | {m} | {_fmt(r['success_rate'], True)} [{100 * lo:.0f}, {100 * hi:.0f}] | "
                          f"{_fmt(r['convergence_rate'], True)} | {_fmt(r['contraction_per_cycle'])} | "
                          f"{_fmt(r['mean_abs_beta'])} | {r['mean_steps']:.1f} | {fails} |")
+    groups = method_groups(results)
+    if any(len(members) > 1 for members in groups.values()):
+        lines += ["", *format_pooled_table(results, groups)]
     if results.get("aggregates"):
-        lines += ["", "Over all conditions (rliable; score = share of the steps walked per episode; 95 % "
-                  "stratified-bootstrap intervals):", "",
+        lines += ["", ("Over all conditions (rliable; score = share of the steps walked per episode; 95 % "
+                       "stratified-bootstrap intervals):"), "",
                   "| method | runs x conditions | IQM | mean |", "|---|---|---|---|"]
         for name, a in results["aggregates"].items():
             lines.append(f"| {name} | {a['runs']} x {a['conditions']} | {a['iqm'][1]:.3f} [{a['iqm'][0]:.3f}, "
                          f"{a['iqm'][2]:.3f}] | {a['mean'][1]:.3f} [{a['mean'][0]:.3f}, {a['mean'][2]:.3f}] |")
     return "\n".join(lines) + "\n"
+
+
+def format_pooled_table(results: dict, groups: dict[str, list[str]]) -> list[str]:
+    """Markdown lines: success per condition and method, the seeds of a method pooled, with
+    the pooled episodes' 95 % Wilson interval."""
+    names = list(groups)
+    heads = [f"{g} ({len(groups[g])})" if len(groups[g]) > 1 else g for g in names]
+    lines = ["Success per method, its seeds' episodes pooled (95 % Wilson interval):", "",
+             "| condition | " + " | ".join(heads) + " |", "|---" * (len(names) + 1) + "|"]
+    for c in results["conditions"]:
+        cells = []
+        for g in names:
+            rate, low, high = _pooled_success(c, groups[g])
+            cells.append(f"{100 * rate:.0f} % [{100 * low:.0f}, {100 * high:.0f}]")
+        lines.append(f"| {c['name']} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def _save(plt, fig, path: pathlib.Path, written: list) -> None:
@@ -551,15 +576,15 @@ def write_plots(results: dict, out: pathlib.Path, training_logs: dict | None = N
     except DependencyNotInstalled:
         print('matplotlib is missing, no plots written: install it with `pip install "asym-biped[plot]"`')
         return []
-    written = []
+    written: list[pathlib.Path] = []
     by_outputs = collections.defaultdict(list)
     for c in results["conditions"]:
         if c["group"] in ("paper", "basin") and c["mode"] == "hzd" and not c["mismatch"]:
             by_outputs[c["outputs"]].append(c)
     if any(len(v) > 1 for v in by_outputs.values()):
         fig, axes = plt.subplots(1, len(by_outputs), figsize=(5 * len(by_outputs), 3.6), squeeze=False)
-        for ax, (outputs, conds) in zip(axes[0], sorted(by_outputs.items())):
-            conds = sorted(conds, key=lambda c: c["scale"])
+        for ax, (outputs, unsorted) in zip(axes[0], sorted(by_outputs.items())):
+            conds = sorted(unsorted, key=lambda c: c["scale"])
             scales = [c["scale"] for c in conds]
             for group, members in method_groups(results).items():
                 rate, low, high = np.array([_pooled_success(c, members) for c in conds]).T
@@ -581,8 +606,8 @@ def write_plots(results: dict, out: pathlib.Path, training_logs: dict | None = N
         fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.6))
         for k, (m, r) in enumerate(c["results"].items()):
             color = f"C{k}"
-            for j, tr in enumerate(r["trajectories"]):
-                tr = np.asarray(tr)
+            for j, samples in enumerate(r["trajectories"]):
+                tr = np.asarray(samples)
                 a1.plot(tr[:, 0], tr[:, 2], ".-", color=color, alpha=0.6, lw=0.8, label=m if j == 0 else None)
                 a2.semilogy(np.linalg.norm(tr, axis=1) + 1e-12, color=color, alpha=0.6, label=m if j == 0 else None)
         a1.set_xlabel("(q2 - q2*) / scale")
@@ -617,7 +642,7 @@ def write_results(results: dict, out: str | pathlib.Path, agents=(), plots: bool
     """Write ``results.json``, ``results.md`` and the plots into ``out``; their paths."""
     out = pathlib.Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    paths = {"json": out / "results.json", "table": out / "results.md"}
+    paths: dict[str, Any] = {"json": out / "results.json", "table": out / "results.md"}
     paths["json"].write_text(json.dumps(_jsonable(results), indent=1) + "\n")
     paths["table"].write_text(format_table(results))
     if plots:
@@ -650,8 +675,8 @@ def parse_env_kwargs(items) -> dict:
 
 def short_table(results: dict) -> str:
     """The printed summary: one line per condition and method."""
-    rows = [f"{'condition':<28} {'method':<10} {'success':>8} {'mean steps':>10} {'final dev':>10} "
-            f"{'conv/cycle':>10} {'converged':>9} {'|beta|':>8}"]
+    rows = [(f"{'condition':<28} {'method':<10} {'success':>8} {'mean steps':>10} {'final dev':>10} "
+             f"{'conv/cycle':>10} {'converged':>9} {'|beta|':>8}")]
     for c in results["conditions"]:
         for m, r in c["results"].items():
             rows.append(f"{c['name']:<28} {m:<10} {100 * r['success_rate']:>7.0f}% {r['mean_steps']:>10.1f} "

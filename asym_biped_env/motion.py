@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from asym_biped_env._jit import jit
-from asym_biped_env._linalg import cholesky_solve, lu_solve, smallest_singular_value, singular_values_exceed
+from asym_biped_env._linalg import cholesky_solve, lu_solve, singular_values_exceed, smallest_singular_value
 from asym_biped_env.coordinates import N_Q, N_U, phase_variable
 
 __all__ = ["MotionGains", "mass_matrix_solve", "output_jacobian_times", "control_law", "decoupling_sigma",

@@ -52,7 +52,7 @@ def pre_impact_state(model: BipedModel, phase: PhaseSpec, z: NDArray, iterations
 
 
 def phase_map(gait: Gait, stance, z_prev: NDArray, beta: NDArray | None = None, mode: str = "hzd",
-              options: StepOptions | None = None) -> StepResult:
+              options: StepOptions | None = None) -> StepResult[list[str | None]]:
     """``P_v(z_{v-1}, beta_v)`` for phase ``stance``, batched over z_prev (n, 3).
 
     Returns the batched :class:`StepResult` of phase v; its ``z`` is ``P_v``.
@@ -70,7 +70,7 @@ def phase_map(gait: Gait, stance, z_prev: NDArray, beta: NDArray | None = None, 
     return simulate_steps(model, gait.phase(stance), imp.q_plus, imp.dq_plus, beta, mode, options)
 
 
-def _successful(result: StepResult, what: str) -> NDArray:
+def _successful(result: StepResult[list[str | None]], what: str) -> NDArray:
     failed = [f for f in result.failure if f is not None]
     if failed:
         raise RuntimeError(f"{what}: {len(failed)} of {len(result.failure)} steps failed ({failed[0]})")

@@ -24,8 +24,8 @@ import time
 import numpy as np
 
 from asym_biped_env.hybrid.walk import WalkResult, walk
-from asym_biped_env.published import PAPER_PERTURBATION
 from asym_biped_env.model.biped import Stance
+from asym_biped_env.published import PAPER_PERTURBATION
 
 __all__ = ["RESULT_KEYS", "reproduce", "basin_scale", "plot_phase_portraits"]
 
@@ -61,11 +61,11 @@ def basin_scale(gait, policy, n_steps: int = 2 * N_CYCLES, scales=BASIN_SCALES, 
 def reproduce(out_dir: str | pathlib.Path, gait_path=None, n_cycles: int = N_CYCLES, plots: bool = True,
               basins: bool = True, verbose: bool = False) -> dict:
     """Run every experiment and write ``paper_results.json``, ``details.json`` and the figures."""
-    from controllers.event_based import EventBasedController
     from asym_biped_env.gait.io import load_gait
     from asym_biped_env.gait.robust import box_corners
     from asym_biped_env.gait.selection import decoupling_collapse
     from asym_biped_env.poincare import phase_jacobians, spectral_radius
+    from controllers.event_based import EventBasedController
 
     t0 = time.perf_counter()
     out = pathlib.Path(out_dir)
@@ -78,8 +78,8 @@ def reproduce(out_dir: str | pathlib.Path, gait_path=None, n_cycles: int = N_CYC
 
     heuristic = load_gait(gait_path, outputs="heuristic")
     actuated = load_gait(gait_path, outputs="actuated")
-    jac_h = tuple(phase_jacobians(heuristic, s) for s in (Stance.LEFT, Stance.RIGHT))
-    jac_a = tuple(phase_jacobians(actuated, s) for s in (Stance.LEFT, Stance.RIGHT))
+    jac_h = (phase_jacobians(heuristic, Stance.LEFT), phase_jacobians(heuristic, Stance.RIGHT))
+    jac_a = (phase_jacobians(actuated, Stance.LEFT), phase_jacobians(actuated, Stance.RIGHT))
     A = jac_h[1].A @ jac_h[0].A  # Eq. (22)
     A_act = jac_a[1].A @ jac_a[0].A
     paper = EventBasedController(heuristic, design="paper", jacobians=jac_h)
@@ -166,7 +166,8 @@ def reproduce(out_dir: str | pathlib.Path, gait_path=None, n_cycles: int = N_CYC
         # dense output.
         title = f" ({SMALL_SCALE} x the paper's perturbation)"
         policies = {"closed_loop": (heuristic, default.beta), "open_loop": (heuristic, None),
-                    "actuated_closed_loop": (actuated, None), "actuated_event_based": (actuated, actuated_reference.beta)}
+                    "actuated_closed_loop": (actuated, None),
+                    "actuated_event_based": (actuated, actuated_reference.beta)}
         recorded = {k: walk(g, pol, small, n_steps, record=True) for k, (g, pol) in policies.items()}
         nominal = walk(heuristic, None, deviation=np.zeros(3), n_steps=2, record=True)
         nominal_a = walk(actuated, None, deviation=np.zeros(3), n_steps=2, record=True)

@@ -8,6 +8,8 @@ semantics: same-step autoreset, ``infos[i]["terminal_observation"]`` and
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
 
 from asym_biped_env.envs.vector import AsymBipedVectorEnv
@@ -25,14 +27,17 @@ def _vec_env_base():
     return VecEnv
 
 
-def make_vec_env(n_envs: int = 8, max_episode_steps: int | None = PAPER_WALK_STEPS, seed: int | None = None, wrapper=None,
-                 **kwargs):
+def make_vec_env(n_envs: int = 8, max_episode_steps: int | None = PAPER_WALK_STEPS, seed: int | None = None,
+                 wrapper=None, **kwargs):
     """An SB3 ``VecEnv`` of ``n_envs`` robots batched in numpy; kwargs as for AsymBiped-v0.
 
     ``wrapper``: a function applied to the native vector env first, which returns a Gymnasium
     ``VectorWrapper`` with the native env's ``reset_envs`` (for example
     ``controllers.residual.ResidualVectorWrapper``)."""
-    VecEnv = _vec_env_base()
+    if TYPE_CHECKING:
+        from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+    else:
+        VecEnv = _vec_env_base()
 
     class _SB3VecEnv(VecEnv):
         def __init__(self):
@@ -58,8 +63,9 @@ def make_vec_env(n_envs: int = 8, max_episode_steps: int | None = PAPER_WALK_STE
                 return None
             keys = set().union(*opts)
             if any(set(o) != keys for o in opts):
-                raise ValueError(f"set_options: every env needs the same option keys, found {[sorted(o) for o in opts]}")
-            merged = {}
+                raise ValueError("set_options: every env needs the same option keys, found "
+                                 f"{[sorted(o) for o in opts]}")
+            merged: dict[str, Any] = {}
             for key in keys:
                 if key == "perturbation":
                     merged[key] = np.stack([np.asarray(o[key], dtype=float) for o in opts])

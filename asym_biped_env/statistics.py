@@ -67,7 +67,7 @@ def aggregate(results: dict, groups: dict[str, list[str]] | None = None, conditi
     first = results["conditions"][0]["results"]
     groups = groups or {m: [m] for m in first}
     scores = {name: episode_scores(results, members, conditions) for name, members in groups.items()}
-    np.random.seed(seed)  # rliable's bootstrap draws from numpy's global generator
+    np.random.seed(seed)  # noqa: NPY002 - rliable's bootstrap draws from numpy's global generator
 
     def figures(x):
         return np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x)])

@@ -147,7 +147,7 @@ def bench_model(model: BipedModel, q, dq, rng, repeat: int) -> list:
         qb = 0.3 * rng.standard_normal((n, 8))
         dqb = rng.standard_normal((n, 8))
         number = max(5, int(100000 // n))
-        t = _best_time(lambda: model.dynamics(qb, dqb, Stance.LEFT), repeat, number)
+        t = _best_time(lambda: model.dynamics(qb, dqb, Stance.LEFT), repeat, number)  # noqa: B023 - timed right here
         rows.append({"config": f"asym-biped, batch N={n}", "n": n, "us_per_call": t * 1e6,
                      "us_per_robot": t * 1e6 / n})
     n = 1024

@@ -100,7 +100,8 @@ def main(argv=None) -> int:
     print("|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['config']} | {r['walking_steps_per_s']:.1f} | {r['sim_s_per_wall_s']:.1f} | "
-              f"{r['walker2d_sim_s_per_wall_s']:.1f} | {r['vs_walker2d']:.2f}× | {r.get('max_rss_mb', float('nan')):.0f} |")
+              f"{r['walker2d_sim_s_per_wall_s']:.1f} | {r['vs_walker2d']:.2f}× | "
+              f"{r.get('max_rss_mb', float('nan')):.0f} |")
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"rows": rows}, f, indent=1)

@@ -58,7 +58,8 @@ def main(argv=None) -> int:
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--noise", type=float, nargs="+", default=[0.003, 0.01, 0.03, 0.1])
     args = parser.parse_args(argv)
-    print("| scale | walk 50 steps | p90 of |beta| per joint q3..q8 (rad) | p99 | first step p90 |\n|---|---|---|---|---|")
+    print("| scale | walk 50 steps | p90 of |beta| per joint q3..q8 (rad) | p99 | first step p90 |\n"
+          "|---|---|---|---|---|")
     for scale in (1.0, 3.0, 5.0):
         b = reference_beta(scale)
         row = " | ".join(" ".join(f"{v:.3f}" for v in b[k]) for k in ("p90", "p99", "first_p90"))

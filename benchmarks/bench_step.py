@@ -159,7 +159,8 @@ def main(argv=None):
                ("full order, 1 robot (adaptive DOP853, default)", "full", options)]
     step_time = None
     for label, mode, opts in configs:
-        wall, (r, evals) = timed(lambda: run(q_plus[None], dq_plus[None], mode, opts), args.repeats)
+        wall, (r, evals) = timed(lambda: run(q_plus[None], dq_plus[None], mode, opts),  # noqa: B023 - timed right here
+                                 args.repeats)
         assert r.failure == [None], r.failure
         step_time = float(r.step_time[0]) if step_time is None else step_time
         rows.append(dict(config=label, n=1, ms_per_step=1e3 * wall, ms_per_robot_step=1e3 * wall, rhs_evals=evals,
@@ -170,7 +171,7 @@ def main(argv=None):
         dq = np.tile(dq_plus, (n, 1))
         dq[1:] += 1e-3 * rng.standard_normal((n - 1, 8))  # robot 0 is the nominal step
         reps = max(1, args.repeats if n <= 64 else args.repeats // 2)
-        wall, (r, evals) = timed(lambda: run(q, dq, "hzd", options), reps)
+        wall, (r, evals) = timed(lambda: run(q, dq, "hzd", options), reps)  # noqa: B023 - timed right here
         ok = sum(f is None for f in r.failure)
         rows.append(dict(config=f"HZD, batch of {n} ({ok} completed)", n=n, ms_per_step=1e3 * wall,
                          ms_per_robot_step=1e3 * wall / n, rhs_evals=evals // n, error_vs_solve_ivp=error(r),

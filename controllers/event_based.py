@@ -26,14 +26,15 @@ closed-loop Jacobian is ``A_e = (A_2 - F_2 K_2)(A_1 - F_1 K_1)`` (Eq. 40). Two g
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
+from asym_biped_env.event_design import lqr_weights, periodic_lqr
 from asym_biped_env.gait.gait import Gait
 from asym_biped_env.model.biped import N_U, Stance
-from asym_biped_env.event_design import lqr_weights, periodic_lqr
 from asym_biped_env.poincare import PhaseJacobians, phase_jacobians, spectral_radius
 
 __all__ = ["EventBasedController", "ZeroAction", "DESIGNS", "RankDeficientError"]
@@ -80,7 +81,7 @@ class EventBasedController:
     options: the StepOptions of the steps that are differentiated.
     """
 
-    def __init__(self, gait: Gait, m: tuple[float, float] = (4.0, 4.0), target_rho: float | None = None,
+    def __init__(self, gait: Gait, m: Sequence[float] = (4.0, 4.0), target_rho: float | None = None,
                  design: str = "lqr", regularization: float | str = "auto", max_beta: float | None = 0.3,
                  beta_scale: float = 0.3, jacobians: tuple[PhaseJacobians, PhaseJacobians] | None = None,
                  observation_scale: NDArray | None = None, options=None, lqr_beta_weight: float = 0.01):

@@ -16,11 +16,16 @@ wraps the native vector env (``gym.make_vec``), and through ``make_vec_env(wrapp
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import gymnasium as gym
 import numpy as np
 from gymnasium.vector import VectorWrapper
 
 from controllers.event_based import EventBasedController, _env_config
+
+if TYPE_CHECKING:
+    from asym_biped_env.envs.vector import AsymBipedVectorEnv
 
 __all__ = ["DEFAULT_RESIDUAL_SCALE", "ResidualWrapper", "ResidualVectorWrapper"]
 
@@ -48,7 +53,7 @@ class _Residual:
         self.reference = EventBasedController.from_env(env) if reference is None else reference
         self.residual_scale = scale
         self._per_unit = scale / config.beta_scale  # env action units per residual action unit
-        self._obs = None
+        self._obs: np.ndarray | None = None
 
     def _env_action(self, action) -> np.ndarray:
         """beta_ref(z) / beta_scale + (residual_scale / beta_scale) a: the env clips it to [-1, 1]."""
@@ -80,6 +85,8 @@ class ResidualWrapper(_Residual, gym.Wrapper):
 class ResidualVectorWrapper(_Residual, VectorWrapper):
     """The native vector env whose actions correct the reference policy's beta, robot by robot."""
 
+    env: AsymBipedVectorEnv  # the native env (its reset_envs), not any VectorEnv
+
     def __init__(self, env, residual_scale: float = DEFAULT_RESIDUAL_SCALE,
                  reference: EventBasedController | None = None):
         VectorWrapper.__init__(self, env)
@@ -98,5 +105,6 @@ class ResidualVectorWrapper(_Residual, VectorWrapper):
     def reset_envs(self, idx) -> np.ndarray:
         """As the native env's (same-step autoreset for the SB3 adapter)."""
         obs = self.env.reset_envs(idx)
+        assert self._obs is not None  # set by reset(), which comes first
         self._obs[np.atleast_1d(idx)] = obs
         return obs

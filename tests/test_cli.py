@@ -23,6 +23,7 @@ def test_no_subcommand_returns_2_with_usage(capsys):
 def test_module_help_runs():
     proc = subprocess.run(
         [sys.executable, "-m", "asym_biped_env", "--help"],
+        check=False,
         capture_output=True,
         text=True,
         timeout=120,

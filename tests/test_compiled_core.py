@@ -52,7 +52,7 @@ for mode, stance, dq_shift, beta in (("hzd", 1, 0.02, 0.0), ("hzd", 2, -0.03, 0.
     out.append({"failure": r.failure, "q_minus": r.q_minus.tolist(), "dq_minus": r.dq_minus.tolist(),
                 "rhs": r.rhs_evaluations, **{k: float(getattr(r, k)) for k in %r}})
 print(json.dumps(out))
-""" % (FIGURES,)
+""" % (FIGURES,)  # noqa: UP031 - a script full of braces: str.format would double each of them
 
 
 @pytest.fixture(scope="module")

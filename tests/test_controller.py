@@ -8,7 +8,6 @@ against Eq. 30 on the env's section coordinate. Designing from the real maps is 
 
 from __future__ import annotations
 
-
 import gymnasium as gym
 import numpy as np
 import pytest

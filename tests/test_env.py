@@ -140,7 +140,7 @@ BAD_KWARGS = [
 @pytest.mark.parametrize("name, value, expected", BAD_KWARGS,
                          ids=[f"{n}={v!r}" for n, v, _ in BAD_KWARGS])
 def test_bad_kwarg_is_refused_naming_it(name, value, expected):
-    with pytest.raises(ValueError) as exc:
+    with pytest.raises(ValueError) as exc:  # noqa: PT011 - the message is checked below
         gym.make(ENV_ID, **{name: value})
     message = str(exc.value)
     assert name in message and expected in message, message
@@ -182,8 +182,8 @@ def test_paper_outputs_work_or_fail_clearly(env_kwargs):
     """C1/C2 may have no zero dynamics on a gait: then make says so (it checks along the orbit)."""
     try:
         e = gym.make(ENV_ID, **env_kwargs, outputs="paper")
-    except ValueError as exc:
-        assert "outputs='paper'" in str(exc) and "zero dynamics" in str(exc)
+    except ValueError as exc:  # a refusal is one of the two valid outcomes, hence no pytest.raises
+        assert "outputs='paper'" in str(exc) and "zero dynamics" in str(exc)  # noqa: PT017
     else:
         assert e.unwrapped.gait.selection != AsymBipedEnv(**env_kwargs).gait.selection
 
@@ -203,7 +203,7 @@ def test_params_other_than_the_gaits_are_refused(env_kwargs):
     ({"state": (np.zeros(8), np.full(8, np.inf))}, "finite"),
 ], ids=["unknown", "perturbation-shape", "perturbation-nan", "state-shape", "state-inf"])
 def test_bad_reset_option_is_refused(env_kwargs, options, expected):
-    with pytest.raises(ValueError) as exc:
+    with pytest.raises(ValueError) as exc:  # noqa: PT011 - the message is checked below
         AsymBipedEnv(**env_kwargs).reset(seed=0, options=options)
     assert expected in str(exc.value)
 
@@ -221,7 +221,7 @@ def test_bad_reset_option_is_refused(env_kwargs, options, expected):
 def test_bad_action_is_refused_saying_expected_and_found(env_kwargs, action, expected):
     e = AsymBipedEnv(**env_kwargs)
     e.reset(seed=0)
-    with pytest.raises(ValueError) as exc:
+    with pytest.raises(ValueError) as exc:  # noqa: PT011 - the message is checked below
         e.step(action)
     assert expected in str(exc.value)
 
@@ -287,7 +287,7 @@ def test_spaces(env):
 
 
 def test_first_step_types_and_info(env, first_step):
-    obs0, info0, obs, reward, terminated, truncated, info = first_step
+    obs0, _info0, obs, reward, terminated, truncated, info = first_step
     for o in (obs0, obs):
         assert o.dtype == np.float32 and o.shape == (5,) and env.observation_space.contains(o)
     assert not np.shares_memory(obs0, obs)
@@ -339,7 +339,7 @@ def test_reset_perturbation_sets_the_exact_deviation(env):
 
 
 def test_observation_is_clipped_to_its_bounds(env):
-    obs, info = env.reset(options={"perturbation": [0.6, -2.0, 3.0]})  # 12, 8 and 12 scales away
+    obs, _ = env.reset(options={"perturbation": [0.6, -2.0, 3.0]})  # 12, 8 and 12 scales away
     assert env.observation_space.contains(obs)
     np.testing.assert_array_equal(obs[:3], np.array([10.0, -8.0, 10.0], dtype=np.float32))
 
@@ -578,7 +578,7 @@ def test_plant_params_simulate_another_robot_on_the_nominal_gait(env_kwargs):
     np.testing.assert_array_equal(z["same"], z["nominal"])
     assert np.max(np.abs(z["heavy"] - z["nominal"])) > 1e-4  # 5 % more torso mass walks differently
     walkers = heavy.unwrapped._walkers  # the impact too is the plant's (it once was the gait's model)
-    q_plus, dq_plus = walkers._post_impact(np.array([0]), Stance(int(walkers.stance_prev[0])))
+    _, dq_plus = walkers._post_impact(np.array([0]), Stance(int(walkers.stance_prev[0])))
     own = walkers.plant.impact(walkers.q_minus[0], walkers.dq_minus[0], Stance(int(walkers.stance_prev[0])))
     assert walkers.plant.params.m3 == 1.05 * params.m3
     np.testing.assert_array_equal(dq_plus[0], own.dq_plus)

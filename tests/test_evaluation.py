@@ -15,8 +15,18 @@ import sys
 import numpy as np
 import pytest
 
-from asym_biped_env.evaluation import (BASIN_SCALES, CONVERGENCE_THRESHOLD, LOW_FRICTION, MISMATCHES, Condition,
-                                       evaluate_main, format_table, method_groups, parse_env_kwargs, suite_conditions)
+from asym_biped_env.evaluation import (
+    BASIN_SCALES,
+    CONVERGENCE_THRESHOLD,
+    LOW_FRICTION,
+    MISMATCHES,
+    Condition,
+    evaluate_main,
+    format_table,
+    method_groups,
+    parse_env_kwargs,
+    suite_conditions,
+)
 from asym_biped_env.statistics import wilson_interval
 
 
@@ -65,7 +75,7 @@ def test_evaluation_and_cli_import_no_sb3_or_matplotlib():
     code = ("import sys, asym_biped_env.evaluation, training, training.cli, training.train; "
             "bad = [m for m in ('stable_baselines3', 'torch', 'matplotlib') if m in sys.modules]; "
             "assert not bad, bad")
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    proc = subprocess.run([sys.executable, "-c", code], check=False, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
 
 
@@ -200,3 +210,19 @@ def test_a_mismatched_plant_changes_the_walk(env_kwargs):
     assert nominal["mean_steps"] == 1.0  # the nominal orbit from its fixed point
     assert nominal["initial_deviation"] == heavy["initial_deviation"]
     assert heavy["steps"] != nominal["steps"] or heavy["final_deviation"] != nominal["final_deviation"]
+
+
+def test_pooled_table_pools_the_seeds_episodes():
+    from asym_biped_env.evaluation import format_pooled_table
+
+    def run(steps):
+        return {"steps": steps, "success_rate": sum(s >= 50 for s in steps) / len(steps)}
+
+    results = {"conditions": [{"name": "c", "results": {"reference": run([50, 50, 50, 3]), "ppo": run([50, 1, 1, 1]),
+                                                        "ppo_2": run([50, 50, 1, 1])}}]}
+    lines = format_pooled_table(results, {"reference": ["reference"], "ppo": ["ppo", "ppo_2"]})
+    ref_low, ref_high = wilson_interval(3, 4)
+    low, high = wilson_interval(3, 8)
+    assert lines[-1] == (f"| c | 75 % [{100 * ref_low:.0f}, {100 * ref_high:.0f}] | "
+                         f"38 % [{100 * low:.0f}, {100 * high:.0f}] |")
+    assert lines[2] == "| condition | reference | ppo (2) |"

@@ -19,8 +19,15 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from asym_biped_env._jit import jit
-from asym_biped_env.hybrid.integrate import (INITIAL_STEP, MAX_STEP, N_SETTINGS, NO_EVENT, REACHED_EVENT,
-                                             SETTINGS, make_event_integrator)
+from asym_biped_env.hybrid.integrate import (
+    INITIAL_STEP,
+    MAX_STEP,
+    N_SETTINGS,
+    NO_EVENT,
+    REACHED_EVENT,
+    SETTINGS,
+    make_event_integrator,
+)
 
 G = 9.81
 

@@ -355,7 +355,7 @@ def test_ground_reaction_force_is_newton_for_com(params_id, stance):
         return masses @ fk(q, stance, params).positions / M
 
     cases = [(rng.uniform(-0.6, 0.6, 8), rng.normal(size=8), rng.normal(size=8) * 5) for _ in range(4)]
-    for q, dq, _ in list(cases[:2]) + [(X1_MINUS_Q, X1_MINUS_DQ, None), (X2_MINUS_Q, X2_MINUS_DQ, None)]:
+    for q, dq, _ in [*cases[:2], (X1_MINUS_Q, X1_MINUS_DQ, None), (X2_MINUS_Q, X2_MINUS_DQ, None)]:
         cases.append((q, dq, model.accelerations(q, dq, rng.normal(size=6), stance)))
     for q, dq, ddq in cases:
         F = model.ground_reaction_force(q, dq, ddq, stance)
@@ -421,7 +421,7 @@ def test_jacobians_match_finite_differences(which, stance):
     qs, _ = random_states(808 + int(stance), 4)
     for q in np.vstack([qs, X1_MINUS_Q]):
         J = jac(q, stance)
-        assert J.shape == pos(q, stance).shape + (8,)
+        assert J.shape == (*pos(q, stance).shape, 8)
         assert_fd_converges(J, lambda h, q=q: fd_jacobian(lambda x: pos(x, stance), q, h), 1e-3,
                             f"{jac_name} q={q}")
 
@@ -457,7 +457,7 @@ def test_swing_foot_acceleration_bias_is_time_derivative_of_J_dq(stance):
         # difference of the independent FK's foot position.
         ddq = np.random.default_rng(1).normal(size=8)
 
-        def foot_acc(h, q=q, dq=dq):
+        def foot_acc(h, q=q, dq=dq, ddq=ddq):
             path = lambda t: q + t * dq + 0.5 * t * t * ddq  # noqa: E731
             f = lambda t: fk(path(t), stance, DISTINCT).foot  # noqa: E731
             return (f(h) - 2 * f(0.0) + f(-h)) / h**2
@@ -496,7 +496,7 @@ def impact_case(request):
 
 
 def test_impact_result_shapes(impact_case):
-    _, _, q, dq, stance, res = impact_case
+    _, _, q, _, stance, res = impact_case
     assert isinstance(res, ImpactResult)
     assert res.q_plus.shape == (8,) and res.dq_plus.shape == (8,)
     assert res.impulse.shape == (4,) and res.trailing_foot_velocity.shape == (3,)
@@ -680,7 +680,7 @@ def test_batched_equals_looped(method, stance_id):
     stance = STANCE_CHOICES[stance_id]
     q, dq, u, ddq = _batch_data()
     batched = _as_tuple(call(model, q, dq, u, ddq, stance))
-    per = [s for s in (stance if isinstance(stance, np.ndarray) else [stance] * N_BATCH)]
+    per = list(stance if isinstance(stance, np.ndarray) else [stance] * N_BATCH)
     looped = [_as_tuple(call(model, q[i], dq[i], u[i], ddq[i], int(per[i]))) for i in range(N_BATCH)]
     for k, field in enumerate(batched):
         stacked = np.stack([np.asarray(r[k]) for r in looped])
@@ -794,7 +794,7 @@ def test_default_params_are_really_asymmetric():
 # ================================================================== 14. bad input
 def test_wrong_q_shape_names_expected_and_found():
     model = BipedModel()
-    with pytest.raises(ValueError) as info:
+    with pytest.raises(ValueError) as info:  # noqa: PT011 - the message is checked below
         model.mass_matrix(np.zeros(7), LEFT)
     msg = str(info.value)
     assert "(8,)" in msg and "(7,)" in msg, msg
@@ -841,6 +841,6 @@ def test_actuation_matrix():
     np.testing.assert_array_equal(B[:2], 0.0)
     np.testing.assert_array_equal(B[2:], np.eye(6))
     assert not B.flags.writeable
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="read-only"):
         B[0, 0] = 1.0
     np.testing.assert_array_equal(model.actuation_matrix[:2], 0.0)

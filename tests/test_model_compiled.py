@@ -316,7 +316,7 @@ def test_numpy_fallback_gives_the_same_numbers():
 def _run(code: str, env_extra: dict | None = None, args=()) -> subprocess.CompletedProcess:
     env = dict(os.environ, **(env_extra or {}))
     return subprocess.run([sys.executable, *args, "-c", textwrap.dedent(code)], cwd=ROOT, env=env,
-                          capture_output=True, text=True, timeout=600)
+                          check=False, capture_output=True, text=True, timeout=600)
 
 
 def test_stale_generated_code_warns_and_falls_back(tmp_path):

@@ -121,7 +121,7 @@ def test_com_rows_equal_finite_difference_gradient(model, published, stance, nam
 
 def _variable(name, q, model, stance, q_ref):
     """The controlled variables from their definitions (Sect. 3.1), COM linearised at q_ref."""
-    q1, q2, q3, q4, q5, q6, q7, q8 = q
+    q1, q2, q3, q4, q5, q6, _q7, _q8 = q
     if name in ACTUATED:
         return q[int(name[1:]) - 1]
     if name == "q_Tor_L":
@@ -191,7 +191,7 @@ def test_unknown_variable_raises_listing_allowed_names(model, published):
         assert name in str(info.value)
 
 
-@pytest.mark.parametrize("names", [ACTUATED[:5], ACTUATED + ("q_Tor_L",), ()], ids=["five", "seven", "none"])
+@pytest.mark.parametrize("names", [ACTUATED[:5], (*ACTUATED, "q_Tor_L"), ()], ids=["five", "seven", "none"])
 def test_wrong_count_raises(model, published, names):
     with pytest.raises(ValueError, match="6"):
         output_matrices(model, names, LEFT, published[LEFT])
@@ -210,7 +210,7 @@ def test_resolve_selection():
     assert resolve_selection([list(PAPER_C1), list(ACTUATED)]) == (PAPER_C1, ACTUATED)
     with pytest.raises(ValueError, match="paper"):
         resolve_selection("bogus")
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="outputs must be a selection name"):
         resolve_selection(42)
 
 

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import json
 import pathlib
-
 from dataclasses import replace
 
 import numpy as np
@@ -209,7 +208,7 @@ def test_pre_impact_state_reproduces_a_simulated_step(gait, model):
     imp = model.impact(gait.q_minus[RIGHT], gait.dq_minus[RIGHT], RIGHT)
     r = simulate_step(model, gait.phase(LEFT), imp.q_plus, imp.dq_plus, options=HC)
     assert r.failure is None
-    q, dq, height = pre_impact_state(model, gait.phase(LEFT), r.z)
+    q, dq, _ = pre_impact_state(model, gait.phase(LEFT), r.z)
     # measured 1.1e-14 (q) and 5.2e-13 (dq)
     np.testing.assert_allclose(q[0], r.q_minus, rtol=0, atol=2e-13)
     np.testing.assert_allclose(dq[0], r.dq_minus, rtol=0, atol=5e-12)
@@ -220,7 +219,7 @@ def test_pre_impact_state_is_batched(gait, model):
     q, dq, height = pre_impact_state(model, gait.phase(LEFT), z)
     assert q.shape == dq.shape == (3, 8) and height.shape == (3,)
     for i in range(3):
-        qi, dqi, hi = pre_impact_state(model, gait.phase(LEFT), z[i])
+        qi, dqi, _ = pre_impact_state(model, gait.phase(LEFT), z[i])
         np.testing.assert_allclose(qi[0], q[i], rtol=0, atol=1e-13)
         np.testing.assert_allclose(dqi[0], dq[i], rtol=0, atol=1e-12)  # measured 2.4e-15 (q), 2.7e-13 (dq)
     assert np.all(np.abs(height) < 1e-14)  # measured 3.3e-16
@@ -248,7 +247,7 @@ def test_phase_map_is_batched(gait, dt, atol):
 
 def test_return_map_failure_raises_runtime_error_naming_it(gait):
     # a theta rate of 0.05 rad/s at the end of right support: the next step falls back
-    with pytest.raises(RuntimeError, match="P_1.*theta reversal"):
+    with pytest.raises(RuntimeError, match=r"P_1.*theta reversal"):
         return_map(gait, np.array([0.045, 0.05, 0.6]), options=BEZIER)
 
 

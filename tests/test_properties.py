@@ -15,18 +15,20 @@ tolerances are 10-20x that.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
 hypothesis = pytest.importorskip("hypothesis")
-from hypothesis import given, settings  # noqa: E402
-from hypothesis import strategies as st  # noqa: E402
-from hypothesis.extra.numpy import arrays  # noqa: E402
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 
-from asym_biped_env.gait.io import load_gait  # noqa: E402
-from asym_biped_env.model import BipedModel, Stance  # noqa: E402
-from asym_biped_env.params import BipedParams  # noqa: E402
+from asym_biped_env.gait.io import load_gait
+from asym_biped_env.model import BipedModel, Stance
+from asym_biped_env.params import BipedParams
 
 LEFT, RIGHT = Stance.LEFT, Stance.RIGHT
 MODEL = BipedModel()
@@ -251,14 +253,9 @@ def test_batch_equals_single_robots(seed, n, mixed):
 
 
 # ============================================================== impact momentum
-_GAIT = None
-
-
+@functools.cache
 def default_gait():
-    global _GAIT
-    if _GAIT is None:
-        _GAIT = load_gait("default", params=PARAMS)  # refuses a gait of other parameters
-    return _GAIT
+    return load_gait("default", params=PARAMS)  # refuses a gait of other parameters
 
 
 def pre_impact(dq_perturbation, stance, gait=None):

@@ -6,8 +6,8 @@ import pytest
 from asym_biped_env.gait import robust
 from asym_biped_env.gait.io import GAITS, gait_path, load_gait
 from asym_biped_env.hybrid.step import simulate_steps
-from asym_biped_env.published import PAPER_PERTURBATION
 from asym_biped_env.model.biped import Stance
+from asym_biped_env.published import PAPER_PERTURBATION
 
 
 @pytest.fixture(scope="module")
@@ -63,7 +63,7 @@ def test_named_gaits_resolve_and_unknown_names_list_them(tmp_path):
     assert gait_path("default").is_file()
     for name in GAITS:
         assert gait_path(name).is_file(), name
-    with pytest.raises(ValueError, match="unknown gait 'nope'.*default"):
+    with pytest.raises(ValueError, match=r"unknown gait 'nope'.*default"):
         gait_path("nope")
     path = tmp_path / "mine.json"
     assert gait_path(path) == path and gait_path(str(path)) == path

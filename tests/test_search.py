@@ -8,8 +8,8 @@ pytest.importorskip("stable_baselines3")
 pytest.importorskip("yaml")
 optuna = pytest.importorskip("optuna")
 
-from training.search import run_search, write_best  # noqa: E402
-from training.train import load_hyperparams  # noqa: E402
+from training.search import run_search, write_best
+from training.train import load_hyperparams
 
 
 @pytest.mark.slow

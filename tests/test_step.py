@@ -304,7 +304,7 @@ def test_bezier_rule_changes_only_the_first_two_coefficients(gait, post_impact):
 
 def test_phase_map_with_zero_beta_is_the_unparametrised_map(gait):
     """Eq. (28): P_beta(z, 0) = P(z), exactly."""
-    z = np.stack([gait.z_star(RIGHT), gait.z_star(RIGHT) + [0.002, -0.01, 0.02]])
+    z = np.stack([gait.z_star(RIGHT), gait.z_star(RIGHT) + np.array([0.002, -0.01, 0.02])])
     plain = phase_map(gait, LEFT, z, options=NOMINAL)
     zero = phase_map(gait, LEFT, z, beta=np.zeros((2, 6)), options=NOMINAL)
     assert plain.failure == [None, None] and zero.failure == [None, None]
@@ -664,7 +664,7 @@ def test_failure_no_lift_off(gait, model):
     """
     phase = gait.phase(RIGHT)
     z = np.array([0.065, 0.65, 2.25])
-    q_m, dq_m, height = pre_impact_state(model, phase, z)
+    q_m, _, height = pre_impact_state(model, phase, z)
     assert abs(height[0]) < 1e-12
     surface = nominal_surface(phase)
     xi_m = [theta_of(q_m[0]), q_m[0, 1], z[1], z[2]]
@@ -695,7 +695,7 @@ def test_every_failure_reason_has_a_test():
 
 # ------------------------------------------------------------------ bad input
 def test_bad_mode_raises(gait, model, post_impact):
-    with pytest.raises(ValueError) as info:
+    with pytest.raises(ValueError) as info:  # noqa: PT011 - the message is checked below
         simulate_step(model, gait.phase(LEFT), *post_impact[LEFT], mode="bogus")
     for mode in MODES:
         assert mode in str(info.value)

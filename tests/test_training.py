@@ -21,10 +21,9 @@ from training._deps import INSTALL_HINT, MissingExtraError, require_sb3
 pytest.importorskip("stable_baselines3")
 pytest.importorskip("yaml")
 
-from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
+from stable_baselines3.common.callbacks import BaseCallback
 
-from training.train import ALGOS, HYPERPARAMS_DIR, TrainConfig, load_hyperparams, split_hyperparams, train  # noqa: E402
-
+from training.train import ALGOS, HYPERPARAMS_DIR, TrainConfig, load_hyperparams, split_hyperparams, train
 
 TINY_PPO = """\
 AsymBiped-v0:
@@ -92,7 +91,7 @@ def test_hyperparams_refusals(tmp_path):
         load_hyperparams("ppo", bad)
     with pytest.raises(ValueError, match="algo must be one of"):
         load_hyperparams("dqn")
-    with pytest.raises(ValueError, match="unsupported expression|unknown name"):
+    with pytest.raises(ValueError, match=r"unsupported expression|unknown name"):
         split_hyperparams("ppo", {"policy_kwargs": "__import__('os').system('true')"})
     with pytest.raises(ValueError, match="not supported"):
         split_hyperparams("ppo", {"frame_stack": 4})
@@ -246,7 +245,7 @@ def test_bench_rl_trains_resumes_ships_and_evaluates_on_a_tiny_budget(env_kwargs
     args = ["--out", str(tmp_path / "runs"), "--steps-scale", "3e-4", "--agents-dir", str(tmp_path / "agents"),
             "--results", str(tmp_path / "results"), "--figure", str(tmp_path / "curves.png"), "--episodes", "1",
             "--suite", "paper"]
-    assert bench.main(args + ["--stage", "train"]) == 0
+    assert bench.main([*args, "--stage", "train"]) == 0
     done = sorted(p.parent.name + "/" + p.parent.parent.name for p in (tmp_path / "runs").glob("*/*/done.json"))
     assert len(done) == 8
     assert bench.main(args) == 0  # every run is done: the train stage is skipped, the rest runs

@@ -5,7 +5,6 @@ The gait follows tests/test_env.py: the shipped gait, else ``ASYM_BIPED_TEST_GAI
 
 from __future__ import annotations
 
-
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -157,7 +156,7 @@ def test_next_step_autoreset(env_kwargs):
     # (the exact-perturbation reset drew none), as a single env's first default reset does
     expected = [AsymBipedEnv(**env_kwargs).reset(seed=30 + i)[0] for i in range(2)]
     # env 0 reaches its one-step limit, env 1 fails
-    obs1, rew1, term1, trunc1, info1 = vec.step(np.zeros((2, 6), dtype=np.float32))
+    _, _, term1, trunc1, info1 = vec.step(np.zeros((2, 6), dtype=np.float32))
     assert term1.tolist() == [False, True], info1["failure"]
     assert trunc1.tolist() == [True, True]  # as Gymnasium's TimeLimit: the limit also truncates a failing step
     assert not np.any(info1["autoreset"])
@@ -169,7 +168,7 @@ def test_next_step_autoreset(env_kwargs):
     np.testing.assert_array_equal(obs2, np.stack(expected))
     assert vec.observation_space.contains(obs2)
     # and they step again as new episodes
-    obs3, _, term3, trunc3, info3 = vec.step(np.zeros((2, 6), dtype=np.float32))
+    _, _, term3, trunc3, info3 = vec.step(np.zeros((2, 6), dtype=np.float32))
     assert not np.any(info3["autoreset"]) and np.all(term3 | trunc3)
 
 
@@ -186,8 +185,8 @@ def test_autoreset_matches_gymnasiums_sync_vector_env(env_kwargs):
     s_obs, _ = sync.reset(seed=40)
     np.testing.assert_array_equal(n_obs, s_obs)
     for k, action in enumerate(_actions(2, 3, seed=40, amplitude=0.05)):
-        n_obs, n_rew, n_term, n_trunc, n_info = native.step(action)
-        s_obs, s_rew, s_term, s_trunc, s_info = sync.step(action)
+        n_obs, n_rew, n_term, n_trunc, _ = native.step(action)
+        s_obs, s_rew, s_term, s_trunc, _ = sync.step(action)
         np.testing.assert_allclose(n_obs, s_obs, rtol=0, atol=1e-4)
         np.testing.assert_allclose(n_rew, s_rew, rtol=0, atol=1e-4)
         np.testing.assert_array_equal(n_term, s_term)

@@ -174,14 +174,15 @@ def write_best(study, path: str | pathlib.Path | None = None, n_timesteps: int |
         hp["n_timesteps"] = float(n_timesteps)
     budget = study.user_attrs.get("budget", {})
     reference = study.user_attrs.get("reference_score") or {}
-    command = f"asym-biped search --algo {algo}" + (f" --residual-scale {budget['residual_scale']:g}" if residual else "")
+    command = f"asym-biped search --algo {algo}"
+    if residual:
+        command += f" --residual-scale {budget['residual_scale']:g}"
     header = (f"# rl-baselines3-zoo format, keyed by env id. One timestep is one walking step.\n"
               f"# Found by `{command}` (optuna TPE, study {study.study_name!r}): "
               f"{len(done)} complete trials of {budget.get('timesteps_per_trial')} walking steps each, trained with "
               f"{budget.get('training_env_kwargs')}.\n"
-              f"# Objective: mean share of {OBJECTIVE_STEPS} steps walked over {budget.get('objective_episodes')} seeded "
-              f"episodes at "
-              f"each of {list(OBJECTIVE_SCALES)} x the paper's perturbation. Best: {best.value:.3f} "
+              f"# Objective: mean share of {OBJECTIVE_STEPS} steps walked over {budget.get('objective_episodes')} "
+              f"seeded episodes at each of {list(OBJECTIVE_SCALES)} x the paper's perturbation. Best: {best.value:.3f} "
               f"(trial {best.number}; {best.user_attrs.get('figures', {}).get('per_scale')}).\n"
               f"# The reference policy scores {reference.get('score', float('nan')):.3f} on the same episodes "
               f"({reference.get('per_scale')}).\n")

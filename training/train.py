@@ -121,7 +121,7 @@ def _policy_kwargs(value):
     if not isinstance(value, str):
         raise ValueError(f"policy_kwargs must be a dict or a 'dict(...)' string, found {value!r}")
     tree = ast.parse(value, mode="eval").body
-    namespace = {"dict": dict}
+    namespace: dict[str, object] = {"dict": dict}
     if "nn." in value:
         import torch.nn as nn
 
@@ -174,9 +174,8 @@ def split_hyperparams(algo: str, hp: dict, n_actions: int = 6) -> tuple[dict, di
     if "policy_kwargs" in hp:
         kwargs["policy_kwargs"] = _policy_kwargs(hp.pop("policy_kwargs"))
     for key, value in hp.items():
-        if isinstance(value, str) and re.fullmatch(r"[-+]?\d*\.?\d+(e[-+]?\d+)?", value.strip(), re.I):
-            value = float(value)
-        kwargs[key] = value
+        number = isinstance(value, str) and re.fullmatch(r"[-+]?\d*\.?\d+(e[-+]?\d+)?", value.strip(), re.I)
+        kwargs[key] = float(value) if number else value
     if algo in ("ppo", "a2c") and "train_freq" in kwargs:
         raise ValueError(f"train_freq is not an option of {algo}")
     return run, kwargs
@@ -213,14 +212,16 @@ def train(cfg: TrainConfig, callbacks=(), log=print) -> TrainResult:
     import torch
     import yaml
     from stable_baselines3 import A2C, PPO, SAC, TD3
+    from stable_baselines3.common.base_class import BaseAlgorithm
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback, EvalCallback
+    from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
     from asym_biped_env.sb3 import make_vec_env
 
     if cfg.algo not in ALGOS:
         raise ValueError(f"algo must be one of {ALGOS}, found {cfg.algo!r}")
-    classes = {"ppo": PPO, "sac": SAC, "td3": TD3, "a2c": A2C}
+    classes: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC, "td3": TD3, "a2c": A2C}
     cls = classes[cfg.algo]
     config_file = pathlib.Path(cfg.config) if cfg.config else hyperparams_file(cfg.algo, cfg.residual_scale is not None)
     hp = load_hyperparams(cfg.algo, config_file)
@@ -244,8 +245,10 @@ def train(cfg: TrainConfig, callbacks=(), log=print) -> TrainResult:
     if cfg.residual_scale is not None:  # beta = beta_ref(z) + residual_scale * action
         from controllers.residual import ResidualVectorWrapper
 
+        residual_scale = cfg.residual_scale
+
         def wrapper(native):
-            return ResidualVectorWrapper(native, cfg.residual_scale)
+            return ResidualVectorWrapper(native, residual_scale)
 
     def make(n, seed):
         return VecMonitor(make_vec_env(n, max_episode_steps=cfg.max_episode_steps, seed=seed, wrapper=wrapper,
@@ -264,7 +267,7 @@ def train(cfg: TrainConfig, callbacks=(), log=print) -> TrainResult:
     tb = str(out / "tensorboard") if cfg.tensorboard else None
     if resume is not None:
         model = cls.load(str(resume), env=venv, device="cpu", tensorboard_log=tb)
-        if off_policy:
+        if isinstance(model, OffPolicyAlgorithm):
             buf = _companion(resume, "replay_buffer")
             if buf:
                 model.load_replay_buffer(str(buf))
@@ -342,7 +345,7 @@ def train(cfg: TrainConfig, callbacks=(), log=print) -> TrainResult:
         model.save(str(model_path))
         if normalize is not None:
             venv.save(str(out / "vecnormalize.pkl"))
-        if off_policy:
+        if isinstance(model, OffPolicyAlgorithm):
             model.save_replay_buffer(str(out / "replay_buffer.pkl"))
         venv.close()
     done = model.num_timesteps - start_steps

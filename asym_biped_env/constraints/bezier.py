@@ -17,7 +17,7 @@ from numpy.typing import ArrayLike, NDArray
 __all__ = ["bezier", "bezier_derivative_coefficients", "bezier_in_theta"]
 
 
-def _basis(s: NDArray, degree: int) -> NDArray:
+def _basis(s: ArrayLike, degree: int) -> NDArray:
     """(..., degree + 1) Bernstein basis at s."""
     k = np.arange(degree + 1)
     binom = np.array([comb(degree, int(i)) for i in k], dtype=float)

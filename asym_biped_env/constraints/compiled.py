@@ -24,15 +24,21 @@ from numpy.typing import NDArray
 from scipy.interpolate import PPoly
 
 from asym_biped_env._jit import jit
-from asym_biped_env.constraints.virtual import (FADE_SLOPE, FADE_VALUE, HS_ZERO_FRACTION, PhaseSpec, RollProfile,
-                                                StepConstraint)
+from asym_biped_env.constraints.virtual import (
+    FADE_SLOPE,
+    FADE_VALUE,
+    HS_ZERO_FRACTION,
+    PhaseSpec,
+    RollProfile,
+    StepConstraint,
+)
 from asym_biped_env.coordinates import N_U, phase_variable
 
 __all__ = ["ROBOT", "N_ROBOT", "PackedConstraint", "pack_constraint", "pack_phase", "pack_roll", "phi_rows",
            "fit_hc", "N_U"]
 
 # One robot's scalars of a step, in one float row; the names index it.
-ROBOT = ("theta0", "inv_span", "theta_plus", "hc_span", "theta_ini", "theta_f") + tuple(f"beta{i}" for i in range(N_U))
+ROBOT = ("theta0", "inv_span", "theta_plus", "hc_span", "theta_ini", "theta_f", *(f"beta{i}" for i in range(N_U)))
 THETA0, INV_SPAN, THETA_PLUS, HC_SPAN, THETA_INI, THETA_F, BETA = range(7)
 N_ROBOT = len(ROBOT)
 HS_B = 657.0 / 80.0  # Eq. (24): the cubic's mid-point coefficient (see virtual.hs_profile)

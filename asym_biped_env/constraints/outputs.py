@@ -24,8 +24,9 @@ the restricted Poincare map depends on the selection only through N.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
+from typing import TypeAlias
 
 import numpy as np
 from numpy.typing import NDArray
@@ -44,6 +45,8 @@ PAPER_C2 = ("q_Tor_L", "q4", "q_Tor_F", "x_cm", "q7", "q8")  # Sect. 4, right su
 WALKING_COM = ("x_cm_walk", "q4", "q5", "q6", "q7", "q8")  # stance knee replaced by the walking-axis COM
 
 # Named selections: (left-support names, right-support names).
+# An output selection as the API takes it: a name of SELECTIONS, or (left names, right names).
+OutputSelection: TypeAlias = "str | Sequence[Sequence[str]]"
 SELECTIONS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "actuated": (ACTUATED, ACTUATED),
     "paper": (PAPER_C1, PAPER_C2),
@@ -101,7 +104,7 @@ class OutputMatrices:
     M11: NDArray[np.float64]  # (6,)
     M12: NDArray[np.float64]  # (6,)
     M13: NDArray[np.float64]  # (6, 6)
-    N: NDArray[np.float64]  # (6,) M13^-1 M12: gain from the roll error q2 - q2* into q_a
+    N: NDArray[np.floating]  # (6,) M13^-1 M12: gain from the roll error q2 - q2* into q_a
     condition_M13: float
 
     @property
@@ -130,7 +133,7 @@ def output_matrices(model: BipedModel, names: Sequence[str], stance: Stance,
     return OutputMatrices(names, M11, M12, M13, N, cond)
 
 
-def resolve_selection(selection) -> tuple[tuple[str, ...], tuple[str, ...]]:
+def resolve_selection(selection: OutputSelection) -> tuple[tuple[str, ...], tuple[str, ...]]:
     """A named selection, or a pair of name lists (left, right), as two name tuples."""
     if isinstance(selection, str):
         try:
@@ -142,4 +145,5 @@ def resolve_selection(selection) -> tuple[tuple[str, ...], tuple[str, ...]]:
         left, right = selection
         return tuple(left), tuple(right)
     except (TypeError, ValueError):
-        raise ValueError(f"outputs must be a selection name or (left names, right names), found {selection!r}") from None
+        raise ValueError("outputs must be a selection name or (left names, right names), "
+                         f"found {selection!r}") from None

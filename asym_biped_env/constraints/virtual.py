@@ -18,6 +18,7 @@ from the post-impact theta to theta_f. Everything is batch-first: one step per r
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -63,6 +64,9 @@ class RollProfile:
         object.__setattr__(self, "theta", theta)
         object.__setattr__(self, "q2", q2)
         spline = make_interp_spline(theta, q2, k=5)
+        # Not fields: derived from the knots (frozen, hence object.__setattr__); declared for type checkers.
+        self._spline: Any
+        self._ends: tuple[float, float, float, float, float, float]
         object.__setattr__(self, "_spline", spline)
         lo, hi = theta[0] - self.SMOOTH_MARGIN, theta[-1] + self.SMOOTH_MARGIN
         object.__setattr__(self, "_ends", (lo, hi, float(spline(lo)), float(spline(hi)),
@@ -95,8 +99,8 @@ class PhaseSpec:
 
     stance: Stance
     alpha: NDArray[np.float64]  # (M + 1, 6) Bezier coefficients of q3..q8
-    theta_ini: float  # rad, theta at the start of the nominal step
-    theta_f: float  # rad, theta at the nominal impact
+    theta_ini: float | NDArray[np.float64]  # rad, theta at the start of the nominal step ((n,): a batch)
+    theta_f: float | NDArray[np.float64]  # rad, theta at the nominal impact ((n,): a batch)
     outputs: OutputMatrices
     roll: RollProfile | None = None  # q2*(theta); needed when the outputs use q2
 
@@ -145,6 +149,7 @@ class PhaseSpec:
         hs, dhs, ddhs = hs_profile(theta, beta, self.theta_ini, self.theta_f)
         value, first, second = value + hs, first + dhs, second + ddhs
         if self.outputs.uses_roll:
+            assert self.roll is not None  # __post_init__ requires it
             r, dr, ddr = self.roll(theta)
             n = self.outputs.N
             value = value + n * np.asarray(r)[..., None]
@@ -153,7 +158,7 @@ class PhaseSpec:
         return value, first, second
 
 
-def hs_profile(theta, beta, theta_ini: float, theta_f: float):
+def hs_profile(theta, beta, theta_ini: float | NDArray[np.float64], theta_f: float | NDArray[np.float64]):
     """Eq. (24): h_s(theta, beta), the cubic with h_s(theta_ini) = beta / 2,
     h_s(theta_mid) = beta, h_s = dh_s/dtheta = 0 at 0.1 theta_ini + 0.9 theta_f; zero after.
 
@@ -301,10 +306,7 @@ class StepConstraint:
         tab = self._tables()
         s = (theta - tab["theta0"]) * tab["inv_span"]
         powers = s[:, None] ** tab["exponents"]
-        if tab["bezier"].ndim == 2:
-            out = powers @ tab["bezier"]
-        else:
-            out = np.einsum("nk,nkj->nj", powers, tab["bezier"])
+        out = powers @ tab["bezier"] if tab["bezier"].ndim == 2 else np.einsum("nk,nkj->nj", powers, tab["bezier"])
         tau = (theta - self.theta_plus) / self.hc_span
         if not tau.min() >= 1.0:  # h_c is still fading in for some robot (NaN also lands here)
             inside = ((tau >= 0.0) & (tau < 1.0))[:, None]
@@ -315,6 +317,7 @@ class StepConstraint:
             hs, dhs, ddhs = hs_profile(theta, self.beta, self.phase.theta_ini, self.phase.theta_f)
             value, first, second = value + hs, first + dhs, second + ddhs
         if tab["uses_roll"]:
+            assert self.phase.roll is not None  # PhaseSpec requires it
             r, dr, ddr = self.phase.roll(theta)
             n = self.phase.outputs.N
             value = value + n * np.asarray(r)[..., None]

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from asym_biped_env.constraints.outputs import OutputSelection
 from asym_biped_env.gait.gait import Gait
 from asym_biped_env.hybrid.step import MODES, StepOptions
 from asym_biped_env.params import BipedParams
@@ -50,7 +51,7 @@ class EnvConfig:
     gait: Gait | str | pathlib.Path | None = None
     beta_scale: float = 0.3
     reset_noise: tuple = tuple(float(v) for v in PAPER_PERTURBATION)
-    outputs: object = "heuristic"
+    outputs: OutputSelection = "heuristic"
     param_noise: float = 0.0
     plant_params: BipedParams | None = None
     reset_scale_range: tuple | None = None
@@ -63,7 +64,7 @@ class EnvConfig:
     observation_scale: tuple = DEFAULT_OBSERVATION_SCALE
     observation_clip: float = 10.0
     dt: float | None = None
-    loaded_gait: Gait = field(default=None, init=False, repr=False, compare=False)
+    loaded_gait: Gait = field(init=False, repr=False, compare=False)  # set by __post_init__
 
     @classmethod
     def from_kwargs(cls, **kwargs) -> EnvConfig:

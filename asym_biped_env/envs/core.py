@@ -8,6 +8,7 @@ The state between two env steps is the pre-impact state ``x^-`` of the phase tha
 from __future__ import annotations
 
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -155,7 +156,7 @@ class Walkers:
         """One walking step of robots ``idx`` (default all) with beta (len(idx), 6)."""
         idx = np.arange(self.n) if idx is None else np.asarray(idx)
         n = len(idx)
-        out = {"failure": [None] * n, "step_time": np.zeros(n), "max_friction_ratio": np.zeros(n),
+        out: dict[str, Any] = {"failure": [None] * n, "step_time": np.zeros(n), "max_friction_ratio": np.zeros(n),
                "min_normal_force": np.zeros(n), "peak_torque": np.zeros(n), "stance": np.zeros(n, dtype=int),
                "z": np.full((n, 3), np.nan)}
         pos = {int(i): k for k, i in enumerate(idx)}

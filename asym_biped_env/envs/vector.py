@@ -27,7 +27,8 @@ __all__ = ["AsymBipedVectorEnv"]
 
 
 class AsymBipedVectorEnv(VectorEnv):
-    metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
+    # gymnasium's VectorEnv declares metadata an attribute (dict[str, Any]), not a ClassVar
+    metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}  # noqa: RUF012
 
     def __init__(self, num_envs: int = 1, max_episode_steps: int | None = PAPER_WALK_STEPS, **kwargs):
         if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
@@ -56,7 +57,7 @@ class AsymBipedVectorEnv(VectorEnv):
     def reset(self, *, seed: int | list | None = None, options: dict | None = None):
         super().reset(seed=seed if isinstance(seed, int) or seed is None else None)
         if seed is None:
-            seeds = [None] * self.num_envs
+            seeds: list[int | None] = [None] * self.num_envs
         elif isinstance(seed, (int, np.integer)):
             seeds = [int(seed) + i for i in range(self.num_envs)]
         else:

@@ -240,10 +240,12 @@ class DesignResult:
 class _Cache:
     """Values and forward-difference Jacobians of the problem, one batched evaluation each."""
 
+    _values: dict[str, tuple[NDArray, NDArray]]  # of the last u (its bytes: _key)
+
     def __init__(self, problem: GaitDesignProblem, scale: NDArray, objective_scale: float, step: float = 1e-6):
         self.problem, self.scale, self.step = problem, scale, step
         self.objective_scale = objective_scale
-        self._key = None
+        self._key: bytes | None = None
 
     def _compute(self, u: NDArray):
         key = u.tobytes()
@@ -326,8 +328,8 @@ def gait_from_vector(problem: GaitDesignProblem, vector: NDArray):
     for stance, degree, xp, xm, mid in ((Stance.LEFT, problem.degrees[0], x1p, x1m, middle[0]),
                                         (Stance.RIGHT, problem.degrees[1], x2p, x2m, middle[1])):
         batched = problem._phase(stance, degree, xp, xm, mid)
-        phases[stance] = replace(batched, alpha=batched.alpha[0], theta_ini=float(batched.theta_ini[0]),
-                                 theta_f=float(batched.theta_f[0]))
+        phases[stance] = replace(batched, alpha=batched.alpha[0], theta_ini=float(np.asarray(batched.theta_ini)[0]),
+                                 theta_f=float(np.asarray(batched.theta_f)[0]))
     q_minus = {Stance.LEFT: x1m[0, :N_Q].copy(), Stance.RIGHT: x2m[0, :N_Q].copy()}
     dq_minus = {Stance.LEFT: x1m[0, N_Q:].copy(), Stance.RIGHT: x2m[0, N_Q:].copy()}
     actuated = ("q3", "q4", "q5", "q6", "q7", "q8")

@@ -9,8 +9,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from asym_biped_env.constraints.outputs import output_matrices, resolve_selection
-from asym_biped_env.constraints.virtual import PhaseSpec
+from asym_biped_env.constraints.outputs import OutputSelection, output_matrices, resolve_selection
+from asym_biped_env.constraints.virtual import PhaseSpec, RollProfile
 from asym_biped_env.coordinates import Stance, section_coordinates
 from asym_biped_env.model.biped import BipedModel
 from asym_biped_env.params import BipedParams
@@ -23,7 +23,7 @@ class Gait:
     """Both phases' constraints (v = 1 left, v = 2 right) and the nominal pre-impact states."""
 
     params: BipedParams
-    phases: dict  # Stance -> PhaseSpec
+    phases: dict[Stance, PhaseSpec]
     q_minus: dict  # Stance -> (8,) nominal pre-impact configuration at the end of that phase
     dq_minus: dict  # Stance -> (8,) nominal pre-impact velocities
     selection: tuple  # (left names, right names)
@@ -42,14 +42,14 @@ class Gait:
         q, dq = self.q_minus[Stance(stance)], self.dq_minus[Stance(stance)]
         return section_coordinates(q, dq)
 
-    def with_outputs(self, selection, rolls: dict | None = None) -> Gait:
+    def with_outputs(self, selection: OutputSelection, rolls: dict[Stance, RollProfile] | None = None) -> Gait:
         """The same orbit with another output selection (named, or (left, right) name lists).
 
         ``rolls`` maps Stance -> RollProfile; needed when the selection uses q2.
         """
         left, right = resolve_selection(selection)
         model = self.model
-        phases = {}
+        phases: dict[Stance, PhaseSpec] = {}
         for stance, names in ((Stance.LEFT, left), (Stance.RIGHT, right)):
             ph = self.phases[stance]
             outputs = output_matrices(model, names, stance, self.q_minus[stance])

@@ -33,6 +33,7 @@ def orbit_roll_profiles(gait: Gait, options=None) -> dict:
         prev = stance.other
         imp = model.impact(base.q_minus[prev], base.dq_minus[prev], prev)
         result = simulate_step(model, base.phase(stance), imp.q_plus, imp.dq_plus, options=options)
+        assert result.trajectory is not None  # recorded
         q = result.trajectory["q"]
         theta = np.append(theta_of(q), theta_of(result.q_minus))
         q2 = np.append(q[:, 1], result.q_minus[1])

@@ -32,16 +32,16 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from dataclasses import asdict, replace
 
 import numpy as np
 from numpy.typing import NDArray
 
 from asym_biped_env.constraints.outputs import resolve_selection
-from asym_biped_env.gait.design import (DesignLimits, GaitDesignProblem, design_gait, gait_from_vector,
-                                        project_to_ground)
-from asym_biped_env.gait.orbit import orbit_roll_profiles
+from asym_biped_env.gait.design import DesignLimits, GaitDesignProblem, design_gait, gait_from_vector, project_to_ground
 from asym_biped_env.gait.io import gait_to_dict
+from asym_biped_env.gait.orbit import orbit_roll_profiles
 from asym_biped_env.hybrid.step import StepOptions
 from asym_biped_env.model.biped import BipedModel, Stance
 from asym_biped_env.params import BipedParams
@@ -147,7 +147,8 @@ def design_paper_x1_gait(params: BipedParams | None = None, rounds=ROUNDS, start
     q1 = project_to_ground(model, PUBLISHED_X1_MINUS[0], Stance.LEFT)
     x1 = np.concatenate([q1, PUBLISHED_X1_MINUS[1]])
     problem = GaitDesignProblem(params, x1, limits=rounds[0][1])
-    stages, done, runtime = [], 0, 0.0
+    stages: list[dict] = []
+    done, runtime = 0, 0.0
     if start is None:
         vector = problem.pack(np.r_[SEED["x2_minus_q"], SEED["x2_minus_dq"]],
                               (np.array([SEED["alpha_1_2"], SEED["alpha_1_3"]]),))
@@ -201,7 +202,7 @@ def design_default_gait(params: BipedParams | None = None, stages=ROBUST_STAGES,
     run continues with the others. ``checkpoint(data)``, if given, is called after every stage
     with a checkpoint (the decision vector's states and Bezier rows, and the log so far).
     """
-    from asym_biped_env.gait.robust import RobustLimits, corner_margins, closed_loop_gains, maximise_robust_margin
+    from asym_biped_env.gait.robust import RobustLimits, closed_loop_gains, corner_margins, maximise_robust_margin
 
     t0 = time.perf_counter()
     params = params or BipedParams()
@@ -357,7 +358,7 @@ def _check_dense_decoupling(data: dict, min_sigma: float) -> None:
             f"{c['det_sign_changes_at_s']}; the roll rate at s = {c['roll_rate_sign_changes_at_s']})", data)
 
 
-PIPELINES = {"default": design_default_gait, "paper-x1": design_paper_x1_gait,
+PIPELINES: dict[str, Callable[..., dict]] = {"default": design_default_gait, "paper-x1": design_paper_x1_gait,
              "paper-outputs": design_paper_outputs_gait}
 
 
@@ -387,7 +388,7 @@ def _finish(tight: GaitDesignProblem, vector: NDArray, record: dict, runtime: fl
     if heuristic is not None:
         best = next(r for r in ranking if r["name"] == heuristic)
         success.setdefault(heuristic, _closed_loop_success(gait, best, rolls))
-    heuristic = resolve_selection((best["left"], best["right"]))
+    selection = resolve_selection((best["left"], best["right"]))
 
     evaluation = tight.evaluate(vector[None])
     margins = dict(zip(tight.inequality_names(), evaluation["inequality"][0].tolist()))
@@ -414,7 +415,7 @@ def _finish(tight: GaitDesignProblem, vector: NDArray, record: dict, runtime: fl
         "closed_loop_success_1x": success,
         "runtime_s": runtime + time.perf_counter() - t0,
     }
-    data = gait_to_dict(gait, rolls, heuristic, design)
+    data = gait_to_dict(gait, rolls, selection, design)
     data["design"]["fixed_point_residual_fast"] = _residuals(data, fixed_point_residual)
     return data
 

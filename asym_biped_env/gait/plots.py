@@ -35,20 +35,21 @@ def two_step_trajectory(gait: Gait, options: StepOptions | None = None) -> dict:
     from dataclasses import replace
 
     options = replace(options, record=True)
-    out = {"t": [], "q": [], "u": [], "grf": [], "foot": [], "stance": [], "boundaries": [0.0]}
+    out: dict[str, list] = {"t": [], "q": [], "u": [], "grf": [], "foot": [], "stance": [], "boundaries": [0.0]}
     t0 = 0.0
     for stance in (Stance.LEFT, Stance.RIGHT):
         prev = stance.other
         imp = model.impact(gait.q_minus[prev], gait.dq_minus[prev], prev)
         r = simulate_step(model, gait.phase(stance), imp.q_plus, imp.dq_plus, options=options)
         tr = r.trajectory
+        assert tr is not None  # recorded
         out["t"].append(t0 + tr["t"])
         out["q"].append(tr["q"])
         out["u"].append(tr["u"])
         out["grf"].append(tr["grf"])
         out["foot"].append(model.swing_foot_position(tr["q"], stance))
         out["stance"].append(np.full(len(tr["t"]), int(stance)))
-        t0 += r.step_time
+        t0 += float(r.step_time)  # a float already: one robot
         out["boundaries"].append(t0)
     return {k: (np.concatenate(v) if k != "boundaries" else np.array(v)) for k, v in out.items()}
 

@@ -29,9 +29,9 @@ from asym_biped_env.event_design import lqr_weights, periodic_lqr
 from asym_biped_env.gait.design import _INEQUALITY_SCALE, _RESIDUAL_SCALE, GaitDesignProblem, gait_from_vector
 from asym_biped_env.gait.gait import Gait
 from asym_biped_env.hybrid.step import StepOptions, simulate_steps
-from asym_biped_env.published import PAPER_PERTURBATION, PAPER_WALK_STEPS
 from asym_biped_env.model.biped import Stance
 from asym_biped_env.poincare import phase_jacobians, pre_impact_state
+from asym_biped_env.published import PAPER_PERTURBATION, PAPER_WALK_STEPS
 
 __all__ = ["RobustLimits", "MARGINS", "FAILED", "box_corners", "closed_loop_gains", "walk_batch", "corner_margins",
            "closed_loop_success", "maximise_robust_margin"]
@@ -138,9 +138,13 @@ class _Epigraph:
     """Values and forward-difference Jacobians of (residual, nominal margins, corner margins)
     at u = [V / scale, t], one batch per iterate; the gains follow the iterate."""
 
+    _values: dict[str, tuple[NDArray, NDArray]]  # of the last u (its bytes: _key)
+
     def __init__(self, problem: GaitDesignProblem, limits: RobustLimits, scale: NDArray, step: float = 1e-6):
         self.problem, self.limits, self.scale, self.step = problem, limits, scale, step
-        self._key, self._gains, self._gains_at = None, None, None
+        self._key: bytes | None = None
+        self._gains: tuple[NDArray, NDArray] | None = None
+        self._gains_at: NDArray | None = None
 
     def gains(self, V: NDArray):
         if self._gains_at is None or not np.array_equal(self._gains_at, V):
@@ -190,8 +194,10 @@ def maximise_robust_margin(problem: GaitDesignProblem, V0: NDArray, limits: Robu
             print(log[-1], flush=True)
 
     constraints = [
-        {"type": "eq", "fun": lambda u: f(u)["residual"][0], "jac": lambda u: np.c_[f(u)["residual"][1], np.zeros(n_res)]},
-        {"type": "ineq", "fun": lambda u: f(u)["nominal"][0], "jac": lambda u: np.c_[f(u)["nominal"][1], np.zeros(n_nom)]},
+        {"type": "eq", "fun": lambda u: f(u)["residual"][0],
+         "jac": lambda u: np.c_[f(u)["residual"][1], np.zeros(n_res)]},
+        {"type": "ineq", "fun": lambda u: f(u)["nominal"][0],
+         "jac": lambda u: np.c_[f(u)["nominal"][1], np.zeros(n_nom)]},
         {"type": "ineq", "fun": lambda u: f(u)["robust"][0] - u[-1],
          "jac": lambda u: np.c_[f(u)["robust"][1], -np.ones(n_rob)]},
     ]

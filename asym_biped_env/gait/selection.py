@@ -17,11 +17,18 @@ from dataclasses import replace
 
 import numpy as np
 
-from asym_biped_env.constraints.outputs import (ACTUATED, PAPER_C1, PAPER_C2, WALKING_COM, M13ConditionError,
-                                              output_matrices, resolve_selection)
+from asym_biped_env.constraints.outputs import (
+    ACTUATED,
+    PAPER_C1,
+    PAPER_C2,
+    WALKING_COM,
+    M13ConditionError,
+    output_matrices,
+    resolve_selection,
+)
+from asym_biped_env.coordinates import N_Q, N_U, Stance, theta_of
 from asym_biped_env.gait.gait import Gait
 from asym_biped_env.hybrid.step import StepOptions, simulate_steps
-from asym_biped_env.coordinates import N_Q, N_U, Stance, theta_of
 from asym_biped_env.motion import output_jacobian_times
 
 __all__ = ["CANDIDATE_SELECTIONS", "decoupling_along_orbit", "decoupling_profile", "decoupling_collapse",
@@ -81,6 +88,7 @@ def decoupling_profile(gait: Gait, selection, stance, record_dt: float = 5e-4) -
     opts = replace(_orbit_options(None), record=True, record_dt=record_dt)
     trajectory = simulate_steps(model, gait.with_outputs("actuated").phase(stance), imp.q_plus[None],
                                 imp.dq_plus[None], options=opts).trajectory
+    assert trajectory is not None  # recorded
     q, dq = trajectory["q"], trajectory["dq"]
     dtheta = theta_of(dq)
     D, H = model.dynamics(q, dq, stance)
@@ -102,7 +110,7 @@ def decoupling_collapse(gait: Gait, selection, record_dt: float = 5e-4) -> dict:
         p = decoupling_profile(gait, selection, stance, record_dt)
         s, k = p["s"], int(np.argmin(p["sigma"]))
 
-        def sign_changes(v):
+        def sign_changes(v, s=s):
             return s[1:][np.sign(v[1:]) != np.sign(v[:-1])].round(4).tolist()
 
         out[stance.name.lower()] = {"min_sigma": float(p["sigma"][k]), "at_s": float(s[k]),

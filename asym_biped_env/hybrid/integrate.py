@@ -34,7 +34,7 @@ from __future__ import annotations
 import numpy as np
 
 from asym_biped_env._jit import jit
-from asym_biped_env.hybrid.dop853 import A, B, D, E3, E5, N_STAGES, N_STAGES_EXTENDED, ORDER
+from asym_biped_env.hybrid.dop853 import E3, E5, N_STAGES, N_STAGES_EXTENDED, ORDER, A, B, D
 
 __all__ = ["make_event_integrator", "hermite_value", "SETTINGS", "N_SETTINGS", "REACHED_EVENT", "NO_EVENT",
            "STEP_SIZE_UNDERFLOW", "FIRST_SYSTEM_STATUS", "H_MIN"]

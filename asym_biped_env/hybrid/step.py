@@ -19,8 +19,9 @@ theta follows from q2, so these three numbers chart ``S ∩ Z``.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Generic, NamedTuple, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -30,8 +31,13 @@ from asym_biped_env.constraints.compiled import fit_hc, pack_constraint, pack_ph
 from asym_biped_env.constraints.virtual import OFF_ORBIT_RULES, PhaseSpec, StepConstraint
 from asym_biped_env.coordinates import N_Q, N_U, Stance, section_coordinates, theta_of
 from asym_biped_env.hybrid import systems
-from asym_biped_env.hybrid.integrate import (FIRST_SYSTEM_STATUS, NO_EVENT, REACHED_EVENT,
-                                             STEP_SIZE_UNDERFLOW, make_event_integrator)
+from asym_biped_env.hybrid.integrate import (
+    FIRST_SYSTEM_STATUS,
+    NO_EVENT,
+    REACHED_EVENT,
+    STEP_SIZE_UNDERFLOW,
+    make_event_integrator,
+)
 from asym_biped_env.hybrid.integrate import SETTINGS as INTEGRATOR_SETTINGS
 from asym_biped_env.hybrid.systems import FAILURE_REASONS
 from asym_biped_env.model import _generated as kin
@@ -115,12 +121,16 @@ class StepOptions:
         return np.array([values[name] for name in INTEGRATOR_SETTINGS])
 
 
+# StepResult.failure: None or the reason for one robot, a list of those for a batch
+_Failure = TypeVar("_Failure", "str | None", "list[str | None]")
+
+
 @dataclass
-class StepResult:
+class StepResult(Generic[_Failure]):
     """Outcome of one walking step (batched: every array has a leading robot axis)."""
 
     stance: Stance
-    failure: str | None | list  # None, or the reason; a list for a batch
+    failure: _Failure  # None, or the reason; a list for a batch (simulate_steps)
     q_minus: NDArray  # (8,) pre-impact configuration
     dq_minus: NDArray  # (8,) pre-impact velocities
     z: NDArray  # (3,) section coordinate (q2, dtheta, dq2) at x^-
@@ -280,8 +290,8 @@ def _initial_state(mode: str, q_plus: NDArray, dq_plus: NDArray) -> NDArray:
     return np.concatenate([q_plus, dq_plus], axis=1)
 
 
-def _kernel_args(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus: NDArray, beta: NDArray | None,
-                 mode: str, options: StepOptions, monitor: MonitoredOutputs | None) -> tuple:
+def _kernel_args(model: BipedModel | Sequence[BipedModel], phase: PhaseSpec, q_plus: NDArray, dq_plus: NDArray,
+                 beta: NDArray | None, mode: str, options: StepOptions, monitor: MonitoredOutputs | None) -> tuple:
     """The kernels' arguments (:data:`KERNEL_ARGS`) but x0. With the paper's rule (Eq. 18)
     the kernel fits h_c to each robot's post-impact state; the Bezier rule is fitted here."""
     n = q_plus.shape[0]
@@ -291,6 +301,7 @@ def _kernel_args(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus: 
     else:
         constraint = StepConstraint.from_post_impact(phase, q_plus, dq_plus, beta, options.rule, options.hc_fraction)
         packed, hc_fraction = pack_constraint(constraint), 0.0
+    consts: tuple[NDArray, ...]
     if isinstance(model, BipedModel):
         consts = model.kernel_constants(phase.stance)
     else:  # one model per robot: their constants row by row
@@ -349,14 +360,15 @@ def _run(args: tuple, x0: NDArray, record: bool, t_max: float, record_dt: float)
         status, t_end = np.zeros(n, dtype=np.int64), np.zeros(n)
         n_rhs, effort = np.zeros(n, dtype=np.int64), np.zeros(n)
         kernel = _step_serial if n == 1 else _step_parallel
-        kernel(*args, x_event, q_minus, dq_minus, status, t_end, n_rhs, effort, impact)
+        # one packed tuple: mypy cannot place positional arguments after a *args of unknown length
+        kernel(*(*args, x_event, q_minus, dq_minus, status, t_end, n_rhs, effort, impact))
         trajectory = None
     else:
         size = int(t_max / record_dt) + 3
         record_t, record_x = np.zeros(size), np.zeros((size, d))
         witness = np.zeros((size, len(systems.WITNESS)))
-        st, t, count, integral, n_record = _step_recorded(*args, x_event, q_minus, dq_minus, impact, record_t,
-                                                          record_x, witness)
+        st, t, count, integral, n_record = _step_recorded(*(*args, x_event, q_minus, dq_minus, impact, record_t,
+                                                            record_x, witness))
         status, t_end = np.array([st]), np.array([t])
         n_rhs, effort = np.array([count]), np.array([integral])
         w = witness[:n_record]
@@ -375,10 +387,10 @@ def _impact_result(impact: ImpactArrays, stance: Stance) -> ImpactResult | None:
                         impact.heading, impact.dq_extended_plus)
 
 
-def simulate_steps(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus: NDArray,
+def simulate_steps(model: BipedModel | Sequence[BipedModel], phase: PhaseSpec, q_plus: NDArray, dq_plus: NDArray,
                    beta: NDArray | None = None, mode: str = "hzd",
                    options: StepOptions | None = None,
-                   monitor: MonitoredOutputs | None = None) -> StepResult:
+                   monitor: MonitoredOutputs | None = None) -> StepResult[list[str | None]]:
     """Simulate one step for a batch of robots from post-impact states (n, 8) of ``phase``.
 
     Parameters
@@ -409,13 +421,13 @@ def simulate_steps(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus
         raise ValueError(f"StepOptions.hc_fraction must be in (0, 1], found {options.hc_fraction}")
     args = _kernel_args(model, phase, q_plus, dq_plus, beta, mode, options, monitor)
     x0 = np.ascontiguousarray(_initial_state(mode, q_plus, dq_plus))
-    args = args[:1] + (x0,) + args[1:]
+    args = (*args[:1], x0, *args[1:])
     status, t_end, n_rhs, effort, q_minus, dq_minus, impact, trajectory = _run(
         args, x0, options.record, options.t_max, options.record_dt)
     failure = [_failure(int(s)) for s in status]
     stats = args[KERNEL_ARGS.index("stats")]
-    figures = {name: np.where(np.isfinite(stats[:, i]), stats[:, i], np.nan) if name.startswith("min") or
-               name.startswith("monitor") else stats[:, i].copy() for i, name in enumerate(systems.STATS[:9])}
+    figures = {name: np.where(np.isfinite(stats[:, i]), stats[:, i], np.nan) if name.startswith(("min", "monitor"))
+               else stats[:, i].copy() for i, name in enumerate(systems.STATS[:9])}
     return StepResult(stance, failure, q_minus, dq_minus, section_coordinates(q_minus, dq_minus), t_end,
                       step_length=impact.step_length, impact=_impact_result(impact, stance),
                       trajectory=trajectory, effort=effort, rhs_evaluations=n_rhs, **figures)
@@ -423,7 +435,7 @@ def simulate_steps(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus
 
 def simulate_step(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus: NDArray,
                   beta: NDArray | None = None, mode: str = "hzd",
-                  options: StepOptions | None = None) -> StepResult:
+                  options: StepOptions | None = None) -> StepResult[str | None]:
     """One step of one robot from its post-impact state (8,), (8,). See :func:`simulate_steps`."""
     q_plus = np.asarray(q_plus, dtype=float)
     dq_plus = np.asarray(dq_plus, dtype=float)
@@ -436,11 +448,13 @@ def simulate_step(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus:
     return _first(r)
 
 
-def _first(r: StepResult) -> StepResult:
+def _first(r: StepResult[list[str | None]]) -> StepResult[str | None]:
     """The single-robot view of a batched result."""
     impact = None
     if r.impact is not None:
-        impact = ImpactResult(*(v if name == "stance_plus" else v[0] for name, v in zip(r.impact._fields, r.impact)))
+        b = r.impact  # robot 0's row of each field; the stance is shared
+        impact = ImpactResult(b.q_plus[0], b.dq_plus[0], b.impulse[0], b.stance_plus, b.trailing_foot_velocity[0],
+                              b.heading[0], b.dq_extended_plus[0])
     values = {}
     for name in StepResult.__dataclass_fields__:
         value = getattr(r, name)

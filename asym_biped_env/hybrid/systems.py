@@ -31,8 +31,13 @@ from asym_biped_env.constraints.virtual import HS_ZERO_FRACTION
 from asym_biped_env.coordinates import N_Q, N_U, phase_variable
 from asym_biped_env.hybrid.integrate import FIRST_SYSTEM_STATUS, H_MIN, hermite_value
 from asym_biped_env.model import _generated as kin
-from asym_biped_env.motion import (control_law, decoupling_exceeds, decoupling_sigma, mass_matrix_solve,
-                                   output_jacobian_times)
+from asym_biped_env.motion import (
+    control_law,
+    decoupling_exceeds,
+    decoupling_sigma,
+    mass_matrix_solve,
+    output_jacobian_times,
+)
 
 __all__ = ["HZD", "FULL", "PhaseParams", "FAILURE_REASONS", "LIMITS", "STATS", "WITNESS",
            "zero_dynamics_rhs", "full_order_rhs", "phase_rhs", "guard", "accept_point", "limit_step",
@@ -469,7 +474,7 @@ def _max_abs(a):
 
 @jit(inline=True)
 def _all_finite(a):
-    for v in a:
+    for v in a:  # noqa: SIM110 - a compiled kernel's body stays as written (no all() of a generator in numba)
         if not np.isfinite(v):
             return False
     return True

@@ -8,15 +8,15 @@ coordinate of the phase that ended, and returns beta for Eq. 23.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Callable
 
 import numpy as np
 from numpy.typing import NDArray
 
+from asym_biped_env.coordinates import N_U, Stance, theta_of
 from asym_biped_env.gait.gait import Gait
 from asym_biped_env.hybrid.step import StepOptions, simulate_step
-from asym_biped_env.coordinates import N_U, Stance, theta_of
 from asym_biped_env.published import PAPER_PERTURBATION, PAPER_WALK_STEPS
 
 __all__ = ["WalkResult", "walk"]
@@ -49,7 +49,8 @@ class WalkResult:
 
 
 def walk(gait: Gait, policy: Policy | None = None, deviation: NDArray = PAPER_PERTURBATION,
-         n_steps: int = PAPER_WALK_STEPS, mode: str = "hzd", options: StepOptions | None = None, record: bool = False) -> WalkResult:
+         n_steps: int = PAPER_WALK_STEPS, mode: str = "hzd", options: StepOptions | None = None,
+         record: bool = False) -> WalkResult:
     """Walk ``n_steps`` steps from ``z_2* + deviation``; a failure ends the walk (a result, not an error)."""
     from asym_biped_env.poincare import pre_impact_state
 

@@ -33,7 +33,7 @@ class _Tape:
     def __init__(self):
         self.lines: list[tuple[str, str, tuple]] = []  # (name, source, operand names)
 
-    def emit(self, src: str, deps: tuple) -> "_Var":
+    def emit(self, src: str, deps: tuple) -> _Var:
         name = f"t{len(self.lines)}"
         self.lines.append((name, src, deps))
         return _Var(name, self)
@@ -133,7 +133,7 @@ def _trace(name: str):
     from asym_biped_env.params import BipedParams
 
     tape = _Tape()
-    points, with_dq, with_masses = K.FUNCTIONS[name]
+    _, with_dq, _ = K.FUNCTIONS[name]
     q = np.array([[_Var(f"q{i + 1}", tape) for i in range(N_Q)]], dtype=object)
     dq = np.array([[_Var(f"dq{i + 1}", tape) for i in range(N_Q)]], dtype=object) if with_dq else None
     args = [f"q{i + 1}" for i in range(N_Q)] + ([f"dq{i + 1}" for i in range(N_Q)] if with_dq else [])
@@ -148,7 +148,7 @@ def _trace(name: str):
     return tape, args, counter[0], results
 
 
-def _emit(name: str, doc: str) -> str:
+def _emit(name: str, doc: str) -> tuple[str, int]:
     tape, args, n_k, results = _trace(name)
     needed = {r.name for r in results if isinstance(r, _Var)}
     kept = []

@@ -4,7 +4,7 @@ from math import cos, sin
 
 from asym_biped_env._jit import jit
 
-FINGERPRINT = '64bb3b584ab7dc68'
+FINGERPRINT = '00208428606342bd'
 
 @jit
 def mass_rows(q, dq, k, out):

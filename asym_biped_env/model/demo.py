@@ -9,7 +9,6 @@ from asym_biped_env.params import BipedParams
 from asym_biped_env.published import PRE_IMPACT
 
 
-
 def run_demo() -> int:
     model = BipedModel(BipedParams())
     print("asym-biped model demo: the paper's published pre-impact states")

@@ -374,8 +374,8 @@ def _expected_sizes() -> dict:
 def phase_tables(lengths: tuple, masses: tuple, g: float) -> PhaseTables:
     """The tables of a model from, per phase (left, right): the link lengths (l_st_shin,
     l_st_thigh, w, l_torso, l_sw_thigh, l_sw_shin) and the masses in chain order."""
-    numpy_constants = tuple({name: kinematics.constants(name, l, m, g) for name in kinematics.FUNCTIONS}
-                            for l, m in zip(lengths, masses))
+    numpy_constants = tuple({name: kinematics.constants(name, ls, ms, g) for name in kinematics.FUNCTIONS}
+                            for ls, ms in zip(lengths, masses))
     expected = _expected_sizes()
 
     def table(name):
@@ -454,8 +454,9 @@ class CompiledKernels:
         positions, bias = np.empty((n, N_POINTS, 3)), np.empty((n, N_POINTS, 3))
         jacobians = np.empty((n, N_POINTS, 3, N_Q))
         with batch_threads(q.shape[0]):
-            dynamics_terms_batch(q, dq, self.tables.points, self._phases(phase, n), positions.reshape(n, POSITIONS_SIZE),
-                                 jacobians.reshape(n, JACOBIANS_SIZE), bias.reshape(n, POSITIONS_SIZE))
+            dynamics_terms_batch(q, dq, self.tables.points, self._phases(phase, n),
+                                 positions.reshape(n, POSITIONS_SIZE), jacobians.reshape(n, JACOBIANS_SIZE),
+                                 bias.reshape(n, POSITIONS_SIZE))
         return positions, jacobians, bias
 
     def skeleton(self, q, phase):

@@ -93,7 +93,7 @@ POINTS = {
     "torso_end":  (1.0, 1.0, 0.5, 2.0, 0.0, 0.0),
 }
 MASSES = ("m_shin_st", "m_thigh_st", "m_torso", "m_thigh_sw", "m_shin_sw")  # stance shin .. swing shin
-KIN_POINTS = MASSES + ("foot_sw",)  # points_jacobians / dynamics_terms
+KIN_POINTS = (*MASSES, "foot_sw")  # points_jacobians / dynamics_terms
 SKELETON = ("knee_st", "hip_st", "hip_sw", "knee_sw", "foot_sw", "torso_end")
 CHAIN = {"joints": JOINTS, "lengths": LENGTHS, "links": LINKS, "points": POINTS,
          "masses": MASSES, "kin_points": KIN_POINTS, "skeleton": SKELETON}
@@ -105,7 +105,7 @@ N_MASS_ROWS = 3 * len(MASSES)
 CHUNK = 256  # robots per chunk in the batch path (keeps the temporaries in cache)
 
 # Outputs of the evaluated functions, row-major and concatenated in this order.
-SHAPES = {
+SHAPES: dict[str, tuple[tuple[int, ...], ...]] = {
     "mass_rows": ((N_MASS_ROWS, N_Q + 1),),
     "mass_jac_rows": ((N_MASS_ROWS, N_Q + 1),),
     "points_jacobians": ((N_POINTS, 3), (N_POINTS, 3, N_Q)),
@@ -122,7 +122,8 @@ class _Arena:
     """Buffers of one chunk: cached float arrays (batch) or fresh object arrays (tracing)."""
 
     def __init__(self, n: int, trace: bool = False):
-        self.n, self.trace, self.bufs = n, trace, {}
+        self.n, self.trace = n, trace
+        self.bufs: dict[str, np.ndarray] = {}
 
     def __call__(self, name, shape, fill=None):
         buf = self.bufs.get(name)
@@ -142,7 +143,7 @@ def _frame_plan(required: set):
     the three identity columns are the last three slots. A step (j, x, y, plus, out) computes
     ``out = cos q_j * X +/- sign_j sin q_j * Y``. Returns (steps, n_slots, slot_of).
     """
-    live = [set() for _ in range(N_Q + 1)]
+    live: list[set[int]] = [set() for _ in range(N_Q + 1)]
     for f, k in required:
         live[f].add(k)
     for j in range(N_Q, 0, -1):
@@ -174,8 +175,8 @@ def _frame_plan(required: set):
     def slot(ref):
         return ref[1] if ref[0] == "S" else n + ref[1]
 
-    steps = tuple((j, slot(x), slot(y), plus, out) for j, x, y, plus, out in steps)
-    return steps, n, {key: slot(ref) for key, ref in slot_of.items()}
+    planned = tuple((j, slot(x), slot(y), plus, out) for j, x, y, plus, out in steps)
+    return planned, n, {key: slot(ref) for key, ref in slot_of.items()}
 
 
 class _PointSet:
@@ -187,7 +188,7 @@ class _PointSet:
         coef = np.array([POINTS[n] for n in names])
         self.coef = coef
         P = len(names)
-        self.links = tuple(l for l in range(len(frame)) if np.any(coef[:, l]))
+        self.links = tuple(link for link in range(len(frame)) if np.any(coef[:, link]))
         if not jacobians:
             return
         moves = frame[None, :] >= np.arange(1, N_Q + 1)[:, None]  # (joint, link)
@@ -203,16 +204,19 @@ class _PointSet:
         self.n_pair = int(self.offset[-1])
         self.pair_joint = np.repeat(np.arange(N_Q), [P - p0 for p0 in first])
         self.pair_point = np.concatenate([np.arange(p0, P) for p0 in first]).astype(int)
-        self.level_links = tuple(tuple(l for l in range(len(frame)) if frame[l] == j + 1 and np.any(coef[:, l]))
+        self.level_links = tuple(tuple(link for link in range(len(frame))
+                                       if frame[link] == j + 1 and np.any(coef[:, link]))
                                  for j in range(N_Q))
         # Joints that move the same links (from link l0 on) and the same points (from p0 on)
         # share their lever vectors: groups (l0, p0, j0, j1, pair offset).
-        groups = []
+        groups: list[list[int]] = []
         for j in range(N_Q):
             if first[j] == P:
                 continue
-            l0 = min(l for l in range(len(frame)) if moves[j, l])
-            if groups and groups[-1][:2] == (l0, first[j]) and groups[-1][3] == j:
+            l0 = min(link for link in range(len(frame)) if moves[j, link])
+            # FIXME: a list slice never equals a tuple, so every joint gets a group of its own (correct
+            # values, without the sharing meant here). Kept as written: _generated.py is traced from it.
+            if groups and groups[-1][:2] == (l0, first[j]) and groups[-1][3] == j:  # type: ignore[comparison-overlap]
                 groups[-1][3] = j + 1
             else:
                 groups.append([l0, first[j], j, j + 1, int(self.offset[j])])
@@ -293,8 +297,8 @@ class _Chain:
         mul = np.multiply
         X = ws("X", (5, nl, P, n))  # X[:, l, p] = C[p, l] u_l, then its sums over links l.. (tip first)
         mul(U[:, :, None, :], C.T[None, :, :, None], out=X)
-        for l in range(nl - 2, -1, -1):
-            X[:, l] += X[:, l + 1]
+        for link in range(nl - 2, -1, -1):
+            X[:, link] += X[:, link + 1]
         J, Jt = ws("J", (3, ps.n_pair, n)), ws("Jt", (3, ps.n_pair, n))
         for l0, p0, j0, j1, off in ps.groups:
             m = (j1 - j0) * (P - p0)
@@ -313,8 +317,8 @@ class _Chain:
         np.multiply(V[0:3, :, None, :], C.T[None, :, :, None], out=X)
         out = ws(name, (3, P, n))
         out[...] = X[:, ps.links[0]]
-        for l in ps.links[1:]:
-            out += X[:, l]
+        for link in ps.links[1:]:
+            out += X[:, link]
         return out
 
     def _bias(self, ws, ps, A, U, dq, C):
@@ -478,7 +482,7 @@ def dynamics_batch(q, dq, K: dict):
         fn(ws, q[s0:s1], None if dq is None else dq[s0:s1], K, [rows])
         d, h = mass_matrix_and_bias(rows, dq is not None)
         D[s0:s1] = d
-        if h is not None:
+        if H is not None and h is not None:  # both, or neither (no dq)
             H[s0:s1] = h
     return D, H
 
@@ -537,8 +541,8 @@ class Single:
         q = np.array(q, dtype=np.float64, order="C")  # a writeable C copy: one compiled signature
         dq = None if dq is None else np.array(dq, dtype=np.float64, order="C")
         if self.fn is None:  # stale generated code: the batch code with n = 1 (slower, same results)
-            out = batch(self.name, q[None], None if dq is None else dq[None], self.K)
-            return np.concatenate([o.reshape(-1) for o in out])
+            outs = batch(self.name, q[None], None if dq is None else dq[None], self.K)
+            return np.concatenate([o.reshape(-1) for o in outs])
         out = np.empty(self.size)
         args = (q, dq) if self.with_dq else (q,)
         if self.with_k:
