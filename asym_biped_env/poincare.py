@@ -3,7 +3,8 @@
 Chart of ``S_v^{v+1} ∩ Z_v``: ``z = (q2, dtheta, dq2)`` at the pre-impact state that ends
 phase v. On the guard theta follows from q2 (the swing foot is on the ground), and the
 joints follow from the phase's constraints (h_c and h_s have vanished by then), so z
-determines the whole pre-impact state; :func:`pre_impact_state` rebuilds it.
+determines the whole pre-impact state; :func:`~asym_biped_env.hybrid.section.pre_impact_state`
+rebuilds it.
 
 ``P_v(z_{v-1}, beta_v)`` (Eq. 27-28): rebuild x_{v-1}^-, apply the impact map, fit h_c to
 the post-impact state, run phase v with parameter beta_v to its guard, return z_v.
@@ -17,38 +18,13 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from asym_biped_env.constraints.virtual import PhaseSpec, StepConstraint
 from asym_biped_env.gait.gait import Gait
+from asym_biped_env.hybrid.section import pre_impact_state
 from asym_biped_env.hybrid.step import StepOptions, StepResult, simulate_steps
-from asym_biped_env.model.biped import N_U, BipedModel, Stance
+from asym_biped_env.model.biped import N_U, Stance
 
 __all__ = ["pre_impact_state", "phase_map", "return_map", "fixed_point_residual",
            "PhaseJacobians", "phase_jacobians", "poincare_jacobian", "spectral_radius"]
-
-
-def pre_impact_state(model: BipedModel, phase: PhaseSpec, z: NDArray, iterations: int = 30):
-    """x^- on the nominal constraint surface of ``phase`` with section coordinate z (n, 3).
-
-    Solves ``z_sw(q(theta, q2)) = 0`` for theta by Newton from theta_f. Returns (q, dq),
-    each (n, 8), and the residual foot height.
-    """
-    z = np.atleast_2d(np.asarray(z, dtype=float))
-    n = z.shape[0]
-    nominal = StepConstraint(phase, np.zeros((n, N_U)), phase.alpha, np.asarray(phase.theta_ini),
-                             np.full(n, -np.inf), np.zeros((n, N_U)), np.zeros((n, N_U)), np.ones(n))
-    theta = np.full(n, phase.theta_f)
-    for _ in range(iterations):
-        xi = np.stack([theta, z[:, 0], np.ones(n), np.zeros(n)], axis=1)
-        q, dq, _, _ = nominal.manifold_state(xi)  # dq = d q / d theta here
-        height = model.swing_foot_position(q, phase.stance)[:, 2]
-        slope = np.einsum("nj,nj->n", model.swing_foot_jacobian(q, phase.stance)[:, 2, :], dq)
-        step = height / slope
-        theta = theta - step
-        if np.all(np.abs(step) < 1e-14):
-            break
-    xi = np.stack([theta, z[:, 0], z[:, 1], z[:, 2]], axis=1)
-    q, dq, _, _ = nominal.manifold_state(xi)
-    return q, dq, model.swing_foot_position(q, phase.stance)[:, 2]
 
 
 def phase_map(gait: Gait, stance, z_prev: NDArray, beta: NDArray | None = None, mode: str = "hzd",

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from asym_biped_env.model.biped import Stance
+from asym_biped_env.coordinates import Stance
 
 __all__ = ["PRE_IMPACT", "ALPHA_LEFT_MIDDLE", "RESULTS", "PAPER_PERTURBATION", "PAPER_WALK_STEPS"]
 

@@ -14,10 +14,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from asym_biped_env.envs.config import EnvConfig
+from asym_biped_env.hybrid.section import pre_impact_state
 from asym_biped_env.hybrid.step import section_coordinates, simulate_steps
 from asym_biped_env.model.biped import N_Q, BipedModel, Stance
 from asym_biped_env.params import BipedParams
-from asym_biped_env.poincare import pre_impact_state
 
 __all__ = ["Walkers", "OBS_DIM", "reward_terms", "validate_actions"]
 

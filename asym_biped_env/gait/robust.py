@@ -28,9 +28,10 @@ from scipy import optimize
 from asym_biped_env.event_design import lqr_weights, periodic_lqr
 from asym_biped_env.gait.design import _INEQUALITY_SCALE, _RESIDUAL_SCALE, GaitDesignProblem, gait_from_vector
 from asym_biped_env.gait.gait import Gait
+from asym_biped_env.hybrid.section import pre_impact_state
 from asym_biped_env.hybrid.step import StepOptions, simulate_steps
 from asym_biped_env.model.biped import Stance
-from asym_biped_env.poincare import phase_jacobians, pre_impact_state
+from asym_biped_env.poincare import phase_jacobians
 from asym_biped_env.published import PAPER_PERTURBATION, PAPER_WALK_STEPS
 
 __all__ = ["RobustLimits", "MARGINS", "FAILED", "box_corners", "closed_loop_gains", "walk_batch", "corner_margins",

@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 
 from asym_biped_env.coordinates import N_U, Stance, theta_of
 from asym_biped_env.gait.gait import Gait
+from asym_biped_env.hybrid.section import pre_impact_state
 from asym_biped_env.hybrid.step import StepOptions, simulate_step
 from asym_biped_env.published import PAPER_PERTURBATION, PAPER_WALK_STEPS
 
@@ -52,8 +53,6 @@ def walk(gait: Gait, policy: Policy | None = None, deviation: NDArray = PAPER_PE
          n_steps: int = PAPER_WALK_STEPS, mode: str = "hzd", options: StepOptions | None = None,
          record: bool = False) -> WalkResult:
     """Walk ``n_steps`` steps from ``z_2* + deviation``; a failure ends the walk (a result, not an error)."""
-    from asym_biped_env.poincare import pre_impact_state
-
     model = gait.model
     options = replace(options or StepOptions(), record=record)
     z_prev = gait.z_star(Stance.RIGHT) + np.asarray(deviation, dtype=float)
