@@ -149,11 +149,17 @@ def build_parser() -> argparse.ArgumentParser:
     _add_demo(subparsers)
     _add_gait(subparsers)
     _add_reproduce(subparsers)
-    from training.cli import add_evaluate_parser, add_search_parser, add_train_parser  # light: imports are lazy
+    from training.cli import (  # light: heavy imports are lazy
+        add_animate_parser,
+        add_evaluate_parser,
+        add_search_parser,
+        add_train_parser,
+    )
 
     add_evaluate_parser(subparsers)
     add_train_parser(subparsers)
     add_search_parser(subparsers)
+    add_animate_parser(subparsers)
     return parser
 
 

@@ -465,6 +465,36 @@ def test_render_rgb_array(env_kwargs):
     assert plain.render() is None  # render_mode None: nothing
 
 
+def test_render_rgb_array_list_samples_each_step_at_real_time(env_kwargs):
+    """Frames inside the step at render_fps, the figure carried to the swing foot at the impact,
+    and the same walk as without rendering, bit for bit."""
+    pytest.importorskip("matplotlib")
+    e = gym.make(ENV_ID, **env_kwargs, render_mode="rgb_array_list")
+    plain = gym.make(ENV_ID, **env_kwargs)
+    obs, _ = e.reset(seed=3)
+    plain.reset(seed=3)
+    first = e.render()
+    assert len(first) == 1 and first[0].shape[2] == 3  # the reset pose
+    action = np.zeros(6, dtype=np.float32)
+    obs, _, terminated, _, info = e.step(action)
+    obs_plain, *_ = plain.step(action)
+    np.testing.assert_array_equal(obs, obs_plain)
+    assert not terminated
+    track = e.unwrapped._track
+    poses = list(track.pending)
+    fps = e.metadata["render_fps"]
+    assert fps == 30
+    # samples k / fps for k = 0 .. floor(T fps), then the impact itself
+    assert len(poses) == int(info["step_time"] * fps) + 2
+    assert all(np.array_equal(p.origin, np.zeros(3)) for p in poses)
+    model = e.unwrapped._walkers.models[0]
+    foot = model.swing_foot_position(poses[-1].q, poses[-1].stance)
+    np.testing.assert_allclose(track.origin[:2], foot[:2], rtol=0, atol=1e-12)
+    assert abs(foot[2]) < 1e-9  # the last sample is the impact: the swing foot on the ground
+    frames = e.render()
+    assert len(frames) == len(poses) and e.render() == []  # each frame once
+
+
 def test_render_without_matplotlib_says_how_to_install(env_kwargs, monkeypatch):
     e = gym.make(ENV_ID, **env_kwargs, render_mode="rgb_array")
     e.reset(seed=0)

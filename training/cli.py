@@ -8,12 +8,14 @@
 from __future__ import annotations
 
 import argparse
+import pathlib
 import sys
 from collections.abc import Sequence
 
 from asym_biped_env.published import PAPER_WALK_STEPS
 
-__all__ = ["add_train_parser", "add_evaluate_parser", "add_search_parser", "standalone_main"]
+__all__ = ["add_train_parser", "add_evaluate_parser", "add_search_parser", "add_animate_parser", "animate",
+           "standalone_main"]
 
 
 def _timesteps(text: str) -> int:
@@ -152,6 +154,80 @@ def add_search_parser(subparsers: argparse._SubParsersAction) -> argparse.Argume
     return p
 
 
+# -------------------------------------------------------------------- animate
+def animate(out: str, steps: int = 10, seed: int = 0, agent: str | None = None, env_kwargs: dict | None = None,
+            fps: float | None = None, log=print) -> dict:
+    """A walk of the reference policy (or ``agent``) as a GIF or MP4 at real time: the frames that
+    the env's ``render_mode="rgb_array_list"`` samples inside each step, every k-th of them for a
+    lower ``fps``. Returns what was written."""
+    import gymnasium as gym
+
+    from asym_biped_env.envs.rendering import write_animation
+    from asym_biped_env.evaluation import load_agent
+    from controllers import EventBasedController
+
+    if pathlib.Path(out).suffix.lower() not in (".gif", ".mp4"):
+        raise ValueError(f"the animation file must end in .gif or .mp4, found {out!r}")
+    env = gym.make("AsymBiped-v0", render_mode="rgb_array_list", max_episode_steps=steps, **(env_kwargs or {}))
+    config = env.unwrapped.config  # type: ignore[attr-defined]
+    policy = load_agent(agent).bind(config) if agent else EventBasedController.from_env(env)
+    obs, _ = env.reset(seed=seed)
+
+    def rendered() -> list:
+        frames = env.render()
+        assert isinstance(frames, list)  # render_mode "rgb_array_list"
+        return frames
+
+    frames, failure, taken = rendered(), None, 0
+    for _ in range(steps):
+        action, _ = policy.predict(obs[None], deterministic=True)
+        obs, _, terminated, truncated, info = env.step(action[0])
+        frames += rendered()
+        taken += not terminated
+        if terminated or truncated:
+            failure = info.get("failure")
+            break
+    every = max(1, round(env.metadata["render_fps"] / fps)) if fps else 1
+    frames, fps = frames[::every], env.metadata["render_fps"] / every
+    path = write_animation(frames, out, fps)
+    log(f"wrote {path}: {taken} walking steps, {len(frames)} frames at {fps:g} fps"
+        + (f"; the walk ended: {failure}" if failure else ""))
+    return {"path": path, "steps": taken, "frames": len(frames), "failure": failure}
+
+
+def _cmd_animate(args: argparse.Namespace) -> int:
+    from asym_biped_env.evaluation import parse_env_kwargs
+
+    try:
+        animate(args.out, args.steps, args.seed, args.agent, parse_env_kwargs(args.env_kwargs), args.fps)
+    except ImportError as exc:
+        print(f"asym-biped animate: error: {exc}", file=sys.stderr)
+        return 1
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"asym-biped animate: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def add_animate_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Register ``asym-biped animate``."""
+    p = subparsers.add_parser(
+        "animate", help="a walk as a GIF (or MP4) at real time: side, front and oblique views",
+        description="Walk the reference policy (or --agent) and write the frames sampled inside each step "
+        "(30 fps, real time) as a GIF, or an MP4 where ffmpeg is installed. Needs matplotlib (the plot extra).")
+    p.add_argument("--out", default="walk.gif", help="output file, .gif or .mp4 (default walk.gif)")
+    p.add_argument("--steps", type=_positive_int, default=10, help="walking steps (default 10)")
+    p.add_argument("--seed", type=int, default=0, help="reset seed (default 0)")
+    p.add_argument("--fps", type=_positive_float, default=None,
+                   help="frames per second of the file, at most the env's 30 (default 30: every sample)")
+    p.add_argument("--agent", default=None, metavar="PATH",
+                   help="an SB3 agent instead of the reference (as for evaluate, e.g. pretrained:sac)")
+    p.add_argument("--env-kwargs", nargs="*", default=[], metavar="K=V",
+                   help="AsymBiped-v0 kwargs (e.g. reset_noise=\"(0.03, 0.15, 0.15)\")")
+    p.set_defaults(func=_cmd_animate)
+    return p
+
+
 # ------------------------------------------------------------------- evaluate
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from asym_biped_env.evaluation import evaluate_main, parse_env_kwargs
@@ -203,6 +279,7 @@ def standalone_main(argv: Sequence[str] | None = None) -> int:
     add_train_parser(sub)
     add_evaluate_parser(sub)
     add_search_parser(sub)
+    add_animate_parser(sub)
     args = parser.parse_args(argv)
     if getattr(args, "func", None) is None:
         parser.print_usage(sys.stderr)

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
 from asym_biped_env.envs.config import EnvConfig
 from asym_biped_env.envs.core import OBS_DIM, Walkers, reward_terms, validate_actions
+from asym_biped_env.envs.rendering import Pose, WalkTrack, render_frame
 from asym_biped_env.model.biped import N_U, Stance
 
 __all__ = ["AsymBipedEnv"]
@@ -92,6 +95,15 @@ class AsymBipedEnv(gym.Env):
     (the vector env has NaN there). ``truncated`` only by the registered TimeLimit (50
     steps, 25 cycles); the env itself never truncates. Step again only after ``reset``.
 
+    ## Rendering
+
+    ``render_mode="rgb_array"``: ``render()`` draws the robot at its last impact (or reset) in a
+    side, a front and an oblique 3-D view. ``render_mode="rgb_array_list"``: each step is
+    sampled at ``render_fps`` (30) from the integrator's dense output, without changing the
+    integration, and ``render()`` returns every frame since its last call: the walk at real
+    time. Each impact carries the drawing to the new stance foot. ``asym-biped animate --out
+    walk.gif`` writes such a walk. Both modes need matplotlib.
+
     ## Arguments
 
     ``gym.make("AsymBiped-v0", mode="hzd"|"full", params=BipedParams(...), gait=path or Gait,
@@ -107,7 +119,7 @@ class AsymBipedEnv(gym.Env):
     """
 
     # gymnasium's Env declares metadata an attribute (dict[str, Any]) that instances may rebind, not a ClassVar
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}  # noqa: RUF012
+    metadata = {"render_modes": ["rgb_array", "rgb_array_list"], "render_fps": 30}  # noqa: RUF012
 
     def __init__(self, render_mode: str | None = None, **kwargs):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -116,6 +128,10 @@ class AsymBipedEnv(gym.Env):
         self.config = EnvConfig.from_kwargs(**kwargs)
         self.render_mode = render_mode
         self._walkers = Walkers(self.config, 1)
+        if render_mode == "rgb_array_list":  # sample each step for the frames (the integration is unchanged)
+            self._walkers.options = replace(self._walkers.options, record=True,
+                                            record_dt=1.0 / self.metadata["render_fps"])
+        self._track = WalkTrack()
         clip = self.config.observation_clip
         self.observation_space = spaces.Box(-clip, clip, (OBS_DIM,), np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, (N_U,), np.float32)
@@ -133,6 +149,7 @@ class AsymBipedEnv(gym.Env):
             raise ValueError(f"unknown reset option(s) {unknown}; expected 'perturbation' or 'state'")
         self._walkers.reset([0], self.np_random, options.get("perturbation"), options.get("state"))
         self._needs_reset = False
+        self._pose = self._track.reset(self._walkers.q_minus[0], Stance(int(self._walkers.stance_prev[0])))
         return self._walkers.observation()[0].copy(), self._info_reset()
 
     def _info_reset(self) -> dict:
@@ -163,12 +180,29 @@ class AsymBipedEnv(gym.Env):
             info["peak_torque"] = float(res["peak_torque"][0])
         if failed:
             self._needs_reset = True
+        if self.render_mode is not None:
+            self._track_step(res, failed)
         return w.observation()[0].copy(), reward, bool(failed), False, info
 
-    def render(self):
-        if self.render_mode != "rgb_array":
-            return None
-        from asym_biped_env.envs.rendering import render_stick_figure
-
+    def _track_step(self, res: dict, failed: bool) -> None:
+        """The step's samples for render(); the current pose is the new pre-impact state."""
+        stance = Stance(int(res["stance"][0]))
         w = self._walkers
-        return render_stick_figure(w.models[0], w.q_minus[0], Stance(int(w.stance_prev[0])))
+        samples = res["trajectory"]["q"] if "trajectory" in res else np.empty((0, 8))
+        origin = self._track.origin.copy()
+        self._track.add_step(w.models[0], samples, stance, None if failed else w.q_minus[0])
+        if not failed:
+            self._pose = Pose(w.q_minus[0].copy(), stance, origin)
+
+    def render(self):
+        """``"rgb_array"``: the robot at its last impact (or reset), in the side, front and oblique
+        views. ``"rgb_array_list"``: every frame since the last call, sampled at ``render_fps``
+        inside the steps (real time), and the reset pose first after a reset."""
+        if self.render_mode is None:
+            return None
+        if not hasattr(self, "_pose"):
+            raise RuntimeError("call reset() before render()")
+        model = self._walkers.models[0]
+        if self.render_mode == "rgb_array":
+            return render_frame(model, self._pose)
+        return [render_frame(model, pose) for pose in self._track.take()]

@@ -170,6 +170,8 @@ class Walkers:
             # One kernel call for the group: every robot has its own adaptive step size.
             r = simulate_steps(models, self.gait.phase(stance), q_plus, dq_plus, beta[rows], self.config.mode,
                                self.options)
+            if r.trajectory is not None:  # StepOptions.record (one robot): the step's samples
+                out["trajectory"] = r.trajectory
             for k, j in enumerate(rows):
                 out["failure"][j] = r.failure[k]
             for key in ("step_time", "max_friction_ratio", "min_normal_force", "peak_torque", "z"):
