@@ -98,13 +98,18 @@ def objective_score(run_dir: pathlib.Path | str, episodes: int = OBJECTIVE_EPISO
 
 
 def _storage(url: str):
+    import warnings
+
     import optuna
-    from optuna.storages import RDBStorage, RetryFailedTrialCallback
+    from optuna.storages import RDBStorage, RetryHeartbeatStaleTrialCallback
 
     if not url.startswith(("sqlite:", "postgresql", "mysql")):
         raise ValueError(f"--storage must be an optuna RDB URL such as sqlite:///search.db, found {url!r}")
-    return RDBStorage(url, heartbeat_interval=HEARTBEAT_S, grace_period=GRACE_PERIOD_S,
-                      failed_trial_callback=RetryFailedTrialCallback(max_retry=1)), optuna
+    with warnings.catch_warnings():  # optuna marks its heartbeat experimental; it is what resumes a search
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        storage = RDBStorage(url, heartbeat_interval=HEARTBEAT_S, grace_period=GRACE_PERIOD_S,
+                             heartbeat_stale_trial_callback=RetryHeartbeatStaleTrialCallback(max_retry=1))
+    return storage, optuna
 
 
 def run_search(algo: str, storage: str, n_trials: int, timesteps: int, out: str | pathlib.Path,
