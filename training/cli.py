@@ -53,21 +53,27 @@ def _non_negative_int(text: str) -> int:
 
 
 # ---------------------------------------------------------------------- train
-def _cmd_train(args: argparse.Namespace) -> int:
-    from training._deps import MissingExtraError
-
+def _reported(command: str, run) -> int:
+    """``run()``'s exit status, with a missing extra (status 1) or a bad input (status 2) reported
+    as one line on stderr that names the command."""
     try:
+        return run()
+    except ImportError as exc:  # MissingExtraError is one
+        print(f"asym-biped {command}: error: {exc}", file=sys.stderr)
+        return 1
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"asym-biped {command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    def run() -> int:
         from training.train import config_from_args, train
 
-        cfg = config_from_args(args)
-        result = train(cfg)
-    except MissingExtraError as exc:
-        print(f"asym-biped train: error: {exc}", file=sys.stderr)
-        return 1
-    except ValueError as exc:
-        print(f"asym-biped train: error: {exc}", file=sys.stderr)
-        return 2
-    return 130 if result.interrupted else 0
+        result = train(config_from_args(args))
+        return 130 if result.interrupted else 0
+
+    return _reported("train", run)
 
 
 def add_train_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -108,9 +114,9 @@ def add_train_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
 
 # --------------------------------------------------------------------- search
 def _cmd_search(args: argparse.Namespace) -> int:
-    from training._deps import MissingExtraError, require_optuna
+    def run() -> int:
+        from training._deps import require_optuna
 
-    try:
         require_optuna()
         from training.search import run_search, write_best
 
@@ -120,13 +126,9 @@ def _cmd_search(args: argparse.Namespace) -> int:
         print(f"best of {len(study.trials)} trials: trial {best.number}, objective {best.value:.3f}, {best.params}")
         if args.write:
             print(f"wrote {write_best(study)}")
-    except MissingExtraError as exc:
-        print(f"asym-biped search: error: {exc}", file=sys.stderr)
-        return 1
-    except ValueError as exc:
-        print(f"asym-biped search: error: {exc}", file=sys.stderr)
-        return 2
-    return 0
+        return 0
+
+    return _reported("search", run)
 
 
 def add_search_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -196,17 +198,13 @@ def animate(out: str, steps: int = 10, seed: int = 0, agent: str | None = None, 
 
 
 def _cmd_animate(args: argparse.Namespace) -> int:
-    from asym_biped_env.evaluation import parse_env_kwargs
+    def run() -> int:
+        from asym_biped_env.evaluation import parse_env_kwargs
 
-    try:
         animate(args.out, args.steps, args.seed, args.agent, parse_env_kwargs(args.env_kwargs), args.fps)
-    except ImportError as exc:
-        print(f"asym-biped animate: error: {exc}", file=sys.stderr)
-        return 1
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"asym-biped animate: error: {exc}", file=sys.stderr)
-        return 2
-    return 0
+        return 0
+
+    return _reported("animate", run)
 
 
 def add_animate_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -230,19 +228,15 @@ def add_animate_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
 
 # ------------------------------------------------------------------- evaluate
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from asym_biped_env.evaluation import evaluate_main, parse_env_kwargs
+    def run() -> int:
+        from asym_biped_env.evaluation import evaluate_main, parse_env_kwargs
 
-    try:
         evaluate_main(args.agent or (), suite=args.suite, out=args.out, episodes=args.episodes, seed=args.seed,
                       env_kwargs=parse_env_kwargs(args.env_kwargs), max_steps=args.max_steps,
                       plots=not args.no_plots)
-    except ImportError as exc:
-        print(f"asym-biped evaluate: error: {exc}", file=sys.stderr)
-        return 1
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"asym-biped evaluate: error: {exc}", file=sys.stderr)
-        return 2
-    return 0
+        return 0
+
+    return _reported("evaluate", run)
 
 
 def add_evaluate_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
