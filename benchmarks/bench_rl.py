@@ -38,9 +38,10 @@ import time
 import numpy as np
 
 from asym_biped_env.published import PAPER_WALK_STEPS
+from training.search import TRAINING_DISTRIBUTION
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-TRAIN_ENV_KWARGS = ["reset_scale_range=(0.1, 10.0)"]
+TRAIN_ENV_KWARGS = [f"{key}={value!r}" for key, value in TRAINING_DISTRIBUTION.items()]  # the search's
 EVAL_FREQ = 20_000  # walking steps between the runs' evaluations
 EVAL_EPISODES = 32
 CHECKPOINT_FREQ = 50_000
@@ -119,6 +120,14 @@ def _evaluations(directory: pathlib.Path):
     return np.asarray(d["timesteps"]), (lengths >= PAPER_WALK_STEPS).mean(axis=1), np.asarray(d["results"]).mean(axis=1)
 
 
+def reference_on_training_distribution(episodes: int = 320, seed: int = 10_000) -> dict:
+    """The reference policy's walks from the training (and EvalCallback) distribution."""
+    from asym_biped_env.evaluation import Condition, run_condition
+
+    return run_condition(Condition("basin"), {"reference": "reference"}, episodes, seed,
+                         dict(TRAINING_DISTRIBUTION))["reference"]
+
+
 def stage_curves(out: pathlib.Path, methods, figure: pathlib.Path) -> None:
     import matplotlib
 
@@ -141,6 +150,10 @@ def stage_curves(out: pathlib.Path, methods, figure: pathlib.Path) -> None:
             mean, std = values.mean(axis=0), values.std(axis=0)
             ax.plot(t, mean, color=f"C{k}", label=f"{method} ({len(runs)} seeds)")
             ax.fill_between(t, mean - std, mean + std, color=f"C{k}", alpha=0.2)
+    ref = reference_on_training_distribution()
+    ax_s.axhline(100 * ref["success_rate"], color="k", ls="--", lw=1,
+                 label=f"reference ({ref['seeds'][-1] - ref['seeds'][0] + 1} episodes, same distribution)")
+    ax_s.axhspan(*(100 * np.array(ref["success_interval"])), color="k", alpha=0.08)
     ax_s.set_ylabel(f"success over {PAPER_WALK_STEPS} steps (%)")
     ax_r.set_ylabel("return")
     for ax in (ax_s, ax_r):
