@@ -128,7 +128,7 @@ def _add_reproduce(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("reproduce", help="the paper's closed-loop results on this model (Figs. 6-7)",
                               description="Spectral radii, event-based designs and 25-cycle walks from the "
                               "paper's perturbation; writes DIR/paper_results.json, DIR/details.json and PNGs.")
-    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--out", default="results/reproduce", help="output directory (default ./results/reproduce)")
     p.add_argument("--gait", help="a shipped gait's name (default, paper-x1) or a gait JSON file "
                                            "(default: the default gait)")
     p.add_argument("--cycles", type=int, default=PAPER_WALK_STEPS // 2,

@@ -153,6 +153,7 @@ def run_search(algo: str, storage: str, n_trials: int, timesteps: int, out: str 
         figures.update(wall_s=time.perf_counter() - t0, steps_per_s=result.steps_per_second)
         (run_dir / "objective.json").write_text(json.dumps(figures, indent=1))
         trial.set_user_attr("figures", figures)
+        trial.set_user_attr("hyperparams", hp)
         log(f"{name} trial {trial.number}: objective {figures['score']:.3f} {figures['per_scale']} "
             f"({figures['wall_s']:.0f} s, {result.steps_per_second:.0f} steps/s)")
         return figures["score"]
@@ -164,7 +165,7 @@ def run_search(algo: str, storage: str, n_trials: int, timesteps: int, out: str 
 def write_best(study, path: str | pathlib.Path | None = None, n_timesteps: int | None = None) -> pathlib.Path:
     """The best trial's hyper-parameters as a zoo file (default: the method's shipped file), with
     the search's budget and best objective as a comment; ``n_timesteps`` sets the file's
-    training length (default: the one it had)."""
+    training length (default: the shipped file's, not the trials')."""
     import optuna
     import yaml
 
@@ -175,8 +176,8 @@ def write_best(study, path: str | pathlib.Path | None = None, n_timesteps: int |
     algo, residual = study.user_attrs["algo"], study.user_attrs["residual"]
     path = pathlib.Path(path) if path else HYPERPARAMS_DIR / (f"residual_{algo}.yml" if residual else f"{algo}.yml")
     hp = _trial_hyperparams(study, best)
-    if n_timesteps is not None:
-        hp["n_timesteps"] = float(n_timesteps)
+    shipped = _base_hyperparams(algo, residual).get("n_timesteps", hp.get("n_timesteps"))
+    hp["n_timesteps"] = float(n_timesteps if n_timesteps is not None else shipped)
     budget = study.user_attrs.get("budget", {})
     reference = study.user_attrs.get("reference_score") or {}
     command = f"asym-biped search --algo {algo}"
@@ -196,9 +197,12 @@ def write_best(study, path: str | pathlib.Path | None = None, n_timesteps: int |
 
 
 def _trial_hyperparams(study, trial) -> dict:
-    """The zoo hyper-parameters a trial trained with (read back from its sampled values)."""
+    """The zoo hyper-parameters a trial trained with: as recorded, or (for trials recorded
+    without them) its sampled values over the shipped file."""
     import optuna
 
+    if "hyperparams" in trial.user_attrs:
+        return dict(trial.user_attrs["hyperparams"])
     fixed = optuna.trial.FixedTrial(trial.params)
     algo, residual = study.user_attrs["algo"], study.user_attrs["residual"]
     base = _base_hyperparams(algo, residual)
