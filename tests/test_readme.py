@@ -28,12 +28,10 @@ def _commands() -> list[str]:
     found = []
     for block in _blocks("bash"):
         text = block.replace("\\\n", " ")
-        for line in text.splitlines():
-            line = line.split(" #")[0].strip()
-            for part in re.split(r"&&|;|&(?!&)", line):
-                part = part.strip()
-                if part.startswith("asym-biped "):
-                    found.append(part)
+        for raw in text.splitlines():
+            line = raw.split(" #")[0].strip()
+            parts = (p.strip() for p in re.split(r"&&|;|&(?!&)", line))
+            found += [p for p in parts if p.startswith("asym-biped ")]
     for inline in re.findall(r"`(asym-biped [^`]+)`", README):
         if "..." not in inline and "[" not in inline:  # not a usage line ("[--gait NAME]")
             found.append(inline)

@@ -176,8 +176,9 @@ def write_best(study, path: str | pathlib.Path | None = None, n_timesteps: int |
     algo, residual = study.user_attrs["algo"], study.user_attrs["residual"]
     path = pathlib.Path(path) if path else HYPERPARAMS_DIR / (f"residual_{algo}.yml" if residual else f"{algo}.yml")
     hp = _trial_hyperparams(study, best)
-    shipped = _base_hyperparams(algo, residual).get("n_timesteps", hp.get("n_timesteps"))
-    hp["n_timesteps"] = float(n_timesteps if n_timesteps is not None else shipped)
+    if n_timesteps is None:
+        n_timesteps = _base_hyperparams(algo, residual).get("n_timesteps", hp["n_timesteps"])
+    hp["n_timesteps"] = float(n_timesteps)
     budget = study.user_attrs.get("budget", {})
     reference = study.user_attrs.get("reference_score") or {}
     command = f"asym-biped search --algo {algo}"
