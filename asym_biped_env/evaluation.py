@@ -56,7 +56,7 @@ if TYPE_CHECKING:
     from stable_baselines3.common.base_class import BaseAlgorithm
 
 __all__ = ["CONVERGENCE_THRESHOLD", "CONTRACTION_FLOOR", "SUITES", "BASIN_SCALES", "MISMATCHES", "LOW_FRICTION",
-           "Condition", "method_groups", "PRETRAINED", "pretrained_dir",
+           "Condition", "method_groups", "pretrained_names", "pretrained_dir",
            "suite_conditions", "run_condition", "run_suite", "load_agent", "AgentPolicy", "reference_policy",
            "format_table", "write_results", "parse_env_kwargs", "evaluate_main"]
 
@@ -200,24 +200,28 @@ def _read_run_config(directory: pathlib.Path) -> dict:
     return yaml.safe_load(cfg.read_text()) or {}
 
 
-PRETRAINED = ("ppo", "sac", "residual-ppo")
+def _agents_dir() -> pathlib.Path:
+    import importlib.resources
+
+    return pathlib.Path(str(importlib.resources.files("training") / "agents"))
+
+
+def pretrained_names() -> list[str]:
+    """The shipped agents (``training/agents/<name>`` with a model), by name."""
+    agents = _agents_dir()
+    return sorted(d.name for d in agents.iterdir() if (d / "model.zip").exists()) if agents.is_dir() else []
 
 
 def pretrained_dir(name: str) -> pathlib.Path:
-    """The directory of a shipped agent (``training/agents/<name>``: model, statistics, config)."""
-    import importlib.resources
-
-    if name not in PRETRAINED:
-        raise ValueError(f"no pretrained agent {name!r}; the shipped ones are {list(PRETRAINED)}")
-    path = pathlib.Path(str(importlib.resources.files("training") / "agents" / name))
-    if not (path / "model.zip").exists():
-        raise FileNotFoundError(f"the pretrained agent {name!r} is missing from this install ({path})")
-    return path
+    """The directory of a shipped agent (``training/agents/<name>``: model, config, selection)."""
+    if name not in pretrained_names():
+        raise ValueError(f"no pretrained agent {name!r}; the shipped ones are {pretrained_names()}")
+    return _agents_dir() / name
 
 
 def load_agent(path: str | pathlib.Path, algo: str | None = None) -> AgentPolicy:
     """Load an SB3 agent: a ``model.zip`` (or a run directory holding one), ``[algo:]PATH``, or
-    ``pretrained:NAME`` for a shipped agent (:data:`PRETRAINED`).
+    ``pretrained:NAME`` for a shipped agent (:func:`pretrained_names`).
 
     The algorithm comes from ``algo``, a ``ppo:`` prefix, the run's ``config.yml``, or else
     each of PPO, SAC, TD3, A2C is tried. ``vecnormalize.pkl`` next to the model is applied.

@@ -17,6 +17,7 @@ def test_wilson_matches_statsmodels(wins, n):
 def test_wilson_known_value_and_symmetry():
     # 0 of 10: the upper end is z^2 / (n + z^2) = 0.2775
     assert wilson_interval(0, 10)[1] == pytest.approx(1.959963984540054**2 / (10 + 1.959963984540054**2))
+    assert wilson_interval(0, 50)[0] == 0.0 and wilson_interval(50, 50)[1] == 1.0
     low, high = wilson_interval(3, 20)
     assert wilson_interval(17, 20) == pytest.approx((1 - high, 1 - low))
 
