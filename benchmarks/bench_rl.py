@@ -38,6 +38,7 @@ import time
 import numpy as np
 
 from asym_biped_env.published import PAPER_WALK_STEPS
+from controllers.residual import DEFAULT_RESIDUAL_SCALE
 from training.search import TRAINING_DISTRIBUTION
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -49,7 +50,7 @@ CHECKPOINT_FREQ = 50_000
 METHODS = {
     "ppo": ("ppo", None, (0, 1, 2), 1_000_000),
     "sac": ("sac", None, (0, 1), 200_000),
-    "residual-ppo": ("ppo", 0.02, (0, 1, 2), 500_000),
+    "residual-ppo": ("ppo", DEFAULT_RESIDUAL_SCALE, (0, 1, 2), 500_000),
 }
 STAGES = ("train", "curves", "ship", "evaluate")
 
