@@ -214,8 +214,9 @@ def pretrained_names() -> list[str]:
 
 def pretrained_dir(name: str) -> pathlib.Path:
     """The directory of a shipped agent (``training/agents/<name>``: model, config, selection)."""
-    if name not in pretrained_names():
-        raise ValueError(f"no pretrained agent {name!r}; the shipped ones are {pretrained_names()}")
+    shipped = pretrained_names()
+    if name not in shipped:
+        raise ValueError(f"no pretrained agent {name!r}; the shipped ones are {shipped}")
     return _agents_dir() / name
 
 

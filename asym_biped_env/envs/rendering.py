@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 from asym_biped_env.coordinates import Stance
 from asym_biped_env.model.biped import BipedModel
 
-__all__ = ["Pose", "WalkTrack", "render_frame", "render_stick_figure", "write_animation", "VIEWS"]
+__all__ = ["Pose", "WalkTrack", "render_frame", "write_animation", "VIEWS"]
 
 VIEWS = ("side", "front", "oblique")
 _CHAINS = ((0, 1, 2), (2, 3), (3, 4, 5))  # stance leg, hips, swing leg (indices of skeleton())
@@ -133,11 +133,6 @@ def render_frame(model: BipedModel, pose: Pose, size=(900, 300), views: Sequence
     fig.tight_layout()
     canvas.draw()
     return np.asarray(canvas.buffer_rgba())[..., :3].copy()
-
-
-def render_stick_figure(model: BipedModel, q: NDArray, stance: Stance, size=(640, 320)) -> NDArray[np.uint8]:
-    """(H, W, 3) uint8: side and front views of q with the stance foot at the origin."""
-    return render_frame(model, Pose(np.asarray(q), Stance(stance), np.zeros(3)), size, views=("side", "front"))
 
 
 def write_animation(frames: Sequence[NDArray], path: str | pathlib.Path, fps: float) -> pathlib.Path:
