@@ -1,5 +1,10 @@
-"""Allow ``python -m asym_biped_env``."""
+"""``python -m asym_biped_env``: the ``asym-biped`` command line.
 
-from asym_biped_env.cli import main
+The one import from ``training`` inside ``asym_biped_env``, and nothing imports this module: the
+command line needs every package, and it lives in ``training.cli`` (see the import-linter
+contracts in ``pyproject.toml``).
+"""
+
+from training.cli import main
 
 raise SystemExit(main())

@@ -1,4 +1,9 @@
-"""Command-line interface: ``asym-biped <subcommand>``.
+"""The model's subcommands of ``asym-biped``: ``demo`` and ``gait design|plot|rank``.
+
+They need the plant alone. The ``asym-biped`` parser itself, with the subcommands that run a
+policy (``reproduce``, ``evaluate``, ``animate``) or train one, is :mod:`training.cli`, which
+registers these with :func:`add_model_commands`: ``asym_biped_env`` never imports
+``controllers`` or ``training``.
 
 Each subcommand is registered by one ``_add_<name>(subparsers)`` function that
 creates its parser and binds its handler with ``set_defaults(func=...)``. A
@@ -10,9 +15,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Sequence
-
-from asym_biped_env.published import PAPER_WALK_STEPS
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
@@ -111,68 +113,7 @@ def _add_gait(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_no_sub)
 
 
-def _cmd_reproduce(args: argparse.Namespace) -> int:
-    import json
-
-    from asym_biped_env.reproduce import reproduce
-
-    results = reproduce(args.out, gait_path=args.gait, n_cycles=args.cycles, plots=not args.no_plots,
-                        basins=not args.no_basins, verbose=not args.quiet)
-    summary = {k: v for k, v in results.items() if not isinstance(v, list)}
-    print(json.dumps(summary, indent=1))
-    print(f"wrote {args.out}/paper_results.json and details.json")
-    return 0
-
-
-def _add_reproduce(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("reproduce", help="the paper's closed-loop results on this model (Figs. 6-7)",
-                              description="Spectral radii, event-based designs and 25-cycle walks from the "
-                              "paper's perturbation; writes DIR/paper_results.json, DIR/details.json and PNGs.")
-    p.add_argument("--out", default="results/reproduce", help="output directory (default ./results/reproduce)")
-    p.add_argument("--gait", help="a shipped gait's name (default, paper-x1) or a gait JSON file "
-                                           "(default: the default gait)")
-    p.add_argument("--cycles", type=int, default=PAPER_WALK_STEPS // 2,
-                   help=f"cycles per walk (default {PAPER_WALK_STEPS // 2}, i.e. {PAPER_WALK_STEPS} steps)")
-    p.add_argument("--no-plots", action="store_true", help="skip the phase-portrait PNGs")
-    p.add_argument("--no-basins", action="store_true", help="skip the basin sweeps (the slowest part)")
-    p.add_argument("--quiet", action="store_true")
-    p.set_defaults(func=_cmd_reproduce)
-
-
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="asym-biped",
-        description="Underactuated asymmetric 3-D five-link biped: "
-        "Gymnasium environment and event-based controller.",
-    )
-    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+def add_model_commands(subparsers: argparse._SubParsersAction) -> None:
+    """Register the subcommands that need the model alone: ``demo`` and ``gait``."""
     _add_demo(subparsers)
     _add_gait(subparsers)
-    _add_reproduce(subparsers)
-    from training.cli import (  # light: heavy imports are lazy
-        add_animate_parser,
-        add_evaluate_parser,
-        add_search_parser,
-        add_train_parser,
-    )
-
-    add_evaluate_parser(subparsers)
-    add_train_parser(subparsers)
-    add_search_parser(subparsers)
-    add_animate_parser(subparsers)
-    return parser
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)  # unknown subcommand: SystemExit(2)
-    func = getattr(args, "func", None)
-    if func is None:
-        parser.print_usage(sys.stderr)
-        print(f"{parser.prog}: error: a subcommand is required", file=sys.stderr)
-        return 2
-    return func(args)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

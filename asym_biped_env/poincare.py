@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from asym_biped_env.gait.gait import Gait
+from asym_biped_env.constraints.gait import Gait
 from asym_biped_env.hybrid.section import pre_impact_state
 from asym_biped_env.hybrid.step import StepOptions, StepResult, simulate_steps
 from asym_biped_env.model.biped import N_U, Stance

@@ -82,8 +82,12 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     # This shared machine drifts by tens of percent within a minute: every configuration is
     # bracketed by two Walker2d-v5 runs, and its ratio is against their mean.
+    # Both vector sizes run the same number of env steps, more than one 50-step episode when
+    # --steps >= 200: the first steps after a reset cost up to twice a steady step, so a
+    # configuration timed over its first few steps alone understates it.
+    vector_steps = max(3, args.steps // 4)
     configs = [lambda: single("hzd", args.steps), lambda: single("full", max(5, args.steps // 2)),
-               lambda: vector(64, max(3, args.steps // 4)), lambda: vector(1024, max(2, args.steps // 100))]
+               lambda: vector(64, vector_steps), lambda: vector(1024, vector_steps)]
     before, rows = walker2d(2.0), []
     for run in configs:
         row = run()

@@ -123,7 +123,7 @@ def _evaluations(directory: pathlib.Path):
 
 def reference_on_training_distribution(episodes: int = 320, seed: int = 10_000) -> dict:
     """The reference policy's walks from the training (and EvalCallback) distribution."""
-    from asym_biped_env.evaluation import Condition, run_condition
+    from training.evaluation import Condition, run_condition
 
     return run_condition(Condition("basin"), {"reference": "reference"}, episodes, seed,
                          dict(TRAINING_DISTRIBUTION))["reference"]

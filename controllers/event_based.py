@@ -32,8 +32,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from asym_biped_env.constraints.gait import Gait
 from asym_biped_env.event_design import lqr_weights, periodic_lqr
-from asym_biped_env.gait.gait import Gait
 from asym_biped_env.model.biped import N_U, Stance
 from asym_biped_env.poincare import PhaseJacobians, phase_jacobians, spectral_radius
 

@@ -1,4 +1,4 @@
-"""asym_biped_env.evaluation and ``asym-biped evaluate``: same seeds, metrics, suites, outputs.
+"""training.evaluation and ``asym-biped evaluate``: same seeds, metrics, suites, outputs.
 
 Gait: the shipped default gait; without it the tests that simulate are skipped.
 ``ASYM_BIPED_TEST_GAIT=PATH`` (with ``ASYM_BIPED_TEST_MU``, default 2.0) points them at another
@@ -15,7 +15,7 @@ import sys
 import numpy as np
 import pytest
 
-from asym_biped_env.evaluation import (
+from training.evaluation import (
     BASIN_SCALES,
     CONVERGENCE_THRESHOLD,
     LOW_FRICTION,
@@ -27,7 +27,7 @@ from asym_biped_env.evaluation import (
     parse_env_kwargs,
     suite_conditions,
 )
-from asym_biped_env.statistics import wilson_interval
+from training.statistics import wilson_interval
 
 
 # ------------------------------------------------------------ no simulation
@@ -72,7 +72,7 @@ def test_parse_env_kwargs():
 
 def test_evaluation_and_cli_import_no_sb3_or_matplotlib():
     # (yaml is not in the list: numba imports it, when installed, to read its own config file)
-    code = ("import sys, asym_biped_env.evaluation, training, training.cli, training.train; "
+    code = ("import sys, training.evaluation, training, training.cli, training.train; "
             "bad = [m for m in ('stable_baselines3', 'torch', 'matplotlib') if m in sys.modules]; "
             "assert not bad, bad")
     proc = subprocess.run([sys.executable, "-c", code], check=False, capture_output=True, text=True, timeout=120)
@@ -167,11 +167,11 @@ def test_full_suite_runs_on_a_tiny_budget(env_kwargs, tmp_path):
 
 
 def test_cli_evaluate_prints_the_short_table(env_kwargs, tmp_path, capsys):
-    from training.cli import standalone_main
+    from training.cli import main
 
     args = ["evaluate", "--episodes", "1", "--seed", "4", "--out", str(tmp_path), "--max-steps", "1", "--no-plots",
             "--env-kwargs", *[f"{k}={v}" for k, v in env_kwargs.items()]]
-    assert standalone_main(args) == 0
+    assert main(args) == 0
     printed = capsys.readouterr().out
     assert "heuristic/x1" in printed and "reference" in printed and "beta0" in printed
     assert json.loads((tmp_path / "results.json").read_text())["seeds"] == [4]
@@ -186,8 +186,8 @@ def test_methods_are_grouped_by_their_method_name():
 
 def test_the_friction_condition_sets_the_friction_coefficient(env_kwargs):
     """At mu = 0.05 the first step of the nominal orbit slips (its friction ratio is 0.35)."""
-    from asym_biped_env.evaluation import run_condition
     from controllers import ZeroAction
+    from training.evaluation import run_condition
 
     kw = {**env_kwargs, "reset_noise": (0.0, 0.0, 0.0)}
     slippery = run_condition(Condition("friction", "heuristic", 1.0, friction=0.05), {"beta0": ZeroAction()}, 1, 0,
@@ -199,8 +199,8 @@ def test_a_mismatched_plant_changes_the_walk(env_kwargs):
     """The mismatch conditions simulate the altered plant in every phase, not only at the
     impacts: a heavier torso moves the section coordinates after one step (it was the nominal
     model's walk, bit for bit, when the phases ignored the plant)."""
-    from asym_biped_env.evaluation import run_condition
     from controllers import ZeroAction
+    from training.evaluation import run_condition
 
     kw = {**env_kwargs, "reset_noise": (0.0, 0.0, 0.0)}
     policies = {"beta0": ZeroAction()}
@@ -213,7 +213,7 @@ def test_a_mismatched_plant_changes_the_walk(env_kwargs):
 
 
 def test_pooled_table_pools_the_seeds_episodes():
-    from asym_biped_env.evaluation import format_pooled_table
+    from training.evaluation import format_pooled_table
 
     def run(steps):
         return {"steps": steps, "success_rate": sum(s >= 50 for s in steps) / len(steps)}

@@ -14,7 +14,7 @@ import pytest
 pytest.importorskip("stable_baselines3")
 yaml = pytest.importorskip("yaml")
 
-from asym_biped_env.evaluation import Condition, load_agent, pretrained_dir, pretrained_names, run_condition
+from training.evaluation import Condition, load_agent, pretrained_dir, pretrained_names, run_condition
 
 
 def test_the_methods_of_the_benchmark_ship():

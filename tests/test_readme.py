@@ -49,7 +49,7 @@ def test_the_readme_names_commands():
 
 @pytest.mark.parametrize("command", _commands())
 def test_readme_command_parses(command):
-    from asym_biped_env.cli import build_parser
+    from training.cli import build_parser
 
     words = _split(command)
     assert words[0] == "asym-biped"
@@ -80,7 +80,7 @@ def test_readme_python_blocks_run_in_order(env_kwargs):
 
 
 def test_readme_quick_start_evaluate_runs(tmp_path, monkeypatch, capsys):
-    from asym_biped_env.cli import main
+    from training.cli import main
 
     monkeypatch.chdir(tmp_path)
     assert "pip install -e . && asym-biped evaluate" in README

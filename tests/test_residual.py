@@ -62,7 +62,7 @@ def test_bad_residual_scale_and_stepping_before_reset_are_refused(env_kwargs):
 def test_the_sb3_adapter_trains_and_evaluates_a_residual_agent(env_kwargs, tmp_path):
     """The CLI's path: make_vec_env(wrapper=...) under PPO, then load_agent applies the reference."""
     pytest.importorskip("stable_baselines3")
-    from asym_biped_env.evaluation import load_agent
+    from training.evaluation import load_agent
     from training.train import TrainConfig, train
 
     result = train(TrainConfig(algo="ppo", total_timesteps=64, n_envs=4, out=str(tmp_path / "run"),

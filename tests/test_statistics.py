@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from asym_biped_env.statistics import aggregate, episode_scores, wilson_interval
+from training.statistics import aggregate, episode_scores, wilson_interval
 
 
 @pytest.mark.parametrize("wins, n", [(0, 10), (3, 10), (10, 10), (97, 100), (1, 1), (25, 50)])

@@ -64,9 +64,9 @@ def test_missing_train_extra_names_the_install_command(monkeypatch, capsys):
     with pytest.raises(MissingExtraError, match="stable-baselines3") as err:
         require_sb3()
     assert INSTALL_HINT in str(err.value) and INSTALL_HINT == 'pip install "asym-biped[train]"'
-    from training.cli import standalone_main
+    from training.cli import main
 
-    assert standalone_main(["train", "--algo", "ppo", "--total-timesteps", "10", "--out", "/nonexistent/x"]) == 1
+    assert main(["train", "--algo", "ppo", "--total-timesteps", "10", "--out", "/nonexistent/x"]) == 1
     assert INSTALL_HINT in capsys.readouterr().err
 
 
@@ -127,7 +127,7 @@ def test_train_parser_has_the_issue_options():
 def test_smoke_train_512_steps_save_load_evaluate(env_kwargs, tmp_path):
     from stable_baselines3 import PPO
 
-    from asym_biped_env.evaluation import evaluate_main, load_agent
+    from training.evaluation import evaluate_main, load_agent
 
     cfg = _config(tmp_path, TINY_PPO, algo="ppo", total_timesteps=512, seed=1, env_kwargs=env_kwargs, n_envs=32,
                   eval_freq=256, checkpoint_freq=256)
@@ -208,7 +208,7 @@ def test_resume_continues_the_step_count(env_kwargs, tmp_path):
 
 @pytest.mark.slow
 def test_sac_with_vecnormalize_saves_stats_and_replay_buffer(env_kwargs, tmp_path):
-    from asym_biped_env.evaluation import load_agent
+    from training.evaluation import load_agent
 
     cfg = _config(tmp_path, TINY_SAC, algo="sac", total_timesteps=48, env_kwargs=env_kwargs, checkpoint_freq=24)
     train(cfg, log=lambda *a: None)

@@ -1,8 +1,10 @@
-"""The ``train`` and ``evaluate`` subcommands of ``asym-biped``.
+"""The ``asym-biped`` command line: :func:`main` is the console script.
 
-``asym_biped_env.cli`` registers them with :func:`add_train_parser` and
-:func:`add_evaluate_parser`. Nothing heavy is imported until a handler runs, and
-``evaluate`` without ``--agent`` needs neither stable-baselines3 nor pyyaml.
+``asym_biped_env.cli`` registers the model's own subcommands (``demo``, ``gait``); this module
+adds those that run a policy or train one (``reproduce``, ``evaluate``, ``animate``, ``train``,
+``search``), since only ``training`` may import both ``controllers`` and the plant. Nothing
+heavy is imported until a handler runs, and ``evaluate`` without ``--agent`` needs neither
+stable-baselines3 nor pyyaml.
 """
 
 from __future__ import annotations
@@ -12,10 +14,11 @@ import pathlib
 import sys
 from collections.abc import Sequence
 
+from asym_biped_env.cli import add_model_commands
 from asym_biped_env.published import PAPER_WALK_STEPS
 
-__all__ = ["add_train_parser", "add_evaluate_parser", "add_search_parser", "add_animate_parser", "animate",
-           "standalone_main"]
+__all__ = ["add_train_parser", "add_evaluate_parser", "add_search_parser", "add_animate_parser",
+           "add_reproduce_parser", "animate", "build_parser", "main"]
 
 
 def _timesteps(text: str) -> int:
@@ -165,8 +168,8 @@ def animate(out: str, steps: int = 10, seed: int = 0, agent: str | None = None, 
     import gymnasium as gym
 
     from asym_biped_env.envs.rendering import write_animation
-    from asym_biped_env.evaluation import load_agent
     from controllers import EventBasedController
+    from training.evaluation import load_agent
 
     if pathlib.Path(out).suffix.lower() not in (".gif", ".mp4"):
         raise ValueError(f"the animation file must end in .gif or .mp4, found {out!r}")
@@ -199,7 +202,7 @@ def animate(out: str, steps: int = 10, seed: int = 0, agent: str | None = None, 
 
 def _cmd_animate(args: argparse.Namespace) -> int:
     def run() -> int:
-        from asym_biped_env.evaluation import parse_env_kwargs
+        from training.evaluation import parse_env_kwargs
 
         animate(args.out, args.steps, args.seed, args.agent, parse_env_kwargs(args.env_kwargs), args.fps)
         return 0
@@ -229,7 +232,7 @@ def add_animate_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
 # ------------------------------------------------------------------- evaluate
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     def run() -> int:
-        from asym_biped_env.evaluation import evaluate_main, parse_env_kwargs
+        from training.evaluation import evaluate_main, parse_env_kwargs
 
         evaluate_main(args.agent or (), suite=args.suite, out=args.out, episodes=args.episodes, seed=args.seed,
                       env_kwargs=parse_env_kwargs(args.env_kwargs), max_steps=args.max_steps,
@@ -266,20 +269,65 @@ def add_evaluate_parser(subparsers: argparse._SubParsersAction) -> argparse.Argu
     return p
 
 
-def standalone_main(argv: Sequence[str] | None = None) -> int:
-    """``python -m training.cli train|evaluate ...`` (the same as ``asym-biped``)."""
-    parser = argparse.ArgumentParser(prog="asym-biped")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    add_train_parser(sub)
-    add_evaluate_parser(sub)
-    add_search_parser(sub)
-    add_animate_parser(sub)
-    args = parser.parse_args(argv)
-    if getattr(args, "func", None) is None:
+# ------------------------------------------------------------------ reproduce
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    import json
+
+    from training.reproduce import reproduce
+
+    results = reproduce(args.out, gait_path=args.gait, n_cycles=args.cycles, plots=not args.no_plots,
+                        basins=not args.no_basins, verbose=not args.quiet)
+    summary = {k: v for k, v in results.items() if not isinstance(v, list)}
+    print(json.dumps(summary, indent=1))
+    print(f"wrote {args.out}/paper_results.json and details.json")
+    return 0
+
+
+def add_reproduce_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Register ``asym-biped reproduce``."""
+    p = subparsers.add_parser("reproduce", help="the paper's closed-loop results on this model (Figs. 6-7)",
+                              description="Spectral radii, event-based designs and 25-cycle walks from the "
+                              "paper's perturbation; writes DIR/paper_results.json, DIR/details.json and PNGs.")
+    p.add_argument("--out", default="results/reproduce", help="output directory (default ./results/reproduce)")
+    p.add_argument("--gait", help="a shipped gait's name (default, paper-x1) or a gait JSON file "
+                                           "(default: the default gait)")
+    p.add_argument("--cycles", type=int, default=PAPER_WALK_STEPS // 2,
+                   help=f"cycles per walk (default {PAPER_WALK_STEPS // 2}, i.e. {PAPER_WALK_STEPS} steps)")
+    p.add_argument("--no-plots", action="store_true", help="skip the phase-portrait PNGs")
+    p.add_argument("--no-basins", action="store_true", help="skip the basin sweeps (the slowest part)")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=_cmd_reproduce)
+    return p
+
+
+# ------------------------------------------------------------------------ main
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="asym-biped",
+        description="Underactuated asymmetric 3-D five-link biped: "
+        "Gymnasium environment and event-based controller.",
+    )
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    add_model_commands(subparsers)
+    add_reproduce_parser(subparsers)
+    add_evaluate_parser(subparsers)
+    add_train_parser(subparsers)
+    add_search_parser(subparsers)
+    add_animate_parser(subparsers)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``asym-biped`` (also ``python -m training`` and ``python -m asym_biped_env``)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)  # unknown subcommand: SystemExit(2)
+    func = getattr(args, "func", None)
+    if func is None:
         parser.print_usage(sys.stderr)
+        print(f"{parser.prog}: error: a subcommand is required", file=sys.stderr)
         return 2
-    return args.func(args)
+    return func(args)
 
 
 if __name__ == "__main__":
-    raise SystemExit(standalone_main())
+    raise SystemExit(main())

@@ -85,7 +85,7 @@ def objective_score(run_dir: pathlib.Path | str, episodes: int = OBJECTIVE_EPISO
                     scales=OBJECTIVE_SCALES) -> dict:
     """A trained agent's (or, for ``"reference"``, the reference policy's) mean share of the steps
     walked over the scales; per-scale figures too."""
-    from asym_biped_env.evaluation import Condition, load_agent, run_condition
+    from training.evaluation import Condition, load_agent, run_condition
 
     agent = "reference" if run_dir == "reference" else load_agent(run_dir)
     per_scale = {}

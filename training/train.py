@@ -387,7 +387,7 @@ def _plain(v):
 
 
 def config_from_args(args) -> TrainConfig:
-    from asym_biped_env.evaluation import parse_env_kwargs
+    from training.evaluation import parse_env_kwargs
 
     fields = TrainConfig.__dataclass_fields__
     values = {k: getattr(args, k) for k in fields if hasattr(args, k) and k != "env_kwargs"}
@@ -400,8 +400,3 @@ def config_from_args(args) -> TrainConfig:
 def asdict_config(cfg: TrainConfig) -> dict:
     return asdict(cfg)
 
-
-if __name__ == "__main__":
-    from training.cli import standalone_main
-
-    raise SystemExit(standalone_main(["train", *sys.argv[1:]]))

@@ -7,8 +7,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from asym_biped_env.constraints.gait import Gait
 from asym_biped_env.constraints.outputs import OutputSelection
-from asym_biped_env.gait.gait import Gait
 from asym_biped_env.hybrid.step import MODES, StepOptions
 from asym_biped_env.params import BipedParams
 from asym_biped_env.published import PAPER_PERTURBATION
@@ -158,7 +158,7 @@ class EnvConfig:
             from asym_biped_env.gait.selection import decoupling_along_orbit
 
             margins = decoupling_along_orbit(self.loaded_gait)
-            if min(margins.values()) < 1e-3:
+            if min(margins.values()) < self.step_options().decoupling_tolerance:
                 raise ValueError(f"outputs='paper' (C1/C2) has no zero dynamics on this gait: the decoupling "
                                  f"matrix is singular along the orbit (smallest singular values {margins})")
 

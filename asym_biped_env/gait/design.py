@@ -315,8 +315,8 @@ def design_gait(problem: GaitDesignProblem, x0: NDArray, max_iterations: int = 6
 
 
 def gait_from_vector(problem: GaitDesignProblem, vector: NDArray):
-    """The :class:`~asym_biped_env.gait.gait.Gait` (actuated outputs) of one decision vector."""
-    from asym_biped_env.gait.gait import Gait
+    """The :class:`~asym_biped_env.constraints.gait.Gait` (actuated outputs) of one decision vector."""
+    from asym_biped_env.constraints.gait import Gait
 
     x1m, x2m, middle = problem.unpack(vector[None])
     model = problem.model

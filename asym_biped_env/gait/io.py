@@ -13,9 +13,9 @@ from importlib import resources
 
 import numpy as np
 
+from asym_biped_env.constraints.gait import Gait
 from asym_biped_env.constraints.outputs import output_matrices, resolve_selection
 from asym_biped_env.constraints.virtual import PhaseSpec, RollProfile
-from asym_biped_env.gait.gait import Gait
 from asym_biped_env.model.biped import BipedModel, Stance
 from asym_biped_env.params import BipedParams
 

@@ -1,6 +1,6 @@
 """Simulations of a gait's nominal orbit: the q2*(theta) profiles of its phases.
 
-:class:`~asym_biped_env.gait.gait.Gait` is data; what needs the hybrid model runs here.
+:class:`~asym_biped_env.constraints.gait.Gait` is data; what needs the hybrid model runs here.
 """
 
 from __future__ import annotations
@@ -9,8 +9,8 @@ from dataclasses import replace
 
 import numpy as np
 
+from asym_biped_env.constraints.gait import Gait
 from asym_biped_env.constraints.virtual import RollProfile, theta_of
-from asym_biped_env.gait.gait import Gait
 from asym_biped_env.hybrid.step import StepOptions, simulate_step
 from asym_biped_env.model.biped import Stance
 

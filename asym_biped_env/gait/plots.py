@@ -6,8 +6,8 @@ import pathlib
 
 import numpy as np
 
+from asym_biped_env.constraints.gait import Gait
 from asym_biped_env.coordinates import Stance, theta_of
-from asym_biped_env.gait.gait import Gait
 from asym_biped_env.hybrid.step import StepOptions, simulate_step
 
 __all__ = ["two_step_trajectory", "plot_gait", "require_matplotlib"]

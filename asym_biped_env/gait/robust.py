@@ -25,9 +25,9 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import optimize
 
+from asym_biped_env.constraints.gait import Gait
 from asym_biped_env.event_design import lqr_weights, periodic_lqr
 from asym_biped_env.gait.design import _INEQUALITY_SCALE, _RESIDUAL_SCALE, GaitDesignProblem, gait_from_vector
-from asym_biped_env.gait.gait import Gait
 from asym_biped_env.hybrid.section import pre_impact_state
 from asym_biped_env.hybrid.step import StepOptions, simulate_steps
 from asym_biped_env.model.biped import Stance

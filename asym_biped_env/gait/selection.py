@@ -17,6 +17,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from asym_biped_env.constraints.gait import Gait
 from asym_biped_env.constraints.outputs import (
     ACTUATED,
     PAPER_C1,
@@ -27,7 +28,6 @@ from asym_biped_env.constraints.outputs import (
     resolve_selection,
 )
 from asym_biped_env.coordinates import N_Q, N_U, Stance, theta_of
-from asym_biped_env.gait.gait import Gait
 from asym_biped_env.hybrid.step import StepOptions, simulate_steps
 from asym_biped_env.motion import output_jacobian_times
 

@@ -14,10 +14,10 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import NDArray
 
+from asym_biped_env.constraints.gait import Gait
 from asym_biped_env.coordinates import N_U, Stance, theta_of
-from asym_biped_env.gait.gait import Gait
 from asym_biped_env.hybrid.section import pre_impact_state
-from asym_biped_env.hybrid.step import StepOptions, simulate_step
+from asym_biped_env.hybrid.step import IMPACT_IMPULSE, NO_LIFT_OFF, StepOptions, simulate_step
 from asym_biped_env.published import PAPER_PERTURBATION, PAPER_WALK_STEPS
 
 __all__ = ["WalkResult", "walk"]
@@ -65,7 +65,7 @@ def walk(gait: Gait, policy: Policy | None = None, deviation: NDArray = PAPER_PE
         beta = np.zeros(N_U) if policy is None else np.asarray(policy(stance, z_prev), dtype=float)
         imp = model.impact(q_m, dq_m, prev)
         if imp.impulse[2] <= 0 or imp.trailing_foot_velocity[2] <= 0:
-            out.failure = "non-positive impact impulse" if imp.impulse[2] <= 0 else "trailing foot does not lift off"
+            out.failure = IMPACT_IMPULSE if imp.impulse[2] <= 0 else NO_LIFT_OFF
             out.steps_before_fall = k
             return out
         r = simulate_step(model, gait.phase(stance), imp.q_plus, imp.dq_plus, beta, mode, options)

@@ -214,9 +214,7 @@ class _PointSet:
             if first[j] == P:
                 continue
             l0 = min(link for link in range(len(frame)) if moves[j, link])
-            # FIXME: a list slice never equals a tuple, so every joint gets a group of its own (correct
-            # values, without the sharing meant here). Kept as written: _generated.py is traced from it.
-            if groups and groups[-1][:2] == (l0, first[j]) and groups[-1][3] == j:  # type: ignore[comparison-overlap]
+            if groups and groups[-1][:2] == [l0, first[j]] and groups[-1][3] == j:
                 groups[-1][3] = j + 1
             else:
                 groups.append([l0, first[j], j, j + 1, int(self.offset[j])])

@@ -28,7 +28,7 @@ coefficient (:data:`LOW_FRICTION`), the full-order mode, each for the heuristic 
 actuated output sets.
 
 Aggregates over the conditions (IQM and mean with stratified-bootstrap intervals, rliable) come
-from :mod:`asym_biped_env.statistics` when the ``stats`` extra is installed.
+from :mod:`training.statistics` when the ``stats`` extra is installed.
 
 Suites: ``"paper"`` (the default of ``asym-biped evaluate``: x1, heuristic outputs),
 ``"quick"`` (the basin sweep, heuristic outputs) and ``"full"`` (everything).
@@ -50,7 +50,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from asym_biped_env.published import PAPER_PERTURBATION, PAPER_WALK_STEPS
-from asym_biped_env.statistics import aggregate, wilson_interval
+from training.statistics import aggregate, wilson_interval
 
 if TYPE_CHECKING:
     from stable_baselines3.common.base_class import BaseAlgorithm

@@ -25,7 +25,7 @@ import numpy as np
 
 from asym_biped_env.hybrid.walk import WalkResult, walk
 from asym_biped_env.model.biped import Stance
-from asym_biped_env.published import PAPER_PERTURBATION
+from asym_biped_env.published import PAPER_PERTURBATION, PAPER_WALK_STEPS
 
 __all__ = ["RESULT_KEYS", "reproduce", "basin_scale", "plot_phase_portraits"]
 
@@ -33,8 +33,8 @@ RESULT_KEYS = ("rho_A_heuristic", "rho_A_actuated", "A", "A_actuated", "m1", "m2
                "rho_Ae_default", "closed_loop", "paper_design_closed_loop", "open_loop", "actuated_closed_loop",
                "full_order_closed_loop")
 
-N_CYCLES = 25
-BASIN_SCALES = (0.05, 0.1, 0.2, 0.3, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0)
+N_CYCLES = PAPER_WALK_STEPS // 2
+BASIN_SEARCH_SCALES = (0.05, 0.1, 0.2, 0.3, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0)
 SMALL_SCALE = 0.1
 CORNER_SCALES = (1.0, 2.0, 3.0)  # x the paper's box: its corners, the 3x aim of the robust gait
 
@@ -44,7 +44,7 @@ def _converging(result: WalkResult) -> dict:
             "final_deviation": result.final_deviation}
 
 
-def basin_scale(gait, policy, n_steps: int = 2 * N_CYCLES, scales=BASIN_SCALES, mode: str = "hzd",
+def basin_scale(gait, policy, n_steps: int = 2 * N_CYCLES, scales=BASIN_SEARCH_SCALES, mode: str = "hzd",
                 tolerance: float = 1e-3) -> float:
     """The largest scale s of the paper's perturbation (over ``scales``, increasing) from which
     the walk completes ``n_steps`` steps and ends within ``tolerance`` of the fixed point,
@@ -156,7 +156,7 @@ def reproduce(out_dir: str | pathlib.Path, gait_path=None, n_cycles: int = N_CYC
         details["basin_scale"] = {"paper": basin_scale(heuristic, paper.beta, n_steps),
                                   "default": basin_scale(heuristic, default.beta, n_steps),
                                   "open_loop": basin_scale(heuristic, None, n_steps),
-                                  "basin_scales_tried": list(BASIN_SCALES)}
+                                  "basin_scales_tried": list(BASIN_SEARCH_SCALES)}
         log(f"basins {details['basin_scale']}")
     details["runtime_s"] = time.perf_counter() - t0
     (out / "paper_results.json").write_text(json.dumps(results, indent=1, default=_json) + "\n")
