@@ -128,7 +128,9 @@ BAD_KWARGS = [
     ("observation_scale", (1.0, 1.0), "3 positive"),
     ("observation_clip", 0.0, "positive"),
     ("dt", -0.01, "positive"),
-    ("plant_params", {"m3": 2.0}, "BipedParams"),
+    ("plant_params", 2.0, "BipedParams"),
+    ("plant_params", {"mass": 2.0}, "unknown BipedParams fields ['mass']"),
+    ("plant_params", {"m3": -2.0}, "m3 must be finite and positive"),
     ("reset_scale_range", (2.0, 1.0), "low <= high"),
     ("reset_scale_range", (0.0, 1.0), "0 < low"),
     ("reset_scale_range", 3.0, "(low, high)"),
@@ -607,6 +609,9 @@ def test_plant_params_simulate_another_robot_on_the_nominal_gait(env_kwargs):
         z[name] = info["z"]
     np.testing.assert_array_equal(z["same"], z["nominal"])
     assert np.max(np.abs(z["heavy"] - z["nominal"])) > 1e-4  # 5 % more torso mass walks differently
+    # The command line's form, the fields that differ, is the same robot.
+    by_fields = gym.make(ENV_ID, plant_params={"m3": 1.05 * params.m3}, **env_kwargs)
+    assert by_fields.unwrapped.config.plant_params == heavy.unwrapped.config.plant_params
     walkers = heavy.unwrapped._walkers  # the impact too is the plant's (it once was the gait's model)
     _, dq_plus = walkers._post_impact(np.array([0]), Stance(int(walkers.stance_prev[0])))
     own = walkers.plant.impact(walkers.q_minus[0], walkers.dq_minus[0], Stance(int(walkers.stance_prev[0])))

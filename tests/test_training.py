@@ -9,7 +9,10 @@ few hundred steps, short episodes (``max_episode_steps``) and small rollouts.
 from __future__ import annotations
 
 import argparse
+import importlib.util
+import json
 import os
+import pathlib
 import signal
 import sys
 
@@ -229,19 +232,22 @@ def test_sac_with_vecnormalize_saves_stats_and_replay_buffer(env_kwargs, tmp_pat
     assert result.num_timesteps == 64
 
 
+def _bench_module(name: str):
+    """benchmarks/<name>.py, imported from its file (the benchmarks are scripts, not a package)."""
+    path = pathlib.Path(__file__).resolve().parent.parent / "benchmarks" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 @pytest.mark.slow
 def test_bench_rl_trains_resumes_ships_and_evaluates_on_a_tiny_budget(env_kwargs, tmp_path):
     """benchmarks/bench_rl.py end to end with every run cut to a few hundred steps."""
-    import importlib.util
-    import json
-    import pathlib
-
     if env_kwargs:
         pytest.skip("bench_rl trains on the shipped gait")
-    path = pathlib.Path(__file__).resolve().parent.parent / "benchmarks" / "bench_rl.py"
-    spec = importlib.util.spec_from_file_location("bench_rl", path)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = _bench_module("bench_rl")
     args = ["--out", str(tmp_path / "runs"), "--steps-scale", "3e-4", "--agents-dir", str(tmp_path / "agents"),
             "--results", str(tmp_path / "results"), "--figure", str(tmp_path / "curves.png"), "--episodes", "1",
             "--suite", "paper"]
@@ -258,3 +264,15 @@ def test_bench_rl_trains_resumes_ships_and_evaluates_on_a_tiny_budget(env_kwargs
     groups = {info["group"] for info in results["methods"].values()}
     assert groups == {"reference", "beta0", "ppo", "sac", "residual-ppo"}
     assert set(results["aggregates"]) == groups
+
+
+def test_bench_mismatch_reach_searches_beta_sequences(tmp_path):
+    """The mismatch-reach benchmark runs on a tiny budget and reports each stage's outcomes."""
+    bench = _bench_module("bench_mismatch_reach")
+    out = tmp_path / "reach.json"
+    assert bench.main(["--beam", "2", "--branch", "3", "--steps", "2", "--mismatch", "torso_mass-20%",
+                       "--json", str(out)]) == 0
+    row = json.loads(out.read_text())["rows"][0]
+    stage = row["stages"][0]
+    assert stage["tried"] == 3 and stage["valid"] + sum(stage["failures"].values()) == 3
+    assert row["steps_reached"] == sum(s["valid"] > 0 for s in row["stages"])

@@ -80,8 +80,10 @@ class AsymBipedEnv(gym.Env):
 
     ## The simulated robot
 
-    ``plant_params`` (a ``BipedParams``) is the robot that is simulated, when it differs from the
-    one the gait was designed for: a model mismatch. The gait, its constraints and the
+    ``plant_params`` (a ``BipedParams``, or a dict of the fields that differ, such as
+    ``{"m3": 4.8}`` or on the command line ``--env-kwargs "plant_params={'m3': 4.8}"``) is the
+    robot that is simulated, when it differs from the one the gait was designed for: a model
+    mismatch. The gait, its constraints and the
     reference gains stay nominal. ``param_noise`` (a relative spread, < 0.5) draws each
     episode's robot around it (or around the gait's robot): each link length, the hip width
     and each mass, uniform within ±spread.

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import pathlib
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
@@ -53,7 +53,7 @@ class EnvConfig:
     reset_noise: tuple = tuple(float(v) for v in PAPER_PERTURBATION)
     outputs: OutputSelection = "heuristic"
     param_noise: float = 0.0
-    plant_params: BipedParams | None = None
+    plant_params: BipedParams | dict[str, float] | None = None  # a dict: the fields that differ, resolved
     reset_scale_range: tuple | None = None
     friction_coefficient: float = 0.6
     torque_limit: float | None = None
@@ -94,8 +94,9 @@ class EnvConfig:
         set_("param_noise", _non_negative("param_noise", self.param_noise))
         if self.param_noise >= 0.5:
             raise ValueError(f"param_noise is a relative spread and must be < 0.5, found {self.param_noise}")
-        if self.plant_params is not None and not isinstance(self.plant_params, BipedParams):
-            raise ValueError(f"plant_params must be None (the gait's own robot) or a BipedParams, found "
+        if self.plant_params is not None and not isinstance(self.plant_params, (BipedParams, dict)):
+            raise ValueError(f"plant_params must be None (the gait's own robot), a BipedParams or a dict of the "
+                             f"BipedParams fields that differ from the gait's robot, found "
                              f"{type(self.plant_params).__name__}")
         if self.reset_scale_range is not None:
             try:
@@ -150,6 +151,11 @@ class EnvConfig:
             raise ValueError("params differ from the gait's design parameters; design a gait for them with "
                              "`asym-biped gait design --params ...`, or use param_noise for mismatch studies")
         set_("loaded_gait", loaded)
+        if isinstance(self.plant_params, dict):  # from the command line: the fields that differ
+            try:
+                set_("plant_params", BipedParams.from_dict({**asdict(loaded.params), **self.plant_params}))
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"plant_params: {exc}") from None
 
     def check_outputs_along_orbit(self) -> None:
         """outputs='paper' (C1/C2) can be singular along a gait's orbit: the env checks it once, by

@@ -58,6 +58,7 @@ class Walkers:
         # The simulated robot: the gait's own, or plant_params (a mismatch: the gait and the
         # reference gains stay nominal); param_noise draws each episode's robot around it.
         plant = config.plant_params
+        assert not isinstance(plant, dict)  # EnvConfig resolves a dict of fields into a BipedParams
         self.plant = self.gait.model if plant is None or plant == self.gait.params else BipedModel(plant)
         self.models = [self.plant] * n
         self.stance_prev = np.full(n, int(Stance.RIGHT))
