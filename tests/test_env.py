@@ -131,6 +131,9 @@ BAD_KWARGS = [
     ("plant_params", 2.0, "BipedParams"),
     ("plant_params", {"mass": 2.0}, "unknown BipedParams fields ['mass']"),
     ("plant_params", {"m3": -2.0}, "m3 must be finite and positive"),
+    ("plant_params", [], "non-empty list"),
+    ("plant_params", [{"m3": 4.4}, 3.0], "non-empty list"),
+    ("plant_params", [{"m3": 4.4}, {"m9": 1.0}], "unknown BipedParams fields ['m9']"),
     ("reset_scale_range", (2.0, 1.0), "low <= high"),
     ("reset_scale_range", (0.0, 1.0), "0 < low"),
     ("reset_scale_range", 3.0, "(low, high)"),
@@ -614,8 +617,8 @@ def test_plant_params_simulate_another_robot_on_the_nominal_gait(env_kwargs):
     assert by_fields.unwrapped.config.plant_params == heavy.unwrapped.config.plant_params
     walkers = heavy.unwrapped._walkers  # the impact too is the plant's (it once was the gait's model)
     _, dq_plus = walkers._post_impact(np.array([0]), Stance(int(walkers.stance_prev[0])))
-    own = walkers.plant.impact(walkers.q_minus[0], walkers.dq_minus[0], Stance(int(walkers.stance_prev[0])))
-    assert walkers.plant.params.m3 == 1.05 * params.m3
+    own = walkers.plants[0].impact(walkers.q_minus[0], walkers.dq_minus[0], Stance(int(walkers.stance_prev[0])))
+    assert walkers.plants[0].params.m3 == 1.05 * params.m3
     np.testing.assert_array_equal(dq_plus[0], own.dq_plus)
 
 

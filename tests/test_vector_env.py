@@ -93,6 +93,24 @@ def test_vector_param_noise_draws_like_single_envs(env_kwargs):
     assert len({m.params for m in vec._walkers.models}) == 3
 
 
+def test_a_list_of_plants_draws_one_per_episode_like_single_envs(env_kwargs):
+    """plant_params=[...]: each episode's robot is one of the list, drawn from its own seed; the
+    vector env steps robots of different plants in one call, each with its own impact."""
+    light, heavy = {"m3": 4.4}, {"m3": 6.6}
+    vec = AsymBipedVectorEnv(8, plant_params=[light, heavy], **env_kwargs)
+    obs, _ = vec.reset(seed=70)
+    masses = [m.params.m3 for m in vec._walkers.models]
+    assert set(masses) == {4.4, 6.6}  # both drawn among 8 robots (seeded: not by chance)
+    action = np.zeros((8, 6), dtype=np.float32)
+    vobs, *_ = vec.step(action)
+    for i in (masses.index(4.4), masses.index(6.6)):
+        single = AsymBipedEnv(plant_params=[light, heavy], **env_kwargs)
+        sobs, _ = single.reset(seed=70 + i)
+        assert single._walkers.models[0].params.m3 == masses[i]
+        np.testing.assert_array_equal(obs[i], sobs)
+        np.testing.assert_allclose(vobs[i], single.step(action[i])[0], rtol=1e-9, atol=1e-9)
+
+
 # ------------------------------------------------- the same per-env semantics
 def test_vector_env_of_one_matches_the_single_env(env_kwargs):
     vec = AsymBipedVectorEnv(1, **env_kwargs)

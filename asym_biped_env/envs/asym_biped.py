@@ -83,7 +83,8 @@ class AsymBipedEnv(gym.Env):
     ``plant_params`` (a ``BipedParams``, or a dict of the fields that differ, such as
     ``{"m3": 4.8}`` or on the command line ``--env-kwargs "plant_params={'m3': 4.8}"``) is the
     robot that is simulated, when it differs from the one the gait was designed for: a model
-    mismatch. The gait, its constraints and the
+    mismatch. A list of robots (``[{"m3": 4.4}, {"m3": 6.6}, {}]``; ``{}`` is the gait's own)
+    trains against several: each episode draws one, uniformly. The gait, its constraints and the
     reference gains stay nominal. ``param_noise`` (a relative spread, < 0.5) draws each
     episode's robot around it (or around the gait's robot): each link length, the hip width
     and each mass, uniform within ±spread.

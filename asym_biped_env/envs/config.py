@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pathlib
 from dataclasses import asdict, dataclass, field
+from typing import Any, cast
 
 import numpy as np
 
@@ -42,6 +43,13 @@ def _non_negative(name, value):
     return v
 
 
+def _robot(gait_params: BipedParams, given: BipedParams | dict[str, float]) -> BipedParams:
+    """A plant_params entry: a BipedParams, or the fields that differ from the gait's robot."""
+    if isinstance(given, BipedParams):
+        return given
+    return BipedParams.from_dict({**asdict(gait_params), **given})
+
+
 @dataclass(frozen=True)
 class EnvConfig:
     """All AsymBiped-v0 keyword arguments, validated (see the env docstring for their meaning)."""
@@ -53,7 +61,9 @@ class EnvConfig:
     reset_noise: tuple = tuple(float(v) for v in PAPER_PERTURBATION)
     outputs: OutputSelection = "heuristic"
     param_noise: float = 0.0
-    plant_params: BipedParams | dict[str, float] | None = None  # a dict: the fields that differ, resolved
+    # A robot, or a list of them (each episode draws one); a dict gives the fields that differ from
+    # the gait's robot. Resolved to a BipedParams or a tuple of them.
+    plant_params: BipedParams | dict[str, float] | list | tuple | None = None
     reset_scale_range: tuple | None = None
     friction_coefficient: float = 0.6
     torque_limit: float | None = None
@@ -94,10 +104,12 @@ class EnvConfig:
         set_("param_noise", _non_negative("param_noise", self.param_noise))
         if self.param_noise >= 0.5:
             raise ValueError(f"param_noise is a relative spread and must be < 0.5, found {self.param_noise}")
-        if self.plant_params is not None and not isinstance(self.plant_params, (BipedParams, dict)):
-            raise ValueError(f"plant_params must be None (the gait's own robot), a BipedParams or a dict of the "
-                             f"BipedParams fields that differ from the gait's robot, found "
-                             f"{type(self.plant_params).__name__}")
+        robots: list[Any] = list(self.plant_params) if isinstance(self.plant_params, (list, tuple)) else [
+            self.plant_params]
+        if self.plant_params is not None and not (robots and all(isinstance(r, (BipedParams, dict)) for r in robots)):
+            raise ValueError(f"plant_params must be None (the gait's own robot), a BipedParams, a dict of the "
+                             f"BipedParams fields that differ from the gait's robot, or a non-empty list of those "
+                             f"(each episode draws one), found {self.plant_params!r}")
         if self.reset_scale_range is not None:
             try:
                 low, high = (_positive("reset_scale_range", v) for v in self.reset_scale_range)
@@ -151,11 +163,12 @@ class EnvConfig:
             raise ValueError("params differ from the gait's design parameters; design a gait for them with "
                              "`asym-biped gait design --params ...`, or use param_noise for mismatch studies")
         set_("loaded_gait", loaded)
-        if isinstance(self.plant_params, dict):  # from the command line: the fields that differ
+        if self.plant_params is not None:
             try:
-                set_("plant_params", BipedParams.from_dict({**asdict(loaded.params), **self.plant_params}))
+                resolved = tuple(_robot(loaded.params, r) for r in robots)
             except (TypeError, ValueError) as exc:
                 raise ValueError(f"plant_params: {exc}") from None
+            set_("plant_params", resolved if isinstance(self.plant_params, (list, tuple)) else resolved[0])
 
     def check_outputs_along_orbit(self) -> None:
         """outputs='paper' (C1/C2) can be singular along a gait's orbit: the env checks it once, by
@@ -167,6 +180,14 @@ class EnvConfig:
             if min(margins.values()) < self.step_options().decoupling_tolerance:
                 raise ValueError(f"outputs='paper' (C1/C2) has no zero dynamics on this gait: the decoupling "
                                  f"matrix is singular along the orbit (smallest singular values {margins})")
+
+    @property
+    def plants(self) -> tuple[BipedParams, ...]:
+        """The simulated robots, of which each episode draws one: plant_params, or the gait's own."""
+        given = self.plant_params
+        robots = given if isinstance(given, tuple) else (self.loaded_gait.params if given is None else given,)
+        assert all(isinstance(r, BipedParams) for r in robots)  # __post_init__ resolved every entry
+        return cast(tuple[BipedParams, ...], robots)
 
     def step_options(self) -> StepOptions:
         return StepOptions(dt=self.dt, friction_coefficient=self.friction_coefficient, torque_limit=self.torque_limit,

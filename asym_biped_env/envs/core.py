@@ -55,12 +55,11 @@ class Walkers:
         self.gait = config.loaded_gait
         self.n = n
         self.options = config.step_options()
-        # The simulated robot: the gait's own, or plant_params (a mismatch: the gait and the
-        # reference gains stay nominal); param_noise draws each episode's robot around it.
-        plant = config.plant_params
-        assert not isinstance(plant, dict)  # EnvConfig resolves a dict of fields into a BipedParams
-        self.plant = self.gait.model if plant is None or plant == self.gait.params else BipedModel(plant)
-        self.models = [self.plant] * n
+        # The simulated robots: the gait's own, or plant_params (a mismatch: the gait and the
+        # reference gains stay nominal), of which each episode draws one when there are several;
+        # param_noise draws each episode's robot around the drawn one.
+        self.plants = [self.gait.model if p == self.gait.params else BipedModel(p) for p in config.plants]
+        self.models = [self.plants[0]] * n
         self.stance_prev = np.full(n, int(Stance.RIGHT))
         self.q_minus = np.zeros((n, N_Q))
         self.dq_minus = np.zeros((n, N_Q))
@@ -69,8 +68,12 @@ class Walkers:
         self.z_star = {s: self.gait.z_star(s) for s in (Stance.LEFT, Stance.RIGHT)}
 
     # ---------------------------------------------------------------- reset
-    def _sample_params(self, rng: np.random.Generator) -> BipedParams:
-        p = self.plant.params
+    def _draw_model(self, rng: np.random.Generator) -> BipedModel:
+        """An episode's robot: one of the plants (drawn when there are several), then param_noise."""
+        plant = self.plants[int(rng.integers(len(self.plants)))] if len(self.plants) > 1 else self.plants[0]
+        return BipedModel(self._sample_params(plant.params, rng)) if self.config.param_noise > 0 else plant
+
+    def _sample_params(self, p: BipedParams, rng: np.random.Generator) -> BipedParams:
         spread = self.config.param_noise
         values = {f: getattr(p, f) * (1.0 + rng.uniform(-spread, spread)) for f in _RANDOMISED}
         return replace(p, **values)
@@ -90,8 +93,7 @@ class Walkers:
         noise = np.asarray(self.config.reset_noise)
         devs = np.empty((len(idx), 3))
         for k, (i, g) in enumerate(zip(idx, rngs)):
-            if self.config.param_noise > 0:
-                self.models[i] = BipedModel(self._sample_params(g))
+            self.models[i] = self._draw_model(g)
             if state is None and perturbation is None:
                 devs[k] = self._episode_scale(g) * g.uniform(-noise, noise, size=3)
         if state is not None:
@@ -128,13 +130,14 @@ class Walkers:
         return float(np.exp(rng.uniform(np.log(low), np.log(high))))
 
     def _groups(self, idx, by_stance=True):
-        """Robots that share a phase (the same coming stance), or one group when not by stance;
-        with param_noise each robot brings its own model, so its own group for the resets."""
+        """Robots that share a phase (the same coming stance), or, for the resets, robots that
+        share a model (with param_noise each robot brings its own)."""
         idx = np.asarray(idx)
         if not by_stance:
-            if self.config.param_noise > 0:
-                return [np.array([i]) for i in idx]
-            return [idx] if len(idx) else []
+            by_model: dict[int, list] = {}
+            for i in idx:
+                by_model.setdefault(id(self.models[i]), []).append(i)
+            return [np.array(group) for group in by_model.values()]
         return [idx[self.stance_prev[idx] == s] for s in (1, 2) if np.any(self.stance_prev[idx] == s)]
 
     # ---------------------------------------------------------- observation
@@ -187,8 +190,9 @@ class Walkers:
 
     def _post_impact(self, group, prev: Stance):
         """Impact and relabeling of the robots' pre-impact states (their own models)."""
-        if self.config.param_noise == 0:
-            imp = self.plant.impact(self.q_minus[group], self.dq_minus[group], prev)
+        first = self.models[group[0]]
+        if all(self.models[i] is first for i in group):
+            imp = first.impact(self.q_minus[group], self.dq_minus[group], prev)
             return imp.q_plus, imp.dq_plus
         q_plus, dq_plus = np.empty((len(group), N_Q)), np.empty((len(group), N_Q))
         for k, i in enumerate(group):
