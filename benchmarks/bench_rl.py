@@ -1,4 +1,4 @@
-"""The RL benchmark: PPO, SAC and residual PPO against the reference policy, in one command.
+"""The RL benchmark: PPO, SAC, residual PPO and SAC on mismatched robots against the reference, in one command.
 
     python benchmarks/bench_rl.py [--out runs/rl] [--jobs 2] [--episodes 50] [--stage all]
                                   [--steps-scale 1.0] [--suite full]
@@ -8,7 +8,9 @@ Stages (``--stage``, default ``all`` runs them in order):
 1. ``train``: every (method, seed) of :data:`METHODS` through ``asym-biped train`` in a fresh
    process (the users' code path), with the shipped hyper-parameters
    (``training/hyperparams/<algo>.yml``, ``residual_<algo>.yml``) and each episode's
-   perturbation drawn log-uniform in 0.1-10x the paper's box. A run that finished is skipped;
+   perturbation drawn log-uniform in 0.1-10x the paper's box; ``sac-mismatch`` also draws each
+   episode's robot among the gait's own and four of the evaluation's mismatches
+   (:data:`MISMATCH_TRAINING`). A run that finished is skipped;
    one that stopped resumes from its last checkpoint, so the command resumes as a whole.
    ``--jobs 2`` trains two runs at once, each with one numba thread.
 2. ``curves``: success rate (episodes that walk all 50 steps) and return of the runs'
@@ -46,11 +48,32 @@ TRAIN_ENV_KWARGS = [f"{key}={value!r}" for key, value in TRAINING_DISTRIBUTION.i
 EVAL_FREQ = 20_000  # walking steps between the runs' evaluations
 EVAL_EPISODES = 32
 CHECKPOINT_FREQ = 50_000
-# method -> (algo, residual scale in rad or None, seeds, walking steps per seed)
+# The robots that sac-mismatch trains against, each episode one: the gait's own and the
+# evaluation's mismatches but the swapped legs, where no beta in the action box walks the first
+# step (benchmarks/bench_mismatch_reach.py).
+MISMATCH_TRAINING = ("torso_mass+20%", "torso_mass-20%", "leg_lengths+5%", "leg_lengths-5%")
+
+
+def mismatch_plants(names=MISMATCH_TRAINING) -> list[dict]:
+    """plant_params for training: ``{}`` (the gait's robot), then each mismatch's changed fields."""
+    from dataclasses import asdict
+
+    from asym_biped_env.envs.config import EnvConfig
+    from training.evaluation import MISMATCHES
+
+    gait_robot = EnvConfig.from_kwargs().loaded_gait.params
+    nominal = asdict(gait_robot)
+    changed = [asdict(MISMATCHES[name](gait_robot)) for name in names]
+    return [{}] + [{k: v for k, v in robot.items() if v != nominal[k]} for robot in changed]
+
+
+# method -> (algo, residual scale in rad or None, seeds, walking steps per seed, env kwargs beyond
+# the training distribution)
 METHODS = {
-    "ppo": ("ppo", None, (0, 1, 2), 1_000_000),
-    "sac": ("sac", None, (0, 1), 200_000),
-    "residual-ppo": ("ppo", DEFAULT_RESIDUAL_SCALE, (0, 1, 2), 500_000),
+    "ppo": ("ppo", None, (0, 1, 2), 1_000_000, {}),
+    "sac": ("sac", None, (0, 1), 200_000, {}),
+    "residual-ppo": ("ppo", DEFAULT_RESIDUAL_SCALE, (0, 1, 2), 500_000, {}),
+    "sac-mismatch": ("sac", None, (0, 1), 200_000, {"plant_params": mismatch_plants}),
 }
 STAGES = ("train", "curves", "ship", "evaluate")
 
@@ -70,13 +93,15 @@ def _steps(method: str, scale: float) -> int:
 
 
 def _train_command(out: pathlib.Path, method: str, seed: int, scale: float) -> list[str]:
-    algo, residual, _, _ = METHODS[method]
+    algo, residual, _, _, extra = METHODS[method]
     steps = _steps(method, scale)
     directory = run_dir(out, method, seed)
+    extra_kwargs = [f"{key}={(value() if callable(value) else value)!r}" for key, value in extra.items()]
     command = [sys.executable, "-m", "asym_biped_env", "train", "--algo", algo, "--seed", str(seed),
                "--out", str(directory), "--total-timesteps", str(steps), "--config", str(_hyperparams(algo, residual)),
                "--eval-freq", str(EVAL_FREQ), "--n-eval-episodes", str(EVAL_EPISODES),
-               "--checkpoint-freq", str(CHECKPOINT_FREQ), "--no-progress", "--env-kwargs", *TRAIN_ENV_KWARGS]
+               "--checkpoint-freq", str(CHECKPOINT_FREQ), "--no-progress", "--env-kwargs", *TRAIN_ENV_KWARGS,
+               *extra_kwargs]
     if residual is not None:
         command += ["--residual-scale", str(residual)]
     checkpoints = sorted((directory / "checkpoints").glob("model_*_steps.zip"),

@@ -155,9 +155,13 @@ class AgentPolicy:
 
     @property
     def method(self) -> str:
-        """The method's name: the algorithm, ``residual-<algo>`` for a residual agent."""
+        """The method's name: the algorithm, ``residual-<algo>`` for a residual agent, and a
+        ``-mismatch`` suffix when it trained against other robots than the gait's (plant_params
+        or param_noise)."""
         name = self.algo or "agent"
-        return f"residual-{name}" if self.residual_scale is not None else name
+        name = f"residual-{name}" if self.residual_scale is not None else name
+        kwargs = self.train_env_kwargs
+        return f"{name}-mismatch" if kwargs.get("plant_params") is not None or kwargs.get("param_noise") else name
 
     def bind(self, config) -> AgentPolicy:
         """Set the evaluation env's units (an EnvConfig), and a residual agent's reference."""

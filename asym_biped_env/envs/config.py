@@ -161,7 +161,8 @@ class EnvConfig:
                              f"controlled variables, found {outputs!r}: {exc}") from None
         if self.params is not None and loaded.params != self.params:
             raise ValueError("params differ from the gait's design parameters; design a gait for them with "
-                             "`asym-biped gait design --params ...`, or use param_noise for mismatch studies")
+                             "`asym-biped gait design --params ...`, or use plant_params or param_noise for mismatch "
+                             "studies")
         set_("loaded_gait", loaded)
         if self.plant_params is not None:
             try:
