@@ -16,7 +16,7 @@ Stages (``--stage``, default ``all`` runs them in order):
 2. ``curves``: success rate (episodes that walk all 50 steps) and return of the runs'
    EvalCallback evaluations against walking steps, mean and std over seeds:
    ``docs/figures/learning_curves.png``.
-3. ``ship``: the best seed of each method (by the search objective of
+3. ``ship``: the best seed of each method of :data:`SHIPPED` (by the search objective of
    :func:`training.search.objective_score`, on seeds the evaluation does not use) is copied
    into ``training/agents/<method>/`` (model, VecNormalize statistics, config).
 4. ``evaluate``: ``asym-biped evaluate --suite full`` with every seed of every method on the same
@@ -75,6 +75,9 @@ METHODS = {
     "residual-ppo": ("ppo", DEFAULT_RESIDUAL_SCALE, (0, 1, 2), 500_000, {}),
     "sac-mismatch": ("sac", None, (0, 1), 200_000, {"plant_params": mismatch_plants}),
 }
+# The methods whose best seed ships as package data (sac-mismatch, an experiment, does not: it
+# walks two of the mismatched robots and not the gait's own; docs/results/rl).
+SHIPPED = ("ppo", "sac", "residual-ppo")
 STAGES = ("train", "curves", "ship", "evaluate")
 
 
@@ -196,7 +199,7 @@ def stage_curves(out: pathlib.Path, methods, figure: pathlib.Path) -> None:
 def stage_ship(out: pathlib.Path, methods, agents_dir: pathlib.Path) -> None:
     from training.search import objective_score
 
-    for method in methods:
+    for method in (m for m in methods if m in SHIPPED):
         scores = {}
         for seed in METHODS[method][2]:
             directory = run_dir(out, method, seed)

@@ -255,7 +255,8 @@ def test_bench_rl_trains_resumes_ships_and_evaluates_on_a_tiny_budget(env_kwargs
     done = sorted(p.parent.name + "/" + p.parent.parent.name for p in (tmp_path / "runs").glob("*/*/done.json"))
     assert len(done) == sum(len(seeds) for _, _, seeds, _, _ in bench.METHODS.values()) == 10
     assert bench.main(args) == 0  # every run is done: the train stage is skipped, the rest runs
-    for method in bench.METHODS:
+    assert sorted(p.name for p in (tmp_path / "agents").iterdir()) == sorted(bench.SHIPPED)
+    for method in bench.SHIPPED:
         shipped = tmp_path / "agents" / method
         assert (shipped / "model.zip").exists() and (shipped / "config.yml").exists()
         selection = json.loads((shipped / "selection.json").read_text())

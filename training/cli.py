@@ -285,13 +285,14 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 def add_reproduce_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Register ``asym-biped reproduce``."""
-    p = subparsers.add_parser("reproduce", help="the paper's closed-loop results on this model (Figs. 6-7)",
-                              description="Spectral radii, event-based designs and 25-cycle walks from the "
-                              "paper's perturbation; writes DIR/paper_results.json, DIR/details.json and PNGs.")
+    p = subparsers.add_parser(
+        "reproduce", help="the paper's closed-loop results on this model (Figs. 6-7)",
+        description=f"Spectral radii, event-based designs and {PAPER_WALK_STEPS // 2}-cycle walks from the paper's "
+        "perturbation; writes DIR/paper_results.json, DIR/details.json and PNGs.")
     p.add_argument("--out", default="results/reproduce", help="output directory (default ./results/reproduce)")
     p.add_argument("--gait", help="a shipped gait's name (default, paper-x1) or a gait JSON file "
                                            "(default: the default gait)")
-    p.add_argument("--cycles", type=int, default=PAPER_WALK_STEPS // 2,
+    p.add_argument("--cycles", type=_positive_int, default=PAPER_WALK_STEPS // 2,
                    help=f"cycles per walk (default {PAPER_WALK_STEPS // 2}, i.e. {PAPER_WALK_STEPS} steps)")
     p.add_argument("--no-plots", action="store_true", help="skip the phase-portrait PNGs")
     p.add_argument("--no-basins", action="store_true", help="skip the basin sweeps (the slowest part)")
