@@ -74,6 +74,9 @@ METHODS = {
     "sac": ("sac", None, (0, 1), 200_000, {}),
     "residual-ppo": ("ppo", DEFAULT_RESIDUAL_SCALE, (0, 1, 2), 500_000, {}),
     "sac-mismatch": ("sac", None, (0, 1), 200_000, {"plant_params": mismatch_plants}),
+    # The same with the last two steps' deviations and actions in the observation, from which a
+    # policy can tell the robots apart.
+    "sac-mismatch-h2": ("sac", None, (0, 1), 200_000, {"plant_params": mismatch_plants, "history_steps": 2}),
 }
 # The methods whose best seed ships as package data (sac-mismatch, an experiment, does not: it
 # walks two of the mismatched robots and not the gait's own; docs/results/rl).

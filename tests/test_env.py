@@ -138,6 +138,10 @@ BAD_KWARGS = [
     ("reset_scale_range", (0.0, 1.0), "0 < low"),
     ("reset_scale_range", 3.0, "(low, high)"),
     ("reset_scale_range", (0.1, 1.0, 10.0), "(low, high)"),
+    ("history_steps", -1, "0..10"),
+    ("history_steps", 11, "0..10"),
+    ("history_steps", 1.5, "whole number"),
+    ("history_steps", True, "whole number"),
     ("not_an_argument", 1, "expected some of"),
 ]
 
@@ -638,3 +642,28 @@ def test_reset_scale_range_draws_each_episode_its_multiple(env_kwargs):
     spread = np.abs(deviations(reset_scale_range=(0.1, 10.0))).max(axis=1)
     assert spread.max() <= 10.0 and spread.min() < 0.1 and np.mean(spread > 1.0) > 0.3  # log-uniform: half above 1
     assert np.abs(deviations()).max() <= 1.0  # the default: the box itself
+
+
+def test_history_steps_append_the_earlier_steps_deviation_and_action(env_kwargs):
+    """history_steps=2: after the stance, each earlier step's scaled deviation at its start and
+    its action, the latest first; zeros before the episode's first steps and after a reset."""
+    e = gym.make(ENV_ID, history_steps=2, reset_noise=(0.001, 0.005, 0.005), **env_kwargs)
+    assert e.observation_space.shape == (5 + 2 * 9,)
+    obs0, _ = e.reset(seed=5)
+    np.testing.assert_array_equal(obs0[5:], 0.0)
+    a1, a2 = np.full(6, 0.01, np.float32), np.full(6, -0.02, np.float32)
+    obs1, *_ = e.step(a1)
+    np.testing.assert_array_equal(obs1[5:8], obs0[:3])
+    np.testing.assert_allclose(obs1[8:14], a1, rtol=1e-6)
+    np.testing.assert_array_equal(obs1[14:], 0.0)
+    obs2, _, terminated, _, _ = e.step(a2)
+    assert not terminated
+    np.testing.assert_array_equal(obs2[5:8], obs1[:3])
+    np.testing.assert_allclose(obs2[8:14], a2, rtol=1e-6)
+    np.testing.assert_array_equal(obs2[14:], obs1[5:14])
+    plain = gym.make(ENV_ID, reset_noise=(0.001, 0.005, 0.005), **env_kwargs)  # no history: the same walk
+    plain.reset(seed=5)
+    plain.step(a1)
+    np.testing.assert_array_equal(obs2[:5], plain.step(a2)[0])
+    obs3, _ = e.reset(seed=5)
+    np.testing.assert_array_equal(obs3, obs0)

@@ -79,7 +79,7 @@ def test_evaluation_and_cli_import_no_sb3_or_matplotlib():
     assert proc.returncode == 0, proc.stderr
 
 
-def test_evaluate_parser_has_the_issue_options():
+def test_evaluate_parser_has_the_suite_options():
     import argparse
 
     from training.cli import add_evaluate_parser
@@ -226,3 +226,45 @@ def test_pooled_table_pools_the_seeds_episodes():
     assert lines[-1] == (f"| c | 75 % [{100 * ref_low:.0f}, {100 * ref_high:.0f}] | "
                          f"38 % [{100 * low:.0f}, {100 * high:.0f}] |")
     assert lines[2] == "| condition | reference | ppo (2) |"
+
+
+class _RecordingModel:
+    """An SB3-like model that records what it was given and returns zero actions."""
+
+    def __init__(self):
+        self.seen: list[np.ndarray] = []
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=True):
+        self.seen.append(np.array(obs))
+        return np.zeros((len(obs), 6)), state
+
+
+def test_an_agent_reads_its_own_history_in_its_training_units(env_kwargs):
+    """An agent trained with history_steps=1, at half the observation scale and twice the beta
+    scale, sees the first 14 entries of an observation that holds 2 earlier steps, with every
+    deviation and action converted to its training units."""
+    from asym_biped_env.envs.config import EnvConfig
+    from training.evaluation import AgentPolicy
+
+    config = EnvConfig.from_kwargs(**env_kwargs, history_steps=2)
+    scale = np.asarray(config.observation_scale)
+    model = _RecordingModel()
+    agent = AgentPolicy(model, train_env_kwargs={"history_steps": 1, "observation_scale": list(2 * scale),
+                                                 "beta_scale": 2 * config.beta_scale}).bind(config)
+    obs = np.arange(23, dtype=np.float32)[None] / 10
+    agent.predict(obs)
+    seen = model.seen[0][0]
+    assert seen.shape == (14,)
+    np.testing.assert_allclose(seen[:3], obs[0, :3] / 2, rtol=1e-6)  # the current deviation
+    np.testing.assert_allclose(seen[3:5], obs[0, 3:5])  # the stance
+    np.testing.assert_allclose(seen[5:8], obs[0, 5:8] / 2, rtol=1e-6)  # the earlier step's deviation
+    np.testing.assert_allclose(seen[8:14], obs[0, 8:14] / 2, rtol=1e-6)  # and its action
+
+
+def test_a_condition_gives_every_agent_the_history_it_trained_with(env_kwargs):
+    from training.evaluation import AgentPolicy, run_condition
+
+    model = _RecordingModel()
+    agent = AgentPolicy(model, train_env_kwargs={"history_steps": 2})
+    run_condition(Condition("paper"), {"reference": "reference", "agent": agent}, 2, 0, env_kwargs, max_steps=1)
+    assert model.seen[0].shape == (2, 23)

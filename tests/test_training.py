@@ -253,7 +253,7 @@ def test_bench_rl_trains_resumes_ships_and_evaluates_on_a_tiny_budget(env_kwargs
             "--suite", "paper"]
     assert bench.main([*args, "--stage", "train"]) == 0
     done = sorted(p.parent.name + "/" + p.parent.parent.name for p in (tmp_path / "runs").glob("*/*/done.json"))
-    assert len(done) == sum(len(seeds) for _, _, seeds, _, _ in bench.METHODS.values()) == 10
+    assert len(done) == sum(len(seeds) for _, _, seeds, _, _ in bench.METHODS.values()) == 12
     assert bench.main(args) == 0  # every run is done: the train stage is skipped, the rest runs
     assert sorted(p.name for p in (tmp_path / "agents").iterdir()) == sorted(bench.SHIPPED)
     for method in bench.SHIPPED:
@@ -263,7 +263,7 @@ def test_bench_rl_trains_resumes_ships_and_evaluates_on_a_tiny_budget(env_kwargs
         assert selection["best_seed"] in bench.METHODS[method][2]
     results = json.loads((tmp_path / "results" / "results.json").read_text())
     groups = {info["group"] for info in results["methods"].values()}
-    assert groups == {"reference", "beta0", "ppo", "sac", "residual-ppo", "sac-mismatch"}
+    assert groups == {"reference", "beta0", *bench.METHODS}
     assert set(results["aggregates"]) == groups
 
 

@@ -112,9 +112,10 @@ def test_a_list_of_plants_draws_one_per_episode_like_single_envs(env_kwargs):
 
 
 # ------------------------------------------------- the same per-env semantics
-def test_vector_env_of_one_matches_the_single_env(env_kwargs):
-    vec = AsymBipedVectorEnv(1, **env_kwargs)
-    single = gym.make(ENV_ID, **env_kwargs)
+@pytest.mark.parametrize("history_steps", [0, 2])
+def test_vector_env_of_one_matches_the_single_env(env_kwargs, history_steps):
+    vec = AsymBipedVectorEnv(1, history_steps=history_steps, **env_kwargs)
+    single = gym.make(ENV_ID, history_steps=history_steps, **env_kwargs)
     vobs, _ = vec.reset(seed=4)
     sobs, _ = single.reset(seed=4)
     np.testing.assert_array_equal(vobs[0], sobs)

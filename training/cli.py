@@ -173,9 +173,13 @@ def animate(out: str, steps: int = 10, seed: int = 0, agent: str | None = None, 
 
     if pathlib.Path(out).suffix.lower() not in (".gif", ".mp4"):
         raise ValueError(f"the animation file must end in .gif or .mp4, found {out!r}")
-    env = gym.make("AsymBiped-v0", render_mode="rgb_array_list", max_episode_steps=steps, **(env_kwargs or {}))
+    loaded = load_agent(agent) if agent else None
+    kwargs = dict(env_kwargs or {})
+    if loaded is not None:  # its observations, with the earlier steps it trained with
+        kwargs["history_steps"] = max(kwargs.get("history_steps", 0), loaded.history_steps)
+    env = gym.make("AsymBiped-v0", render_mode="rgb_array_list", max_episode_steps=steps, **kwargs)
     config = env.unwrapped.config  # type: ignore[attr-defined]
-    policy = load_agent(agent).bind(config) if agent else EventBasedController.from_env(env)
+    policy = loaded.bind(config) if loaded is not None else EventBasedController.from_env(env)
     obs, _ = env.reset(seed=seed)
 
     def rendered() -> list:

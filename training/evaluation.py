@@ -49,6 +49,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from asym_biped_env.envs.core import HISTORY_DIM, OBS_DIM
 from asym_biped_env.published import PAPER_PERTURBATION, PAPER_WALK_STEPS
 from training.statistics import aggregate, wilson_interval
 
@@ -154,14 +155,20 @@ class AgentPolicy:
         self._reference = None
 
     @property
+    def history_steps(self) -> int:
+        """The earlier steps its observations held in training (the env's ``history_steps``)."""
+        return int(self.train_env_kwargs.get("history_steps", 0))
+
+    @property
     def method(self) -> str:
         """The method's name: the algorithm, ``residual-<algo>`` for a residual agent, and a
         ``-mismatch`` suffix when it trained against other robots than the gait's (plant_params
-        or param_noise)."""
+        or param_noise), and ``-h<k>`` when its observations held k earlier steps."""
         name = self.algo or "agent"
         name = f"residual-{name}" if self.residual_scale is not None else name
         kwargs = self.train_env_kwargs
-        return f"{name}-mismatch" if kwargs.get("plant_params") is not None or kwargs.get("param_noise") else name
+        name = f"{name}-mismatch" if kwargs.get("plant_params") is not None or kwargs.get("param_noise") else name
+        return f"{name}-h{self.history_steps}" if self.history_steps else name
 
     def bind(self, config) -> AgentPolicy:
         """Set the evaluation env's units (an EnvConfig), and a residual agent's reference."""
@@ -173,12 +180,21 @@ class AgentPolicy:
         return self
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
-        obs = np.array(observation, dtype=np.float32, copy=True)
-        if self._eval_scale is not None:
+        # Its own history: an evaluation env may hold more earlier steps (for another agent).
+        size = OBS_DIM + HISTORY_DIM * self.history_steps
+        obs = np.array(np.asarray(observation)[..., :size], dtype=np.float32, copy=True)
+        if self._eval_scale is not None and self._eval_beta is not None:
             train_scale = np.broadcast_to(np.asarray(self.train_env_kwargs.get("observation_scale", self._eval_scale),
                                                      float), (3,))
             clip = float(self.train_env_kwargs.get("observation_clip", self._eval_clip))
-            obs[..., :3] = np.clip(obs[..., :3] * self._eval_scale / train_scale, -clip, clip)
+            eval_beta = self._eval_beta
+            train_beta = float(self.train_env_kwargs.get("beta_scale", eval_beta))
+            earlier = [OBS_DIM + HISTORY_DIM * k for k in range(self.history_steps)]
+            for start in [0, *earlier]:  # the deviations: the current one, then each earlier step's
+                obs[..., start:start + 3] = np.clip(obs[..., start:start + 3] * self._eval_scale / train_scale,
+                                                    -clip, clip)
+            for start in earlier:  # and each earlier step's action, in the training's beta units
+                obs[..., start + 3:start + HISTORY_DIM] *= eval_beta / train_beta
         if self.vecnormalize is not None:
             obs = self.vecnormalize.normalize_obs(obs)
         actions, state = self.model.predict(obs, state=state, episode_start=episode_start,
@@ -400,6 +416,9 @@ def run_condition(cond: Condition, policies: dict, episodes: int, seed: int, env
     from asym_biped_env.envs.config import EnvConfig
 
     kw = dict(env_kwargs or {})
+    # Observations long enough for every agent's history (each reads its own part).
+    histories = [getattr(policy, "history_steps", 0) for policy in policies.values()]
+    kw["history_steps"] = max([kw.get("history_steps", 0), *histories])
     base_noise = np.broadcast_to(np.asarray(kw.pop("reset_noise", PAPER_PERTURBATION), float), (3,))
     kw.update(outputs=cond.outputs, mode=cond.mode, reset_noise=tuple(cond.scale * base_noise))
     if cond.friction is not None:

@@ -9,7 +9,7 @@ import numpy as np
 from gymnasium import spaces
 
 from asym_biped_env.envs.config import EnvConfig
-from asym_biped_env.envs.core import OBS_DIM, Walkers, reward_terms, validate_actions
+from asym_biped_env.envs.core import Walkers, observation_size, reward_terms, validate_actions
 from asym_biped_env.envs.rendering import Pose, WalkTrack, render_frame
 from asym_biped_env.model.biped import N_U, Stance
 
@@ -58,6 +58,12 @@ class AsymBipedEnv(gym.Env):
 
     Entries 0-2 are the section deviation ``z_{v-1} - z*_{v-1}`` of the step that just ended,
     divided by ``observation_scale`` and clipped. The reference policy needs nothing else.
+
+    ``history_steps=k`` (0..10, default 0) appends 9 entries for each of the k steps before,
+    the latest first: the scaled deviation that the step started from (3) and its action (6);
+    zeros before the episode's first steps. The shape is then ``(5 + 9 k,)``. A memoryless
+    policy cannot tell apart robots that show it the same deviation (a ``plant_params`` list);
+    the earlier steps show how the robot answered its actions.
 
     ## Rewards
 
@@ -114,7 +120,8 @@ class AsymBipedEnv(gym.Env):
     (left names, right names), param_noise=0.0, plant_params=None, reset_scale_range=None,
     friction_coefficient=0.6, torque_limit=None,
     alive_bonus=1.0, deviation_weight=0.1, beta_weight=0.1, fall_penalty=10.0,
-    observation_scale=(0.05, 0.25, 0.25), observation_clip=10.0, dt=None, render_mode=None)``.
+    observation_scale=(0.05, 0.25, 0.25), observation_clip=10.0, history_steps=0, dt=None,
+    render_mode=None)``.
 
     ## Version History
 
@@ -136,7 +143,7 @@ class AsymBipedEnv(gym.Env):
                                             record_dt=1.0 / self.metadata["render_fps"])
         self._track = WalkTrack()
         clip = self.config.observation_clip
-        self.observation_space = spaces.Box(-clip, clip, (OBS_DIM,), np.float32)
+        self.observation_space = spaces.Box(-clip, clip, (observation_size(self.config),), np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, (N_U,), np.float32)
         self._needs_reset = True
 

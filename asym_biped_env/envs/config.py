@@ -43,6 +43,9 @@ def _non_negative(name, value):
     return v
 
 
+MAX_HISTORY_STEPS = 10
+
+
 def _robot(gait_params: BipedParams, given: BipedParams | dict[str, float]) -> BipedParams:
     """A plant_params entry: a BipedParams, or the fields that differ from the gait's robot."""
     if isinstance(given, BipedParams):
@@ -73,6 +76,7 @@ class EnvConfig:
     fall_penalty: float = 10.0
     observation_scale: tuple = DEFAULT_OBSERVATION_SCALE
     observation_clip: float = 10.0
+    history_steps: int = 0  # earlier steps appended to the observation: (deviation, action) each
     dt: float | None = None
     loaded_gait: Gait = field(init=False, repr=False, compare=False)  # set by __post_init__
 
@@ -133,6 +137,11 @@ class EnvConfig:
             raise ValueError(f"observation_scale must be 3 positive numbers, found {self.observation_scale!r}")
         set_("observation_scale", tuple(float(v) for v in scale))
         set_("observation_clip", _positive("observation_clip", self.observation_clip))
+        if not (isinstance(self.history_steps, (int, np.integer)) and not isinstance(self.history_steps, bool)
+                and 0 <= self.history_steps <= MAX_HISTORY_STEPS):
+            raise ValueError(f"history_steps must be a whole number of steps in 0..{MAX_HISTORY_STEPS}, found "
+                             f"{self.history_steps!r}")
+        set_("history_steps", int(self.history_steps))
         if self.dt is not None:
             set_("dt", _positive("dt", self.dt))
         outputs = self.outputs

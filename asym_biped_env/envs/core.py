@@ -19,9 +19,15 @@ from asym_biped_env.hybrid.step import section_coordinates, simulate_steps
 from asym_biped_env.model.biped import N_Q, BipedModel, Stance
 from asym_biped_env.params import BipedParams
 
-__all__ = ["Walkers", "OBS_DIM", "reward_terms", "validate_actions"]
+__all__ = ["Walkers", "OBS_DIM", "HISTORY_DIM", "observation_size", "reward_terms", "validate_actions"]
 
 OBS_DIM = 5  # (z - z*) / scale (3), one-hot of the stance that starts (2)
+HISTORY_DIM = 3 + 6  # per earlier step (history_steps): its starting (z - z*) / scale, its action
+
+
+def observation_size(config: EnvConfig) -> int:
+    """Entries of an observation: OBS_DIM, then HISTORY_DIM per step of history."""
+    return OBS_DIM + HISTORY_DIM * config.history_steps
 _RANDOMISED = ("L1", "L2", "L3", "L4", "L5", "W", "m1", "m2", "m3", "m4", "m5")
 
 
@@ -66,6 +72,9 @@ class Walkers:
         self.z_prev = np.zeros((n, 3))
         self.scale = np.asarray(config.observation_scale)
         self.z_star = {s: self.gait.z_star(s) for s in (Stance.LEFT, Stance.RIGHT)}
+        # The latest step first: the scaled deviation it started from and its action (zeros before
+        # the episode's first steps).
+        self.history = np.zeros((n, config.history_steps, HISTORY_DIM))
 
     # ---------------------------------------------------------------- reset
     def _draw_model(self, rng: np.random.Generator) -> BipedModel:
@@ -121,6 +130,7 @@ class Walkers:
                 self.q_minus[group], self.dq_minus[group] = q, dq
             self.z_prev[idx] = z
         self.stance_prev[idx] = int(Stance.RIGHT)
+        self.history[idx] = 0.0
 
     def _episode_scale(self, rng: np.random.Generator) -> float:
         """The episode's multiple of reset_noise: 1, or log-uniform in reset_scale_range."""
@@ -148,18 +158,29 @@ class Walkers:
 
     def observation(self) -> NDArray:
         clip = self.config.observation_clip
-        obs = np.empty((self.n, OBS_DIM), dtype=np.float32)
+        obs = np.empty((self.n, observation_size(self.config)), dtype=np.float32)
         obs[:, :3] = np.clip(self.scaled_deviation(), -clip, clip)
         next_left = self.stance_prev == 2
         obs[:, 3] = next_left
         obs[:, 4] = ~next_left
+        obs[:, OBS_DIM:] = self.history.reshape(self.n, -1)
         return obs
+
+    def _remember(self, idx: NDArray, beta: NDArray) -> None:
+        """Push each stepping robot's (scaled deviation, action) into its history."""
+        if self.config.history_steps == 0:
+            return
+        clip = self.config.observation_clip
+        self.history[idx, 1:] = self.history[idx, :-1]
+        self.history[idx, 0, :3] = np.clip(self.scaled_deviation(idx), -clip, clip)
+        self.history[idx, 0, 3:] = np.clip(beta / self.config.beta_scale, -clip, clip)
 
     # ----------------------------------------------------------------- step
     def step(self, beta: NDArray, idx=None) -> dict:
         """One walking step of robots ``idx`` (default all) with beta (len(idx), 6)."""
         idx = np.arange(self.n) if idx is None else np.asarray(idx)
         n = len(idx)
+        self._remember(idx, beta)
         out: dict[str, Any] = {"failure": [None] * n, "step_time": np.zeros(n), "max_friction_ratio": np.zeros(n),
                "min_normal_force": np.zeros(n), "peak_torque": np.zeros(n), "stance": np.zeros(n, dtype=int),
                "z": np.full((n, 3), np.nan)}

@@ -19,7 +19,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from asym_biped_env.envs.config import EnvConfig
-from asym_biped_env.envs.core import OBS_DIM, Walkers, reward_terms, validate_actions
+from asym_biped_env.envs.core import Walkers, observation_size, reward_terms, validate_actions
 from asym_biped_env.model.biped import N_U
 from asym_biped_env.published import PAPER_WALK_STEPS
 
@@ -41,7 +41,7 @@ class AsymBipedVectorEnv(VectorEnv):
         self.num_envs = int(num_envs)
         self.max_episode_steps = max_episode_steps
         clip = self.config.observation_clip
-        self.single_observation_space = spaces.Box(-clip, clip, (OBS_DIM,), np.float32)
+        self.single_observation_space = spaces.Box(-clip, clip, (observation_size(self.config),), np.float32)
         self.single_action_space = spaces.Box(-1.0, 1.0, (N_U,), np.float32)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
