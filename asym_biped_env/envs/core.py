@@ -25,10 +25,12 @@ OBS_DIM = 5  # (z - z*) / scale (3), one-hot of the stance that starts (2)
 HISTORY_DIM = 3 + 6  # per earlier step (history_steps): its starting (z - z*) / scale, its action
 
 
+_RANDOMISED = ("L1", "L2", "L3", "L4", "L5", "W", "m1", "m2", "m3", "m4", "m5")
+
+
 def observation_size(config: EnvConfig) -> int:
     """Entries of an observation: OBS_DIM, then HISTORY_DIM per step of history."""
     return OBS_DIM + HISTORY_DIM * config.history_steps
-_RANDOMISED = ("L1", "L2", "L3", "L4", "L5", "W", "m1", "m2", "m3", "m4", "m5")
 
 
 def validate_actions(actions, shape: tuple) -> tuple[NDArray, NDArray]:
