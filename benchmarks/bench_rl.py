@@ -180,7 +180,9 @@ def stage_curves(out: pathlib.Path, methods, figure: pathlib.Path) -> None:
         for ax, index, scale in ((ax_s, 1, 100.0), (ax_r, 2, 1.0)):
             values = np.stack([r[index][:n] for r in runs]) * scale
             mean, std = values.mean(axis=0), values.std(axis=0)
-            ax.plot(t, mean, color=f"C{k}", label=f"{method} ({len(runs)} seeds)")
+            robots = METHODS[method][4].get("plant_params")
+            on = f"; on its {len(robots())} robots" if robots else ""  # the evaluations' robots are its own
+            ax.plot(t, mean, color=f"C{k}", label=f"{method} ({len(runs)} seeds{on})")
             ax.fill_between(t, mean - std, mean + std, color=f"C{k}", alpha=0.2)
     ref = reference_on_training_distribution()
     ax_s.axhline(100 * ref["success_rate"], color="k", ls="--", lw=1,
