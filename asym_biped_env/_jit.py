@@ -122,7 +122,7 @@ class _FirstCompileNotice(numba.core.event.Listener):
         module = getattr(getattr(event.data.get("dispatcher"), "py_func", None), "__module__", "") or ""
         if not self.announced and module.startswith("asym_biped_env"):
             type(self).announced = True
-            print(f"asym-biped: compiling the simulation kernels for this machine (a minute or two); this "
+            print(f"asym-biped: compiling the simulation kernels for this machine (two to three minutes); this "
                   f"happens once, they are cached in {_CONFIG.CACHE_DIR}", file=sys.stderr, flush=True)
 
     def on_end(self, event):
