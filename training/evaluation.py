@@ -66,7 +66,7 @@ CONTRACTION_FLOOR = 1e-3  # scaled deviation norm below which the per-cycle cont
 BASIN_SCALES = (0.1, 0.3, 1, 2, 3, 5, 10, 20)  # x the paper perturbation box (3: the aim of the robust gait)
 SUITES = ("paper", "quick", "full")
 OUTPUT_SETS = ("heuristic", "actuated")
-# name -> (description, function BipedParams -> BipedParams)
+# name -> the mismatched robot, a function of the gait's BipedParams
 MISMATCHES = {
     "torso_mass+20%": lambda p: replace(p, m3=1.2 * p.m3),
     "torso_mass-20%": lambda p: replace(p, m3=0.8 * p.m3),
@@ -139,7 +139,8 @@ class AgentPolicy:
     the run's ``config.yml``), observations and actions are converted, so beta means the
     same in radians. VecNormalize statistics are applied when the run saved them. A residual
     agent (``residual_scale`` in its run) acts as beta = beta_ref(z) + residual_scale * action,
-    with the reference designed for the evaluation env.
+    with the reference designed for the evaluation env. An agent that trained with
+    ``history_steps`` reads its own part of an observation that may hold more earlier steps.
     """
 
     def __init__(self, model, obs_rms=None, train_env_kwargs: dict | None = None, path: str = "", algo: str = "",
