@@ -162,7 +162,9 @@ def test_full_suite_runs_on_a_tiny_budget(env_kwargs, tmp_path):
     for outputs in ("heuristic", "actuated"):
         assert f"{outputs}/x1/full" in names
         assert f"{outputs}/x1/swapped_asymmetry" in names
-    assert len(results["methods"]["reference"]["designs"]) == 2  # one design per output set, nominal model
+    # The reference is designed on the nominal model, once per output set and set of step options:
+    # the default friction and the friction condition's, for each of the two output sets.
+    assert len(results["methods"]["reference"]["designs"]) == 4
     assert json.loads((tmp_path / "results.json").read_text())["suite"] == "full"
 
 
