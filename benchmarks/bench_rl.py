@@ -73,10 +73,10 @@ METHODS = {
     "ppo": ("ppo", None, (0, 1, 2), 1_000_000, {}),
     "sac": ("sac", None, (0, 1), 200_000, {}),
     "residual-ppo": ("ppo", DEFAULT_RESIDUAL_SCALE, (0, 1, 2), 500_000, {}),
-    "sac-mismatch": ("sac", None, (0, 1), 200_000, {"plant_params": mismatch_plants}),
+    "sac-mismatch": ("sac", None, (0, 1), 200_000, {"plant_params": mismatch_plants()}),
     # The same with the last two steps' deviations and actions in the observation, from which a
     # policy can tell the robots apart.
-    "sac-mismatch-h2": ("sac", None, (0, 1), 200_000, {"plant_params": mismatch_plants, "history_steps": 2}),
+    "sac-mismatch-h2": ("sac", None, (0, 1), 200_000, {"plant_params": mismatch_plants(), "history_steps": 2}),
 }
 # The methods whose best seed ships as package data (sac-mismatch, an experiment, does not: it
 # walks two of the mismatched robots and not the gait's own; docs/results/rl).
@@ -102,7 +102,7 @@ def _train_command(out: pathlib.Path, method: str, seed: int, scale: float) -> l
     algo, residual, _, _, extra = METHODS[method]
     steps = _steps(method, scale)
     directory = run_dir(out, method, seed)
-    extra_kwargs = [f"{key}={(value() if callable(value) else value)!r}" for key, value in extra.items()]
+    extra_kwargs = [f"{key}={value!r}" for key, value in extra.items()]
     command = [sys.executable, "-m", "asym_biped_env", "train", "--algo", algo, "--seed", str(seed),
                "--out", str(directory), "--total-timesteps", str(steps), "--config", str(_hyperparams(algo, residual)),
                "--eval-freq", str(EVAL_FREQ), "--n-eval-episodes", str(EVAL_EPISODES),
@@ -181,7 +181,7 @@ def stage_curves(out: pathlib.Path, methods, figure: pathlib.Path) -> None:
             values = np.stack([r[index][:n] for r in runs]) * scale
             mean, std = values.mean(axis=0), values.std(axis=0)
             robots = METHODS[method][4].get("plant_params")
-            on = f"; on its {len(robots())} robots" if robots else ""  # the evaluations' robots are its own
+            on = f"; on its {len(robots)} robots" if robots else ""  # the evaluations' robots are its own
             ax.plot(t, mean, color=f"C{k}", label=f"{method} ({len(runs)} seeds{on})")
             ax.fill_between(t, mean - std, mean + std, color=f"C{k}", alpha=0.2)
     ref = reference_on_training_distribution()

@@ -153,6 +153,7 @@ class AgentPolicy:
         self.algo = algo
         self._eval_scale: np.ndarray | None = None
         self._eval_beta: float | None = None
+        self._train_beta: float | None = None
         self._reference = None
 
     @property
@@ -175,6 +176,7 @@ class AgentPolicy:
         """Set the evaluation env's units (an EnvConfig), and a residual agent's reference."""
         self._eval_scale = np.asarray(config.observation_scale, float)
         self._eval_beta = float(config.beta_scale)
+        self._train_beta = float(self.train_env_kwargs.get("beta_scale", self._eval_beta))
         self._eval_clip = float(config.observation_clip)
         if self.residual_scale is not None:
             self._reference = _cached_reference(config)
@@ -184,18 +186,16 @@ class AgentPolicy:
         # Its own history: an evaluation env may hold more earlier steps (for another agent).
         size = OBS_DIM + HISTORY_DIM * self.history_steps
         obs = np.array(np.asarray(observation)[..., :size], dtype=np.float32, copy=True)
-        if self._eval_scale is not None and self._eval_beta is not None:
+        if self._eval_scale is not None and self._eval_beta is not None and self._train_beta is not None:
             train_scale = np.broadcast_to(np.asarray(self.train_env_kwargs.get("observation_scale", self._eval_scale),
                                                      float), (3,))
             clip = float(self.train_env_kwargs.get("observation_clip", self._eval_clip))
-            eval_beta = self._eval_beta
-            train_beta = float(self.train_env_kwargs.get("beta_scale", eval_beta))
             earlier = [OBS_DIM + HISTORY_DIM * k for k in range(self.history_steps)]
             for start in [0, *earlier]:  # the deviations: the current one, then each earlier step's
                 obs[..., start:start + 3] = np.clip(obs[..., start:start + 3] * self._eval_scale / train_scale,
                                                     -clip, clip)
             for start in earlier:  # and each earlier step's action, in the training's beta units
-                obs[..., start + 3:start + HISTORY_DIM] *= eval_beta / train_beta
+                obs[..., start + 3:start + HISTORY_DIM] *= self._eval_beta / self._train_beta
         if self.vecnormalize is not None:
             obs = self.vecnormalize.normalize_obs(obs)
         actions, state = self.model.predict(obs, state=state, episode_start=episode_start,
@@ -205,8 +205,8 @@ class AgentPolicy:
             if self._reference is None:
                 raise RuntimeError("a residual agent needs bind(env config) first: its reference is designed there")
             actions = self._reference.predict(observation)[0] + actions * self.residual_scale / self._eval_beta
-        elif self._eval_beta is not None:
-            actions = actions * float(self.train_env_kwargs.get("beta_scale", self._eval_beta)) / self._eval_beta
+        elif self._eval_beta is not None and self._train_beta is not None:
+            actions = actions * self._train_beta / self._eval_beta
         return np.clip(actions, -1.0, 1.0).astype(np.float32), state
 
 

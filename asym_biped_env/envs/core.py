@@ -23,8 +23,6 @@ __all__ = ["Walkers", "OBS_DIM", "HISTORY_DIM", "observation_size", "reward_term
 
 OBS_DIM = 5  # (z - z*) / scale (3), one-hot of the stance that starts (2)
 HISTORY_DIM = 3 + 6  # per earlier step (history_steps): its starting (z - z*) / scale, its action
-
-
 _RANDOMISED = ("L1", "L2", "L3", "L4", "L5", "W", "m1", "m2", "m3", "m4", "m5")
 
 
@@ -146,11 +144,15 @@ class Walkers:
         share a model (with param_noise each robot brings its own)."""
         idx = np.asarray(idx)
         if not by_stance:
-            by_model: dict[int, list] = {}
-            for i in idx:
-                by_model.setdefault(id(self.models[i]), []).append(i)
-            return [np.array(group) for group in by_model.values()]
+            return self._by_model(idx)
         return [idx[self.stance_prev[idx] == s] for s in (1, 2) if np.any(self.stance_prev[idx] == s)]
+
+    def _by_model(self, idx) -> list[NDArray]:
+        """Robots of ``idx`` grouped by the model they simulate, in order of first appearance."""
+        by_model: dict[int, list] = {}
+        for i in idx:
+            by_model.setdefault(id(self.models[i]), []).append(i)
+        return [np.array(group) for group in by_model.values()]
 
     # ---------------------------------------------------------- observation
     def scaled_deviation(self, idx=None) -> NDArray:
@@ -212,13 +214,11 @@ class Walkers:
         return out
 
     def _post_impact(self, group, prev: Stance):
-        """Impact and relabeling of the robots' pre-impact states (their own models)."""
-        first = self.models[group[0]]
-        if all(self.models[i] is first for i in group):
-            imp = first.impact(self.q_minus[group], self.dq_minus[group], prev)
-            return imp.q_plus, imp.dq_plus
+        """Impact and relabeling of the robots' pre-impact states: one batched call per model."""
         q_plus, dq_plus = np.empty((len(group), N_Q)), np.empty((len(group), N_Q))
-        for k, i in enumerate(group):
-            imp = self.models[i].impact(self.q_minus[i], self.dq_minus[i], prev)
-            q_plus[k], dq_plus[k] = imp.q_plus, imp.dq_plus
+        row = {int(i): k for k, i in enumerate(group)}
+        for same in self._by_model(group):
+            imp = self.models[same[0]].impact(self.q_minus[same], self.dq_minus[same], prev)
+            rows = [row[int(i)] for i in same]
+            q_plus[rows], dq_plus[rows] = imp.q_plus, imp.dq_plus
         return q_plus, dq_plus
