@@ -19,8 +19,8 @@ Every kernel is ``@jit`` (or ``@jit(parallel=True)`` for the loops over robots):
 
 ``NUMBA_DISABLE_JIT=1`` runs the same source as plain Python (``prange`` is ``range``): slow,
 but every line can be stepped through, and the tests compare both. Small helpers on the hot
-path are ``@jit(inline=True)``: inlined at numba's level, so that the arrays they take are
-not reference-counted at every call.
+path are ``@jit(inline=True)``: inlined at numba's level. A robot's many arrays (its
+parameters and work memory) are ``borrow``-ed views, which numba does not reference-count.
 """
 
 from __future__ import annotations
@@ -34,8 +34,10 @@ from collections.abc import Callable
 from typing import Any, TypeVar, overload
 
 import numba
+from numba.extending import intrinsic
 
-__all__ = ["jit", "prange", "JIT_ENABLED", "cache_directory", "batch_threads", "SERIAL_BATCH"]
+__all__ = ["jit", "prange", "JIT_ENABLED", "cache_directory", "batch_threads", "SERIAL_BATCH", "borrow",
+           "cut_vector", "cut_matrix"]
 
 prange = numba.prange
 # numba sets its options at runtime (into the module's globals), out of a type checker's sight
@@ -110,6 +112,47 @@ def jit(fn=None, *, parallel: bool = False, inline: bool = False):
     decorate = numba.njit(cache=True, nogil=True, error_model="numpy", parallel=parallel,
                           inline="always" if inline else "never")
     return decorate if fn is None else decorate(fn)
+
+
+@intrinsic
+def _borrow(typingctx, array):
+    def codegen(context, builder, signature, args):
+        source = context.make_array(signature.args[0])(context, builder, value=args[0])
+        view = context.make_array(signature.return_type)(context, builder)
+        context.populate_array(view, data=source.data, shape=source.shape, strides=source.strides,
+                               itemsize=source.itemsize, meminfo=None, parent=None)
+        return view._getvalue()
+
+    return array(array), codegen
+
+
+def _same(array):
+    return array
+
+
+# numba reference-counts every array it hands on: an atomic increment and decrement of the
+# array's owner for each array of a tuple passed into a function, bound to a name in an
+# inlined helper, or taken out of the tuple. With the 36 arrays of a robot's PhaseParams, that
+# was 41 % of the time of a walking step (perf, 256 robots on one thread). A borrowed view has
+# no owner (numba skips the atomic for it): it is valid only while the array it views lives,
+# as the batch arrays of a kernel's arguments do for the whole call.
+borrow = _borrow if JIT_ENABLED else _same
+"""``borrow(a)``: the same array, not reference-counted: a view that does not keep ``a``'s
+memory alive (interpreted: ``a`` itself)."""
+
+
+@jit(inline=True)
+def cut_vector(memory, start, n):
+    """The view memory[start:start + n] of a work-memory array, borrowed; and the next start."""
+    end = start + n
+    return borrow(memory[start:end]), end
+
+
+@jit(inline=True)
+def cut_matrix(memory, start, rows, cols):
+    """The (rows, cols) view of memory[start:], borrowed; and the next start."""
+    end = start + rows * cols
+    return borrow(memory[start:end].reshape(rows, cols)), end
 
 
 class _FirstCompileNotice(numba.core.event.Listener):

@@ -10,7 +10,8 @@ Stages (``--stage``, default ``all`` runs them in order):
    (``training/hyperparams/<algo>.yml``, ``residual_<algo>.yml``) and each episode's
    perturbation drawn log-uniform in 0.1-10x the paper's box; ``sac-mismatch`` also draws each
    episode's robot among the gait's own and four of the evaluation's mismatches
-   (:data:`MISMATCH_TRAINING`). A run that finished is skipped;
+   (:data:`MISMATCH_TRAINING`), and ``sac-mismatch-tuned`` continues SAC's runs on them
+   (``Method.start_from``). A run that finished is skipped;
    one that stopped resumes from its last checkpoint, so the command resumes as a whole.
    ``--jobs 2`` trains two runs at once, each with one numba thread.
 2. ``curves``: success rate (episodes that walk all 50 steps) and return of the runs'
@@ -36,6 +37,7 @@ import shutil
 import subprocess
 import sys
 import time
+from typing import NamedTuple
 
 import numpy as np
 
@@ -67,16 +69,27 @@ def mismatch_plants(names=MISMATCH_TRAINING) -> list[dict]:
     return [{}] + [{k: v for k, v in robot.items() if v != nominal[k]} for robot in changed]
 
 
-# method -> (algo, residual scale in rad or None, seeds, walking steps per seed, env kwargs beyond
-# the training distribution)
+class Method(NamedTuple):
+    algo: str
+    residual: float | None  # the residual scale in rad, or None for a plain agent
+    seeds: tuple[int, ...]
+    steps: int  # walking steps per seed (beyond those of start_from's run)
+    env_kwargs: dict  # beyond the training distribution
+    start_from: str | None = None  # a method whose run of the same seed this one continues
+
+
 METHODS = {
-    "ppo": ("ppo", None, (0, 1, 2), 1_000_000, {}),
-    "sac": ("sac", None, (0, 1), 200_000, {}),
-    "residual-ppo": ("ppo", DEFAULT_RESIDUAL_SCALE, (0, 1, 2), 500_000, {}),
-    "sac-mismatch": ("sac", None, (0, 1), 200_000, {"plant_params": mismatch_plants()}),
+    "ppo": Method("ppo", None, (0, 1, 2), 1_000_000, {}),
+    "sac": Method("sac", None, (0, 1), 200_000, {}),
+    "residual-ppo": Method("ppo", DEFAULT_RESIDUAL_SCALE, (0, 1, 2), 500_000, {}),
+    "sac-mismatch": Method("sac", None, (0, 1), 200_000, {"plant_params": mismatch_plants()}),
     # The same with the last two steps' deviations and actions in the observation, from which a
     # policy can tell the robots apart.
-    "sac-mismatch-h2": ("sac", None, (0, 1), 200_000, {"plant_params": mismatch_plants(), "history_steps": 2}),
+    "sac-mismatch-h2": Method("sac", None, (0, 1), 200_000, {"plant_params": mismatch_plants(), "history_steps": 2}),
+    # SAC's runs continued on the robots of sac-mismatch, with the gait's own robot in a third of
+    # the episodes (its replay buffer too): it keeps what SAC learnt on the gait's robot.
+    "sac-mismatch-tuned": Method("sac", None, (0, 1), 200_000, {"plant_params": [{}, *mismatch_plants()]},
+                                 start_from="sac"),
 }
 # The methods whose best seed ships as package data (sac-mismatch, an experiment, does not: it
 # walks two of the mismatched robots and not the gait's own; docs/results/rl).
@@ -95,12 +108,35 @@ def run_dir(out: pathlib.Path, method: str, seed: int) -> pathlib.Path:
 
 
 def _steps(method: str, scale: float) -> int:
-    return max(1, round(METHODS[method][3] * scale))
+    """The method's own walking steps per seed."""
+    return max(1, round(METHODS[method].steps * scale))
+
+
+def _total_steps(method: str, scale: float) -> int:
+    """Walking steps per seed counting those of the run it continues (``start_from``)."""
+    start = METHODS[method].start_from
+    return _steps(method, scale) + (_total_steps(start, scale) if start else 0)
+
+
+def _start_checkpoint(out: pathlib.Path, method: str, seed: int) -> list[str]:
+    """``--resume`` of the run's last checkpoint, else of the finished run it continues."""
+    directory = run_dir(out, method, seed)
+    checkpoints = sorted((directory / "checkpoints").glob("model_*_steps.zip"),
+                         key=lambda p: int(p.stem.split("_")[1]))
+    if checkpoints:
+        return ["--resume", str(checkpoints[-1])]
+    start = METHODS[method].start_from
+    if start is None:
+        return []
+    source = run_dir(out, start, seed)
+    if not (source / "done.json").exists():
+        raise SystemExit(f"{method} seed {seed} continues {start} seed {seed}, which has not finished ({source})")
+    return ["--resume", str(source / "model.zip")]
 
 
 def _train_command(out: pathlib.Path, method: str, seed: int, scale: float) -> list[str]:
-    algo, residual, _, _, extra = METHODS[method]
-    steps = _steps(method, scale)
+    algo, residual, _, _, extra, _ = METHODS[method]
+    steps = _total_steps(method, scale)
     directory = run_dir(out, method, seed)
     extra_kwargs = [f"{key}={value!r}" for key, value in extra.items()]
     command = [sys.executable, "-m", "asym_biped_env", "train", "--algo", algo, "--seed", str(seed),
@@ -110,15 +146,11 @@ def _train_command(out: pathlib.Path, method: str, seed: int, scale: float) -> l
                *extra_kwargs]
     if residual is not None:
         command += ["--residual-scale", str(residual)]
-    checkpoints = sorted((directory / "checkpoints").glob("model_*_steps.zip"),
-                         key=lambda p: int(p.stem.split("_")[1]))
-    if checkpoints:
-        command += ["--resume", str(checkpoints[-1])]
-    return command
+    return command + _start_checkpoint(out, method, seed)
 
 
 def stage_train(out: pathlib.Path, jobs: int, methods, scale: float) -> None:
-    pending = [(m, s) for m in methods for s in METHODS[m][2] if not (run_dir(out, m, s) / "done.json").exists()]
+    pending = [(m, s) for m in methods for s in METHODS[m].seeds if not (run_dir(out, m, s) / "done.json").exists()]
     running: list[tuple[subprocess.Popen, object, str, int, float]] = []
     env = {**os.environ, "NUMBA_NUM_THREADS": "1"} if jobs > 1 else dict(os.environ)
     while pending or running:
@@ -141,8 +173,9 @@ def stage_train(out: pathlib.Path, jobs: int, methods, scale: float) -> None:
             wall = time.perf_counter() - t0
             if proc.returncode != 0:
                 raise SystemExit(f"{method} seed {seed} failed (exit {proc.returncode}); see its train.log")
-            steps = _steps(method, scale)
-            (run_dir(out, method, seed) / "done.json").write_text(json.dumps({"wall_s": wall, "timesteps": steps}))
+            record = {"wall_s": wall, "timesteps": _steps(method, scale),
+                      "total_timesteps": _total_steps(method, scale)}
+            (run_dir(out, method, seed) / "done.json").write_text(json.dumps(record))
             print(f"done {method} seed {seed} in {wall:.0f} s", flush=True)
 
 
@@ -166,7 +199,7 @@ def stage_curves(out: pathlib.Path, methods, figure: pathlib.Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    evaluated = {m: [_evaluations(run_dir(out, m, s)) for s in METHODS[m][2]
+    evaluated = {m: [_evaluations(run_dir(out, m, s)) for s in METHODS[m].seeds
                      if (run_dir(out, m, s) / "evaluations.npz").exists()] for m in methods}
     if not any(evaluated.values()):
         print("no EvalCallback evaluations yet: no learning curves")
@@ -180,7 +213,7 @@ def stage_curves(out: pathlib.Path, methods, figure: pathlib.Path) -> None:
         for ax, index, scale in ((ax_s, 1, 100.0), (ax_r, 2, 1.0)):
             values = np.stack([r[index][:n] for r in runs]) * scale
             mean, std = values.mean(axis=0), values.std(axis=0)
-            robots = METHODS[method][4].get("plant_params")
+            robots = METHODS[method].env_kwargs.get("plant_params")
             on = f"; on its {len(robots)} robots" if robots else ""  # the evaluations' robots are its own
             ax.plot(t, mean, color=f"C{k}", label=f"{method} ({len(runs)} seeds{on})")
             ax.fill_between(t, mean - std, mean + std, color=f"C{k}", alpha=0.2)
@@ -206,7 +239,7 @@ def stage_ship(out: pathlib.Path, methods, agents_dir: pathlib.Path) -> None:
 
     for method in (m for m in methods if m in SHIPPED):
         scores = {}
-        for seed in METHODS[method][2]:
+        for seed in METHODS[method].seeds:
             directory = run_dir(out, method, seed)
             if (directory / "done.json").exists():
                 scores[seed] = objective_score(directory)
@@ -226,7 +259,7 @@ def stage_ship(out: pathlib.Path, methods, agents_dir: pathlib.Path) -> None:
 
 
 def stage_evaluate(out: pathlib.Path, methods, episodes: int, results: pathlib.Path, suite: str) -> None:
-    agents = [f"{METHODS[m][0]}:{run_dir(out, m, s)}" for m in methods for s in METHODS[m][2]
+    agents = [f"{METHODS[m].algo}:{run_dir(out, m, s)}" for m in methods for s in METHODS[m].seeds
               if (run_dir(out, m, s) / "done.json").exists()]
     command = [sys.executable, "-m", "asym_biped_env", "evaluate", "--suite", suite, "--episodes", str(episodes),
                "--out", str(results), "--agent", *agents]
@@ -248,8 +281,9 @@ def main(argv=None) -> int:
     parser.add_argument("--figure", default=str(ROOT / "docs" / "figures" / "learning_curves.png"))
     args = parser.parse_args(argv)
     out = pathlib.Path(args.out)
-    total = sum(len(METHODS[m][2]) * _steps(m, args.steps_scale) for m in args.methods)
-    print("Budget: " + "; ".join(f"{m} {len(METHODS[m][2])} seeds x {_steps(m, args.steps_scale):.2g} walking steps"
+    total = sum(len(METHODS[m].seeds) * _steps(m, args.steps_scale) for m in args.methods)
+    print("Budget: " + "; ".join(f"{m} {len(METHODS[m].seeds)} seeds x {_steps(m, args.steps_scale):.2g} walking steps"
+                                 + (f" (continuing {METHODS[m].start_from})" if METHODS[m].start_from else "")
                                  for m in args.methods) + f"; {total:.2e} walking steps in all, {args.jobs} at once. "
           f"Evaluation: --suite {args.suite}, {args.episodes} episodes per condition.", flush=True)
     stages = STAGES if args.stage == "all" else (args.stage,)

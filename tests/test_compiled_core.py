@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 
 from asym_biped_env.gait import gait_from_reference_orbit
+from asym_biped_env.hybrid import systems
 from asym_biped_env.hybrid.step import StepOptions, simulate_step, simulate_steps
 from asym_biped_env.model import Stance
 
@@ -150,3 +151,18 @@ def test_the_decoupling_test_decides_as_the_measured_sigma(gait, mode):
     above = step(decoupling_tolerance=tolerance), step(decoupling_tolerance=tolerance, measure_decoupling=False)
     assert above[0].failure == above[1].failure == "singular decoupling matrix"
     assert above[0].step_time == above[1].step_time
+
+
+def test_each_robots_work_memory_is_tiled_by_its_views():
+    """PhaseParams' work arrays are borrowed views of one row of the kernels' ``work``: in
+    order, without gaps or overlaps, ending at N_WORK (R_flat is R's memory, flat)."""
+    work = np.arange(systems.N_WORK, dtype=float)
+    z = np.zeros(3)
+    p = systems.phase_params(0, z, np.zeros((2, 18)), np.zeros((6, 18)), z, np.zeros((6, 6)), z, np.zeros((6, 1)),
+                             z, False, z, np.zeros((6, 6)), False, z, z, z, z, z, work)
+    views = [name for name in systems.PhaseParams._fields[systems.PhaseParams._fields.index("R"):] if name != "R_flat"]
+    starts = [int(getattr(p, name).flat[0]) for name in views]
+    ends = [int(getattr(p, name).flat[-1]) + 1 for name in views]
+    assert starts[0] == 0 and ends[-1] == systems.N_WORK
+    assert starts[1:] == ends[:-1]
+    np.testing.assert_array_equal(p.R_flat, p.R.ravel())

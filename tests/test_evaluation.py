@@ -186,6 +186,17 @@ def test_methods_are_grouped_by_their_method_name():
                                       "residual-ppo": ["residual-ppo"]}
 
 
+def test_an_agents_method_name_says_how_it_trained():
+    from training.evaluation import AgentPolicy
+
+    robots = {"plant_params": [{}, {"m3": 4.4}]}
+    assert AgentPolicy(None, algo="sac").method == "sac"
+    assert AgentPolicy(None, algo="ppo", residual_scale=0.02).method == "residual-ppo"
+    assert AgentPolicy(None, train_env_kwargs={**robots, "history_steps": 2}, algo="sac").method == "sac-mismatch-h2"
+    tuned = AgentPolicy(None, train_env_kwargs=robots, algo="sac", started_from="runs/sac/seed0/model.zip")
+    assert tuned.method == "sac-mismatch-tuned"
+
+
 def test_the_friction_condition_sets_the_friction_coefficient(env_kwargs):
     """At mu = 0.05 the first step of the nominal orbit slips (its friction ratio is 0.35)."""
     from controllers import ZeroAction

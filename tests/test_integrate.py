@@ -27,6 +27,7 @@ from asym_biped_env.hybrid.integrate import (
     REACHED_EVENT,
     SETTINGS,
     make_event_integrator,
+    memory_size,
 )
 
 G = 9.81
@@ -87,7 +88,9 @@ def params(k=1.0, armed_from=-np.inf, stop_after=np.inf, step=1.0):
 def run(integrator, x0, p, s, n_record=0):
     x_event = np.zeros(2)
     record_t, record_x = np.zeros(n_record), np.zeros((n_record, 2))
-    status, t, n_rhs, integral, n_rec = integrator(np.array(x0, dtype=float), p, s, x_event, record_t, record_x)
+    memory = np.full(memory_size(2), np.nan)  # the integrator must not read memory it did not write
+    status, t, n_rhs, integral, n_rec = integrator(np.array(x0, dtype=float), p, s, memory, x_event, record_t,
+                                                   record_x)
     return status, t, x_event, n_rhs, integral, record_t[:n_rec], record_x[:n_rec]
 
 

@@ -230,6 +230,14 @@ def test_sac_with_vecnormalize_saves_stats_and_replay_buffer(env_kwargs, tmp_pat
                            resume=str(run / "checkpoints" / "model_24_steps.zip"), out=str(tmp_path / "c")),
                    log=lambda *a: None)
     assert result.num_timesteps == 64
+    # A run that starts from another run's model records it, and keeps it when it resumes itself.
+    tuned = tmp_path / "c"
+    assert load_agent(tuned).started_from == str(run / "checkpoints" / "model_24_steps.zip")
+    assert load_agent(tuned).method == "sac-tuned"
+    train(_config(tmp_path, TINY_SAC, algo="sac", total_timesteps=80, env_kwargs=env_kwargs, checkpoint_freq=8,
+                  resume=str(tuned / "model.zip"), out=str(tuned)), log=lambda *a: None)
+    assert load_agent(tuned).started_from == str(run / "checkpoints" / "model_24_steps.zip")
+    assert load_agent(run).started_from is None
 
 
 def _bench_module(name: str):
@@ -253,7 +261,12 @@ def test_bench_rl_trains_resumes_ships_and_evaluates_on_a_tiny_budget(env_kwargs
             "--suite", "paper"]
     assert bench.main([*args, "--stage", "train"]) == 0
     done = sorted(p.parent.name + "/" + p.parent.parent.name for p in (tmp_path / "runs").glob("*/*/done.json"))
-    assert len(done) == sum(len(seeds) for _, _, seeds, _, _ in bench.METHODS.values()) == 12
+    assert len(done) == sum(len(m.seeds) for m in bench.METHODS.values()) == 14
+    import yaml
+
+    tuned = yaml.safe_load((tmp_path / "runs" / "sac-mismatch-tuned" / "seed0" / "config.yml").read_text())
+    assert tuned["started_from"] == str(tmp_path / "runs" / "sac" / "seed0" / "model.zip")
+    assert tuned["total_timesteps"] == bench._total_steps("sac", 3e-4) + bench._steps("sac-mismatch-tuned", 3e-4)
     assert bench.main(args) == 0  # every run is done: the train stage is skipped, the rest runs
     assert sorted(p.name for p in (tmp_path / "agents").iterdir()) == sorted(bench.SHIPPED)
     for method in bench.SHIPPED:

@@ -144,11 +144,12 @@ class AgentPolicy:
     """
 
     def __init__(self, model, obs_rms=None, train_env_kwargs: dict | None = None, path: str = "", algo: str = "",
-                 residual_scale: float | None = None):
+                 residual_scale: float | None = None, started_from: str | None = None):
         self.model = model
         self.residual_scale = None if residual_scale is None else float(residual_scale)  # rad per action unit
         self.vecnormalize = obs_rms
         self.train_env_kwargs = dict(train_env_kwargs or {})
+        self.started_from = started_from  # the model it was tuned from, if any
         self.path = path
         self.algo = algo
         self._eval_scale: np.ndarray | None = None
@@ -165,12 +166,14 @@ class AgentPolicy:
     def method(self) -> str:
         """The method's name: the algorithm, ``residual-<algo>`` for a residual agent, and a
         ``-mismatch`` suffix when it trained against other robots than the gait's (plant_params
-        or param_noise), and ``-h<k>`` when its observations held k earlier steps."""
+        or param_noise), ``-h<k>`` when its observations held k earlier steps, and ``-tuned``
+        when its training started from another run's model."""
         name = self.algo or "agent"
         name = f"residual-{name}" if self.residual_scale is not None else name
         kwargs = self.train_env_kwargs
         name = f"{name}-mismatch" if kwargs.get("plant_params") is not None or kwargs.get("param_noise") else name
-        return f"{name}-h{self.history_steps}" if self.history_steps else name
+        name = f"{name}-h{self.history_steps}" if self.history_steps else name
+        return f"{name}-tuned" if self.started_from else name
 
     def bind(self, config) -> AgentPolicy:
         """Set the evaluation env's units (an EnvConfig), and a residual agent's reference."""
@@ -291,7 +294,7 @@ def load_agent(path: str | pathlib.Path, algo: str | None = None) -> AgentPolicy
                 obs_rms = pickle.load(fh)  # a VecNormalize without its venv: normalize_obs works
             break
     return AgentPolicy(model, obs_rms, run_cfg.get("env_kwargs") or {}, str(p), algo or "",
-                       run_cfg.get("residual_scale"))
+                       run_cfg.get("residual_scale"), run_cfg.get("started_from"))
 
 
 # --------------------------------------------------------------------- running

@@ -205,6 +205,19 @@ def _versions() -> dict:
             "gymnasium": gymnasium.__version__, "numpy": numpy.__version__}
 
 
+def _started_from(resume: pathlib.Path | None, out: pathlib.Path) -> str | None:
+    """The model this run was tuned from: a ``--resume`` outside the run's own directory, or
+    what the run's earlier part recorded when it resumes one of its own checkpoints."""
+    import yaml
+
+    if resume is None:
+        return None
+    if out.resolve() not in resume.resolve().parents:
+        return str(resume)
+    earlier = out / "config.yml"
+    return (yaml.safe_load(earlier.read_text()) or {}).get("started_from") if earlier.exists() else None
+
+
 def train(cfg: TrainConfig, callbacks=(), log=print) -> TrainResult:
     """Train ``cfg.algo`` on AsymBiped-v0 and save the run into ``cfg.out``."""
     require_sb3("asym-biped train")
@@ -282,6 +295,7 @@ def train(cfg: TrainConfig, callbacks=(), log=print) -> TrainResult:
         "hyperparams_file": str(config_file),
         "hyperparams": hp, "eval_freq": cfg.eval_freq, "n_eval_episodes": cfg.n_eval_episodes,
         "checkpoint_freq": cfg.checkpoint_freq, "resume": str(resume) if resume else None,
+        "started_from": _started_from(resume, out),
         "command": " ".join(sys.argv), "versions": _versions(),
     }
     (out / "config.yml").write_text(yaml.safe_dump(_plain(record), sort_keys=False))

@@ -33,11 +33,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from asym_biped_env._jit import jit
+from asym_biped_env._jit import cut_matrix, cut_vector, jit
 from asym_biped_env.hybrid.dop853 import E3, E5, N_STAGES, N_STAGES_EXTENDED, ORDER, A, B, D
 
-__all__ = ["make_event_integrator", "hermite_value", "SETTINGS", "N_SETTINGS", "REACHED_EVENT", "NO_EVENT",
-           "STEP_SIZE_UNDERFLOW", "FIRST_SYSTEM_STATUS", "H_MIN"]
+__all__ = ["make_event_integrator", "memory_size", "hermite_value", "SETTINGS", "N_SETTINGS", "REACHED_EVENT",
+           "NO_EVENT", "STEP_SIZE_UNDERFLOW", "FIRST_SYSTEM_STATUS", "H_MIN"]
 
 # Integrator settings, one float array; the names index it.
 SETTINGS = ("t_max", "rtol", "atol", "initial_step", "max_step", "fixed_dt", "record_dt")
@@ -175,21 +175,41 @@ def _step_factor(err):
 
 
 # ----------------------------------------------------------------------------- the factory
+def memory_size(d: int) -> int:
+    """Floats of work memory the integrator needs for a state of size d (see :func:`_views`)."""
+    return (N_STAGES_EXTENDED + 7 + 5) * d + N_STAGES_EXTENDED
+
+
+@jit(inline=True)
+def _views(memory, d):
+    """The integrator's work arrays, cut from ``memory`` (borrowed, ``_jit.borrow``): K (16, d)
+    stages, q (16,) their integrands, F (7, d) dense output, and x, f, x_new, f_new, tmp (d,)."""
+    K, o = cut_matrix(memory, 0, N_STAGES_EXTENDED, d)
+    q, o = cut_vector(memory, o, N_STAGES_EXTENDED)
+    F, o = cut_matrix(memory, o, 7, d)
+    x, o = cut_vector(memory, o, d)
+    f, o = cut_vector(memory, o, d)
+    x_new, o = cut_vector(memory, o, d)
+    f_new, o = cut_vector(memory, o, d)
+    tmp, o = cut_vector(memory, o, d)
+    return K, q, F, x, f, x_new, f_new, tmp
+
+
 def make_event_integrator(rhs, event, accept, limit_step):
     """The compiled integrator of one system (see the module docstring).
 
-    Returns ``integrate(x0, p, settings, x_event, record_t, record_x)`` ->
+    Returns ``integrate(x0, p, settings, memory, x_event, record_t, record_x)`` ->
     ``(status, t_end, n_rhs, integral, n_record)``: ``status`` REACHED_EVENT with the event
     state in ``x_event`` at time ``t_end``, or the code that stopped it (at ``t_end``);
     ``integral`` of the integrand up to ``t_end``; ``n_record`` samples written to
-    ``record_t`` / ``record_x`` (their length bounds the recording).
+    ``record_t`` / ``record_x`` (their length bounds the recording). ``memory`` holds
+    :func:`memory_size` floats of work memory and must outlive the call.
     """
 
     @jit
-    def tableau_stages(x, h, p, K, q, first, stop):
+    def tableau_stages(x, h, p, K, q, first, stop, tmp):
         """Stages first..stop-1 of the DOP853 tableau into K, their integrands into q; the
         first non-zero rhs status, or 0."""
-        tmp = np.empty(x.size)
         for s in range(first, stop):
             _combine(x, h, A[s], K, s, tmp)
             status, integrand = rhs(tmp, p, K[s])
@@ -199,18 +219,17 @@ def make_event_integrator(rhs, event, accept, limit_step):
         return 0
 
     @jit
-    def stages_dop853(x, f, h, p, K, q, x_new):
+    def stages_dop853(x, f, h, p, K, q, x_new, tmp):
         """Stages 1..11 into K (stage 0 is f) and the order-8 solution; the rhs status."""
         K[0, :] = f
-        status = tableau_stages(x, h, p, K, q, 1, N_STAGES)
+        status = tableau_stages(x, h, p, K, q, 1, N_STAGES, tmp)
         if status == 0:
             _combine(x, h, B, K, N_STAGES, x_new)
         return status
 
     @jit
-    def stages_rk4(x, f, h, p, K, q, x_new):
+    def stages_rk4(x, f, h, p, K, q, x_new, tmp):
         """The classical RK4 step: stages k2..k4 into K[1..3], the solution into x_new."""
-        tmp = np.empty(x.size)
         K[0, :] = f
         for s in range(1, 4):
             frac = 1.0 if s == 3 else 0.5
@@ -225,13 +244,13 @@ def make_event_integrator(rhs, event, accept, limit_step):
         return 0
 
     @jit
-    def dense_rows(x, f, x_new, f_new, h, p, K, q, fixed, F):
+    def dense_rows(x, f, x_new, f_new, h, p, K, q, fixed, F, tmp):
         """Fill F with the step's dense output; the 3 extra DOP853 stages are evaluated here."""
         if fixed:
             _hermite_coefficients(x, f, x_new, f_new, h, F)
             return 0
         K[N_STAGES, :] = f_new
-        status = tableau_stages(x, h, p, K, q, N_STAGES + 1, N_STAGES_EXTENDED)
+        status = tableau_stages(x, h, p, K, q, N_STAGES + 1, N_STAGES_EXTENDED, tmp)
         if status == 0:
             _dense_coefficients(x, x_new, f_new, K, h, F)
         return status
@@ -262,10 +281,9 @@ def make_event_integrator(rhs, event, accept, limit_step):
         return tau
 
     @jit
-    def record(F, x, t, h, t_stop, record_dt, record_t, record_x, n_record):
+    def record(F, x, t, h, t_stop, record_dt, record_t, record_x, n_record, tmp):
         """Samples of the grid k record_dt within (t, t_stop] on the dense output of the
         step (t, t + h]."""
-        tmp = np.empty(x.size)
         while h > 0.0 and n_record < record_t.size:
             t_k = n_record * record_dt
             if t_k > t_stop:
@@ -284,16 +302,16 @@ def make_event_integrator(rhs, event, accept, limit_step):
         return n_record
 
     @jit
-    def attempt(x, f, h, p, K, q, x_new, f_new, fixed, rtol, atol):
+    def attempt(x, f, h, p, K, q, x_new, f_new, fixed, rtol, atol, tmp):
         """One step from x, retried with a smaller h while the error estimate rejects it.
         Returns (status, h taken, error norm, rhs evaluations, integrand at x_new, rejected)."""
         n_rhs, rejected = 0, False
         while True:
             if fixed:
-                status = stages_rk4(x, f, h, p, K, q, x_new)
+                status = stages_rk4(x, f, h, p, K, q, x_new, tmp)
                 n_rhs += 3
             else:
-                status = stages_dop853(x, f, h, p, K, q, x_new)
+                status = stages_dop853(x, f, h, p, K, q, x_new, tmp)
                 n_rhs += N_STAGES - 1
             q_new = 0.0
             if status == 0:
@@ -321,13 +339,16 @@ def make_event_integrator(rhs, event, accept, limit_step):
         return (status if status != 0 else REACHED_EVENT), t + tau * h, partial
 
     @jit
-    def integrate(x0, p, settings, x_event, record_t, record_x):
+    def integrate(x0, p, settings, memory, x_event, record_t, record_x):
         d = x0.size
         t_max, rtol, atol = settings[T_MAX], settings[RTOL], settings[ATOL]
         fixed_dt, record_dt = settings[FIXED_DT], settings[RECORD_DT]
         fixed = fixed_dt > 0.0
-        K, q, F = np.zeros((N_STAGES_EXTENDED, d)), np.zeros(N_STAGES_EXTENDED), np.zeros((7, d))
-        x, f, x_new, f_new = x0.copy(), np.empty(d), np.empty(d), np.empty(d)
+        K, q, F, x, f, x_new, f_new, tmp = _views(memory, d)
+        K[:, :] = 0.0
+        q[:] = 0.0
+        F[:, :] = 0.0
+        x[:] = x0
         status, integrand = rhs(x, p, f)
         q[0] = integrand
         n_rhs, n_record, integral, t = 1, 0, 0.0, 0.0
@@ -344,7 +365,7 @@ def make_event_integrator(rhs, event, accept, limit_step):
                 return NO_EVENT, t, n_rhs, integral, n_record
             if not fixed:
                 h = limit_step(x, f, p, min(h, settings[MAX_STEP], t_max - t))
-            status, h, err, count, q_new, rejected = attempt(x, f, h, p, K, q, x_new, f_new, fixed, rtol, atol)
+            status, h, err, count, q_new, rejected = attempt(x, f, h, p, K, q, x_new, f_new, fixed, rtol, atol, tmp)
             n_rhs += count
             if status != 0:
                 return status, t, n_rhs, integral, n_record
@@ -352,7 +373,7 @@ def make_event_integrator(rhs, event, accept, limit_step):
             g_new, armed = event(x_new, p)
             crossed = armed and g_prev > 0.0 and g_new <= 0.0
             if crossed or record_dt > 0.0:
-                status = dense_rows(x, f, x_new, f_new, h, p, K, q, fixed, F)
+                status = dense_rows(x, f, x_new, f_new, h, p, K, q, fixed, F, tmp)
                 n_rhs += 0 if fixed else N_STAGES_EXTENDED - N_STAGES - 1
                 if status != 0:
                     return status, t, n_rhs, integral, n_record
@@ -360,11 +381,11 @@ def make_event_integrator(rhs, event, accept, limit_step):
                 status, t_event, partial = finish_at_event(F, x, f, t, h, g_prev, g_new, p, q, q_new, step_integral,
                                                            fixed, x_event, f_new)
                 if record_dt > 0.0:
-                    n_record = record(F, x, t, h, t_event, record_dt, record_t, record_x, n_record)
+                    n_record = record(F, x, t, h, t_event, record_dt, record_t, record_x, n_record, tmp)
                     n_record = append(t_event, x_event, record_t, record_x, n_record)
                 return status, t_event, n_rhs + 1, integral + partial, n_record
             if record_dt > 0.0:
-                n_record = record(F, x, t, h, t + h, record_dt, record_t, record_x, n_record)
+                n_record = record(F, x, t, h, t + h, record_dt, record_t, record_x, n_record, tmp)
                 if not fixed:  # the dense output's stages came after x_new's evaluation
                     rhs(x_new, p, f_new)
                     n_rhs += 1

@@ -37,6 +37,7 @@ from asym_biped_env.hybrid.integrate import (
     REACHED_EVENT,
     STEP_SIZE_UNDERFLOW,
     make_event_integrator,
+    memory_size,
 )
 from asym_biped_env.hybrid.integrate import SETTINGS as INTEGRATOR_SETTINGS
 from asym_biped_env.hybrid.systems import FAILURE_REASONS
@@ -187,6 +188,9 @@ class ImpactArrays(NamedTuple):
 
 
 _integrate = make_event_integrator(systems.phase_rhs, systems.guard, systems.accept_point, systems.limit_step)
+# Each robot's work memory, one row of the kernels' ``work``: its PhaseParams' arrays, then
+# the integrator's.
+WORK_SIZE = systems.N_WORK + memory_size(2 * N_Q)
 
 
 @jit
@@ -222,16 +226,17 @@ def _impact(r, q_minus, dq_minus, points_k, masses, mu, points, impact):
 @jit
 def _step_robot(r, mode, x0, robot, bezier, hc, N, M13, roll_breaks, roll_coeffs, roll_ends, uses_roll, monitor_N,
                 monitor_M13, has_monitor, mass_k, points_k, sqrt_m, masses, limits, settings, stats, q_plus, dq_plus,
-                hc_fraction, x_event, q_minus, dq_minus, status, t_end, n_rhs, effort, impact):
+                hc_fraction, x_event, q_minus, dq_minus, work, status, t_end, n_rhs, effort, impact):
     """The step of robot r of a batch, with its own adaptive step size, then its impact.
     Arrays with one row (bezier, monitor, model constants) are shared by all robots."""
     p = systems.phase_params(mode, robot[r], _row(bezier, r), hc[r], N, M13, roll_breaks, roll_coeffs, roll_ends,
                              uses_roll, _row(monitor_N, r), _row(monitor_M13, r), has_monitor, _row(mass_k, r),
-                             _row(points_k, r), _row(sqrt_m, r), limits, stats[r])
+                             _row(points_k, r), _row(sqrt_m, r), limits, stats[r], work[r, :systems.N_WORK])
     if hc_fraction > 0.0:
         fit_hc(q_plus[r], dq_plus[r], p.robot, p.bezier, p.hc, N, roll_breaks, roll_coeffs, roll_ends, uses_roll,
                hc_fraction, p.phi3)
-    st, t, count, integral, _ = _integrate(x0[r], p, settings, x_event[r], np.empty(0), np.empty((0, 1)))
+    st, t, count, integral, _ = _integrate(x0[r], p, settings, work[r, systems.N_WORK:], x_event[r], np.empty(0),
+                                           np.empty((0, 1)))
     t_end[r], n_rhs[r], effort[r] = t, count, integral
     if st == REACHED_EVENT:
         systems.configuration(x_event[r], p, p.phi3, q_minus[r], dq_minus[r], p.Y)
@@ -242,39 +247,42 @@ def _step_robot(r, mode, x0, robot, bezier, hc, N, M13, roll_breaks, roll_coeffs
 @jit(parallel=True)
 def _step_parallel(mode, x0, robot, bezier, hc, N, M13, roll_breaks, roll_coeffs, roll_ends, uses_roll, monitor_N,
                    monitor_M13, has_monitor, mass_k, points_k, sqrt_m, masses, limits, settings, stats, q_plus, dq_plus,
-                   hc_fraction, x_event, q_minus, dq_minus, status, t_end, n_rhs, effort, impact):
+                   hc_fraction, x_event, q_minus, dq_minus, work, status, t_end, n_rhs, effort, impact):
     """Every robot's step, in parallel over the cores."""
     for r in prange(x0.shape[0]):
         _step_robot(r, mode, x0, robot, bezier, hc, N, M13, roll_breaks, roll_coeffs, roll_ends, uses_roll,
                     monitor_N, monitor_M13, has_monitor, mass_k, points_k, sqrt_m, masses, limits, settings, stats,
-                    q_plus, dq_plus, hc_fraction, x_event, q_minus, dq_minus, status, t_end, n_rhs, effort, impact)
+                    q_plus, dq_plus, hc_fraction, x_event, q_minus, dq_minus, work, status, t_end, n_rhs, effort,
+                    impact)
 
 
 @jit
 def _step_serial(mode, x0, robot, bezier, hc, N, M13, roll_breaks, roll_coeffs, roll_ends, uses_roll, monitor_N,
                  monitor_M13, has_monitor, mass_k, points_k, sqrt_m, masses, limits, settings, stats, q_plus, dq_plus,
-                 hc_fraction, x_event, q_minus, dq_minus, status, t_end, n_rhs, effort, impact):
+                 hc_fraction, x_event, q_minus, dq_minus, work, status, t_end, n_rhs, effort, impact):
     """Every robot's step in turn (one robot: no thread start-up)."""
     for r in range(x0.shape[0]):
         _step_robot(r, mode, x0, robot, bezier, hc, N, M13, roll_breaks, roll_coeffs, roll_ends, uses_roll,
                     monitor_N, monitor_M13, has_monitor, mass_k, points_k, sqrt_m, masses, limits, settings, stats,
-                    q_plus, dq_plus, hc_fraction, x_event, q_minus, dq_minus, status, t_end, n_rhs, effort, impact)
+                    q_plus, dq_plus, hc_fraction, x_event, q_minus, dq_minus, work, status, t_end, n_rhs, effort,
+                    impact)
 
 
 @jit
 def _step_recorded(mode, x0, robot, bezier, hc, N, M13, roll_breaks, roll_coeffs, roll_ends, uses_roll, monitor_N,
                    monitor_M13, has_monitor, mass_k, points_k, sqrt_m, masses, limits, settings, stats, q_plus, dq_plus,
-                   hc_fraction, x_event, q_minus, dq_minus, impact, record_t, record_x, witness):
+                   hc_fraction, x_event, q_minus, dq_minus, work, impact, record_t, record_x, witness):
     """One robot's step with its trajectory sampled on the dense output, the witnesses
     (``systems.WITNESS``) at every sample, and its impact. Returns (status, t_end, n_rhs,
     effort, n_record)."""
     p = systems.phase_params(mode, robot[0], bezier[0], hc[0], N, M13, roll_breaks, roll_coeffs, roll_ends,
                              uses_roll, monitor_N[0], monitor_M13[0], has_monitor, mass_k[0], points_k[0], sqrt_m[0],
-                             limits, stats[0])
+                             limits, stats[0], work[0, :systems.N_WORK])
     if hc_fraction > 0.0:
         fit_hc(q_plus[0], dq_plus[0], p.robot, p.bezier, p.hc, N, roll_breaks, roll_coeffs, roll_ends, uses_roll,
                hc_fraction, p.phi3)
-    st, t, count, integral, n_record = _integrate(x0[0], p, settings, x_event[0], record_t, record_x)
+    st, t, count, integral, n_record = _integrate(x0[0], p, settings, work[0, systems.N_WORK:], x_event[0], record_t,
+                                                  record_x)
     for k in range(n_record):
         systems.witnesses(record_x[k], p, witness[k])
     if st == REACHED_EVENT:
@@ -356,19 +364,20 @@ def _run(args: tuple, x0: NDArray, record: bool, t_max: float, record_dt: float)
     x_event = np.full((n, d), np.nan)
     q_minus, dq_minus = np.full((n, N_Q), np.nan), np.full((n, N_Q), np.nan)
     impact = ImpactArrays.empty(n)
+    work = np.empty((n, WORK_SIZE))
     if not record:
         status, t_end = np.zeros(n, dtype=np.int64), np.zeros(n)
         n_rhs, effort = np.zeros(n, dtype=np.int64), np.zeros(n)
         kernel = _step_serial if n == 1 else _step_parallel
         # one packed tuple: mypy cannot place positional arguments after a *args of unknown length
-        kernel(*(*args, x_event, q_minus, dq_minus, status, t_end, n_rhs, effort, impact))
+        kernel(*(*args, x_event, q_minus, dq_minus, work, status, t_end, n_rhs, effort, impact))
         trajectory = None
     else:
         size = int(t_max / record_dt) + 3
         record_t, record_x = np.zeros(size), np.zeros((size, d))
         witness = np.zeros((size, len(systems.WITNESS)))
-        st, t, count, integral, n_record = _step_recorded(*(*args, x_event, q_minus, dq_minus, impact, record_t,
-                                                            record_x, witness))
+        st, t, count, integral, n_record = _step_recorded(*(*args, x_event, q_minus, dq_minus, work, impact,
+                                                            record_t, record_x, witness))
         status, t_end = np.array([st]), np.array([t])
         n_rhs, effort = np.array([count]), np.array([integral])
         w = witness[:n_record]

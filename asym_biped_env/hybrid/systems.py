@@ -25,7 +25,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from asym_biped_env._jit import jit
+from asym_biped_env._jit import borrow, cut_matrix, cut_vector, jit
 from asym_biped_env.constraints.compiled import BETA, HC_SPAN, THETA_F, THETA_INI, THETA_PLUS, phi_rows
 from asym_biped_env.constraints.virtual import HS_ZERO_FRACTION
 from asym_biped_env.coordinates import N_Q, N_U, phase_variable
@@ -41,7 +41,7 @@ from asym_biped_env.motion import (
 
 __all__ = ["HZD", "FULL", "PhaseParams", "FAILURE_REASONS", "LIMITS", "STATS", "WITNESS",
            "zero_dynamics_rhs", "full_order_rhs", "phase_rhs", "guard", "accept_point", "limit_step",
-           "witnesses", "configuration", "initial_stats", "phase_params"]
+           "witnesses", "configuration", "initial_stats", "phase_params", "N_WORK"]
 
 HZD, FULL = 0, 1
 N_ROWS, N_COLS = 15, N_Q + 1  # mass rows: (xyz, mass) x [J | bias]
@@ -124,18 +124,43 @@ class PhaseParams(NamedTuple):
     square: NDArray  # (6, 6) the decoupling matrix's scratch
 
 
+# The work memory of one robot, in the order of PhaseParams: one row of a batch array, cut
+# into the views below (R and R_flat share their memory).
+WORK_SHAPES = ((N_ROWS, N_COLS), (N_Q, 3), (N_ROWS, 3), (2, 3), (3, N_U), (N_Q,), (N_Q,), (N_Q, N_U + 1),
+               (N_U, N_U + 1), (N_U,), (N_Q,), (N_ROWS,), (3 * N_POINTS * (1 + N_Q),), (N_U,), (len(WITNESS),),
+               (2 * N_Q,), (N_Q, N_Q), (N_U, N_U))
+N_WORK = sum(int(np.prod(shape)) for shape in WORK_SHAPES)
+
+
 @jit
 def phase_params(mode, robot, bezier, hc, N, M13, roll_breaks, roll_coeffs, roll_ends, uses_roll, monitor_N,
-                 monitor_M13, has_monitor, mass_k, points_k, sqrt_m, limits, stats):
-    """PhaseParams of one robot, with fresh work memory."""
-    rows = np.empty(N_ROWS * N_COLS)
-    return PhaseParams(mode, robot, bezier, hc, N, M13, roll_breaks, roll_coeffs, roll_ends, uses_roll, monitor_N,
-                       monitor_M13, has_monitor, mass_k, points_k, sqrt_m, limits, stats,
-                       rows.reshape(N_ROWS, N_COLS), rows, np.empty((N_Q, 3)), np.empty((N_ROWS, 3)),
-                       np.empty((2, 3)), np.empty((3, N_U)), np.empty(N_Q), np.empty(N_Q), np.empty((N_Q, N_U + 1)),
-                       np.empty((N_U, N_U + 1)), np.empty(N_U), np.empty(N_Q), np.empty(N_ROWS),
-                       np.empty(3 * N_POINTS * (1 + N_Q)), np.empty(N_U), np.empty(len(WITNESS)), np.empty(2 * N_Q),
-                       np.empty((N_Q, N_Q)), np.empty((N_U, N_U)))
+                 monitor_M13, has_monitor, mass_k, points_k, sqrt_m, limits, stats, work):
+    """PhaseParams of one robot, its work memory cut from ``work`` (N_WORK,). Every array is
+    borrowed (see ``_jit.borrow``): the arguments must outlive the PhaseParams, as the rows
+    of a kernel's batch arguments do."""
+    R, o = cut_matrix(work, 0, N_ROWS, N_COLS)
+    R_flat = borrow(work[:N_ROWS * N_COLS])
+    Y, o = cut_matrix(work, o, N_Q, 3)
+    RY, o = cut_matrix(work, o, N_ROWS, 3)
+    M, o = cut_matrix(work, o, 2, 3)
+    phi3, o = cut_matrix(work, o, 3, N_U)
+    q, o = cut_vector(work, o, N_Q)
+    dq, o = cut_vector(work, o, N_Q)
+    X, o = cut_matrix(work, o, N_Q, N_U + 1)
+    JX, o = cut_matrix(work, o, N_U, N_U + 1)
+    u, o = cut_vector(work, o, N_U)
+    ddq, o = cut_vector(work, o, N_Q)
+    acc, o = cut_vector(work, o, N_ROWS)
+    points, o = cut_vector(work, o, 3 * N_POINTS * (1 + N_Q))
+    dphi, o = cut_vector(work, o, N_U)
+    w, o = cut_vector(work, o, len(WITNESS))
+    x, o = cut_vector(work, o, 2 * N_Q)
+    scratch, o = cut_matrix(work, o, N_Q, N_Q)
+    square, o = cut_matrix(work, o, N_U, N_U)
+    return PhaseParams(mode, borrow(robot), borrow(bezier), borrow(hc), borrow(N), borrow(M13), borrow(roll_breaks),
+                       borrow(roll_coeffs), borrow(roll_ends), uses_roll, borrow(monitor_N), borrow(monitor_M13),
+                       has_monitor, borrow(mass_k), borrow(points_k), borrow(sqrt_m), borrow(limits), borrow(stats),
+                       R, R_flat, Y, RY, M, phi3, q, dq, X, JX, u, ddq, acc, points, dphi, w, x, scratch, square)
 
 
 def initial_stats(n: int) -> NDArray:
