@@ -90,6 +90,10 @@ METHODS = {
     # the episodes (its replay buffer too): it keeps what SAC learnt on the gait's robot.
     "sac-mismatch-tuned": Method("sac", None, (0, 1), 200_000, {"plant_params": [{}, *mismatch_plants()]},
                                  start_from="sac"),
+    # sac-mismatch-h2's runs continued with the gait's own robot in three of seven episodes.
+    "sac-mismatch-h2-tuned": Method("sac", None, (0, 1), 200_000,
+                                    {"plant_params": [{}, {}, *mismatch_plants()], "history_steps": 2},
+                                    start_from="sac-mismatch-h2"),
 }
 # The methods whose best seed ships as package data (sac-mismatch, an experiment, does not: it
 # walks two of the mismatched robots and not the gait's own; docs/results/rl).

@@ -228,7 +228,8 @@ def _step_robot(r, mode, x0, robot, bezier, hc, N, M13, roll_breaks, roll_coeffs
                 monitor_M13, has_monitor, mass_k, points_k, sqrt_m, masses, limits, settings, stats, q_plus, dq_plus,
                 hc_fraction, x_event, q_minus, dq_minus, work, status, t_end, n_rhs, effort, impact):
     """The step of robot r of a batch, with its own adaptive step size, then its impact.
-    Arrays with one row (bezier, monitor, model constants) are shared by all robots."""
+    Arrays with one row (bezier, monitor, model constants) are shared by all robots; row r of
+    ``work`` (n, WORK_SIZE) is the robot's work memory, which its borrowed PhaseParams view."""
     p = systems.phase_params(mode, robot[r], _row(bezier, r), hc[r], N, M13, roll_breaks, roll_coeffs, roll_ends,
                              uses_roll, _row(monitor_N, r), _row(monitor_M13, r), has_monitor, _row(mass_k, r),
                              _row(points_k, r), _row(sqrt_m, r), limits, stats[r], work[r, :systems.N_WORK])
