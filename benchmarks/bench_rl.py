@@ -91,7 +91,7 @@ METHODS = {
     "sac-mismatch-tuned": Method("sac", None, (0, 1), 200_000, {"plant_params": [{}, *mismatch_plants()]},
                                  start_from="sac"),
     # sac-mismatch-h2's runs continued with the gait's own robot in three of seven episodes.
-    "sac-mismatch-h2-tuned": Method("sac", None, (0, 1), 200_000,
+    "sac-mismatch-h2-tuned": Method("sac", None, (0, 1), 400_000,
                                     {"plant_params": [{}, {}, *mismatch_plants()], "history_steps": 2},
                                     start_from="sac-mismatch-h2"),
 }
