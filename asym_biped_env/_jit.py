@@ -31,7 +31,7 @@ import os
 import pathlib
 import sys
 from collections.abc import Callable
-from typing import Any, TypeVar, overload
+from typing import Any, TypeVar, cast, overload
 
 import numba
 from numba.extending import intrinsic
@@ -136,7 +136,8 @@ def _same(array):
 # was 41 % of the time of a walking step (perf, 256 robots on one thread). A borrowed view has
 # no owner (numba skips the atomic for it): it is valid only while the array it views lives,
 # as the batch arrays of a kernel's arguments do for the whole call.
-borrow = _borrow if JIT_ENABLED else _same
+# Cast to a plain function: mypy would see numba's intrinsic as a call at typing time.
+borrow = cast(Callable[[Any], Any], _borrow if JIT_ENABLED else _same)
 """``borrow(a)``: the same array, not reference-counted: a view that does not keep ``a``'s
 memory alive (interpreted: ``a`` itself)."""
 

@@ -16,7 +16,11 @@ z, not the plant. Where no candidate survives a stage, none of the betas tried t
 evidence, not proof, that the step cannot be walked. The evaluation starts within 1x the paper's
 box, which is harder than this nominal start.
 
-    python benchmarks/bench_mismatch_reach.py [--beam 64] [--branch 64] [--steps 12] [--json OUT]
+``--first-step N`` also asks whether one beta can serve the gait's robot and the mismatched one
+in their first step (:func:`first_step_overlap`), before a policy could tell them apart.
+
+    python benchmarks/bench_mismatch_reach.py [--beam 64] [--branch 64] [--steps 12] [--first-step N]
+                                              [--json OUT]
 """
 
 from __future__ import annotations
@@ -43,15 +47,41 @@ def _candidate_betas(rng: np.random.Generator, n_states: int, branch: int, beta_
     return betas.reshape(-1, 6)
 
 
+def _nominal_start(plant: BipedModel, gait):
+    """The plant's post-impact state (q+, dq+) from the gait's z_2*, through its own impact."""
+    q, dq, _ = pre_impact_state(plant, gait.phase(Stance.RIGHT), gait.z_star(Stance.RIGHT)[None])
+    impact = plant.impact(q, dq, Stance.RIGHT)
+    return impact.q_plus, impact.dq_plus
+
+
+def first_step_overlap(mismatch: str, n: int, seed: int = 0) -> dict:
+    """Of n betas drawn in the action box (a log-uniform scale in 1e-3..1 of the box times a
+    uniform direction), how many make a valid first step for the gait's robot, for the
+    mismatched one, and for both, each from its nominal start. A beta valid for both lets a
+    policy that cannot yet tell the robots apart survive their first step."""
+    config = EnvConfig.from_kwargs()
+    gait, options = config.loaded_gait, config.step_options()
+    rng = np.random.default_rng(seed)
+    betas = rng.uniform(-1.0, 1.0, (n, 6)) * np.exp(rng.uniform(np.log(1e-3), 0.0, (n, 1))) * config.beta_scale
+    valid = {}
+    for name, params in (("gait", gait.params), (mismatch, MISMATCHES[mismatch](gait.params))):
+        plant = BipedModel(params)
+        q_plus, dq_plus = _nominal_start(plant, gait)
+        r = simulate_steps(plant, gait.phase(Stance.LEFT), np.repeat(q_plus, n, axis=0),
+                           np.repeat(dq_plus, n, axis=0), betas, "hzd", options)
+        valid[name] = np.array([f is None for f in r.failure])
+    return {"tried": n, "valid_gait": int(valid["gait"].sum()), "valid_mismatch": int(valid[mismatch].sum()),
+            "valid_both": int((valid["gait"] & valid[mismatch]).sum())}
+
+
 def reach(mismatch: str, beam: int, branch: int, steps: int, seed: int = 0) -> dict:
     """The most steps any searched beta sequence walks on ``mismatch``, and each stage's outcomes."""
     config = EnvConfig.from_kwargs()
     gait, options = config.loaded_gait, config.step_options()
     plant = BipedModel(MISMATCHES[mismatch](gait.params))
     rng = np.random.default_rng(seed)
-    q, dq, _ = pre_impact_state(plant, gait.phase(Stance.RIGHT), gait.z_star(Stance.RIGHT)[None])
-    impact = plant.impact(q, dq, Stance.RIGHT)
-    q_plus, dq_plus, stance = impact.q_plus, impact.dq_plus, Stance.LEFT
+    q_plus, dq_plus = _nominal_start(plant, gait)
+    stance = Stance.LEFT
     stages, reached = [], 0
     for k in range(steps):
         betas = _candidate_betas(rng, q_plus.shape[0], branch, config.beta_scale)
@@ -78,6 +108,9 @@ def main(argv=None) -> int:
     parser.add_argument("--branch", type=int, default=64, help="betas tried per kept state (default 64)")
     parser.add_argument("--steps", type=int, default=12, help="walking steps searched (default 12)")
     parser.add_argument("--mismatch", nargs="*", default=list(MISMATCHES), choices=list(MISMATCHES))
+    parser.add_argument("--first-step", type=int, default=0, metavar="N",
+                        help="also draw N betas and count those valid for the first step of the gait's robot, "
+                             "of the mismatched one, and of both (default 0: not done)")
     parser.add_argument("--json", help="write the results to this JSON file")
     args = parser.parse_args(argv)
     print(f"beam {args.beam} x branch {args.branch}, {args.steps} steps, betas in the action box\n")
@@ -89,6 +122,14 @@ def main(argv=None) -> int:
         rows.append(row)
         per_stage = ", ".join(f"{s['valid']}/{s['tried']}" for s in row["stages"])
         print(f"| {name} | {row['steps_reached']} of {args.steps} | {per_stage} |", flush=True)
+    if args.first_step > 0:
+        print(f"\nFirst step from the nominal start, {args.first_step} betas:\n")
+        print("| mismatch | valid for the gait's robot | for the mismatched one | for both |")
+        print("|---|---|---|---|")
+        for row in rows:
+            overlap = row["first_step"] = first_step_overlap(row["mismatch"], args.first_step)
+            print(f"| {row['mismatch']} | {overlap['valid_gait']} | {overlap['valid_mismatch']} | "
+                  f"{overlap['valid_both']} |", flush=True)
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"beam": args.beam, "branch": args.branch, "steps": args.steps, "rows": rows}, f, indent=1)

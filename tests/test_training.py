@@ -285,8 +285,11 @@ def test_bench_mismatch_reach_searches_beta_sequences(tmp_path):
     bench = _bench_module("bench_mismatch_reach")
     out = tmp_path / "reach.json"
     assert bench.main(["--beam", "2", "--branch", "3", "--steps", "2", "--mismatch", "torso_mass-20%",
-                       "--json", str(out)]) == 0
+                       "--first-step", "4", "--json", str(out)]) == 0
     row = json.loads(out.read_text())["rows"][0]
     stage = row["stages"][0]
     assert stage["tried"] == 3 and stage["valid"] + sum(stage["failures"].values()) == 3
     assert row["steps_reached"] == sum(s["valid"] > 0 for s in row["stages"])
+    first = row["first_step"]
+    assert first["tried"] == 4 and first["valid_both"] <= min(first["valid_gait"], first["valid_mismatch"])
+    assert first["valid_gait"] >= 3  # 99 % of such betas are valid on the gait's own robot (8192 drawn)
