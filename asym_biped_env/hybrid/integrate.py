@@ -207,6 +207,13 @@ def make_event_integrator(rhs, event, accept, limit_step):
     """
 
     @jit
+    def rhs_once(x, p, f):
+        """The right-hand side as a function of its own, for the evaluations outside the
+        stage loop (one in twelve): each call site that inlines it costs about 10 s of the
+        first compile and gains nothing measurable."""
+        return rhs(x, p, f)
+
+    @jit
     def tableau_stages(x, h, p, K, q, first, stop, tmp):
         """Stages first..stop-1 of the DOP853 tableau into K, their integrands into q; the
         first non-zero rhs status, or 0."""
@@ -235,7 +242,7 @@ def make_event_integrator(rhs, event, accept, limit_step):
             frac = 1.0 if s == 3 else 0.5
             for i in range(x.size):
                 tmp[i] = x[i] + frac * h * K[s - 1, i]
-            status, integrand = rhs(tmp, p, K[s])
+            status, integrand = rhs_once(tmp, p, K[s])
             q[s] = integrand
             if status != 0:
                 return status
@@ -315,7 +322,7 @@ def make_event_integrator(rhs, event, accept, limit_step):
                 n_rhs += N_STAGES - 1
             q_new = 0.0
             if status == 0:
-                status, q_new = rhs(x_new, p, f_new)
+                status, q_new = rhs_once(x_new, p, f_new)
                 n_rhs += 1
             if fixed:
                 err = 0.0 if status == 0 else np.inf
@@ -333,7 +340,7 @@ def make_event_integrator(rhs, event, accept, limit_step):
         """Locate the event in the step, accept its point; (status, t_event, partial integral)."""
         tau = locate(F, x, g_prev, g_new, p, x_event)
         partial = _partial_integral(q, q_new, step_integral, h, tau, fixed)
-        status, _ = rhs(x_event, p, f_event)  # the event point is accepted like the others
+        status, _ = rhs_once(x_event, p, f_event)  # the event point is accepted like the others
         if status == 0:
             status = accept(t + tau * h, x, f, x_event, f_event, tau * h, p)
         return (status if status != 0 else REACHED_EVENT), t + tau * h, partial
@@ -349,7 +356,7 @@ def make_event_integrator(rhs, event, accept, limit_step):
         q[:] = 0.0
         F[:, :] = 0.0
         x[:] = x0
-        status, integrand = rhs(x, p, f)
+        status, integrand = rhs_once(x, p, f)
         q[0] = integrand
         n_rhs, n_record, integral, t = 1, 0, 0.0, 0.0
         if record_dt > 0.0:
@@ -387,7 +394,7 @@ def make_event_integrator(rhs, event, accept, limit_step):
             if record_dt > 0.0:
                 n_record = record(F, x, t, h, t + h, record_dt, record_t, record_x, n_record, tmp)
                 if not fixed:  # the dense output's stages came after x_new's evaluation
-                    rhs(x_new, p, f_new)
+                    rhs_once(x_new, p, f_new)
                     n_rhs += 1
             integral += step_integral
             status = accept(t + h, x, f, x_new, f_new, h, p)
