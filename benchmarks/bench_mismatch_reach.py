@@ -54,24 +54,30 @@ def _nominal_start(plant: BipedModel, gait):
     return impact.q_plus, impact.dq_plus
 
 
-def first_step_overlap(mismatch: str, n: int, seed: int = 0) -> dict:
+def first_step_overlap(mismatches, n: int, seed: int = 0) -> dict[str, dict]:
     """Of n betas drawn in the action box (a log-uniform scale in 1e-3..1 of the box times a
-    uniform direction), how many make a valid first step for the gait's robot, for the
+    uniform direction), how many make a valid first step for the gait's robot, for each
     mismatched one, and for both, each from its nominal start. A beta valid for both lets a
     policy that cannot yet tell the robots apart survive their first step."""
     config = EnvConfig.from_kwargs()
     gait, options = config.loaded_gait, config.step_options()
     rng = np.random.default_rng(seed)
     betas = rng.uniform(-1.0, 1.0, (n, 6)) * np.exp(rng.uniform(np.log(1e-3), 0.0, (n, 1))) * config.beta_scale
-    valid = {}
-    for name, params in (("gait", gait.params), (mismatch, MISMATCHES[mismatch](gait.params))):
+
+    def valid(params) -> np.ndarray:
         plant = BipedModel(params)
         q_plus, dq_plus = _nominal_start(plant, gait)
         r = simulate_steps(plant, gait.phase(Stance.LEFT), np.repeat(q_plus, n, axis=0),
                            np.repeat(dq_plus, n, axis=0), betas, "hzd", options)
-        valid[name] = np.array([f is None for f in r.failure])
-    return {"tried": n, "valid_gait": int(valid["gait"].sum()), "valid_mismatch": int(valid[mismatch].sum()),
-            "valid_both": int((valid["gait"] & valid[mismatch]).sum())}
+        return np.array([f is None for f in r.failure])
+
+    on_gait = valid(gait.params)  # the same for every mismatch
+    out = {}
+    for name in mismatches:
+        on_mismatch = valid(MISMATCHES[name](gait.params))
+        out[name] = {"tried": n, "valid_gait": int(on_gait.sum()), "valid_mismatch": int(on_mismatch.sum()),
+                     "valid_both": int((on_gait & on_mismatch).sum())}
+    return out
 
 
 def reach(mismatch: str, beam: int, branch: int, steps: int, seed: int = 0) -> dict:
@@ -126,8 +132,9 @@ def main(argv=None) -> int:
         print(f"\nFirst step from the nominal start, {args.first_step} betas:\n")
         print("| mismatch | valid for the gait's robot | for the mismatched one | for both |")
         print("|---|---|---|---|")
+        overlaps = first_step_overlap([row["mismatch"] for row in rows], args.first_step)
         for row in rows:
-            overlap = row["first_step"] = first_step_overlap(row["mismatch"], args.first_step)
+            overlap = row["first_step"] = overlaps[row["mismatch"]]
             print(f"| {row['mismatch']} | {overlap['valid_gait']} | {overlap['valid_mismatch']} | "
                   f"{overlap['valid_both']} |", flush=True)
     if args.json:

@@ -10,8 +10,8 @@ Stages (``--stage``, default ``all`` runs them in order):
    (``training/hyperparams/<algo>.yml``, ``residual_<algo>.yml``) and each episode's
    perturbation drawn log-uniform in 0.1-10x the paper's box; ``sac-mismatch`` also draws each
    episode's robot among the gait's own and four of the evaluation's mismatches
-   (:data:`MISMATCH_TRAINING`), and ``sac-mismatch-tuned`` continues SAC's runs on them
-   (``Method.start_from``). A run that finished is skipped;
+   (:data:`MISMATCH_TRAINING`); the ``-tuned`` methods continue another method's runs, each
+   seed from the same seed's final model (``Method.start_from``). A run that finished is skipped;
    one that stopped resumes from its last checkpoint, so the command resumes as a whole.
    ``--jobs 2`` trains two runs at once, each with one numba thread.
 2. ``curves``: success rate (episodes that walk all 50 steps) and return of the runs'
@@ -139,17 +139,18 @@ def _start_checkpoint(out: pathlib.Path, method: str, seed: int) -> list[str]:
 
 
 def _train_command(out: pathlib.Path, method: str, seed: int, scale: float) -> list[str]:
-    algo, residual, _, _, extra, _ = METHODS[method]
+    spec = METHODS[method]
     steps = _total_steps(method, scale)
     directory = run_dir(out, method, seed)
-    extra_kwargs = [f"{key}={value!r}" for key, value in extra.items()]
-    command = [sys.executable, "-m", "asym_biped_env", "train", "--algo", algo, "--seed", str(seed),
-               "--out", str(directory), "--total-timesteps", str(steps), "--config", str(_hyperparams(algo, residual)),
+    extra_kwargs = [f"{key}={value!r}" for key, value in spec.env_kwargs.items()]
+    command = [sys.executable, "-m", "asym_biped_env", "train", "--algo", spec.algo, "--seed", str(seed),
+               "--out", str(directory), "--total-timesteps", str(steps),
+               "--config", str(_hyperparams(spec.algo, spec.residual)),
                "--eval-freq", str(EVAL_FREQ), "--n-eval-episodes", str(EVAL_EPISODES),
                "--checkpoint-freq", str(CHECKPOINT_FREQ), "--no-progress", "--env-kwargs", *TRAIN_ENV_KWARGS,
                *extra_kwargs]
-    if residual is not None:
-        command += ["--residual-scale", str(residual)]
+    if spec.residual is not None:
+        command += ["--residual-scale", str(spec.residual)]
     return command + _start_checkpoint(out, method, seed)
 
 

@@ -26,6 +26,7 @@ from asym_biped_env.hybrid.integrate import (
     NO_EVENT,
     REACHED_EVENT,
     SETTINGS,
+    _views,
     make_event_integrator,
     memory_size,
 )
@@ -92,6 +93,17 @@ def run(integrator, x0, p, s, n_record=0):
     status, t, n_rhs, integral, n_rec = integrator(np.array(x0, dtype=float), p, s, memory, x_event, record_t,
                                                    record_x)
     return status, t, x_event, n_rhs, integral, record_t[:n_rec], record_x[:n_rec]
+
+
+def test_memory_size_is_what_the_integrators_views_cut():
+    """The work arrays tile memory_size(d) floats exactly: in order, without gaps, ending at its
+    end (an undersized memory would be written past its end by the compiled kernels)."""
+    d = 3
+    memory = np.arange(memory_size(d), dtype=float)
+    views = _views(memory, d)
+    assert [int(v.flat[0]) for v in views[1:]] == [int(v.flat[-1]) + 1 for v in views[:-1]]
+    assert views[0].flat[0] == 0 and views[-1].flat[-1] == memory.size - 1
+    assert sum(v.size for v in views) == memory.size
 
 
 def test_settings_table_is_complete():
