@@ -58,15 +58,9 @@ MISMATCH_TRAINING = ("torso_mass+20%", "torso_mass-20%", "leg_lengths+5%", "leg_
 
 def mismatch_plants(names=MISMATCH_TRAINING) -> list[dict]:
     """plant_params for training: ``{}`` (the gait's robot), then each mismatch's changed fields."""
-    from dataclasses import asdict
+    from training.distill import GAIT_ROBOT, robot_fields
 
-    from asym_biped_env.envs.config import EnvConfig
-    from training.evaluation import MISMATCHES
-
-    gait_robot = EnvConfig.from_kwargs().loaded_gait.params
-    nominal = asdict(gait_robot)
-    changed = [asdict(MISMATCHES[name](gait_robot)) for name in names]
-    return [{}] + [{k: v for k, v in robot.items() if v != nominal[k]} for robot in changed]
+    return [robot_fields(name) for name in (GAIT_ROBOT, *names)]
 
 
 class Method(NamedTuple):

@@ -159,6 +159,67 @@ def add_search_parser(subparsers: argparse._SubParsersAction) -> argparse.Argume
     return p
 
 
+# -------------------------------------------------------------------- distill
+def _pairs(items, what: str, convert=str) -> dict:
+    """``NAME=VALUE`` items as a dict (a clear error for a malformed one)."""
+    out = {}
+    for item in items or ():
+        name, sep, value = item.partition("=")
+        if not sep or not name or not value:
+            raise ValueError(f"{what} must be ROBOT=VALUE, found {item!r}")
+        try:
+            out[name] = convert(value)
+        except ValueError:
+            raise ValueError(f"{what} {item!r}: {value!r} is not a number") from None
+    return out
+
+
+def _cmd_distill(args: argparse.Namespace) -> int:
+    def run() -> int:
+        from training.distill import DistillConfig, distill
+        from training.evaluation import parse_env_kwargs
+
+        cfg = DistillConfig(teachers=_pairs(args.teacher, "--teacher"), out=args.out,
+                            weights=_pairs(args.weight, "--weight", float), first_step_teacher=args.first_step_teacher,
+                            history_steps=args.history_steps, iterations=args.iterations, episodes=args.episodes,
+                            teacher_share=args.teacher_share, epochs=args.epochs, seed=args.seed,
+                            eval_episodes=args.eval_episodes, env_kwargs=parse_env_kwargs(args.env_kwargs))
+        print(f"wrote {distill(cfg)}")
+        return 0
+
+    return _reported("distill", run)
+
+
+def add_distill_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Register ``asym-biped distill``."""
+    p = subparsers.add_parser(
+        "distill", help="distil robot-specific teachers into one SAC policy with history (DAgger)",
+        description="Teacher-student distillation (training.distill): each teacher walks one robot (the gait's "
+        "own, 'gait', or an evaluation mismatch such as torso_mass-20%%); the student sees only its observations "
+        "with earlier steps, never the robot, and learns by DAgger. Resumable: run the same command again. "
+        "Needs the train extra.")
+    p.add_argument("--teacher", nargs="+", required=True, metavar="ROBOT=AGENT",
+                   help="a robot and the agent that walks it ([algo:]PATH or pretrained:NAME)")
+    p.add_argument("--out", default="runs/distill", help="run directory (default runs/distill)")
+    p.add_argument("--weight", nargs="*", default=[], metavar="ROBOT=W", help="share of the episodes (default 1 each)")
+    p.add_argument("--first-step-teacher", default=None, metavar="ROBOT",
+                   help="the robot whose teacher labels every robot's first step (default: each its own)")
+    p.add_argument("--history-steps", type=_non_negative_int, default=2, help="earlier steps the student sees "
+                   "(default 2)")
+    p.add_argument("--iterations", type=_positive_int, default=12, help="DAgger iterations (default 12)")
+    p.add_argument("--episodes", type=_positive_int, default=512, help="episodes per iteration (default 512)")
+    p.add_argument("--teacher-share", type=float, default=0.5,
+                   help="iteration i acts with the teacher with probability SHARE**i (default 0.5)")
+    p.add_argument("--epochs", type=_positive_int, default=20, help="passes over the data per iteration (default 20)")
+    p.add_argument("--eval-episodes", type=_positive_int, default=64,
+                   help="episodes per robot of each iteration's evaluation at 1x (default 64)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the student and the episodes (default 0)")
+    p.add_argument("--env-kwargs", nargs="*", default=[], metavar="K=V",
+                   help="AsymBiped-v0 kwargs of the training distribution, values as Python literals")
+    p.set_defaults(func=_cmd_distill)
+    return p
+
+
 # -------------------------------------------------------------------- animate
 def animate(out: str, steps: int = 10, seed: int = 0, agent: str | None = None, env_kwargs: dict | None = None,
             fps: float | None = None, log=print) -> dict:
@@ -318,6 +379,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_evaluate_parser(subparsers)
     add_train_parser(subparsers)
     add_search_parser(subparsers)
+    add_distill_parser(subparsers)
     add_animate_parser(subparsers)
     return parser
 

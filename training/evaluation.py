@@ -58,7 +58,8 @@ if TYPE_CHECKING:
 
 __all__ = ["CONVERGENCE_THRESHOLD", "CONTRACTION_FLOOR", "SUITES", "BASIN_SCALES", "MISMATCHES", "LOW_FRICTION",
            "Condition", "method_groups", "pretrained_names", "pretrained_dir",
-           "suite_conditions", "run_condition", "run_suite", "load_agent", "AgentPolicy", "reference_policy",
+           "suite_conditions", "run_condition", "run_policy", "WalkerBatch", "run_suite", "load_agent", "AgentPolicy",
+           "reference_policy",
            "format_table", "write_results", "parse_env_kwargs", "evaluate_main"]
 
 CONVERGENCE_THRESHOLD = 0.05  # scaled deviation norm, see the module docstring
@@ -144,12 +145,14 @@ class AgentPolicy:
     """
 
     def __init__(self, model, obs_rms=None, train_env_kwargs: dict | None = None, path: str = "", algo: str = "",
-                 residual_scale: float | None = None, started_from: str | None = None):
+                 residual_scale: float | None = None, started_from: str | None = None,
+                 distilled_from: dict | None = None):
         self.model = model
         self.residual_scale = None if residual_scale is None else float(residual_scale)  # rad per action unit
         self.vecnormalize = obs_rms
         self.train_env_kwargs = dict(train_env_kwargs or {})
         self.started_from = started_from  # the model it was tuned from, if any
+        self.distilled_from = distilled_from  # its teachers (robot -> agent), if it was distilled (training.distill)
         self.path = path
         self.algo = algo
         self._eval_scale: np.ndarray | None = None
@@ -166,13 +169,15 @@ class AgentPolicy:
     def method(self) -> str:
         """The method's name: the algorithm, ``residual-<algo>`` for a residual agent, and a
         ``-mismatch`` suffix when it trained against other robots than the gait's (plant_params
-        or param_noise), ``-h<k>`` when its observations held k earlier steps, and ``-tuned``
-        when its training started from another run's model."""
+        or param_noise), ``-h<k>`` when its observations held k earlier steps, ``-distilled``
+        when it learnt from teachers (:mod:`training.distill`), and ``-tuned`` when its training
+        started from another run's model."""
         name = self.algo or "agent"
         name = f"residual-{name}" if self.residual_scale is not None else name
         kwargs = self.train_env_kwargs
         name = f"{name}-mismatch" if kwargs.get("plant_params") is not None or kwargs.get("param_noise") else name
         name = f"{name}-h{self.history_steps}" if self.history_steps else name
+        name = f"{name}-distilled" if self.distilled_from else name
         return f"{name}-tuned" if self.started_from else name
 
     def bind(self, config) -> AgentPolicy:
@@ -294,11 +299,11 @@ def load_agent(path: str | pathlib.Path, algo: str | None = None) -> AgentPolicy
                 obs_rms = pickle.load(fh)  # a VecNormalize without its venv: normalize_obs works
             break
     return AgentPolicy(model, obs_rms, run_cfg.get("env_kwargs") or {}, str(p), algo or "",
-                       run_cfg.get("residual_scale"), run_cfg.get("started_from"))
+                       run_cfg.get("residual_scale"), run_cfg.get("started_from"), run_cfg.get("distilled_from"))
 
 
 # --------------------------------------------------------------------- running
-class _Batch:
+class WalkerBatch:
     """``n`` robots of the native vector env, stepped only while they walk.
 
     The single place that touches the vector env's walkers (the batched core it shares with
@@ -331,7 +336,7 @@ class _Batch:
         return res["failure"], beta
 
 
-def run_policy(policy, batch: _Batch, seeds: list[int], max_steps: int, record: int = 0) -> dict:
+def run_policy(policy, batch: WalkerBatch, seeds: list[int], max_steps: int, record: int = 0) -> dict:
     """Run one policy on ``seeds`` (one robot each) for up to ``max_steps`` walking steps."""
     n = len(seeds)
     batch.reset(seeds)
@@ -431,7 +436,7 @@ def run_condition(cond: Condition, policies: dict, episodes: int, seed: int, env
     if cond.mismatch:  # the simulated robot differs; the gait and the reference stay nominal
         nominal = EnvConfig.from_kwargs(**{**kw, "mode": "hzd"}).loaded_gait.params
         kw["plant_params"] = MISMATCHES[cond.mismatch](nominal)
-    batch = _Batch(episodes, max_steps, kw)
+    batch = WalkerBatch(episodes, max_steps, kw)
     out = {}
     for name, given in policies.items():
         policy = given

@@ -192,7 +192,7 @@ def _companion(model_path: pathlib.Path, kind: str) -> pathlib.Path | None:
     return next((c for c in candidates if c.exists()), None)
 
 
-def _versions() -> dict:
+def software_versions() -> dict:
     import gymnasium
     import numpy
     import stable_baselines3
@@ -296,9 +296,9 @@ def train(cfg: TrainConfig, callbacks=(), log=print) -> TrainResult:
         "hyperparams": hp, "eval_freq": cfg.eval_freq, "n_eval_episodes": cfg.n_eval_episodes,
         "checkpoint_freq": cfg.checkpoint_freq, "resume": str(resume) if resume else None,
         "started_from": _started_from(resume, out),
-        "command": " ".join(sys.argv), "versions": _versions(),
+        "command": " ".join(sys.argv), "versions": software_versions(),
     }
-    (out / "config.yml").write_text(yaml.safe_dump(_plain(record), sort_keys=False))
+    (out / "config.yml").write_text(yaml.safe_dump(yaml_plain(record), sort_keys=False))
 
     class _StopOnRequest(BaseCallback):
         requested = False
@@ -381,12 +381,12 @@ def _restore_evaluations(eval_cb, npz: pathlib.Path, np) -> None:
         eval_cb.best_mean_reward = float(max(np.mean(r) for r in eval_cb.evaluations_results))
 
 
-def _plain(v):
+def yaml_plain(v):
     """A YAML-safe copy (numbers, strings, lists, dicts)."""
     if isinstance(v, dict):
-        return {str(k): _plain(x) for k, x in v.items()}
+        return {str(k): yaml_plain(x) for k, x in v.items()}
     if isinstance(v, (list, tuple)):
-        return [_plain(x) for x in v]
+        return [yaml_plain(x) for x in v]
     if isinstance(v, str):
         return str(v)  # also str subclasses such as torch's TorchVersion
     if isinstance(v, bool) or v is None:
