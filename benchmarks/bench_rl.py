@@ -11,8 +11,12 @@ Stages (``--stage``, default ``all`` runs them in order):
    perturbation drawn log-uniform in 0.1-10x the paper's box; ``sac-mismatch`` also draws each
    episode's robot among the gait's own and four of the evaluation's mismatches
    (:data:`MISMATCH_TRAINING`); the ``-tuned`` methods continue another method's runs, each
-   seed from the same seed's final model (``Method.start_from``). A run that finished is skipped;
-   one that stopped resumes from its last checkpoint, so the command resumes as a whole.
+   seed from the same seed's final model (``Method.start_from``); two specialists train on one
+   mismatched robot each, as teachers only (not evaluated); ``sac-mismatch-h2-distilled`` learns
+   from the same seed's teachers through ``asym-biped distill`` (``Method.distill``: DAgger into
+   one policy with history, :mod:`training.distill`). A run that finished is skipped; one that
+   stopped resumes from its last checkpoint (a distillation from its last iteration), so the
+   command resumes as a whole.
    ``--jobs 2`` trains two runs at once, each with one numba thread.
 2. ``curves``: success rate (episodes that walk all 50 steps) and return of the runs'
    EvalCallback evaluations against walking steps, mean and std over seeds:
@@ -43,10 +47,10 @@ import numpy as np
 
 from asym_biped_env.published import PAPER_WALK_STEPS
 from controllers.residual import DEFAULT_RESIDUAL_SCALE
+from training.distill import GAIT_ROBOT, robot_fields
 from training.search import TRAINING_DISTRIBUTION
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-TRAIN_ENV_KWARGS = [f"{key}={value!r}" for key, value in TRAINING_DISTRIBUTION.items()]  # the search's
 EVAL_FREQ = 20_000  # walking steps between the runs' evaluations
 EVAL_EPISODES = 32
 CHECKPOINT_FREQ = 50_000
@@ -58,18 +62,27 @@ MISMATCH_TRAINING = ("torso_mass+20%", "torso_mass-20%", "leg_lengths+5%", "leg_
 
 def mismatch_plants(names=MISMATCH_TRAINING) -> list[dict]:
     """plant_params for training: ``{}`` (the gait's robot), then each mismatch's changed fields."""
-    from training.distill import GAIT_ROBOT, robot_fields
-
     return [robot_fields(name) for name in (GAIT_ROBOT, *names)]
+
+
+class Distillation(NamedTuple):
+    """A method trained by ``asym-biped distill`` (training.distill) instead of ``asym-biped train``."""
+
+    teachers: dict[str, str]  # robot name -> the method whose run of the same seed teaches it
+    iterations: int  # DAgger iterations
+    episodes: int  # per iteration, over all robots
+    options: tuple[str, ...] = ()  # more `asym-biped distill` arguments
 
 
 class Method(NamedTuple):
     algo: str
     residual: float | None  # the residual scale in rad, or None for a plain agent
     seeds: tuple[int, ...]
-    steps: int  # walking steps per seed (beyond those of start_from's run)
+    steps: int  # walking steps per seed (beyond those of start_from's run); 0 for a distilled method
     env_kwargs: dict  # beyond the training distribution
     start_from: str | None = None  # a method whose run of the same seed this one continues
+    distill: Distillation | None = None
+    evaluated: bool = True  # False for a teacher only
 
 
 METHODS = {
@@ -88,6 +101,22 @@ METHODS = {
     "sac-mismatch-h2-tuned": Method("sac", None, (0, 1), 400_000,
                                     {"plant_params": [{}, {}, *mismatch_plants()], "history_steps": 2},
                                     start_from="sac-mismatch-h2"),
+    # Specialists: SAC on one mismatched robot each, from perturbations of 0.1-1x (the teachers of
+    # sac-distilled).
+    "sac-lighter-torso": Method("sac", None, (0, 1), 100_000,
+                                {"plant_params": robot_fields("torso_mass-20%"), "reset_scale_range": (0.1, 1.0)},
+                                evaluated=False),
+    "sac-shorter-legs": Method("sac", None, (0, 1), 100_000,
+                               {"plant_params": robot_fields("leg_lengths-5%"), "reset_scale_range": (0.1, 1.0)},
+                               evaluated=False),
+    # One SAC policy with the last two steps in its observation, distilled by DAgger from SAC on the
+    # gait's robot (half the episodes, and every robot's first step) and the two specialists.
+    "sac-mismatch-h2-distilled": Method(
+        "sac", None, (0, 1), 0, {},
+        distill=Distillation({GAIT_ROBOT: "sac", "torso_mass-20%": "sac-lighter-torso",
+                              "leg_lengths-5%": "sac-shorter-legs"}, 12, 512,
+                             ("--history-steps", "2", "--first-step-teacher", GAIT_ROBOT, "--weight",
+                              f"{GAIT_ROBOT}=2"))),
 }
 # The methods whose best seed ships as package data (sac-mismatch, an experiment, does not: it
 # walks two of the mismatched robots and not the gait's own; docs/results/rl).
@@ -106,8 +135,9 @@ def run_dir(out: pathlib.Path, method: str, seed: int) -> pathlib.Path:
 
 
 def _steps(method: str, scale: float) -> int:
-    """The method's own walking steps per seed."""
-    return max(1, round(METHODS[method].steps * scale))
+    """The method's own walking steps per seed (none for a distilled method: it trains on its
+    teachers' labels)."""
+    return 0 if METHODS[method].distill else max(1, round(METHODS[method].steps * scale))
 
 
 def _total_steps(method: str, scale: float) -> int:
@@ -132,20 +162,57 @@ def _start_checkpoint(out: pathlib.Path, method: str, seed: int) -> list[str]:
     return ["--resume", str(source / "model.zip")]
 
 
+def _distill_budget(method: str, scale: float) -> tuple[int, int]:
+    """(DAgger iterations, episodes per iteration) of a distilled method, scaled."""
+    spec = METHODS[method].distill
+    assert spec is not None
+    return max(2, round(spec.iterations * scale)), max(6, round(spec.episodes * scale))
+
+
+def _distill_command(out: pathlib.Path, method: str, seed: int, scale: float, env_kwargs: list[str]) -> list[str]:
+    spec = METHODS[method].distill
+    assert spec is not None
+    teachers = []
+    for robot, teacher in spec.teachers.items():
+        source = run_dir(out, teacher, seed)
+        if not (source / "done.json").exists():
+            raise SystemExit(f"{method} seed {seed} learns from {teacher} seed {seed}, which has not finished "
+                             f"({source})")
+        teachers.append(f"{robot}={METHODS[teacher].algo}:{source}")
+    iterations, episodes = _distill_budget(method, scale)
+    return [sys.executable, "-m", "asym_biped_env", "distill", "--teacher", *teachers,
+            "--out", str(run_dir(out, method, seed)), "--seed", str(seed), "--iterations", str(iterations),
+            "--episodes", str(episodes), "--eval-episodes", str(max(2, round(64 * min(scale, 1.0)))),
+            *spec.options, "--env-kwargs", *env_kwargs]
+
+
 def _train_command(out: pathlib.Path, method: str, seed: int, scale: float) -> list[str]:
     spec = METHODS[method]
     steps = _total_steps(method, scale)
     directory = run_dir(out, method, seed)
-    extra_kwargs = [f"{key}={value!r}" for key, value in spec.env_kwargs.items()]
+    # the search's training distribution, and the method's own kwargs (which may override it)
+    env_kwargs = [f"{key}={value!r}" for key, value in {**TRAINING_DISTRIBUTION, **spec.env_kwargs}.items()]
+    if spec.distill is not None:
+        return _distill_command(out, method, seed, scale, env_kwargs)
     command = [sys.executable, "-m", "asym_biped_env", "train", "--algo", spec.algo, "--seed", str(seed),
                "--out", str(directory), "--total-timesteps", str(steps),
                "--config", str(_hyperparams(spec.algo, spec.residual)),
                "--eval-freq", str(EVAL_FREQ), "--n-eval-episodes", str(EVAL_EPISODES),
-               "--checkpoint-freq", str(CHECKPOINT_FREQ), "--no-progress", "--env-kwargs", *TRAIN_ENV_KWARGS,
-               *extra_kwargs]
+               "--checkpoint-freq", str(CHECKPOINT_FREQ), "--no-progress", "--env-kwargs", *env_kwargs]
     if spec.residual is not None:
         command += ["--residual-scale", str(spec.residual)]
     return command + _start_checkpoint(out, method, seed)
+
+
+def _budget(method: str, scale: float) -> str:
+    spec = METHODS[method]
+    seeds = f"{method} {len(spec.seeds)} seeds x "
+    if spec.distill:
+        iterations, episodes = _distill_budget(method, scale)
+        teachers = ", ".join(f"{teacher} on {robot}" for robot, teacher in spec.distill.teachers.items())
+        return seeds + f"{iterations} DAgger iterations of {episodes} episodes (teachers: {teachers})"
+    return seeds + f"{_steps(method, scale):.2g} walking steps" + (
+        f" (continuing {spec.start_from})" if spec.start_from else "")
 
 
 def stage_train(out: pathlib.Path, jobs: int, methods, scale: float) -> None:
@@ -258,8 +325,8 @@ def stage_ship(out: pathlib.Path, methods, agents_dir: pathlib.Path) -> None:
 
 
 def stage_evaluate(out: pathlib.Path, methods, episodes: int, results: pathlib.Path, suite: str) -> None:
-    agents = [f"{METHODS[m].algo}:{run_dir(out, m, s)}" for m in methods for s in METHODS[m].seeds
-              if (run_dir(out, m, s) / "done.json").exists()]
+    agents = [f"{METHODS[m].algo}:{run_dir(out, m, s)}" for m in methods if METHODS[m].evaluated
+              for s in METHODS[m].seeds if (run_dir(out, m, s) / "done.json").exists()]
     command = [sys.executable, "-m", "asym_biped_env", "evaluate", "--suite", suite, "--episodes", str(episodes),
                "--out", str(results), "--agent", *agents]
     print(" ".join(command[1:]), flush=True)
@@ -281,9 +348,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     out = pathlib.Path(args.out)
     total = sum(len(METHODS[m].seeds) * _steps(m, args.steps_scale) for m in args.methods)
-    print("Budget: " + "; ".join(f"{m} {len(METHODS[m].seeds)} seeds x {_steps(m, args.steps_scale):.2g} walking steps"
-                                 + (f" (continuing {METHODS[m].start_from})" if METHODS[m].start_from else "")
-                                 for m in args.methods) + f"; {total:.2e} walking steps in all, {args.jobs} at once. "
+    print("Budget: " + "; ".join(_budget(m, args.steps_scale) for m in args.methods)
+          + f"; {total:.2e} walking steps of RL in all, {args.jobs} at once. "
           f"Evaluation: --suite {args.suite}, {args.episodes} episodes per condition.", flush=True)
     stages = STAGES if args.stage == "all" else (args.stage,)
     if "train" in stages:

@@ -40,6 +40,7 @@ def test_robot_fields_are_the_fields_each_mismatch_changes():
     ({"teacher_share": 1.5}, r"teacher_share must be in \[0, 1\]"),
     ({"iterations": 0}, "iterations must be a positive whole number"),
     ({"history_steps": -1}, "history_steps must be a positive whole number"),
+    ({"env_kwargs": {"plant_params": {"m3": 1.0}}}, r"env_kwargs may not set \['plant_params'\]"),
 ])
 def test_settings_are_refused_with_what_was_expected(change, message):
     settings = {"teachers": {GAIT_ROBOT: "pretrained:sac", "torso_mass-20%": "pretrained:sac"}, **change}

@@ -261,8 +261,13 @@ def test_bench_rl_trains_resumes_ships_and_evaluates_on_a_tiny_budget(env_kwargs
             "--suite", "paper"]
     assert bench.main([*args, "--stage", "train"]) == 0
     done = sorted(p.parent.name + "/" + p.parent.parent.name for p in (tmp_path / "runs").glob("*/*/done.json"))
-    assert len(done) == sum(len(m.seeds) for m in bench.METHODS.values()) == 16
+    assert len(done) == sum(len(m.seeds) for m in bench.METHODS.values()) == 22
     import yaml
+
+    distilled = yaml.safe_load((tmp_path / "runs" / "sac-mismatch-h2-distilled" / "seed1" / "config.yml").read_text())
+    assert distilled["distilled_from"] == {
+        robot: f"sac:{tmp_path / 'runs' / teacher / 'seed1'}"
+        for robot, teacher in bench.METHODS["sac-mismatch-h2-distilled"].distill.teachers.items()}
 
     tuned = yaml.safe_load((tmp_path / "runs" / "sac-mismatch-tuned" / "seed0" / "config.yml").read_text())
     assert tuned["started_from"] == str(tmp_path / "runs" / "sac" / "seed0" / "model.zip")
@@ -276,7 +281,7 @@ def test_bench_rl_trains_resumes_ships_and_evaluates_on_a_tiny_budget(env_kwargs
         assert selection["best_seed"] in bench.METHODS[method][2]
     results = json.loads((tmp_path / "results" / "results.json").read_text())
     groups = {info["group"] for info in results["methods"].values()}
-    assert groups == {"reference", "beta0", *bench.METHODS}
+    assert groups == {"reference", "beta0", *(m for m, spec in bench.METHODS.items() if spec.evaluated)}
     assert set(results["aggregates"]) == groups
 
 

@@ -98,6 +98,9 @@ class DistillConfig:
         if self.first_step_teacher is not None and self.first_step_teacher not in self.teachers:
             raise ValueError(f"first_step_teacher {self.first_step_teacher!r} has no teacher; the teachers' robots "
                              f"are {sorted(self.teachers)}")
+        if fixed := sorted({"history_steps", "plant_params"} & set(self.env_kwargs)):
+            raise ValueError(f"env_kwargs may not set {fixed}: the student's history is history_steps, and its "
+                             f"robots are the teachers'")
         if any(not w > 0 for w in self.weights.values()):
             raise ValueError(f"weights must be positive, found {self.weights}")
         if not 0.0 <= self.teacher_share <= 1.0:
