@@ -82,6 +82,7 @@ class Method(NamedTuple):
     env_kwargs: dict  # beyond the training distribution
     start_from: str | None = None  # a method whose run of the same seed this one continues
     distill: Distillation | None = None
+    opening: str | None = None  # a method whose run of the same seed takes every episode's first step
     evaluated: bool = True  # False for a teacher only
 
 
@@ -109,13 +110,18 @@ METHODS = {
     "sac-shorter-legs": Method("sac", None, (0, 1), 100_000,
                                {"plant_params": robot_fields("leg_lengths-5%"), "reset_scale_range": (0.1, 1.0)},
                                evaluated=False),
-    # One SAC policy with the last two steps in its observation, distilled by DAgger from SAC on the
-    # gait's robot (half the episodes, and every robot's first step) and the two specialists.
+    # SAC's runs continued on the gait's robot after the lighter-torso specialist's first step, the
+    # one first step from which every teacher walks on (a teacher only).
+    "sac-after-opening": Method("sac", None, (0, 1), 100_000, {}, start_from="sac", opening="sac-lighter-torso",
+                                evaluated=False),
+    # One SAC policy with the last two steps in its observation, distilled by DAgger from the teachers
+    # of the gait's robot (half the episodes) and of the two mismatches; every robot's first step is
+    # the lighter-torso specialist's.
     "sac-mismatch-h2-distilled": Method(
         "sac", None, (0, 1), 0, {},
-        distill=Distillation({GAIT_ROBOT: "sac", "torso_mass-20%": "sac-lighter-torso",
+        distill=Distillation({GAIT_ROBOT: "sac-after-opening", "torso_mass-20%": "sac-lighter-torso",
                               "leg_lengths-5%": "sac-shorter-legs"}, 12, 512,
-                             ("--history-steps", "2", "--first-step-teacher", GAIT_ROBOT, "--weight",
+                             ("--history-steps", "2", "--first-step-teacher", "torso_mass-20%", "--weight",
                               f"{GAIT_ROBOT}=2"))),
 }
 # The methods whose best seed ships as package data (sac-mismatch, an experiment, does not: it
@@ -169,16 +175,18 @@ def _distill_budget(method: str, scale: float) -> tuple[int, int]:
     return max(2, round(spec.iterations * scale)), max(6, round(spec.episodes * scale))
 
 
+def _finished_run(out: pathlib.Path, method: str, seed: int, needed_by: str) -> str:
+    """``algo:run directory`` of a finished run that another method's run of the same seed needs."""
+    source = run_dir(out, method, seed)
+    if not (source / "done.json").exists():
+        raise SystemExit(f"{needed_by} seed {seed} needs {method} seed {seed}, which has not finished ({source})")
+    return f"{METHODS[method].algo}:{source}"
+
+
 def _distill_command(out: pathlib.Path, method: str, seed: int, scale: float, env_kwargs: list[str]) -> list[str]:
     spec = METHODS[method].distill
     assert spec is not None
-    teachers = []
-    for robot, teacher in spec.teachers.items():
-        source = run_dir(out, teacher, seed)
-        if not (source / "done.json").exists():
-            raise SystemExit(f"{method} seed {seed} learns from {teacher} seed {seed}, which has not finished "
-                             f"({source})")
-        teachers.append(f"{robot}={METHODS[teacher].algo}:{source}")
+    teachers = [f"{robot}={_finished_run(out, teacher, seed, method)}" for robot, teacher in spec.teachers.items()]
     iterations, episodes = _distill_budget(method, scale)
     return [sys.executable, "-m", "asym_biped_env", "distill", "--teacher", *teachers,
             "--out", str(run_dir(out, method, seed)), "--seed", str(seed), "--iterations", str(iterations),
@@ -201,6 +209,8 @@ def _train_command(out: pathlib.Path, method: str, seed: int, scale: float) -> l
                "--checkpoint-freq", str(CHECKPOINT_FREQ), "--no-progress", "--env-kwargs", *env_kwargs]
     if spec.residual is not None:
         command += ["--residual-scale", str(spec.residual)]
+    if spec.opening is not None:
+        command += ["--opening-agent", _finished_run(out, spec.opening, seed, method)]
     return command + _start_checkpoint(out, method, seed)
 
 

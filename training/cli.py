@@ -110,6 +110,9 @@ def add_train_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
     p.add_argument("--residual-scale", type=_positive_float, default=None, metavar="RAD",
                    help="train a residual agent: beta = beta_ref(z) + RAD * action, beta_ref the reference "
                    "policy (controllers.residual; its DEFAULT_RESIDUAL_SCALE is 0.02)")
+    p.add_argument("--opening-agent", default=None, metavar="AGENT",
+                   help="an agent ([algo:]PATH or pretrained:NAME) that takes every episode's first step; the "
+                   "trained agent walks on from there (controllers.opening)")
     p.add_argument("--verbose", type=int, default=0, help="SB3 verbosity (default 0)")
     p.set_defaults(func=_cmd_train)
     return p

@@ -61,6 +61,7 @@ class TrainConfig:
     checkpoint_freq: int = 20_000  # walking steps between checkpoints (0: none)
     max_episode_steps: int = PAPER_WALK_STEPS
     residual_scale: float | None = None  # rad per action unit: a residual agent (controllers.residual)
+    opening_agent: str | None = None  # an agent that takes every episode's first step (controllers.opening)
     torch_threads: int = 1
     verbose: int = 0
 
@@ -218,6 +219,24 @@ def _started_from(resume: pathlib.Path | None, out: pathlib.Path) -> str | None:
     return (yaml.safe_load(earlier.read_text()) or {}).get("started_from") if earlier.exists() else None
 
 
+def _wrapper(cfg: TrainConfig):
+    """The native vector env's wrapper of a residual agent or of an opening agent, or None."""
+    if cfg.residual_scale is not None and cfg.opening_agent is not None:
+        raise ValueError("--residual-scale and --opening-agent do not combine: choose one")
+    if cfg.residual_scale is not None:  # beta = beta_ref(z) + residual_scale * action
+        from controllers.residual import ResidualVectorWrapper
+
+        residual_scale = cfg.residual_scale
+        return lambda native: ResidualVectorWrapper(native, residual_scale)
+    if cfg.opening_agent is not None:  # the agent's episodes start after another agent's first step
+        from controllers import OpeningStepVectorWrapper
+        from training.evaluation import load_agent
+
+        opening = load_agent(cfg.opening_agent)
+        return lambda native: OpeningStepVectorWrapper(native, opening)
+    return None
+
+
 def train(cfg: TrainConfig, callbacks=(), log=print) -> TrainResult:
     """Train ``cfg.algo`` on AsymBiped-v0 and save the run into ``cfg.out``."""
     require_sb3("asym-biped train")
@@ -254,14 +273,7 @@ def train(cfg: TrainConfig, callbacks=(), log=print) -> TrainResult:
     normalize = run["normalize"]
     off_policy = cfg.algo in OFF_POLICY
 
-    wrapper = None
-    if cfg.residual_scale is not None:  # beta = beta_ref(z) + residual_scale * action
-        from controllers.residual import ResidualVectorWrapper
-
-        residual_scale = cfg.residual_scale
-
-        def wrapper(native):
-            return ResidualVectorWrapper(native, residual_scale)
+    wrapper = _wrapper(cfg)
 
     def make(n, seed):
         return VecMonitor(make_vec_env(n, max_episode_steps=cfg.max_episode_steps, seed=seed, wrapper=wrapper,
@@ -292,6 +304,7 @@ def train(cfg: TrainConfig, callbacks=(), log=print) -> TrainResult:
     record = {
         "algo": cfg.algo, "env_id": ENV_ID, "seed": cfg.seed, "total_timesteps": total, "n_envs": n_envs,
         "env_kwargs": env_kwargs, "max_episode_steps": cfg.max_episode_steps, "residual_scale": cfg.residual_scale,
+        "opening_agent": cfg.opening_agent,
         "hyperparams_file": str(config_file),
         "hyperparams": hp, "eval_freq": cfg.eval_freq, "n_eval_episodes": cfg.n_eval_episodes,
         "checkpoint_freq": cfg.checkpoint_freq, "resume": str(resume) if resume else None,

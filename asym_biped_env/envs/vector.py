@@ -150,6 +150,18 @@ class AsymBipedVectorEnv(VectorEnv):
         self._autoreset[idx] = False
         return self._walkers.observation()[idx]
 
+    def step_envs(self, actions, idx) -> list:
+        """One walking step of envs ``idx`` that their episodes do not count (no reward, no time
+        step): an opening step taken by another policy (``controllers.opening``). A failed step is
+        not applied. Returns each env's failure reason, None for a valid step."""
+        idx = np.atleast_1d(idx)
+        clipped, _ = validate_actions(actions, (len(idx), N_U))
+        return list(self._walkers.step(self.config.beta_scale * clipped, idx)["failure"])
+
+    def observations(self) -> np.ndarray:
+        """Every env's current observation (a copy)."""
+        return self._walkers.observation()
+
     def _mask(self, idx):
         m = np.zeros(self.num_envs, dtype=bool)
         m[idx] = True

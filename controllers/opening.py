@@ -1,0 +1,74 @@
+"""An opening step by another policy: the agent's episodes start after it.
+
+:class:`OpeningStepVectorWrapper` wraps the native vector env. Whenever a robot is reset, its
+first walking step is taken at once by ``opening`` (any policy with ``predict(observation)``, in
+the env's action units), and the agent's episode starts from the state after it: its first
+observation holds that step in its history (``history_steps``), and the step costs no reward
+and no time step. A robot whose opening step fails is reset again, up to ``attempts`` times;
+after that its episode starts without an opening.
+
+This trains an agent to take over from another policy's first step. ``training.distill`` needs
+such teachers: a student that cannot yet tell the robots apart must take one first step for all
+of them, and each robot's teacher must walk on from it.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+from gymnasium.vector import VectorWrapper
+
+if TYPE_CHECKING:
+    from asym_biped_env.envs.vector import AsymBipedVectorEnv
+
+__all__ = ["OpeningStepVectorWrapper"]
+
+
+class OpeningStepVectorWrapper(VectorWrapper):
+    """The native vector env whose robots each take an opening step by ``opening`` after a reset."""
+
+    env: AsymBipedVectorEnv  # the native env (its reset_envs and step_envs), not any VectorEnv
+
+    def __init__(self, env, opening, attempts: int = 10):
+        VectorWrapper.__init__(self, env)
+        if not callable(getattr(opening, "predict", None)):
+            raise ValueError(f"opening must be a policy with predict(observation), found {type(opening).__name__}")
+        if not isinstance(attempts, int) or attempts < 1:
+            raise ValueError(f"attempts must be a positive whole number, found {attempts!r}")
+        self.opening = opening.bind(env.config) if hasattr(opening, "bind") else opening
+        self.attempts = attempts
+        self.openings_failed = 0  # robots whose episode started without an opening
+
+    def _open(self, idx) -> None:
+        """The opening step of robots ``idx``, just reset; a robot whose step fails is reset and tries again."""
+        pending = np.atleast_1d(idx)
+        for _ in range(self.attempts):
+            if not pending.size:
+                return
+            actions = np.asarray(self.opening.predict(self.env.observations()[pending])[0], dtype=np.float64)
+            failure = self.env.step_envs(np.clip(actions.reshape(len(pending), -1), -1.0, 1.0), pending)
+            pending = pending[[f is not None for f in failure]]
+            if pending.size:
+                self.env.reset_envs(pending)
+        self.openings_failed += len(pending)
+
+    def reset(self, **kwargs):
+        _, info = self.env.reset(**kwargs)
+        self._open(np.arange(self.num_envs))
+        return self.env.observations(), info
+
+    def step(self, actions):
+        obs, rewards, terminated, truncated, info = self.env.step(actions)
+        reset = np.flatnonzero(info["autoreset"])  # reset in this step (NEXT_STEP autoreset)
+        if reset.size:
+            self._open(reset)
+            obs = self.env.observations()
+        return obs, rewards, terminated, truncated, info
+
+    def reset_envs(self, idx) -> np.ndarray:
+        """As the native env's (same-step autoreset for the SB3 adapter), with the opening step."""
+        idx = np.atleast_1d(idx)
+        self.env.reset_envs(idx)
+        self._open(idx)
+        return self.env.observations()[idx]
