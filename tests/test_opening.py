@@ -22,7 +22,7 @@ def test_the_agent_starts_where_the_opening_step_left_the_robot(env_kwargs):
     assert np.all(obs[:, 5:8] != 0) and opened.openings_failed == 0  # the opening is in the history
     # The opening is not one of the episode's steps: max_episode_steps=2 truncates after two agent steps.
     for k in range(2):
-        obs, rewards, terminated, truncated, info = opened.step(reference.predict(obs)[0])
+        obs, _, terminated, truncated, _ = opened.step(reference.predict(obs)[0])
         assert not terminated.any() and truncated.all() == (k == 1)
     obs, *_ = opened.step(np.zeros((4, 6)))  # the autoreset: each robot opens again
     assert np.all(obs[:, 5:8] != 0)
