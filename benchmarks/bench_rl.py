@@ -83,6 +83,7 @@ class Method(NamedTuple):
     start_from: str | None = None  # a method whose run of the same seed this one continues
     distill: Distillation | None = None
     opening: str | None = None  # a method whose run of the same seed takes every episode's first step
+    train_options: tuple[str, ...] = ()  # more `asym-biped train` arguments
     evaluated: bool = True  # False for a teacher only
 
 
@@ -110,10 +111,11 @@ METHODS = {
     "sac-shorter-legs": Method("sac", None, (0, 1), 100_000,
                                {"plant_params": robot_fields("leg_lengths-5%"), "reset_scale_range": (0.1, 1.0)},
                                evaluated=False),
-    # SAC's runs continued on the gait's robot after the lighter-torso specialist's first step, the
-    # one first step from which every teacher walks on (a teacher only).
+    # SAC's runs continued on the gait's robot after the lighter-torso specialist's first step from
+    # within the paper's box (the one first step from which every teacher walks on there); from
+    # further out the agent takes its first step itself (a teacher only).
     "sac-after-opening": Method("sac", None, (0, 1), 100_000, {}, start_from="sac", opening="sac-lighter-torso",
-                                evaluated=False),
+                                train_options=("--opening-within", "1"), evaluated=False),
     # One SAC policy with the last two steps in its observation, distilled by DAgger from the teachers
     # of the gait's robot (half the episodes) and of the two mismatches; every robot's first step is
     # the lighter-torso specialist's.
@@ -121,8 +123,9 @@ METHODS = {
         "sac", None, (0, 1), 0, {},
         distill=Distillation({GAIT_ROBOT: "sac-after-opening", "torso_mass-20%": "sac-lighter-torso",
                               "leg_lengths-5%": "sac-shorter-legs"}, 12, 512,
-                             ("--history-steps", "2", "--first-step-teacher", "torso_mass-20%", "--weight",
-                              f"{GAIT_ROBOT}=2"))),
+                             ("--history-steps", "2", "--first-step-teacher", "torso_mass-20%",
+                              "--first-step-within", "1", "--far-first-step-teacher", GAIT_ROBOT,
+                              "--weight", f"{GAIT_ROBOT}=2"))),
 }
 # The methods whose best seed ships as package data (sac-mismatch, an experiment, does not: it
 # walks two of the mismatched robots and not the gait's own; docs/results/rl).
@@ -211,7 +214,7 @@ def _train_command(out: pathlib.Path, method: str, seed: int, scale: float) -> l
         command += ["--residual-scale", str(spec.residual)]
     if spec.opening is not None:
         command += ["--opening-agent", _finished_run(out, spec.opening, seed, method)]
-    return command + _start_checkpoint(out, method, seed)
+    return command + list(spec.train_options) + _start_checkpoint(out, method, seed)
 
 
 def _budget(method: str, scale: float) -> str:

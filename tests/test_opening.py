@@ -38,6 +38,23 @@ def test_a_robot_whose_opening_always_fails_starts_without_one(env_kwargs):
     np.testing.assert_array_equal(obs[:, 5:], 0.0)  # no step in the history: the episode starts at the reset
 
 
+def test_within_opens_only_the_robots_that_start_inside_that_multiple_of_the_box(env_kwargs):
+    from controllers.opening import perturbation_multiple
+
+    kwargs = {"history_steps": 1, "reset_scale_range": (0.1, 10.0), **env_kwargs}
+    plain = AsymBipedVectorEnv(16, 5, **kwargs)
+    opened = OpeningStepVectorWrapper(AsymBipedVectorEnv(16, 5, **kwargs), EventBasedController.from_env(plain),
+                                      within=1.0)
+    start, _ = plain.reset(seed=7)
+    obs, _ = opened.reset(seed=7)
+    inside = perturbation_multiple(start, plain.config) <= 1.0
+    assert 0 < inside.sum() < 16  # the log-uniform scales put some starts inside the box, some outside
+    np.testing.assert_array_equal(obs[~inside], start[~inside])  # no opening: the reset state itself
+    assert opened.openings_failed == 0 and np.all(obs[inside, 5:8] != 0)  # the others took the opening
+    with pytest.raises(ValueError, match="within must be None or a positive multiple"):
+        OpeningStepVectorWrapper(plain, ZeroAction(), within=0.0)
+
+
 def test_step_envs_does_not_count_and_refuses_bad_actions(env_kwargs):
     env = AsymBipedVectorEnv(2, 50, history_steps=1, **env_kwargs)
     env.reset(seed=0)

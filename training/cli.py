@@ -113,6 +113,9 @@ def add_train_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
     p.add_argument("--opening-agent", default=None, metavar="AGENT",
                    help="an agent ([algo:]PATH or pretrained:NAME) that takes every episode's first step; the "
                    "trained agent walks on from there (controllers.opening)")
+    p.add_argument("--opening-within", type=_positive_float, default=None, metavar="X",
+                   help="take the opening only from starts within X times the paper's perturbation box; from "
+                   "the others the trained agent takes the first step itself (default: from every start)")
     p.add_argument("--verbose", type=int, default=0, help="SB3 verbosity (default 0)")
     p.set_defaults(func=_cmd_train)
     return p
@@ -184,6 +187,8 @@ def _cmd_distill(args: argparse.Namespace) -> int:
 
         cfg = DistillConfig(teachers=_pairs(args.teacher, "--teacher"), out=args.out,
                             weights=_pairs(args.weight, "--weight", float), first_step_teacher=args.first_step_teacher,
+                            first_step_within=args.first_step_within,
+                            far_first_step_teacher=args.far_first_step_teacher,
                             history_steps=args.history_steps, iterations=args.iterations, episodes=args.episodes,
                             teacher_share=args.teacher_share, epochs=args.epochs, seed=args.seed,
                             eval_episodes=args.eval_episodes, env_kwargs=parse_env_kwargs(args.env_kwargs))
@@ -207,6 +212,11 @@ def add_distill_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
     p.add_argument("--weight", nargs="*", default=[], metavar="ROBOT=W", help="share of the episodes (default 1 each)")
     p.add_argument("--first-step-teacher", default=None, metavar="ROBOT",
                    help="the robot whose teacher labels every robot's first step (default: each its own)")
+    p.add_argument("--first-step-within", type=_positive_float, default=None, metavar="X",
+                   help="--first-step-teacher labels only the first steps from within X times the paper's "
+                   "perturbation box; --far-first-step-teacher labels the others")
+    p.add_argument("--far-first-step-teacher", default=None, metavar="ROBOT",
+                   help="the robot whose teacher labels the first steps from beyond --first-step-within")
     p.add_argument("--history-steps", type=_non_negative_int, default=2, help="earlier steps the student sees "
                    "(default 2)")
     p.add_argument("--iterations", type=_positive_int, default=12, help="DAgger iterations (default 12)")

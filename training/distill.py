@@ -21,8 +21,11 @@ learning and structured prediction to no-regret online learning"):
 
 The first step of an episode comes before any history, so the student cannot know the robot
 there. ``first_step_teacher`` names the teacher that labels every robot's first step (its
-action then has to suit every robot); without it each robot's first step is labelled by its
-own teacher, and the student learns their average.
+action then has to suit every robot, and every other teacher has to walk on from it:
+``controllers.opening`` trains such teachers); without it each robot's first step is labelled
+by its own teacher, and the student learns their average. With ``first_step_within``, it labels
+only the first steps from within that multiple of the paper's perturbation box, and
+``far_first_step_teacher`` (default: each robot's own) labels those from further out.
 
 The student is saved as a SAC model (actor and untrained critics), with a ``config.yml`` like
 ``asym-biped train``'s, so ``asym-biped evaluate --agent sac:DIR`` and ``asym-biped train
@@ -73,6 +76,8 @@ class DistillConfig:
     out: str = "runs/distill"
     weights: dict[str, float] = field(default_factory=dict)  # robot name -> share of the episodes (default 1 each)
     first_step_teacher: str | None = None  # the robot whose teacher labels every robot's first step
+    first_step_within: float | None = None  # ... only from within this multiple of the paper's box
+    far_first_step_teacher: str | None = None  # the robot whose teacher labels the first steps from further out
     history_steps: int = 2
     iterations: int = 12
     episodes: int = 512  # per iteration, over all robots
@@ -95,9 +100,14 @@ class DistillConfig:
         if unknown := sorted(set(self.weights) - set(self.teachers)):
             raise ValueError(f"weights for robots without a teacher: {unknown}; the teachers' robots are "
                              f"{sorted(self.teachers)}")
-        if self.first_step_teacher is not None and self.first_step_teacher not in self.teachers:
-            raise ValueError(f"first_step_teacher {self.first_step_teacher!r} has no teacher; the teachers' robots "
-                             f"are {sorted(self.teachers)}")
+        for name in ("first_step_teacher", "far_first_step_teacher"):
+            robot = getattr(self, name)
+            if robot is not None and robot not in self.teachers:
+                raise ValueError(f"{name} {robot!r} has no teacher; the teachers' robots are {sorted(self.teachers)}")
+        if (self.first_step_within is None) != (self.far_first_step_teacher is None) or (
+                self.first_step_within is not None and not (self.first_step_within > 0 and self.first_step_teacher)):
+            raise ValueError("first_step_within (a positive multiple of the paper's box) and far_first_step_teacher "
+                             "go together, with a first_step_teacher")
         if fixed := sorted({"history_steps", "plant_params"} & set(self.env_kwargs)):
             raise ValueError(f"env_kwargs may not set {fixed}: the student's history is history_steps, and its "
                              f"robots are the teachers'")
@@ -164,7 +174,6 @@ def _rollout(cfg: DistillConfig, robot: str, n: int, student, teachers: dict, sh
     for policy in (student, *teachers.values()):
         policy.bind(batch.config)
     own = teachers[robot]
-    first = teachers[cfg.first_step_teacher] if cfg.first_step_teacher else own
     active = np.ones(n, dtype=bool)
     states, labels = [], []
     for step in range(cfg.max_episode_steps):
@@ -172,7 +181,7 @@ def _rollout(cfg: DistillConfig, robot: str, n: int, student, teachers: dict, sh
         if not idx.size:
             break
         obs = batch.observation(idx)
-        label = (first if step == 0 else own).predict(obs)[0]
+        label = _first_step_labels(cfg, robot, teachers, obs, batch.config) if step == 0 else own.predict(obs)[0]
         acted = student.predict(obs)[0]
         by_teacher = rng.random(len(idx)) < share
         acted[by_teacher] = label[by_teacher]
@@ -181,6 +190,19 @@ def _rollout(cfg: DistillConfig, robot: str, n: int, student, teachers: dict, sh
         failure, _ = batch.step(np.asarray(acted, np.float64), idx)
         active[idx[[f is not None for f in failure]]] = False
     return np.concatenate(states), np.concatenate(labels), float(active.mean())
+
+
+def _first_step_labels(cfg: DistillConfig, robot: str, teachers: dict, obs: np.ndarray, config) -> np.ndarray:
+    """The labels of the episodes' first steps: first_step_teacher's (within first_step_within),
+    far_first_step_teacher's beyond it, else the robot's own teacher's."""
+    from controllers.opening import perturbation_multiple
+
+    labels = teachers[cfg.first_step_teacher or robot].predict(obs)[0]
+    if cfg.first_step_within is not None and cfg.far_first_step_teacher is not None:
+        far = perturbation_multiple(obs, config) > cfg.first_step_within
+        if far.any():
+            labels[far] = teachers[cfg.far_first_step_teacher].predict(obs[far])[0]
+    return labels
 
 
 def _fit(actor, obs: np.ndarray, actions: np.ndarray, cfg: DistillConfig, rng: np.random.Generator) -> float:

@@ -62,6 +62,7 @@ class TrainConfig:
     max_episode_steps: int = PAPER_WALK_STEPS
     residual_scale: float | None = None  # rad per action unit: a residual agent (controllers.residual)
     opening_agent: str | None = None  # an agent that takes every episode's first step (controllers.opening)
+    opening_within: float | None = None  # ... only from within this multiple of the paper's box
     torch_threads: int = 1
     verbose: int = 0
 
@@ -232,8 +233,8 @@ def _wrapper(cfg: TrainConfig):
         from controllers import OpeningStepVectorWrapper
         from training.evaluation import load_agent
 
-        opening = load_agent(cfg.opening_agent)
-        return lambda native: OpeningStepVectorWrapper(native, opening)
+        opening, within = load_agent(cfg.opening_agent), cfg.opening_within
+        return lambda native: OpeningStepVectorWrapper(native, opening, within=within)
     return None
 
 
@@ -304,7 +305,7 @@ def train(cfg: TrainConfig, callbacks=(), log=print) -> TrainResult:
     record = {
         "algo": cfg.algo, "env_id": ENV_ID, "seed": cfg.seed, "total_timesteps": total, "n_envs": n_envs,
         "env_kwargs": env_kwargs, "max_episode_steps": cfg.max_episode_steps, "residual_scale": cfg.residual_scale,
-        "opening_agent": cfg.opening_agent,
+        "opening_agent": cfg.opening_agent, "opening_within": cfg.opening_within,
         "hyperparams_file": str(config_file),
         "hyperparams": hp, "eval_freq": cfg.eval_freq, "n_eval_episodes": cfg.n_eval_episodes,
         "checkpoint_freq": cfg.checkpoint_freq, "resume": str(resume) if resume else None,
