@@ -72,6 +72,7 @@ class Distillation(NamedTuple):
     iterations: int  # DAgger iterations
     episodes: int  # per iteration, over all robots
     options: tuple[str, ...] = ()  # more `asym-biped distill` arguments
+    far_teachers: dict[str, str] | None = None  # robot name -> the method that teaches it from far starts
 
 
 class Method(NamedTuple):
@@ -111,21 +112,23 @@ METHODS = {
     "sac-shorter-legs": Method("sac", None, (0, 1), 100_000,
                                {"plant_params": robot_fields("leg_lengths-5%"), "reset_scale_range": (0.1, 1.0)},
                                evaluated=False),
-    # SAC's runs continued on the gait's robot after the lighter-torso specialist's first step from
-    # within the paper's box (the one first step from which every teacher walks on there); from
-    # further out the agent takes its first step itself (a teacher only).
-    "sac-after-opening": Method("sac", None, (0, 1), 100_000, {}, start_from="sac", opening="sac-lighter-torso",
-                                train_options=("--opening-within", "1"), evaluated=False),
+    # SAC on the gait's robot after the lighter-torso specialist's first step, from perturbations of
+    # 0.1-1x as the specialists: the one first step from which every teacher walks on there (a
+    # teacher only; from further out, SAC teaches the gait's robot).
+    "sac-after-opening": Method("sac", None, (0, 1), 100_000, {"reset_scale_range": (0.1, 1.0)},
+                                opening="sac-lighter-torso", evaluated=False),
     # One SAC policy with the last two steps in its observation, distilled by DAgger from the teachers
-    # of the gait's robot (half the episodes) and of the two mismatches; every robot's first step is
-    # the lighter-torso specialist's.
+    # of the gait's robot (half the episodes) and of the two mismatches. From within the paper's box
+    # every robot's first step is the lighter-torso specialist's and sac-after-opening teaches the
+    # gait's robot; from further out SAC does, the first step included.
     "sac-mismatch-h2-distilled": Method(
         "sac", None, (0, 1), 0, {},
         distill=Distillation({GAIT_ROBOT: "sac-after-opening", "torso_mass-20%": "sac-lighter-torso",
                               "leg_lengths-5%": "sac-shorter-legs"}, 12, 512,
                              ("--history-steps", "2", "--first-step-teacher", "torso_mass-20%",
                               "--first-step-within", "1", "--far-first-step-teacher", GAIT_ROBOT,
-                              "--weight", f"{GAIT_ROBOT}=2"))),
+                              "--weight", f"{GAIT_ROBOT}=2"),
+                             far_teachers={GAIT_ROBOT: "sac"})),
 }
 # The methods whose best seed ships as package data (sac-mismatch, an experiment, does not: it
 # walks two of the mismatched robots and not the gait's own; docs/results/rl).
@@ -189,12 +192,13 @@ def _finished_run(out: pathlib.Path, method: str, seed: int, needed_by: str) -> 
 def _distill_command(out: pathlib.Path, method: str, seed: int, scale: float, env_kwargs: list[str]) -> list[str]:
     spec = METHODS[method].distill
     assert spec is not None
-    teachers = [f"{robot}={_finished_run(out, teacher, seed, method)}" for robot, teacher in spec.teachers.items()]
+    teachers, far = ([f"{robot}={_finished_run(out, teacher, seed, method)}" for robot, teacher in given.items()]
+                     for given in (spec.teachers, spec.far_teachers or {}))
     iterations, episodes = _distill_budget(method, scale)
     return [sys.executable, "-m", "asym_biped_env", "distill", "--teacher", *teachers,
             "--out", str(run_dir(out, method, seed)), "--seed", str(seed), "--iterations", str(iterations),
             "--episodes", str(episodes), "--eval-episodes", str(max(2, round(64 * min(scale, 1.0)))),
-            *spec.options, "--env-kwargs", *env_kwargs]
+            *(["--far-teacher", *far] if far else []), *spec.options, "--env-kwargs", *env_kwargs]
 
 
 def _train_command(out: pathlib.Path, method: str, seed: int, scale: float) -> list[str]:
@@ -223,7 +227,9 @@ def _budget(method: str, scale: float) -> str:
     if spec.distill:
         iterations, episodes = _distill_budget(method, scale)
         teachers = ", ".join(f"{teacher} on {robot}" for robot, teacher in spec.distill.teachers.items())
-        return seeds + f"{iterations} DAgger iterations of {episodes} episodes (teachers: {teachers})"
+        far = ", ".join(f"{teacher} on {robot}" for robot, teacher in (spec.distill.far_teachers or {}).items())
+        return seeds + f"{iterations} DAgger iterations of {episodes} episodes (teachers: {teachers}" + (
+            f"; from far starts: {far})" if far else ")")
     return seeds + f"{_steps(method, scale):.2g} walking steps" + (
         f" (continuing {spec.start_from})" if spec.start_from else "")
 

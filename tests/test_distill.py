@@ -39,8 +39,9 @@ def test_robot_fields_are_the_fields_each_mismatch_changes():
     ({"first_step_teacher": "leg_lengths-5%"}, "first_step_teacher 'leg_lengths-5%' has no teacher"),
     ({"teacher_share": 1.5}, r"teacher_share must be in \[0, 1\]"),
     ({"far_first_step_teacher": "leg_lengths-5%"}, "far_first_step_teacher 'leg_lengths-5%' has no teacher"),
-    ({"first_step_within": 1.0}, "first_step_within .* and far_first_step_teacher go together"),
-    ({"first_step_within": 1.0, "far_first_step_teacher": GAIT_ROBOT}, "go together, with a first_step_teacher"),
+    ({"far_teachers": {"leg_lengths-5%": "sac:x"}}, r"far_teachers for robots without a teacher: \['leg_lengths"),
+    ({"far_first_step_teacher": GAIT_ROBOT}, "far_teachers and far_first_step_teacher need first_step_within"),
+    ({"first_step_within": -1.0}, "first_step_within must be a positive multiple"),
     ({"iterations": 0}, "iterations must be a positive whole number"),
     ({"history_steps": -1}, "history_steps must be a positive whole number"),
     ({"env_kwargs": {"plant_params": {"m3": 1.0}}}, r"env_kwargs may not set \['plant_params'\]"),
@@ -98,6 +99,7 @@ def test_a_tiny_distillation_labels_with_the_teachers_resumes_and_loads(env_kwar
     teachers = {GAIT_ROBOT: "pretrained:sac", "torso_mass-20%": "pretrained:sac"}
     cfg = DistillConfig(teachers=teachers, out=str(tmp_path / "student"), first_step_teacher=GAIT_ROBOT,
                         first_step_within=0.5, far_first_step_teacher="torso_mass-20%",
+                        far_teachers={"torso_mass-20%": "pretrained:sac"},
                         iterations=2, episodes=8, epochs=2, eval_episodes=2, max_episode_steps=3,
                         env_kwargs={**env_kwargs, "reset_scale_range": (0.1, 1.0)})
     model_path = distill(cfg, log=lambda *a: None)

@@ -188,6 +188,7 @@ def _cmd_distill(args: argparse.Namespace) -> int:
         cfg = DistillConfig(teachers=_pairs(args.teacher, "--teacher"), out=args.out,
                             weights=_pairs(args.weight, "--weight", float), first_step_teacher=args.first_step_teacher,
                             first_step_within=args.first_step_within,
+                            far_teachers=_pairs(args.far_teacher, "--far-teacher"),
                             far_first_step_teacher=args.far_first_step_teacher,
                             history_steps=args.history_steps, iterations=args.iterations, episodes=args.episodes,
                             teacher_share=args.teacher_share, epochs=args.epochs, seed=args.seed,
@@ -213,10 +214,14 @@ def add_distill_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
     p.add_argument("--first-step-teacher", default=None, metavar="ROBOT",
                    help="the robot whose teacher labels every robot's first step (default: each its own)")
     p.add_argument("--first-step-within", type=_positive_float, default=None, metavar="X",
-                   help="--first-step-teacher labels only the first steps from within X times the paper's "
-                   "perturbation box; --far-first-step-teacher labels the others")
+                   help="episodes that start beyond X times the paper's perturbation box have the teachers of "
+                   "--far-teacher and --far-first-step-teacher")
+    p.add_argument("--far-teacher", nargs="*", default=[], metavar="ROBOT=AGENT",
+                   help="the agent that teaches a robot in the episodes from beyond --first-step-within (default: "
+                   "its --teacher)")
     p.add_argument("--far-first-step-teacher", default=None, metavar="ROBOT",
-                   help="the robot whose teacher labels the first steps from beyond --first-step-within")
+                   help="the robot whose far teacher labels the first step of the episodes from beyond "
+                   "--first-step-within (default: each robot's own)")
     p.add_argument("--history-steps", type=_non_negative_int, default=2, help="earlier steps the student sees "
                    "(default 2)")
     p.add_argument("--iterations", type=_positive_int, default=12, help="DAgger iterations (default 12)")

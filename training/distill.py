@@ -23,9 +23,10 @@ The first step of an episode comes before any history, so the student cannot kno
 there. ``first_step_teacher`` names the teacher that labels every robot's first step (its
 action then has to suit every robot, and every other teacher has to walk on from it:
 ``controllers.opening`` trains such teachers); without it each robot's first step is labelled
-by its own teacher, and the student learns their average. With ``first_step_within``, it labels
-only the first steps from within that multiple of the paper's perturbation box, and
-``far_first_step_teacher`` (default: each robot's own) labels those from further out.
+by its own teacher, and the student learns their average. With ``first_step_within``, the
+episodes that start beyond that multiple of the paper's perturbation box have teachers of their
+own: ``far_teachers`` (default: each robot's teacher) and ``far_first_step_teacher`` for their
+first step.
 
 The student is saved as a SAC model (actor and untrained critics), with a ``config.yml`` like
 ``asym-biped train``'s, so ``asym-biped evaluate --agent sac:DIR`` and ``asym-biped train
@@ -76,8 +77,12 @@ class DistillConfig:
     out: str = "runs/distill"
     weights: dict[str, float] = field(default_factory=dict)  # robot name -> share of the episodes (default 1 each)
     first_step_teacher: str | None = None  # the robot whose teacher labels every robot's first step
-    first_step_within: float | None = None  # ... only from within this multiple of the paper's box
-    far_first_step_teacher: str | None = None  # the robot whose teacher labels the first steps from further out
+    # Episodes that start beyond first_step_within (a multiple of the paper's box) have their own
+    # teachers: far_teachers (robot name -> agent; default the robot's teacher), and the first step
+    # labelled by far_first_step_teacher's far teacher (default each robot's own).
+    first_step_within: float | None = None
+    far_teachers: dict[str, str] = field(default_factory=dict)
+    far_first_step_teacher: str | None = None
     history_steps: int = 2
     iterations: int = 12
     episodes: int = 512  # per iteration, over all robots
@@ -104,10 +109,15 @@ class DistillConfig:
             robot = getattr(self, name)
             if robot is not None and robot not in self.teachers:
                 raise ValueError(f"{name} {robot!r} has no teacher; the teachers' robots are {sorted(self.teachers)}")
-        if (self.first_step_within is None) != (self.far_first_step_teacher is None) or (
-                self.first_step_within is not None and not (self.first_step_within > 0 and self.first_step_teacher)):
-            raise ValueError("first_step_within (a positive multiple of the paper's box) and far_first_step_teacher "
-                             "go together, with a first_step_teacher")
+        if unknown := sorted(set(self.far_teachers) - set(self.teachers)):
+            raise ValueError(f"far_teachers for robots without a teacher: {unknown}; the teachers' robots are "
+                             f"{sorted(self.teachers)}")
+        if self.first_step_within is None and (self.far_teachers or self.far_first_step_teacher):
+            raise ValueError("far_teachers and far_first_step_teacher need first_step_within (a multiple of the "
+                             "paper's box beyond which they teach)")
+        if self.first_step_within is not None and not self.first_step_within > 0:
+            raise ValueError(f"first_step_within must be a positive multiple of the paper's box, found "
+                             f"{self.first_step_within!r}")
         if fixed := sorted({"history_steps", "plant_params"} & set(self.env_kwargs)):
             raise ValueError(f"env_kwargs may not set {fixed}: the student's history is history_steps, and its "
                              f"robots are the teachers'")
@@ -165,15 +175,19 @@ def _batch(cfg: DistillConfig, robot: str, n: int, env_kwargs: dict):
     return WalkerBatch(n, cfg.max_episode_steps, kwargs)
 
 
-def _rollout(cfg: DistillConfig, robot: str, n: int, student, teachers: dict, share: float,
+def _rollout(cfg: DistillConfig, robot: str, n: int, student, teachers: tuple[dict, dict], share: float,
              rng: np.random.Generator, seed: int) -> tuple[np.ndarray, np.ndarray, float]:
     """``n`` episodes of ``robot``: its states (observations), their labels (the teachers'
-    actions) and the share of episodes that walked ``max_episode_steps`` steps."""
+    actions) and the share of episodes that walked ``max_episode_steps`` steps. ``teachers``:
+    (robot -> teacher, robot -> far teacher)."""
+    from controllers.opening import perturbation_multiple
+
     batch = _batch(cfg, robot, n, cfg.env_kwargs)
-    batch.reset([seed + i for i in range(n)])
-    for policy in (student, *teachers.values()):
+    start = batch.reset([seed + i for i in range(n)])
+    for policy in (student, *teachers[0].values(), *teachers[1].values()):
         policy.bind(batch.config)
-    own = teachers[robot]
+    within = np.inf if cfg.first_step_within is None else cfg.first_step_within
+    far = perturbation_multiple(start, batch.config) > within  # episodes that start beyond first_step_within
     active = np.ones(n, dtype=bool)
     states, labels = [], []
     for step in range(cfg.max_episode_steps):
@@ -181,7 +195,7 @@ def _rollout(cfg: DistillConfig, robot: str, n: int, student, teachers: dict, sh
         if not idx.size:
             break
         obs = batch.observation(idx)
-        label = _first_step_labels(cfg, robot, teachers, obs, batch.config) if step == 0 else own.predict(obs)[0]
+        label = _labels(cfg, robot, teachers, obs, step == 0, far[idx])
         acted = student.predict(obs)[0]
         by_teacher = rng.random(len(idx)) < share
         acted[by_teacher] = label[by_teacher]
@@ -192,16 +206,17 @@ def _rollout(cfg: DistillConfig, robot: str, n: int, student, teachers: dict, sh
     return np.concatenate(states), np.concatenate(labels), float(active.mean())
 
 
-def _first_step_labels(cfg: DistillConfig, robot: str, teachers: dict, obs: np.ndarray, config) -> np.ndarray:
-    """The labels of the episodes' first steps: first_step_teacher's (within first_step_within),
-    far_first_step_teacher's beyond it, else the robot's own teacher's."""
-    from controllers.opening import perturbation_multiple
-
-    labels = teachers[cfg.first_step_teacher or robot].predict(obs)[0]
-    if cfg.first_step_within is not None and cfg.far_first_step_teacher is not None:
-        far = perturbation_multiple(obs, config) > cfg.first_step_within
-        if far.any():
-            labels[far] = teachers[cfg.far_first_step_teacher].predict(obs[far])[0]
+def _labels(cfg: DistillConfig, robot: str, teachers: tuple[dict, dict], obs: np.ndarray, first: bool,
+            far: np.ndarray) -> np.ndarray:
+    """The teachers' actions on observations of ``robot``: the robot's teacher, or its far teacher
+    in the episodes that started beyond first_step_within (``far``); on the first step,
+    first_step_teacher's and far_first_step_teacher's instead."""
+    near_teachers, far_teachers = teachers
+    near_teacher = near_teachers[(cfg.first_step_teacher or robot) if first else robot]
+    far_teacher = far_teachers[(cfg.far_first_step_teacher or robot) if first else robot]
+    labels = near_teacher.predict(obs)[0]
+    if far.any():
+        labels[far] = far_teacher.predict(obs[far])[0]
     return labels
 
 
@@ -275,7 +290,10 @@ def distill(cfg: DistillConfig, log=print) -> pathlib.Path:
     torch.set_num_threads(int(cfg.torch_threads))
     out = pathlib.Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
-    teachers = {robot: load_agent(path) for robot, path in cfg.teachers.items()}
+    near = {robot: load_agent(path) for robot, path in cfg.teachers.items()}
+    far = {robot: load_agent(cfg.far_teachers[robot]) if robot in cfg.far_teachers else near[robot]
+           for robot in cfg.teachers}
+    teachers = (near, far)
     model = _make_student(cfg, out)
     student = AgentPolicy(model, None, _student_env_kwargs(cfg), str(out / "model.zip"), "sac")
     data = _Data(out / "data.npz")
