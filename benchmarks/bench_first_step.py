@@ -1,0 +1,96 @@
+"""Which first step lets every robot walk on? The privileged composite that a distilled student imitates.
+
+    python benchmarks/bench_first_step.py [--runs runs/rl] [--seed 0] [--episodes 64] [--json FILE]
+
+A student with history (``training.distill``) cannot know the robot at an episode's first step:
+it takes one first action for all robots, and only afterwards can tell them apart. Its best case
+is a composite that takes a given *opening* (first step) and then hands each robot to its own
+teacher, knowing the robot. This measures that composite at 1x the paper's perturbation, on the
+gait's robot and the two lighter mismatches, for openings by each teacher and blends of them
+(``w * SAC + (1 - w) * lighter-torso specialist``), with the teachers of ``bench_rl.py``'s runs
+(``--runs``, seed ``--seed``): SAC for the gait's robot, the two specialists for the mismatches,
+and ``sac-after-opening`` (SAC trained on the gait's robot after the specialist's opening).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+
+import numpy as np
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+ROBOTS = ("gait", "torso_mass-20%", "leg_lengths-5%")
+TEACHERS = {"gait": "sac", "torso_mass-20%": "sac-lighter-torso", "leg_lengths-5%": "sac-shorter-legs"}
+BLENDS = (0.75, 0.5, 0.25)  # the weight of SAC's first action against the lighter-torso specialist's
+
+
+class Composite:
+    """The first step by ``opening`` (a function of the observations), then ``rest``."""
+
+    def __init__(self, opening, rest, policies):
+        self.opening, self.rest, self.policies = opening, rest, policies
+
+    def bind(self, config):
+        for policy in self.policies:
+            policy.bind(config)
+        return self
+
+    def predict(self, obs, deterministic=True, **_):
+        actions = self.rest.predict(obs)[0]
+        first = np.all(obs[:, 5:] == 0, axis=1)  # no step in the history yet: the episode's first step
+        if first.any():
+            actions[first] = self.opening(obs[first])
+        return actions, None
+
+
+def measure(runs: pathlib.Path, seed: int, episodes: int) -> dict:
+    from training.distill import robot_fields
+    from training.evaluation import WalkerBatch, load_agent, run_policy
+
+    agents = {m: load_agent(f"sac:{runs / m / f'seed{seed}'}") for m in (*TEACHERS.values(), "sac-after-opening")}
+    sac, torso, legs = (agents[TEACHERS[r]] for r in ROBOTS)
+    openings = {"SAC": lambda o: sac.predict(o)[0], "lighter-torso specialist": lambda o: torso.predict(o)[0],
+                "shorter-legs specialist": lambda o: legs.predict(o)[0]}
+    for w in BLENDS:
+        openings[f"{w} SAC + {1 - w} specialist"] = (
+            lambda o, w=w: w * sac.predict(o)[0] + (1 - w) * torso.predict(o)[0])
+    rows: dict[str, dict] = {}
+    for robot in ROBOTS:
+        batch = WalkerBatch(episodes, 50, {"history_steps": 1, "plant_params": robot_fields(robot) or None})
+        continuations = {"its teacher": agents[TEACHERS[robot]]}
+        if robot == "gait":
+            continuations["sac-after-opening"] = agents["sac-after-opening"]
+        for opening_name, opening in openings.items():
+            for rest_name, rest in continuations.items():
+                if rest_name == "sac-after-opening" and opening_name != "lighter-torso specialist":
+                    continue  # it was trained after that opening only
+                policy = Composite(opening, rest, list(agents.values()))
+                result = run_policy(policy, batch, list(range(episodes)), 50)
+                key = f"{opening_name} | {rest_name}"
+                rows.setdefault(key, {})[robot] = {"success": result["success_rate"],
+                                                   "interval": result["success_interval"],
+                                                   "mean_steps": result["mean_steps"],
+                                                   "failures": result["failures"]}
+                print(f"{key:58s} {robot:16s} {100 * result['success_rate']:5.1f} %  "
+                      f"({result['mean_steps']:.1f} steps)", flush=True)
+    return rows
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", default=str(ROOT / "runs" / "rl"), help="bench_rl.py's run directories")
+    parser.add_argument("--seed", type=int, default=0, help="the teachers' seed (default 0)")
+    parser.add_argument("--episodes", type=int, default=64, help="episodes per robot and row (default 64)")
+    parser.add_argument("--json", default=None, help="write the rows to this JSON file")
+    args = parser.parse_args(argv)
+    rows = measure(pathlib.Path(args.runs), args.seed, args.episodes)
+    if args.json:
+        pathlib.Path(args.json).write_text(json.dumps({"seed": args.seed, "episodes": args.episodes, "rows": rows},
+                                                      indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
