@@ -1,4 +1,4 @@
-"""The RL benchmark: PPO, SAC, residual PPO and SAC on mismatched robots against the reference, in one command.
+"""The RL benchmark: PPO, SAC, residual PPO, SAC on mismatched robots and a distilled student against the reference.
 
     python benchmarks/bench_rl.py [--out runs/rl] [--jobs 2] [--episodes 50] [--stage all]
                                   [--steps-scale 1.0] [--suite full]
@@ -12,11 +12,12 @@ Stages (``--stage``, default ``all`` runs them in order):
    episode's robot among the gait's own and four of the evaluation's mismatches
    (:data:`MISMATCH_TRAINING`); the ``-tuned`` methods continue another method's runs, each
    seed from the same seed's final model (``Method.start_from``); two specialists train on one
-   mismatched robot each, as teachers only (not evaluated); ``sac-mismatch-h2-distilled`` learns
+   mismatched robot each, and ``sac-after-opening`` on the gait's robot after a specialist's
+   first step (``Method.opening``), as teachers only (not evaluated); ``sac-mismatch-h2-distilled`` learns
    from the same seed's teachers through ``asym-biped distill`` (``Method.distill``: DAgger into
    one policy with history, :mod:`training.distill`). A run that finished is skipped; one that
    stopped resumes from its last checkpoint (a distillation from its last iteration), so the
-   command resumes as a whole.
+   command resumes as a whole. A run starts once the runs it needs have finished.
    ``--jobs 2`` trains two runs at once, each with one numba thread.
 2. ``curves``: success rate (episodes that walk all 50 steps) and return of the runs'
    EvalCallback evaluations against walking steps, mean and std over seeds:
@@ -104,8 +105,8 @@ METHODS = {
     "sac-mismatch-h2-tuned": Method("sac", None, (0, 1), 400_000,
                                     {"plant_params": [{}, {}, *mismatch_plants()], "history_steps": 2},
                                     start_from="sac-mismatch-h2"),
-    # Specialists: SAC on one mismatched robot each, from perturbations of 0.1-1x (the teachers of
-    # sac-distilled).
+    # Specialists: SAC on one mismatched robot each, from perturbations of 0.1-1x (teachers of
+    # sac-mismatch-h2-distilled).
     "sac-lighter-torso": Method("sac", None, (0, 1), 100_000,
                                 {"plant_params": robot_fields("torso_mass-20%"), "reset_scale_range": (0.1, 1.0)},
                                 evaluated=False),
@@ -234,13 +235,38 @@ def _budget(method: str, scale: float) -> str:
         f" (continuing {spec.start_from})" if spec.start_from else "")
 
 
+def _needs(method: str) -> set[str]:
+    """The methods whose run of the same seed this method's run needs first."""
+    spec = METHODS[method]
+    needed = {m for m in (spec.start_from, spec.opening) if m is not None}
+    if spec.distill is not None:
+        needed |= set(spec.distill.teachers.values()) | set((spec.distill.far_teachers or {}).values())
+    return needed
+
+
+def _next_ready(out: pathlib.Path, pending: list, running: list) -> tuple[str, int] | None:
+    """The first pending run whose needed runs have finished (None if none is ready yet)."""
+    for method, seed in pending:
+        if all((run_dir(out, m, seed) / "done.json").exists() for m in _needs(method)):
+            pending.remove((method, seed))
+            return method, seed
+    if not running:  # nothing will finish: a needed run is neither done nor pending
+        method, seed = pending[0]
+        missing = sorted(m for m in _needs(method) if not (run_dir(out, m, seed) / "done.json").exists())
+        raise SystemExit(f"{method} seed {seed} needs {missing} seed {seed} first: add them to --methods")
+    return None
+
+
 def stage_train(out: pathlib.Path, jobs: int, methods, scale: float) -> None:
     pending = [(m, s) for m in methods for s in METHODS[m].seeds if not (run_dir(out, m, s) / "done.json").exists()]
     running: list[tuple[subprocess.Popen, object, str, int, float]] = []
     env = {**os.environ, "NUMBA_NUM_THREADS": "1"} if jobs > 1 else dict(os.environ)
     while pending or running:
         while pending and len(running) < jobs:
-            method, seed = pending.pop(0)
+            ready = _next_ready(out, pending, running)
+            if ready is None:
+                break
+            method, seed = ready
             directory = run_dir(out, method, seed)
             directory.mkdir(parents=True, exist_ok=True)
             log = open(directory / "train.log", "a")  # noqa: SIM115 - closed when the run ends

@@ -195,6 +195,9 @@ def test_an_agents_method_name_says_how_it_trained():
     assert AgentPolicy(None, train_env_kwargs={**robots, "history_steps": 2}, algo="sac").method == "sac-mismatch-h2"
     tuned = AgentPolicy(None, train_env_kwargs=robots, algo="sac", started_from="runs/sac/seed0/model.zip")
     assert tuned.method == "sac-mismatch-tuned"
+    distilled = AgentPolicy(None, train_env_kwargs={**robots, "history_steps": 2}, algo="sac",
+                            distilled_from={"gait": "sac:a", "torso_mass-20%": "sac:b"})
+    assert distilled.method == "sac-mismatch-h2-distilled"
 
 
 def test_the_friction_condition_sets_the_friction_coefficient(env_kwargs):

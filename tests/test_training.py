@@ -250,6 +250,21 @@ def _bench_module(name: str):
     return module
 
 
+def test_bench_rl_starts_a_run_once_the_runs_it_needs_have_finished(tmp_path):
+    bench = _bench_module("bench_rl")
+    assert bench._needs("sac-mismatch-h2-distilled") == {"sac", "sac-after-opening", "sac-lighter-torso",
+                                                         "sac-shorter-legs"}
+    assert bench._needs("sac-after-opening") == {"sac-lighter-torso"} and bench._needs("sac") == set()
+    pending = [("sac-after-opening", 0), ("sac-lighter-torso", 0)]
+    assert bench._next_ready(tmp_path, pending, running=[]) == ("sac-lighter-torso", 0)
+    assert bench._next_ready(tmp_path, pending, running=["sac-lighter-torso seed 0"]) is None  # wait for it
+    with pytest.raises(SystemExit, match=r"sac-after-opening seed 0 needs \['sac-lighter-torso'\] seed 0 first"):
+        bench._next_ready(tmp_path, pending, running=[])
+    (tmp_path / "sac-lighter-torso" / "seed0").mkdir(parents=True)
+    (tmp_path / "sac-lighter-torso" / "seed0" / "done.json").write_text("{}")
+    assert bench._next_ready(tmp_path, pending, running=[]) == ("sac-after-opening", 0) and pending == []
+
+
 @pytest.mark.slow
 def test_bench_rl_trains_resumes_ships_and_evaluates_on_a_tiny_budget(env_kwargs, tmp_path):
     """benchmarks/bench_rl.py end to end with every run cut to a few hundred steps."""

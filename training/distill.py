@@ -52,9 +52,10 @@ __all__ = ["GAIT_ROBOT", "DistillConfig", "robot_fields", "distill"]
 GAIT_ROBOT = "gait"  # the name of the gait's own robot among the teachers' robots
 
 
-def robot_fields(name: str) -> dict[str, float]:
+def robot_fields(name: str, env_kwargs: dict | None = None) -> dict[str, float]:
     """plant_params of a robot by name: ``{}`` for the gait's own, else the fields of the
-    :data:`~training.evaluation.MISMATCHES` entry that differ from the gait's robot."""
+    :data:`~training.evaluation.MISMATCHES` entry that differ from the gait's robot (the gait of
+    ``env_kwargs``, by default the default gait)."""
     from dataclasses import asdict
 
     from asym_biped_env.envs.config import EnvConfig
@@ -64,7 +65,7 @@ def robot_fields(name: str) -> dict[str, float]:
         return {}
     if name not in MISMATCHES:
         raise ValueError(f"unknown robot {name!r}; expected {GAIT_ROBOT!r} or one of {sorted(MISMATCHES)}")
-    gait_robot = EnvConfig.from_kwargs().loaded_gait.params
+    gait_robot = EnvConfig.from_kwargs(**(env_kwargs or {})).loaded_gait.params
     nominal, changed = asdict(gait_robot), asdict(MISMATCHES[name](gait_robot))
     return {k: v for k, v in changed.items() if v != nominal[k]}
 
@@ -137,7 +138,7 @@ class DistillConfig:
 
 
 class _Data:
-    """The labelled states of all iterations: observation, teacher action, robot, step."""
+    """The labelled states of all iterations: observations and the teachers' actions."""
 
     def __init__(self, path: pathlib.Path):
         self.path = path
@@ -165,13 +166,14 @@ class _Data:
 def _student_env_kwargs(cfg: DistillConfig) -> dict:
     """The student's env: the training distribution with history, over the teachers' robots."""
     return {**cfg.env_kwargs, "history_steps": int(cfg.history_steps),
-            "plant_params": [robot_fields(r) for r in cfg.teachers]}
+            "plant_params": [robot_fields(r, cfg.env_kwargs) for r in cfg.teachers]}
 
 
 def _batch(cfg: DistillConfig, robot: str, n: int, env_kwargs: dict):
     from training.evaluation import WalkerBatch
 
-    kwargs = {**env_kwargs, "history_steps": int(cfg.history_steps), "plant_params": robot_fields(robot) or None}
+    kwargs = {**env_kwargs, "history_steps": int(cfg.history_steps),
+              "plant_params": robot_fields(robot, cfg.env_kwargs) or None}
     return WalkerBatch(n, cfg.max_episode_steps, kwargs)
 
 
