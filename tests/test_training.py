@@ -276,7 +276,7 @@ def test_bench_rl_trains_resumes_ships_and_evaluates_on_a_tiny_budget(env_kwargs
             "--suite", "paper"]
     assert bench.main([*args, "--stage", "train"]) == 0
     done = sorted(p.parent.name + "/" + p.parent.parent.name for p in (tmp_path / "runs").glob("*/*/done.json"))
-    assert len(done) == sum(len(m.seeds) for m in bench.METHODS.values()) == 22
+    assert len(done) == sum(len(m.seeds) for m in bench.METHODS.values()) == 24
     import yaml
 
     distilled = yaml.safe_load((tmp_path / "runs" / "sac-mismatch-h2-distilled" / "seed1" / "config.yml").read_text())
