@@ -1,6 +1,7 @@
 """Which first step lets every robot walk on? The privileged composite that a distilled student imitates.
 
     python benchmarks/bench_first_step.py [--runs runs/rl] [--seed 0] [--episodes 64] [--json FILE]
+                                          [--search 300 --refine 200]
 
 A student with history (``training.distill``) cannot know the robot at an episode's first step:
 it takes one first action for all robots, and only afterwards can tell them apart. Its best case
@@ -10,6 +11,12 @@ gait's robot and the two lighter mismatches, for openings by each teacher and bl
 (``w * SAC + (1 - w) * lighter-torso specialist``), with the teachers of ``bench_rl.py``'s runs
 (``--runs``, seed ``--seed``): SAC for the gait's robot, the two specialists for the mismatches,
 and ``sac-after-opening`` (SAC trained on the gait's robot after the specialist's opening).
+
+``--search N --refine M`` then looks for a better opening among ``w * SAC + (1 - w) *
+specialist + d``, with ``d`` a constant in the action box: N random draws of (w, d) (w uniform in
+[0, 1], d in +-0.4 per joint), then M Gaussian steps from the best. Each candidate is scored on 32
+episodes per robot by ``min(gait's robot, 5 * min(mismatches))``, and the best one is measured
+again on ``--episodes`` other episodes.
 """
 
 from __future__ import annotations
@@ -78,17 +85,76 @@ def measure(runs: pathlib.Path, seed: int, episodes: int) -> dict:
     return rows
 
 
+def _opening_success(agents: dict, w: float, d: np.ndarray, episodes: int, first_seed: int,
+                     batches: dict) -> dict[str, float]:
+    """Success per robot of the opening ``w * SAC + (1 - w) * specialist + d``, then each robot's teacher."""
+    from training.evaluation import run_policy
+
+    sac, torso = agents[TEACHERS["gait"]], agents[TEACHERS["torso_mass-20%"]]
+
+    def opening(o):
+        return np.clip(w * sac.predict(o)[0] + (1 - w) * torso.predict(o)[0] + d, -1.0, 1.0)
+
+    out = {}
+    for robot in ("torso_mass-20%", "leg_lengths-5%", "gait"):  # the mismatches fail most often: first
+        policy = Composite(opening, agents[TEACHERS[robot]], list(agents.values()))
+        out[robot] = run_policy(policy, batches[robot], list(range(first_seed, first_seed + episodes)), 50)[
+            "success_rate"]
+        if robot == "leg_lengths-5%" and min(out.values()) == 0:
+            break  # the score is 0 already
+    return out
+
+
+def _score(success: dict[str, float]) -> float:
+    if len(success) < len(ROBOTS):
+        return 0.0
+    return min(success["gait"], 5 * min(success["torso_mass-20%"], success["leg_lengths-5%"]))
+
+
+def search(runs: pathlib.Path, seed: int, draws: int, refine: int, episodes: int) -> dict:
+    """The best opening ``w * SAC + (1 - w) * specialist + d`` found (see the module docstring)."""
+    from training.distill import robot_fields
+    from training.evaluation import WalkerBatch, load_agent
+
+    agents = {m: load_agent(f"sac:{runs / m / f'seed{seed}'}") for m in TEACHERS.values()}
+    batches = {r: WalkerBatch(32, 50, {"history_steps": 1, "plant_params": robot_fields(r) or None}) for r in ROBOTS}
+    rng = np.random.default_rng(seed)
+    best = (-1.0, {}, 0.0, np.zeros(6))
+    for k in range(draws + refine):
+        if k < draws:
+            w, d = rng.uniform(0, 1), rng.uniform(-0.4, 0.4, size=6)
+        else:  # a Gaussian step from the best so far
+            w, d = float(np.clip(best[2] + rng.normal(0, 0.05), 0, 1)), best[3] + rng.normal(0, 0.1, size=6)
+        success = _opening_success(agents, w, d, 32, 0, batches)
+        if _score(success) >= best[0] and (k >= draws or _score(success) > best[0]):
+            best = (_score(success), success, w, d)
+            print(f"{'draw' if k < draws else 'step'} {k}: score {best[0]:.3f} {success} w={w:.3f} d={d.round(3)}",
+                  flush=True)
+    score, success, w, d = best
+    held_out = {r: WalkerBatch(episodes, 50, {"history_steps": 1, "plant_params": robot_fields(r) or None})
+                for r in ROBOTS}
+    again = _opening_success(agents, w, d, episodes, 10_000, held_out)
+    print(f"the best opening on {episodes} other episodes: {again}", flush=True)
+    return {"w": w, "d": d.tolist(), "score": score, "search_success": success, "held_out_success": again,
+            "draws": draws, "refine": refine}
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", default=str(ROOT / "runs" / "rl"), help="bench_rl.py's run directories")
     parser.add_argument("--seed", type=int, default=0, help="the teachers' seed (default 0)")
     parser.add_argument("--episodes", type=int, default=64, help="episodes per robot and row (default 64)")
     parser.add_argument("--json", default=None, help="write the rows to this JSON file")
+    parser.add_argument("--search", type=int, default=0, help="random openings to try (default 0: no search)")
+    parser.add_argument("--refine", type=int, default=0, help="Gaussian steps from the best of them (default 0)")
     args = parser.parse_args(argv)
-    rows = measure(pathlib.Path(args.runs), args.seed, args.episodes)
+    record: dict = {"seed": args.seed, "episodes": args.episodes}
+    if args.search:
+        record["search"] = search(pathlib.Path(args.runs), args.seed, args.search, args.refine, args.episodes)
+    else:
+        record["rows"] = measure(pathlib.Path(args.runs), args.seed, args.episodes)
     if args.json:
-        pathlib.Path(args.json).write_text(json.dumps({"seed": args.seed, "episodes": args.episodes, "rows": rows},
-                                                      indent=1))
+        pathlib.Path(args.json).write_text(json.dumps(record, indent=1))
     return 0
 
 

@@ -300,6 +300,24 @@ def test_bench_rl_trains_resumes_ships_and_evaluates_on_a_tiny_budget(env_kwargs
     assert set(results["aggregates"]) == groups
 
 
+def test_bench_first_step_takes_the_opening_at_the_first_step_only():
+    bench = _bench_module("bench_first_step")
+
+    class Constant:
+        def __init__(self, value):
+            self.value = value
+
+        def predict(self, obs, **_):
+            return np.full((len(obs), 6), self.value), None
+
+    composite = bench.Composite(lambda o: np.full((len(o), 6), 0.5), Constant(0.1), [])
+    obs = np.zeros((2, 5 + 9), np.float32)
+    obs[1, 5:] = 0.2  # a step in its history: not the first
+    np.testing.assert_array_equal(composite.predict(obs)[0][:, 0], [0.5, 0.1])
+    assert bench._score({"gait": 1.0, "torso_mass-20%": 0.1, "leg_lengths-5%": 0.3}) == pytest.approx(0.5)
+    assert bench._score({"torso_mass-20%": 0.0, "leg_lengths-5%": 0.2}) == 0.0  # stopped early: no gait entry
+
+
 def test_bench_mismatch_reach_searches_beta_sequences(tmp_path):
     """The mismatch-reach benchmark runs on a tiny budget and reports each stage's outcomes."""
     bench = _bench_module("bench_mismatch_reach")
