@@ -43,7 +43,7 @@ class OpeningStepVectorWrapper(VectorWrapper):
 
     def __init__(self, env, opening, attempts: int = 10, within: float | None = None):
         VectorWrapper.__init__(self, env)
-        if within is not None and not (np.isfinite(within) and within > 0):
+        if within is not None and not (isinstance(within, (int, float)) and np.isfinite(within) and within > 0):
             raise ValueError(f"within must be None or a positive multiple of the paper's box, found {within!r}")
         self.within = within
         if not callable(getattr(opening, "predict", None)):

@@ -51,8 +51,9 @@ def test_within_opens_only_the_robots_that_start_inside_that_multiple_of_the_box
     assert 0 < inside.sum() < 16  # the log-uniform scales put some starts inside the box, some outside
     np.testing.assert_array_equal(obs[~inside], start[~inside])  # no opening: the reset state itself
     assert opened.openings_failed == 0 and np.all(obs[inside, 5:8] != 0)  # the others took the opening
-    with pytest.raises(ValueError, match="within must be None or a positive multiple"):
-        OpeningStepVectorWrapper(plain, ZeroAction(), within=0.0)
+    for bad in (0.0, "1", float("nan")):
+        with pytest.raises(ValueError, match="within must be None or a positive multiple"):
+            OpeningStepVectorWrapper(plain, ZeroAction(), within=bad)
 
 
 def test_step_envs_does_not_count_and_refuses_bad_actions(env_kwargs):
@@ -68,9 +69,11 @@ def test_step_envs_does_not_count_and_refuses_bad_actions(env_kwargs):
         OpeningStepVectorWrapper(env, ZeroAction(), attempts=0)
 
 
-def test_train_refuses_a_residual_agent_with_an_opening():
+def test_train_refuses_an_opening_with_a_residual_agent_or_without_its_agent():
     pytest.importorskip("stable_baselines3")
     from training.train import TrainConfig, _wrapper
 
     with pytest.raises(ValueError, match="--residual-scale and --opening-agent do not combine"):
         _wrapper(TrainConfig(residual_scale=0.02, opening_agent="pretrained:sac"))
+    with pytest.raises(ValueError, match="--opening-within needs --opening-agent"):
+        _wrapper(TrainConfig(opening_within=1.0))

@@ -224,6 +224,8 @@ def _wrapper(cfg: TrainConfig):
     """The native vector env's wrapper of a residual agent or of an opening agent, or None."""
     if cfg.residual_scale is not None and cfg.opening_agent is not None:
         raise ValueError("--residual-scale and --opening-agent do not combine: choose one")
+    if cfg.opening_within is not None and cfg.opening_agent is None:
+        raise ValueError("--opening-within needs --opening-agent (the agent that takes the opening step)")
     if cfg.residual_scale is not None:  # beta = beta_ref(z) + residual_scale * action
         from controllers.residual import ResidualVectorWrapper
 
