@@ -27,6 +27,8 @@ import pathlib
 
 import numpy as np
 
+from asym_biped_env.published import PAPER_WALK_STEPS
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 ROBOTS = ("gait", "torso_mass-20%", "leg_lengths-5%")
 TEACHERS = {"gait": "sac", "torso_mass-20%": "sac-lighter-torso", "leg_lengths-5%": "sac-shorter-legs"}
@@ -52,20 +54,31 @@ class Composite:
         return actions, None
 
 
-def measure(runs: pathlib.Path, seed: int, episodes: int) -> dict:
+def _batch(robot: str, episodes: int):
+    """``episodes`` robots of one kind, with one earlier step in their observations (the first step's marker)."""
     from training.distill import robot_fields
-    from training.evaluation import WalkerBatch, load_agent, run_policy
+    from training.evaluation import WalkerBatch
+
+    return WalkerBatch(episodes, PAPER_WALK_STEPS, {"history_steps": 1, "plant_params": robot_fields(robot) or None})
+
+
+def _blend(sac, specialist, w: float, d=0.0):
+    """The opening ``w * SAC + (1 - w) * specialist + d``, in the action box."""
+    return lambda o: np.clip(w * sac.predict(o)[0] + (1 - w) * specialist.predict(o)[0] + d, -1.0, 1.0)
+
+
+def measure(runs: pathlib.Path, seed: int, episodes: int) -> dict:
+    from training.evaluation import load_agent, run_policy
 
     agents = {m: load_agent(f"sac:{runs / m / f'seed{seed}'}") for m in (*TEACHERS.values(), "sac-after-opening")}
     sac, torso, legs = (agents[TEACHERS[r]] for r in ROBOTS)
     openings = {"SAC": lambda o: sac.predict(o)[0], "lighter-torso specialist": lambda o: torso.predict(o)[0],
                 "shorter-legs specialist": lambda o: legs.predict(o)[0]}
     for w in BLENDS:
-        openings[f"{w} SAC + {1 - w} specialist"] = (
-            lambda o, w=w: w * sac.predict(o)[0] + (1 - w) * torso.predict(o)[0])
+        openings[f"{w} SAC + {1 - w} specialist"] = _blend(sac, torso, w)
     rows: dict[str, dict] = {}
     for robot in ROBOTS:
-        batch = WalkerBatch(episodes, 50, {"history_steps": 1, "plant_params": robot_fields(robot) or None})
+        batch = _batch(robot, episodes)
         continuations = {"its teacher": agents[TEACHERS[robot]]}
         if robot == "gait":
             continuations["sac-after-opening"] = agents["sac-after-opening"]
@@ -74,7 +87,7 @@ def measure(runs: pathlib.Path, seed: int, episodes: int) -> dict:
                 if rest_name == "sac-after-opening" and opening_name != "lighter-torso specialist":
                     continue  # it was trained after that opening only
                 policy = Composite(opening, rest, list(agents.values()))
-                result = run_policy(policy, batch, list(range(episodes)), 50)
+                result = run_policy(policy, batch, list(range(episodes)), PAPER_WALK_STEPS)
                 key = f"{opening_name} | {rest_name}"
                 rows.setdefault(key, {})[robot] = {"success": result["success_rate"],
                                                    "interval": result["success_interval"],
@@ -90,16 +103,12 @@ def _opening_success(agents: dict, w: float, d: np.ndarray, episodes: int, first
     """Success per robot of the opening ``w * SAC + (1 - w) * specialist + d``, then each robot's teacher."""
     from training.evaluation import run_policy
 
-    sac, torso = agents[TEACHERS["gait"]], agents[TEACHERS["torso_mass-20%"]]
-
-    def opening(o):
-        return np.clip(w * sac.predict(o)[0] + (1 - w) * torso.predict(o)[0] + d, -1.0, 1.0)
-
+    opening = _blend(agents[TEACHERS["gait"]], agents[TEACHERS["torso_mass-20%"]], w, d)
     out = {}
     for robot in ("torso_mass-20%", "leg_lengths-5%", "gait"):  # the mismatches fail most often: first
         policy = Composite(opening, agents[TEACHERS[robot]], list(agents.values()))
-        out[robot] = run_policy(policy, batches[robot], list(range(first_seed, first_seed + episodes)), 50)[
-            "success_rate"]
+        seeds = list(range(first_seed, first_seed + episodes))
+        out[robot] = run_policy(policy, batches[robot], seeds, PAPER_WALK_STEPS)["success_rate"]
         if robot == "leg_lengths-5%" and min(out.values()) == 0:
             break  # the score is 0 already
     return out
@@ -113,11 +122,10 @@ def _score(success: dict[str, float]) -> float:
 
 def search(runs: pathlib.Path, seed: int, draws: int, refine: int, episodes: int) -> dict:
     """The best opening ``w * SAC + (1 - w) * specialist + d`` found (see the module docstring)."""
-    from training.distill import robot_fields
-    from training.evaluation import WalkerBatch, load_agent
+    from training.evaluation import load_agent
 
     agents = {m: load_agent(f"sac:{runs / m / f'seed{seed}'}") for m in TEACHERS.values()}
-    batches = {r: WalkerBatch(32, 50, {"history_steps": 1, "plant_params": robot_fields(r) or None}) for r in ROBOTS}
+    batches = {r: _batch(r, 32) for r in ROBOTS}
     rng = np.random.default_rng(seed)
     best = (-1.0, {}, 0.0, np.zeros(6))
     for k in range(draws + refine):
@@ -131,8 +139,7 @@ def search(runs: pathlib.Path, seed: int, draws: int, refine: int, episodes: int
             print(f"{'draw' if k < draws else 'step'} {k}: score {best[0]:.3f} {success} w={w:.3f} d={d.round(3)}",
                   flush=True)
     score, success, w, d = best
-    held_out = {r: WalkerBatch(episodes, 50, {"history_steps": 1, "plant_params": robot_fields(r) or None})
-                for r in ROBOTS}
+    held_out = {r: _batch(r, episodes) for r in ROBOTS}
     again = _opening_success(agents, w, d, episodes, 10_000, held_out)
     print(f"the best opening on {episodes} other episodes: {again}", flush=True)
     return {"w": w, "d": d.tolist(), "score": score, "search_success": success, "held_out_success": again,

@@ -67,7 +67,7 @@ class OpeningStepVectorWrapper(VectorWrapper):
             if not pending.size:
                 return
             actions = np.asarray(self.opening.predict(self.env.observations()[pending])[0], dtype=np.float64)
-            failure = self.env.step_envs(np.clip(actions.reshape(len(pending), -1), -1.0, 1.0), pending)
+            failure = self.env.step_envs(actions.reshape(len(pending), -1), pending)  # it clips to the box
             failed = pending[[f is not None for f in failure]]
             if failed.size:
                 self.env.reset_envs(failed)
