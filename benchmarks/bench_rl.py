@@ -130,6 +130,14 @@ METHODS = {
                               "--first-step-within", "1", "--far-first-step-teacher", GAIT_ROBOT,
                               "--weight", f"{GAIT_ROBOT}=2"),
                              far_teachers={GAIT_ROBOT: "sac"})),
+    # The same student, observing the impact's joint rates too (observe_impact): they tell the
+    # robots apart from the first step on, so each robot's own teacher labels every step of it,
+    # the first included (SAC for the gait's robot, at every perturbation).
+    "sac-mismatch-h2-impact-distilled": Method(
+        "sac", None, (0, 1), 0, {"observe_impact": True},
+        distill=Distillation({GAIT_ROBOT: "sac", "torso_mass-20%": "sac-lighter-torso",
+                              "leg_lengths-5%": "sac-shorter-legs"}, 12, 512,
+                             ("--history-steps", "2", "--weight", f"{GAIT_ROBOT}=2"))),
 }
 # The methods whose best seed ships as package data (sac-mismatch, an experiment, does not: it
 # walks two of the mismatched robots and not the gait's own; docs/results/rl).

@@ -667,3 +667,35 @@ def test_history_steps_append_the_earlier_steps_deviation_and_action(env_kwargs)
     np.testing.assert_array_equal(obs2[:5], plain.step(a2)[0])
     obs3, _ = e.reset(seed=5)
     np.testing.assert_array_equal(obs3, obs0)
+
+
+def test_observe_impact_appends_the_joint_rates_after_the_impact(env_kwargs):
+    """The 8 entries are the post-impact joint rates minus the fixed point's, over the rate
+    scale: zero on the orbit (at its fixed point and one beta = 0 step later, by periodicity), and
+    different for robots that show the same z but differ in their masses or lengths."""
+    from asym_biped_env.coordinates import Stance
+    from asym_biped_env.hybrid.section import pre_impact_state
+
+    env = gym.make("AsymBiped-v0", observe_impact=True, history_steps=1, **env_kwargs)
+    assert env.observation_space.shape == (5 + 9 + 8,)
+    obs, _ = env.reset(seed=0, options={"perturbation": (0.0, 0.0, 0.0)})
+    np.testing.assert_allclose(obs[14:], 0.0, atol=1e-6)
+    obs, *_ = env.step(np.zeros(6))
+    np.testing.assert_allclose(obs[14:], 0.0, atol=1e-3)  # the orbit's next impact: the other stance's fixed point
+    gait = env.unwrapped.config.loaded_gait
+    lighter = gym.make("AsymBiped-v0", observe_impact=True, plant_params={"m3": 0.8 * gait.params.m3}, **env_kwargs)
+    deviation = (0.004, -0.02, 0.03)
+    obs_gait, _ = env.reset(seed=1, options={"perturbation": deviation})
+    obs_lighter, _ = lighter.reset(seed=1, options={"perturbation": deviation})
+    np.testing.assert_array_equal(obs_lighter[:5], obs_gait[:5])  # the same section deviation
+    assert np.abs(obs_lighter[5:] - obs_gait[14:]).max() > 0.1  # but not the same impact
+    # the entries, from the impact of each robot's own pre-impact state
+    scale = env.unwrapped.config.observation_scale[1]
+    z_star = gait.z_star(Stance.RIGHT)[None]
+    q, dq, _ = pre_impact_state(gait.model, gait.phase(Stance.RIGHT), z_star)
+    star = gait.model.impact(q, dq, Stance.RIGHT).dq_plus[0]
+    q, dq, _ = pre_impact_state(gait.model, gait.phase(Stance.RIGHT), z_star + np.asarray(deviation))
+    np.testing.assert_allclose(obs_gait[14:], (gait.model.impact(q, dq, Stance.RIGHT).dq_plus[0] - star) / scale,
+                               rtol=0, atol=1e-5)
+    with pytest.raises(ValueError, match="observe_impact must be True or False"):
+        gym.make("AsymBiped-v0", observe_impact="yes", **env_kwargs)

@@ -198,6 +198,9 @@ def test_an_agents_method_name_says_how_it_trained():
     distilled = AgentPolicy(None, train_env_kwargs={**robots, "history_steps": 2}, algo="sac",
                             distilled_from={"gait": "sac:a", "torso_mass-20%": "sac:b"})
     assert distilled.method == "sac-mismatch-h2-distilled"
+    impact = AgentPolicy(None, train_env_kwargs={**robots, "history_steps": 2, "observe_impact": True}, algo="sac",
+                         distilled_from={"gait": "sac:a"})
+    assert impact.method == "sac-mismatch-h2-impact-distilled"
 
 
 def test_the_friction_condition_sets_the_friction_coefficient(env_kwargs):
@@ -284,3 +287,36 @@ def test_a_condition_gives_every_agent_the_history_it_trained_with(env_kwargs):
     agent = AgentPolicy(model, train_env_kwargs={"history_steps": 2})
     run_condition(Condition("paper"), {"reference": "reference", "agent": agent}, 2, 0, env_kwargs, max_steps=1)
     assert model.seen[0].shape == (2, 23)
+
+
+def test_an_agent_that_observed_the_impact_reads_its_rates_after_any_history(env_kwargs):
+    """An agent trained with history_steps=1 and observe_impact, in an env with 2 earlier steps:
+    it sees its own 14 entries, then the env's 8 impact entries (at half the rate scale, in its
+    training units); without the impact entries in the env it is refused."""
+    from asym_biped_env.envs.config import EnvConfig
+    from training.evaluation import AgentPolicy
+
+    config = EnvConfig.from_kwargs(**env_kwargs, history_steps=2, observe_impact=True)
+    scale = np.asarray(config.observation_scale)
+    model = _RecordingModel()
+    agent = AgentPolicy(model, train_env_kwargs={"history_steps": 1, "observe_impact": True,
+                                                 "observation_scale": list(2 * scale)}, path="impact-agent")
+    obs = np.arange(31, dtype=np.float32)[None] / 10
+    with pytest.raises(ValueError, match="impact-agent trained with observe_impact=True: it needs an env"):
+        agent.predict(obs)  # not bound: where the impact entries are is unknown
+    agent.bind(config).predict(obs)
+    seen = model.seen[0][0]
+    assert seen.shape == (22,)
+    np.testing.assert_allclose(seen[3:5], obs[0, 3:5])  # the stance
+    np.testing.assert_allclose(seen[14:], obs[0, 23:31] / 2, rtol=1e-6)  # the impact's rates
+    with pytest.raises(ValueError, match="needs an env with observe_impact=True"):
+        agent.bind(EnvConfig.from_kwargs(**env_kwargs, history_steps=2)).predict(obs[:, :23])
+
+
+def test_a_condition_observes_the_impact_for_an_agent_that_needs_it(env_kwargs):
+    from training.evaluation import AgentPolicy, run_condition
+
+    model = _RecordingModel()
+    agent = AgentPolicy(model, train_env_kwargs={"observe_impact": True})
+    run_condition(Condition("paper"), {"reference": "reference", "agent": agent}, 2, 0, env_kwargs, max_steps=1)
+    assert model.seen[0].shape == (2, 13)

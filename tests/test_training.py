@@ -331,3 +331,51 @@ def test_bench_mismatch_reach_searches_beta_sequences(tmp_path):
     first = row["first_step"]
     assert first["tried"] == 4 and first["valid_both"] <= min(first["valid_gait"], first["valid_mismatch"])
     assert first["valid_gait"] >= 3  # 99 % of such betas are valid on the gait's own robot (8192 drawn)
+
+
+def test_bench_walk_on_draws_candidates_and_counts_shared_first_steps():
+    bench = _bench_module("bench_walk_on")
+    own = {"gait": np.full(6, 0.4), "torso_mass-20%": np.full(6, -0.4), "leg_lengths-5%": np.full(6, 0.1)}
+    first = bench.candidate_first_steps(np.random.default_rng(0), own, 40)
+    assert first.shape == (40, 6) and np.all(np.abs(first) <= 1.0)
+    # the teachers' own, zero, then 0.25 SAC + 0.75 specialist
+    np.testing.assert_allclose(first[:5], [own["gait"], own["torso_mass-20%"], own["leg_lengths-5%"], np.zeros(6),
+                                           np.full(6, -0.2)])
+    with pytest.raises(ValueError, match="candidates must be at least 7"):
+        bench.candidate_first_steps(np.random.default_rng(0), own, 6)
+    # four first steps: the gait's robot walks on from 0 and 1, the lighter torso from 1, 2 and 3
+    first = np.linspace(-0.5, 0.5, 4)[:, None] * np.ones(6)
+    one = bench.summarise_start(np.zeros(3), first, {"gait": np.array([6, 6, 0, -1]),
+                                                     "torso_mass-20%": np.array([1, 6, 6, 6])}, 6)
+    assert one["walk_on"] == {"gait": 2, "torso_mass-20%": 3}
+    assert one["shared_with_gait"] == {"torso_mass-20%": 1}
+    assert one["reach_after_gait_walk_on"] == {"torso_mass-20%": 6}
+    assert one["gait_reach_after_walk_on"] == {"torso_mass-20%": 6}
+    np.testing.assert_allclose(one["walk_on_action_range"]["gait"], [np.full(6, -0.5), np.full(6, -0.167)])
+    other = bench.summarise_start(np.zeros(3), first[:2], {"gait": np.array([6, 0]),
+                                                           "torso_mass-20%": np.array([2, 6])}, 6)
+    assert other["shared_with_gait"] == {"torso_mass-20%": 0} and other["reach_after_gait_walk_on"] == {
+        "torso_mass-20%": 2}
+    total = bench.summary([one, other])["torso_mass-20%"]
+    assert (total["starts"], total["walk_on"], total["walk_on_gait"], total["shared"]) == (2, 2, 2, 1)
+    assert total["shared_interval"][0] < 0.5 < total["shared_interval"][1]
+
+
+def test_bench_walk_on_walks_the_guide_and_searches_beyond_it(env_kwargs):
+    """Guided by the reference, the gait's robot walks on from the reference's own first step,
+    and the beam search finds at least one further step wherever the guide does."""
+    from asym_biped_env.envs.config import EnvConfig
+    from training.evaluation import reference_policy
+
+    bench = _bench_module("bench_walk_on")
+    config = EnvConfig.from_kwargs(**env_kwargs)
+    guide = reference_policy(config.loaded_gait, config)
+    robots = {name: bench.Robot(name, guide, 0, env_kwargs) for name in ("gait", *bench.LIGHTER)}
+    rng = np.random.default_rng(3)
+    first, reach = bench.walk_on_from(robots, np.zeros(3), 8, 2, rng, beam=None)
+    assert first.shape == (8, 6) and set(reach) == set(robots)
+    assert reach["gait"][0] == 2  # the reference's own first step, then the reference: it walks on
+    assert all(np.all((-1 <= r) & (r <= 2)) for r in reach.values())
+    _, searched = bench.walk_on_from(robots, np.zeros(3), 8, 2, np.random.default_rng(3), beam=(2, 3))
+    np.testing.assert_array_equal(searched["gait"] == -1, reach["gait"] == -1)  # the same first steps fail
+    assert np.all(searched["gait"] >= reach["gait"])  # the search adds to the guide's own walk

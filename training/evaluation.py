@@ -49,7 +49,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from asym_biped_env.envs.core import HISTORY_DIM, OBS_DIM
+from asym_biped_env.envs.core import HISTORY_DIM, OBS_DIM, impact_slice
 from asym_biped_env.published import PAPER_PERTURBATION, PAPER_WALK_STEPS
 from training.statistics import aggregate, wilson_interval
 
@@ -141,7 +141,9 @@ class AgentPolicy:
     same in radians. VecNormalize statistics are applied when the run saved them. A residual
     agent (``residual_scale`` in its run) acts as beta = beta_ref(z) + residual_scale * action,
     with the reference designed for the evaluation env. An agent that trained with
-    ``history_steps`` reads its own part of an observation that may hold more earlier steps.
+    ``history_steps`` reads its own part of an observation that may hold more earlier steps; one
+    that trained with ``observe_impact`` also reads the impact's joint rates, which the
+    evaluation env must then observe.
     """
 
     def __init__(self, model, obs_rms=None, train_env_kwargs: dict | None = None, path: str = "", algo: str = "",
@@ -158,6 +160,7 @@ class AgentPolicy:
         self._eval_scale: np.ndarray | None = None
         self._eval_beta: float | None = None
         self._train_beta: float | None = None
+        self._eval_history, self._eval_impact = 0, False  # the evaluation env's layout (bind)
         self._reference = None
 
     @property
@@ -166,10 +169,16 @@ class AgentPolicy:
         return int(self.train_env_kwargs.get("history_steps", 0))
 
     @property
+    def observe_impact(self) -> bool:
+        """Whether its observations held the impact's joint rates in training (``observe_impact``)."""
+        return bool(self.train_env_kwargs.get("observe_impact", False))
+
+    @property
     def method(self) -> str:
         """The method's name: the algorithm, ``residual-<algo>`` for a residual agent, and a
         ``-mismatch`` suffix when it trained against other robots than the gait's (plant_params
-        or param_noise), ``-h<k>`` when its observations held k earlier steps, ``-distilled``
+        or param_noise), ``-h<k>`` when its observations held k earlier steps, ``-impact`` when they
+        held the impact's joint rates, ``-distilled``
         when it learnt from teachers (:mod:`training.distill`), and ``-tuned`` when its training
         started from another run's model."""
         name = self.algo or "agent"
@@ -177,6 +186,7 @@ class AgentPolicy:
         kwargs = self.train_env_kwargs
         name = f"{name}-mismatch" if kwargs.get("plant_params") is not None or kwargs.get("param_noise") else name
         name = f"{name}-h{self.history_steps}" if self.history_steps else name
+        name = f"{name}-impact" if self.observe_impact else name
         name = f"{name}-distilled" if self.distilled_from else name
         return f"{name}-tuned" if self.started_from else name
 
@@ -186,14 +196,25 @@ class AgentPolicy:
         self._eval_beta = float(config.beta_scale)
         self._train_beta = float(self.train_env_kwargs.get("beta_scale", self._eval_beta))
         self._eval_clip = float(config.observation_clip)
+        self._eval_history, self._eval_impact = int(config.history_steps), bool(config.observe_impact)
         if self.residual_scale is not None:
             self._reference = _cached_reference(config)
         return self
 
+    def _own_observation(self, observation) -> np.ndarray:
+        """Its part of an evaluation env's observation, which may hold more earlier steps (for
+        another agent): its own history and, if it trained with them, the impact's joint rates."""
+        observation = np.asarray(observation)
+        own = observation[..., :OBS_DIM + HISTORY_DIM * self.history_steps]
+        if self.observe_impact:
+            if not self._eval_impact:
+                raise ValueError(f"{self.path or 'this agent'} trained with observe_impact=True: it needs an env "
+                                 f"with observe_impact=True, bound with bind(env config)")
+            own = np.concatenate([own, observation[..., impact_slice(self._eval_history)]], axis=-1)
+        return np.array(own, dtype=np.float32, copy=True)
+
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
-        # Its own history: an evaluation env may hold more earlier steps (for another agent).
-        size = OBS_DIM + HISTORY_DIM * self.history_steps
-        obs = np.array(np.asarray(observation)[..., :size], dtype=np.float32, copy=True)
+        obs = self._own_observation(observation)
         if self._eval_scale is not None and self._eval_beta is not None and self._train_beta is not None:
             train_scale = np.broadcast_to(np.asarray(self.train_env_kwargs.get("observation_scale", self._eval_scale),
                                                      float), (3,))
@@ -204,6 +225,9 @@ class AgentPolicy:
                                                     -clip, clip)
             for start in earlier:  # and each earlier step's action, in the training's beta units
                 obs[..., start + 3:start + HISTORY_DIM] *= self._eval_beta / self._train_beta
+            if self.observe_impact:  # the impact's joint rates, in the training's rate unit
+                rates = impact_slice(self.history_steps)
+                obs[..., rates] = np.clip(obs[..., rates] * self._eval_scale[1] / train_scale[1], -clip, clip)
         if self.vecnormalize is not None:
             obs = self.vecnormalize.normalize_obs(obs)
         actions, state = self.model.predict(obs, state=state, episode_start=episode_start,
@@ -428,6 +452,8 @@ def run_condition(cond: Condition, policies: dict, episodes: int, seed: int, env
     # Observations long enough for every agent's history (each reads its own part).
     histories = [getattr(policy, "history_steps", 0) for policy in policies.values()]
     kw["history_steps"] = max([kw.get("history_steps", 0), *histories])
+    if any(getattr(policy, "observe_impact", False) for policy in policies.values()):
+        kw["observe_impact"] = True  # and the impact's joint rates for an agent that reads them
     base_noise = np.broadcast_to(np.asarray(kw.pop("reset_noise", PAPER_PERTURBATION), float), (3,))
     kw.update(outputs=cond.outputs, mode=cond.mode, reset_noise=tuple(cond.scale * base_noise))
     if cond.friction is not None:

@@ -46,7 +46,8 @@ class AsymBipedEnv(gym.Env):
 
     ## Observation Space
 
-    ``Box(-clip, clip, (5,), float32)``, ``clip = observation_clip`` (default 10):
+    ``Box(-clip, clip, (5,), float32)``, ``clip = observation_clip`` (default 10), longer with
+    ``history_steps`` or ``observe_impact`` (below):
 
     | index | observation | unit (before scaling) | scale (default) |
     |---|---|---|---|
@@ -64,6 +65,13 @@ class AsymBipedEnv(gym.Env):
     zeros before the episode's first steps. The shape is then ``(5 + 9 k,)``. A memoryless
     policy cannot tell apart robots that show it the same deviation (a ``plant_params`` list);
     the earlier steps show how the robot answered its actions.
+
+    ``observe_impact=True`` (default False) appends 8 more entries, last: the joint rates
+    ``dq+`` just after the impact that starts the coming step, minus the gait's own at the fixed
+    point of that stance, divided by ``observation_scale[1]`` and clipped. A robot measures them
+    at the same event at which it chooses beta. The impact map depends on the robot's masses
+    and lengths, so they differ between robots that show the same ``z``: at an episode's start,
+    before any history, they are the only entries that do. The reference policy ignores them.
 
     ## Rewards
 
@@ -120,8 +128,8 @@ class AsymBipedEnv(gym.Env):
     (left names, right names), param_noise=0.0, plant_params=None, reset_scale_range=None,
     friction_coefficient=0.6, torque_limit=None,
     alive_bonus=1.0, deviation_weight=0.1, beta_weight=0.1, fall_penalty=10.0,
-    observation_scale=(0.05, 0.25, 0.25), observation_clip=10.0, history_steps=0, dt=None,
-    render_mode=None)``.
+    observation_scale=(0.05, 0.25, 0.25), observation_clip=10.0, history_steps=0, observe_impact=False,
+    dt=None, render_mode=None)``.
 
     ## Version History
 

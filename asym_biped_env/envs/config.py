@@ -77,6 +77,7 @@ class EnvConfig:
     observation_scale: tuple = DEFAULT_OBSERVATION_SCALE
     observation_clip: float = 10.0
     history_steps: int = 0  # earlier steps appended to the observation: (deviation, action) each
+    observe_impact: bool = False  # append the joint rates after the impact that starts the coming step
     dt: float | None = None
     loaded_gait: Gait = field(init=False, repr=False, compare=False)  # set by __post_init__
 
@@ -142,6 +143,9 @@ class EnvConfig:
             raise ValueError(f"history_steps must be a whole number of steps in 0..{MAX_HISTORY_STEPS}, found "
                              f"{self.history_steps!r}")
         set_("history_steps", int(self.history_steps))
+        if not isinstance(self.observe_impact, (bool, np.bool_)):
+            raise ValueError(f"observe_impact must be True or False, found {self.observe_impact!r}")
+        set_("observe_impact", bool(self.observe_impact))
         if self.dt is not None:
             set_("dt", _positive("dt", self.dt))
         outputs = self.outputs

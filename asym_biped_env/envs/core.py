@@ -7,6 +7,7 @@ The state between two env steps is the pre-impact state ``x^-`` of the phase tha
 
 from __future__ import annotations
 
+import copy
 from dataclasses import replace
 from typing import Any
 
@@ -19,16 +20,25 @@ from asym_biped_env.hybrid.step import section_coordinates, simulate_steps
 from asym_biped_env.model.biped import N_Q, BipedModel, Stance
 from asym_biped_env.params import BipedParams
 
-__all__ = ["Walkers", "OBS_DIM", "HISTORY_DIM", "observation_size", "reward_terms", "validate_actions"]
+__all__ = ["Walkers", "OBS_DIM", "HISTORY_DIM", "IMPACT_DIM", "observation_size", "impact_slice", "reward_terms",
+           "validate_actions"]
 
 OBS_DIM = 5  # (z - z*) / scale (3), one-hot of the stance that starts (2)
 HISTORY_DIM = 3 + 6  # per earlier step (history_steps): its starting (z - z*) / scale, its action
+IMPACT_DIM = N_Q  # observe_impact: the joint rates after the impact, minus the fixed point's, / scale
 _RANDOMISED = ("L1", "L2", "L3", "L4", "L5", "W", "m1", "m2", "m3", "m4", "m5")
 
 
 def observation_size(config: EnvConfig) -> int:
-    """Entries of an observation: OBS_DIM, then HISTORY_DIM per step of history."""
-    return OBS_DIM + HISTORY_DIM * config.history_steps
+    """Entries of an observation: OBS_DIM, HISTORY_DIM per step of history, then IMPACT_DIM
+    with observe_impact."""
+    return OBS_DIM + HISTORY_DIM * config.history_steps + (IMPACT_DIM if config.observe_impact else 0)
+
+
+def impact_slice(history_steps: int) -> slice:
+    """Where an observation with ``history_steps`` earlier steps holds the observe_impact entries."""
+    start = OBS_DIM + HISTORY_DIM * history_steps
+    return slice(start, start + IMPACT_DIM)
 
 
 def validate_actions(actions, shape: tuple) -> tuple[NDArray, NDArray]:
@@ -75,6 +85,14 @@ class Walkers:
         # The latest step first: the scaled deviation it started from and its action (zeros before
         # the episode's first steps).
         self.history = np.zeros((n, config.history_steps, HISTORY_DIM))
+        # observe_impact: the gait's own joint rates after the impact at each stance's fixed point
+        self.dq_plus_star = {s: self._fixed_point_rates(s) for s in (Stance.LEFT, Stance.RIGHT)} \
+            if config.observe_impact else {}
+
+    def _fixed_point_rates(self, stance: Stance) -> NDArray:
+        """dq+ of the gait's robot at the end of ``stance`` on the orbit (z* through its impact)."""
+        q, dq, _ = pre_impact_state(self.gait.model, self.gait.phase(stance), self.z_star[stance][None])
+        return self.gait.model.impact(q, dq, stance).dq_plus[0]
 
     # ---------------------------------------------------------------- reset
     def _draw_model(self, rng: np.random.Generator) -> BipedModel:
@@ -167,8 +185,20 @@ class Walkers:
         next_left = self.stance_prev == 2
         obs[:, 3] = next_left
         obs[:, 4] = ~next_left
-        obs[:, OBS_DIM:] = self.history.reshape(self.n, -1)
+        obs[:, OBS_DIM:OBS_DIM + HISTORY_DIM * self.config.history_steps] = self.history.reshape(self.n, -1)
+        if self.config.observe_impact:
+            obs[:, impact_slice(self.config.history_steps)] = np.clip(self.impact_rates(), -clip, clip)
         return obs
+
+    def impact_rates(self) -> NDArray:
+        """(n, 8): each robot's joint rates just after the impact that starts its coming step, minus
+        the gait's at the fixed point, over the rate scale (observation_scale[1]). The impact map
+        depends on the robot's masses and lengths: these tell robots apart that show the same z."""
+        rates = np.empty((self.n, IMPACT_DIM))
+        for group in self._groups(np.arange(self.n)):
+            prev = Stance(int(self.stance_prev[group[0]]))
+            rates[group] = self._post_impact(group, prev)[1] - self.dq_plus_star[prev]
+        return rates / self.scale[1]
 
     def _remember(self, idx: NDArray, beta: NDArray) -> None:
         """Push each stepping robot's (scaled deviation, action) into its history."""
@@ -178,6 +208,17 @@ class Walkers:
         self.history[idx, 1:] = self.history[idx, :-1]
         self.history[idx, 0, :3] = np.clip(self.scaled_deviation(idx), -clip, clip)
         self.history[idx, 0, 3:] = np.clip(beta / self.config.beta_scale, -clip, clip)
+
+    def branch(self, rows) -> Walkers:
+        """A new set of ``len(rows)`` robots, robot k a copy of robot ``rows[k]`` of this set: its
+        model, pre-impact state, stance and history (a search's children of one state)."""
+        rows = np.asarray(rows, dtype=int)
+        child = copy.copy(self)
+        child.n = len(rows)
+        child.models = [self.models[i] for i in rows]
+        for name in ("stance_prev", "q_minus", "dq_minus", "z_prev", "history"):
+            setattr(child, name, getattr(self, name)[rows].copy())
+        return child
 
     # ----------------------------------------------------------------- step
     def step(self, beta: NDArray, idx=None) -> dict:
