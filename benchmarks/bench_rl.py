@@ -139,9 +139,9 @@ METHODS = {
                               "leg_lengths-5%": "sac-shorter-legs"}, 12, 512,
                              ("--history-steps", "2", "--weight", f"{GAIT_ROBOT}=2"))),
 }
-# The methods whose best seed ships as package data (sac-mismatch, an experiment, does not: it
-# walks two of the mismatched robots and not the gait's own; docs/results/rl).
-SHIPPED = ("ppo", "sac", "residual-ppo")
+# The methods whose best seed ships as package data: the three, and the one student that
+# walks the gait's robot and the lighter mismatches (the other mismatch methods walk one or the other).
+SHIPPED = ("ppo", "sac", "residual-ppo", "sac-mismatch-h2-impact-distilled")
 STAGES = ("train", "curves", "ship", "evaluate")
 
 

@@ -56,7 +56,8 @@ class Robot:
 
         self.name, self.guide = name, guide
         kwargs = {**(env_kwargs or {}), "history_steps": history_steps}
-        self.config = EnvConfig.from_kwargs(**kwargs, plant_params=robot_fields(name, kwargs) or None)
+        self.kwargs = {**kwargs, "plant_params": robot_fields(name, kwargs) or None}
+        self.config = EnvConfig.from_kwargs(**self.kwargs)
         self.friction = self.config.step_options().friction_coefficient
         if hasattr(guide, "bind"):  # the units are every robot's alike: only the plant differs
             guide.bind(self.config)
@@ -167,6 +168,23 @@ def walk_on_from(robots: dict[str, Robot], deviation: np.ndarray, candidates: in
     return first, reach
 
 
+def impact_rate_differences(robots: dict[str, Robot], deviations: np.ndarray) -> dict[str, dict]:
+    """Per mismatched robot: its joint rates just after the impact at the reset, minus the gait's
+    robot's from the same starts (rad/s; what ``observe_impact`` shows), per joint: the mean, the
+    smallest and the largest over the starts."""
+    from asym_biped_env.envs.config import EnvConfig
+    from asym_biped_env.envs.core import Walkers
+
+    rates = {}
+    for name, robot in robots.items():
+        config = EnvConfig.from_kwargs(**{**robot.kwargs, "observe_impact": True})
+        walkers = Walkers(config, len(deviations))
+        walkers.reset(np.arange(len(deviations)), np.random.default_rng(0), perturbation=deviations)
+        rates[name] = walkers.impact_rates() * config.observation_scale[1]
+    return {name: {stat: getattr(np, stat)(rates[name] - rates[GAIT], axis=0).round(4).tolist()
+                   for stat in ("mean", "min", "max")} for name in robots if name != GAIT}
+
+
 def summarise_start(deviation: np.ndarray, first: np.ndarray, reach: dict[str, np.ndarray], depth: int) -> dict:
     """Counts of one start: first steps that walk on per robot, and those shared with the gait's
     robot; and the range of each action entry over each robot's walk-on first steps."""
@@ -233,7 +251,8 @@ def main(argv=None) -> int:
               f"{rows[-1]['shared_with_gait']} ({time.time() - t0:.0f} s)", flush=True)
     record = {"seed": args.seed, "candidates": args.candidates, "depth": args.depth,
               "beam": None if beam is None else {"width": beam[0], "branch": beam[1]},
-              "summary": summary(rows), "starts": rows}
+              "summary": summary(rows), "impact_rate_differences": impact_rate_differences(robots, deviations),
+              "starts": rows}
     print(json.dumps(record["summary"], indent=1))
     if args.json:
         pathlib.Path(args.json).parent.mkdir(parents=True, exist_ok=True)

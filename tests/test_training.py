@@ -379,3 +379,8 @@ def test_bench_walk_on_walks_the_guide_and_searches_beyond_it(env_kwargs):
     _, searched = bench.walk_on_from(robots, np.zeros(3), 8, 2, np.random.default_rng(3), beam=(2, 3))
     np.testing.assert_array_equal(searched["gait"] == -1, reach["gait"] == -1)  # the same first steps fail
     assert np.all(searched["gait"] >= reach["gait"])  # the search adds to the guide's own walk
+    differences = bench.impact_rate_differences(robots, np.zeros((2, 3)))
+    assert set(differences) == set(bench.LIGHTER)
+    lighter = differences["torso_mass-20%"]
+    np.testing.assert_allclose(lighter["min"], lighter["max"])  # the same start twice
+    assert np.abs(lighter["mean"]).max() > 0.05  # a lighter torso changes the impact
