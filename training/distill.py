@@ -20,10 +20,12 @@ learning and structured prediction to no-regret online learning"):
    action).
 
 The first step of an episode comes before any history, so the student cannot know the robot
-there. ``first_step_teacher`` names the teacher that labels every robot's first step (its
-action then has to suit every robot, and every other teacher has to walk on from it:
-``controllers.opening`` trains such teachers); without it each robot's first step is labelled
-by its own teacher, and the student learns their average. With ``first_step_within``, the
+there, unless its env observes the impact (``observe_impact=True`` in ``env_kwargs``): the
+joint rates after the impact differ between robots from the first step on, and each robot's
+own teacher can label every step. Without them, ``first_step_teacher`` names the teacher that
+labels every robot's first step (its action then has to suit every robot, and every other
+teacher has to walk on from it: ``controllers.opening`` trains such teachers); without it each
+robot's first step is labelled by its own teacher, and the student learns their average. With ``first_step_within``, the
 episodes that start beyond that multiple of the paper's perturbation box have teachers of their
 own: ``far_teachers`` (default: each robot's teacher) and ``far_first_step_teacher`` for their
 first step.

@@ -85,9 +85,8 @@ class Walkers:
         # The latest step first: the scaled deviation it started from and its action (zeros before
         # the episode's first steps).
         self.history = np.zeros((n, config.history_steps, HISTORY_DIM))
-        # observe_impact: the gait's own joint rates after the impact at each stance's fixed point
-        self.dq_plus_star = {s: self._fixed_point_rates(s) for s in (Stance.LEFT, Stance.RIGHT)} \
-            if config.observe_impact else {}
+        # The gait's own joint rates after the impact at each stance's fixed point (impact_rates).
+        self.dq_plus_star: dict[Stance, NDArray] = {}
 
     def _fixed_point_rates(self, stance: Stance) -> NDArray:
         """dq+ of the gait's robot at the end of ``stance`` on the orbit (z* through its impact)."""
@@ -194,6 +193,8 @@ class Walkers:
         """(n, 8): each robot's joint rates just after the impact that starts its coming step, minus
         the gait's at the fixed point, over the rate scale (observation_scale[1]). The impact map
         depends on the robot's masses and lengths: these tell robots apart that show the same z."""
+        if not self.dq_plus_star:
+            self.dq_plus_star = {s: self._fixed_point_rates(s) for s in (Stance.LEFT, Stance.RIGHT)}
         rates = np.empty((self.n, IMPACT_DIM))
         for group in self._groups(np.arange(self.n)):
             prev = Stance(int(self.stance_prev[group[0]]))
