@@ -276,13 +276,16 @@ def test_bench_rl_trains_resumes_ships_and_evaluates_on_a_tiny_budget(env_kwargs
             "--suite", "paper"]
     assert bench.main([*args, "--stage", "train"]) == 0
     done = sorted(p.parent.name + "/" + p.parent.parent.name for p in (tmp_path / "runs").glob("*/*/done.json"))
-    assert len(done) == sum(len(m.seeds) for m in bench.METHODS.values()) == 24
+    assert len(done) == sum(len(m.seeds) for m in bench.METHODS.values()) == 26
     import yaml
 
     distilled = yaml.safe_load((tmp_path / "runs" / "sac-mismatch-h2-distilled" / "seed1" / "config.yml").read_text())
     assert distilled["distilled_from"] == {
         robot: f"sac:{tmp_path / 'runs' / teacher / 'seed1'}"
         for robot, teacher in bench.METHODS["sac-mismatch-h2-distilled"].distill.teachers.items()}
+    impact = yaml.safe_load((tmp_path / "runs" / "sac-mismatch-h2-impact-distilled" / "seed0" / "config.yml")
+                            .read_text())
+    assert impact["env_kwargs"]["observe_impact"] is True and impact["distill"]["first_step_teacher"] is None
 
     tuned = yaml.safe_load((tmp_path / "runs" / "sac-mismatch-tuned" / "seed0" / "config.yml").read_text())
     assert tuned["started_from"] == str(tmp_path / "runs" / "sac" / "seed0" / "model.zip")
