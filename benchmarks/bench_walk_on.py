@@ -27,6 +27,10 @@ them apart walk both. Where no candidate does, from a start, any policy walks at
 two from it: per start, success on the gait's robot plus success on the mismatched one is at most
 one. The search is a lower bound on what any policy could walk, so the shared first steps it finds
 are a lower bound too; none found is evidence, not proof.
+
+The JSON also holds ``impact_rate_differences``: how each mismatched robot's joint rates just
+after the reset's impact differ from the gait's robot's from the same starts. They are what
+``observe_impact=True`` shows a policy before its first step.
 """
 
 from __future__ import annotations
