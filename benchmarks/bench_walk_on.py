@@ -60,8 +60,7 @@ class Robot:
 
         self.name, self.guide = name, guide
         kwargs = {**(env_kwargs or {}), "history_steps": history_steps}
-        self.kwargs = {**kwargs, "plant_params": robot_fields(name, kwargs) or None}
-        self.config = EnvConfig.from_kwargs(**self.kwargs)
+        self.config = EnvConfig.from_kwargs(**kwargs, plant_params=robot_fields(name, kwargs) or None)
         self.friction = self.config.step_options().friction_coefficient
         if hasattr(guide, "bind"):  # the units are every robot's alike: only the plant differs
             guide.bind(self.config)
@@ -176,15 +175,13 @@ def impact_rate_differences(robots: dict[str, Robot], deviations: np.ndarray) ->
     """Per mismatched robot: its joint rates just after the impact at the reset, minus the gait's
     robot's from the same starts (rad/s; what ``observe_impact`` shows), per joint: the mean, the
     smallest and the largest over the starts."""
-    from asym_biped_env.envs.config import EnvConfig
     from asym_biped_env.envs.core import Walkers
 
     rates = {}
     for name, robot in robots.items():
-        config = EnvConfig.from_kwargs(**{**robot.kwargs, "observe_impact": True})
-        walkers = Walkers(config, len(deviations))
+        walkers = Walkers(robot.config, len(deviations))
         walkers.reset(np.arange(len(deviations)), np.random.default_rng(0), perturbation=deviations)
-        rates[name] = walkers.impact_rates() * config.observation_scale[1]
+        rates[name] = walkers.impact_rates() * robot.config.observation_scale[1]
     return {name: {stat: getattr(np, stat)(rates[name] - rates[GAIT], axis=0).round(4).tolist()
                    for stat in ("mean", "min", "max")} for name in robots if name != GAIT}
 

@@ -25,10 +25,10 @@ joint rates after the impact differ between robots from the first step on, and e
 own teacher can label every step. Without them, ``first_step_teacher`` names the teacher that
 labels every robot's first step (its action then has to suit every robot, and every other
 teacher has to walk on from it: ``controllers.opening`` trains such teachers); without it each
-robot's first step is labelled by its own teacher, and the student learns their average. With ``first_step_within``, the
-episodes that start beyond that multiple of the paper's perturbation box have teachers of their
-own: ``far_teachers`` (default: each robot's teacher) and ``far_first_step_teacher`` for their
-first step.
+robot's first step is labelled by its own teacher, and the student learns their average. With
+``first_step_within``, the episodes that start beyond that multiple of the paper's perturbation
+box have teachers of their own: ``far_teachers`` (default: each robot's teacher) and
+``far_first_step_teacher`` for their first step.
 
 The student is saved as a SAC model (actor and untrained critics), with a ``config.yml`` like
 ``asym-biped train``'s, so ``asym-biped evaluate --agent sac:DIR`` and ``asym-biped train
