@@ -1,7 +1,7 @@
 """The RL benchmark: PPO, SAC, residual PPO, SAC on mismatched robots and a distilled student against the reference.
 
-    python benchmarks/bench_rl.py [--out runs/rl] [--jobs 2] [--episodes 50] [--stage all]
-                                  [--steps-scale 1.0] [--suite full]
+    python experiments/rl_pipeline.py [--out runs/rl] [--jobs 2] [--episodes 50] [--stage all]
+                                      [--steps-scale 1.0] [--suite full]
 
 Stages (``--stage``, default ``all`` runs them in order):
 
@@ -42,7 +42,8 @@ import shutil
 import subprocess
 import sys
 import time
-from typing import NamedTuple
+from collections.abc import Iterable, Sequence
+from typing import IO, NamedTuple
 
 import numpy as np
 
@@ -57,11 +58,11 @@ EVAL_EPISODES = 32
 CHECKPOINT_FREQ = 50_000
 # The robots that sac-mismatch trains against, each episode one: the gait's own and the
 # evaluation's mismatches but the swapped legs, where no beta in the action box walks the first
-# step (benchmarks/bench_mismatch_reach.py).
+# step (experiments/mismatch_reach.py).
 MISMATCH_TRAINING = ("torso_mass+20%", "torso_mass-20%", "leg_lengths+5%", "leg_lengths-5%")
 
 
-def mismatch_plants(names=MISMATCH_TRAINING) -> list[dict]:
+def mismatch_plants(names: Iterable[str] = MISMATCH_TRAINING) -> list[dict]:
     """plant_params for training: ``{}`` (the gait's robot), then each mismatch's changed fields."""
     return [robot_fields(name) for name in (GAIT_ROBOT, *names)]
 
@@ -252,7 +253,7 @@ def _needs(method: str) -> set[str]:
     return needed
 
 
-def _next_ready(out: pathlib.Path, pending: list, running: list) -> tuple[str, int] | None:
+def _next_ready(out: pathlib.Path, pending: list[tuple[str, int]], running: list) -> tuple[str, int] | None:
     """The first pending run whose needed runs have finished (None if none is ready yet)."""
     for method, seed in pending:
         if all((run_dir(out, m, seed) / "done.json").exists() for m in _needs(method)):
@@ -265,9 +266,9 @@ def _next_ready(out: pathlib.Path, pending: list, running: list) -> tuple[str, i
     return None
 
 
-def stage_train(out: pathlib.Path, jobs: int, methods, scale: float) -> None:
+def stage_train(out: pathlib.Path, jobs: int, methods: Sequence[str], scale: float) -> None:
     pending = [(m, s) for m in methods for s in METHODS[m].seeds if not (run_dir(out, m, s) / "done.json").exists()]
-    running: list[tuple[subprocess.Popen, object, str, int, float]] = []
+    running: list[tuple[subprocess.Popen, IO[str], str, int, float]] = []
     env = {**os.environ, "NUMBA_NUM_THREADS": "1"} if jobs > 1 else dict(os.environ)
     while pending or running:
         while pending and len(running) < jobs:
@@ -277,7 +278,7 @@ def stage_train(out: pathlib.Path, jobs: int, methods, scale: float) -> None:
             method, seed = ready
             directory = run_dir(out, method, seed)
             directory.mkdir(parents=True, exist_ok=True)
-            log = open(directory / "train.log", "a")  # noqa: SIM115 - closed when the run ends
+            log: IO[str] = open(directory / "train.log", "a")  # noqa: SIM115 - closed when the run ends
             command = _train_command(out, method, seed, scale)
             print(f"start {method} seed {seed}: {' '.join(command[1:])}", flush=True)
             running.append((subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=env), log, method,
@@ -298,7 +299,7 @@ def stage_train(out: pathlib.Path, jobs: int, methods, scale: float) -> None:
             print(f"done {method} seed {seed} in {wall:.0f} s", flush=True)
 
 
-def _evaluations(directory: pathlib.Path):
+def _evaluations(directory: pathlib.Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     d = np.load(directory / "evaluations.npz")
     lengths = np.asarray(d["ep_lengths"])
     return np.asarray(d["timesteps"]), (lengths >= PAPER_WALK_STEPS).mean(axis=1), np.asarray(d["results"]).mean(axis=1)
@@ -312,7 +313,7 @@ def reference_on_training_distribution(episodes: int = 320, seed: int = 10_000) 
                          dict(TRAINING_DISTRIBUTION))["reference"]
 
 
-def stage_curves(out: pathlib.Path, methods, figure: pathlib.Path) -> None:
+def stage_curves(out: pathlib.Path, methods: Sequence[str], figure: pathlib.Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -353,7 +354,7 @@ def stage_curves(out: pathlib.Path, methods, figure: pathlib.Path) -> None:
     print(f"wrote {figure}")
 
 
-def stage_ship(out: pathlib.Path, methods, agents_dir: pathlib.Path) -> None:
+def stage_ship(out: pathlib.Path, methods: Sequence[str], agents_dir: pathlib.Path) -> None:
     from training.search import objective_score
 
     for method in (m for m in methods if m in SHIPPED):
@@ -377,7 +378,7 @@ def stage_ship(out: pathlib.Path, methods, agents_dir: pathlib.Path) -> None:
               f"{ {s: round(v['score'], 3) for s, v in scores.items()} })")
 
 
-def stage_evaluate(out: pathlib.Path, methods, episodes: int, results: pathlib.Path, suite: str) -> None:
+def stage_evaluate(out: pathlib.Path, methods: Sequence[str], episodes: int, results: pathlib.Path, suite: str) -> None:
     agents = [f"{METHODS[m].algo}:{run_dir(out, m, s)}" for m in methods if METHODS[m].evaluated
               for s in METHODS[m].seeds if (run_dir(out, m, s) / "done.json").exists()]
     command = [sys.executable, "-m", "asym_biped_env", "evaluate", "--suite", suite, "--episodes", str(episodes),
@@ -386,7 +387,7 @@ def stage_evaluate(out: pathlib.Path, methods, episodes: int, results: pathlib.P
     subprocess.run(command, check=True)
 
 
-def main(argv=None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default=str(ROOT / "runs" / "rl"), help="run directories (default runs/rl)")
     parser.add_argument("--jobs", type=int, default=2, help="training runs at once (default 2)")

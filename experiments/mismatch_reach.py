@@ -19,8 +19,7 @@ box, which is harder than this nominal start.
 ``--first-step N`` also asks whether one beta can serve the gait's robot and the mismatched one
 in their first step (:func:`first_step_overlap`), before a policy could tell them apart.
 
-    python benchmarks/bench_mismatch_reach.py [--beam 64] [--branch 64] [--steps 12] [--first-step N]
-                                              [--json OUT]
+    python experiments/mismatch_reach.py [--beam 64] [--branch 64] [--steps 12] [--first-step N] [--json OUT]
 """
 
 from __future__ import annotations
@@ -28,14 +27,17 @@ from __future__ import annotations
 import argparse
 import collections
 import json
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 
 from asym_biped_env.coordinates import Stance
 from asym_biped_env.envs.config import EnvConfig
+from asym_biped_env.gait import Gait
 from asym_biped_env.hybrid.section import pre_impact_state
 from asym_biped_env.hybrid.step import simulate_steps
 from asym_biped_env.model.biped import BipedModel
+from asym_biped_env.params import BipedParams
 from training.evaluation import MISMATCHES
 
 
@@ -47,14 +49,14 @@ def _candidate_betas(rng: np.random.Generator, n_states: int, branch: int, beta_
     return betas.reshape(-1, 6)
 
 
-def _nominal_start(plant: BipedModel, gait):
+def _nominal_start(plant: BipedModel, gait: Gait) -> tuple[np.ndarray, np.ndarray]:
     """The plant's post-impact state (q+, dq+) from the gait's z_2*, through its own impact."""
     q, dq, _ = pre_impact_state(plant, gait.phase(Stance.RIGHT), gait.z_star(Stance.RIGHT)[None])
     impact = plant.impact(q, dq, Stance.RIGHT)
     return impact.q_plus, impact.dq_plus
 
 
-def first_step_overlap(mismatches, n: int, seed: int = 0) -> dict[str, dict]:
+def first_step_overlap(mismatches: Iterable[str], n: int, seed: int = 0) -> dict[str, dict]:
     """Of n betas drawn in the action box (a log-uniform scale in 1e-3..1 of the box times a
     uniform direction), how many make a valid first step for the gait's robot, for each
     mismatched one, and for both, each from its nominal start. A beta valid for both lets a
@@ -64,7 +66,7 @@ def first_step_overlap(mismatches, n: int, seed: int = 0) -> dict[str, dict]:
     rng = np.random.default_rng(seed)
     betas = rng.uniform(-1.0, 1.0, (n, 6)) * np.exp(rng.uniform(np.log(1e-3), 0.0, (n, 1))) * config.beta_scale
 
-    def valid(params) -> np.ndarray:
+    def valid(params: BipedParams) -> np.ndarray:
         plant = BipedModel(params)
         q_plus, dq_plus = _nominal_start(plant, gait)
         r = simulate_steps(plant, gait.phase(Stance.LEFT), np.repeat(q_plus, n, axis=0),
@@ -108,7 +110,7 @@ def reach(mismatch: str, beam: int, branch: int, steps: int, seed: int = 0) -> d
     return {"mismatch": mismatch, "steps_reached": reached, "stages": stages}
 
 
-def main(argv=None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--beam", type=int, default=64, help="states kept per stage (default 64)")
     parser.add_argument("--branch", type=int, default=64, help="betas tried per kept state (default 64)")

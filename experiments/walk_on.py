@@ -1,7 +1,7 @@
 """From which first steps can each robot walk on? Whether one first step serves two robots.
 
-    python benchmarks/bench_walk_on.py [--runs runs/rl] [--seed 0] [--starts 32] [--candidates 256]
-                                       [--depth 6] [--beam] [--width 3] [--branch 16] [--json FILE]
+    python experiments/walk_on.py [--runs runs/rl] [--seed 0] [--starts 32] [--candidates 256]
+                                  [--depth 6] [--beam] [--width 3] [--branch 16] [--json FILE]
 
 A policy sees the same observation at an episode's start whichever robot it walks: the section
 deviation, and no history yet. It therefore takes one first step for the gait's robot and for a
@@ -9,11 +9,11 @@ mismatched one (``training.evaluation.MISMATCHES``), and both must walk on from 
 
 For each of ``--starts`` deviations drawn uniformly in the paper's box (1x), this draws
 ``--candidates`` first-step actions: the teachers' own (SAC for the gait's robot, the
-specialists of ``bench_rl.py`` for the lighter mismatches), blends of SAC's and the
+specialists of ``experiments/rl_pipeline.py`` for the lighter mismatches), blends of SAC's and the
 lighter-torso specialist's, beta = 0, Gaussian draws around SAC's and the specialist's, draws
 along the segment between them, and uniform draws in the action box at log-uniform scales. Each
 robot takes every candidate from the same start. From every valid first step it then tries to
-walk ``--depth`` further steps:
+walk ``--depth`` further steps, on copies of the robots (:func:`branch_walkers`):
 
 - by its teacher (SAC guides the heavier torso and the longer legs, which have no teacher);
 - with ``--beam``, also by a search that knows the plant: a beam of ``--width`` states per
@@ -36,12 +36,17 @@ after the reset's impact differ from the gait's robot's from the same starts. Th
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import pathlib
 import time
+from collections.abc import Sequence
+from typing import Any, Protocol
 
 import numpy as np
+from numpy.typing import ArrayLike
 
+from asym_biped_env.envs.core import Walkers
 from asym_biped_env.published import PAPER_PERTURBATION
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -51,10 +56,29 @@ HEAVIER = ("torso_mass+20%", "leg_lengths+5%")
 TEACHERS = {GAIT: "sac", "torso_mass-20%": "sac-lighter-torso", "leg_lengths-5%": "sac-shorter-legs"}
 
 
+class Guide(Protocol):
+    """A policy that guides a robot's walks (an agent of ``training.evaluation.load_agent``, the reference)."""
+
+    def predict(self, observation: np.ndarray) -> tuple[np.ndarray, Any]: ...
+
+
+def branch_walkers(walkers: Walkers, rows: ArrayLike) -> Walkers:
+    """A new set of ``len(rows)`` robots, robot k a copy of robot ``rows[k]`` of ``walkers``: its
+    model, pre-impact state, stance and history (a search's children of one state). Stepping the
+    copies leaves ``walkers`` alone."""
+    rows = np.asarray(rows, dtype=int)
+    child = copy.copy(walkers)
+    child.n = len(rows)
+    child.models = [walkers.models[i] for i in rows]
+    for name in ("stance_prev", "q_minus", "dq_minus", "z_prev", "history"):
+        setattr(child, name, getattr(walkers, name)[rows].copy())
+    return child
+
+
 class Robot:
     """One robot of the comparison: its env config and the policy that guides its walks."""
 
-    def __init__(self, name: str, guide, history_steps: int, env_kwargs: dict | None = None):
+    def __init__(self, name: str, guide: Guide, history_steps: int, env_kwargs: dict | None = None):
         from asym_biped_env.envs.config import EnvConfig
         from training.distill import robot_fields
 
@@ -65,11 +89,11 @@ class Robot:
         if hasattr(guide, "bind"):  # the units are every robot's alike: only the plant differs
             guide.bind(self.config)
 
-    def act(self, walkers, rows) -> np.ndarray:
+    def act(self, walkers: Walkers, rows: Sequence[int] | np.ndarray) -> np.ndarray:
         """The guide's actions for robots ``rows`` of ``walkers``, in action units."""
         return np.asarray(self.guide.predict(walkers.observation()[rows])[0], dtype=float)
 
-    def step(self, walkers, actions: np.ndarray, rows) -> dict:
+    def step(self, walkers: Walkers, actions: np.ndarray, rows: Sequence[int] | np.ndarray) -> dict:
         """One walking step of robots ``rows`` with ``actions`` (clipped to the box)."""
         return walkers.step(self.config.beta_scale * np.clip(actions, -1.0, 1.0), np.asarray(rows))
 
@@ -100,9 +124,9 @@ def candidate_first_steps(rng: np.random.Generator, own: dict[str, np.ndarray], 
     return np.clip(np.vstack([np.array(fixed), drawn]), -1.0, 1.0)
 
 
-def teacher_reach(robot: Robot, walkers, roots: np.ndarray, depth: int) -> np.ndarray:
+def teacher_reach(robot: Robot, walkers: Walkers, roots: np.ndarray, depth: int) -> np.ndarray:
     """The further steps (up to ``depth``) that the robot's guide walks from each root state."""
-    walk = walkers.branch(roots)
+    walk = branch_walkers(walkers, roots)
     alive, steps = np.ones(len(roots), dtype=bool), np.zeros(len(roots), dtype=int)
     for _ in range(depth):
         rows = np.flatnonzero(alive)
@@ -114,7 +138,7 @@ def teacher_reach(robot: Robot, walkers, roots: np.ndarray, depth: int) -> np.nd
     return steps
 
 
-def beam_reach(robot: Robot, walkers, roots: np.ndarray, depth: int, width: int, branch: int,
+def beam_reach(robot: Robot, walkers: Walkers, roots: np.ndarray, depth: int, width: int, branch: int,
                rng: np.random.Generator) -> np.ndarray:
     """The further steps (up to ``depth``) that a beam search knowing the plant finds from each
     root state: ``width`` states per root, each expanded by ``branch`` actions (the guide's, the
@@ -125,7 +149,7 @@ def beam_reach(robot: Robot, walkers, roots: np.ndarray, depth: int, width: int,
         if not rows.size:
             break
         n = rows.size * branch
-        children, root = parents.branch(np.repeat(rows, branch)), np.repeat(root_of, branch)
+        children, root = branch_walkers(parents, np.repeat(rows, branch)), np.repeat(root_of, branch)
         actions = np.repeat(robot.act(parents, rows), branch, axis=0)
         noise = np.exp(rng.uniform(np.log(0.01), np.log(0.5), (n, 1)))
         noise[::branch] = 0.0  # each state's first child follows the guide exactly
@@ -150,8 +174,6 @@ def walk_on_from(robots: dict[str, Robot], deviation: np.ndarray, candidates: in
                  rng: np.random.Generator, beam: tuple[int, int] | None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """From one start: the candidate first steps, and per robot the further steps found from
     each (-1 where the first step itself fails)."""
-    from asym_biped_env.envs.core import Walkers
-
     first, reach = None, {}
     for name, robot in robots.items():
         walkers = Walkers(robot.config, candidates)
@@ -175,8 +197,6 @@ def impact_rate_differences(robots: dict[str, Robot], deviations: np.ndarray) ->
     """Per mismatched robot: its joint rates just after the impact at the reset, minus the gait's
     robot's from the same starts (rad/s; what ``observe_impact`` shows), per joint: the mean, the
     smallest and the largest over the starts."""
-    from asym_biped_env.envs.core import Walkers
-
     rates = {}
     for name, robot in robots.items():
         walkers = Walkers(robot.config, len(deviations))
@@ -218,11 +238,11 @@ def summary(rows: list[dict]) -> dict:
     return out
 
 
-def main(argv=None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     from training.evaluation import load_agent
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--runs", default=str(ROOT / "runs" / "rl"), help="bench_rl.py's run directories")
+    parser.add_argument("--runs", default=str(ROOT / "runs" / "rl"), help="rl_pipeline.py's run directories")
     parser.add_argument("--seed", type=int, default=0, help="the teachers' seed and the draws' (default 0)")
     parser.add_argument("--starts", type=int, default=32, help="starts in the paper's box (default 32)")
     parser.add_argument("--candidates", type=int, default=256, help="first steps per start (default 256)")

@@ -9,12 +9,13 @@
    the paper's box: the share of episodes that walk 50 steps. A residual agent explores this
    way; its scale follows from the result.
 
-    python benchmarks/bench_exploration.py [--episodes 100] [--noise 0.003 0.01 0.03 0.1]
+    python experiments/exploration.py [--episodes 100] [--noise 0.003 0.01 0.03 0.1]
 """
 
 from __future__ import annotations
 
 import argparse
+from collections.abc import Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -28,7 +29,7 @@ def tolerated(noise: float, episodes: int, steps: int = PAPER_WALK_STEPS) -> tup
     """(share of episodes that walk ``steps`` steps, mean steps walked) with noise +-``noise`` rad."""
     vec = ResidualVectorWrapper(gym.make_vec("AsymBiped-v0", num_envs=episodes), residual_scale=noise)
     rng = np.random.default_rng(0)
-    vec.reset(seed=list(range(episodes)))
+    vec.reset(seed=0)  # robot i: seed i
     alive, walked = np.ones(episodes, dtype=bool), np.zeros(episodes)
     for _ in range(steps):
         _, _, terminated, _, _ = vec.step(rng.uniform(-1.0, 1.0, (episodes, 6)))
@@ -41,7 +42,7 @@ def reference_beta(scale: float, episodes: int = 200, steps: int = PAPER_WALK_ST
     """Percentiles of the reference's |beta| (rad) per joint from ``scale`` x the paper's box."""
     vec = gym.make_vec("AsymBiped-v0", num_envs=episodes, reset_noise=tuple(scale * PAPER_PERTURBATION))
     policy = EventBasedController.from_env(vec)
-    obs, _ = vec.reset(seed=list(range(episodes)))
+    obs, _ = vec.reset(seed=0)  # robot i: seed i
     alive, betas = np.ones(episodes, dtype=bool), []
     for _ in range(steps):
         action = policy.predict(obs)[0]
@@ -53,7 +54,7 @@ def reference_beta(scale: float, episodes: int = 200, steps: int = PAPER_WALK_ST
             "first_p90": np.percentile(betas[0], 90, axis=0), "walked": float(alive.mean())}
 
 
-def main(argv=None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--noise", type=float, nargs="+", default=[0.003, 0.01, 0.03, 0.1])

@@ -1,0 +1,147 @@
+"""experiments/: the research studies run, on tiny budgets, and their pieces do what they say.
+
+The studies are scripts (``python experiments/<study>.py``), not a package: each test imports
+one from its file.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import pathlib
+from types import ModuleType
+
+import numpy as np
+import pytest
+
+EXPERIMENTS = pathlib.Path(__file__).resolve().parent.parent / "experiments"
+
+
+def _experiment(name: str) -> ModuleType:
+    """experiments/<name>.py, imported from its file."""
+    spec = importlib.util.spec_from_file_location(name, EXPERIMENTS / f"{name}.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_rl_pipeline_starts_a_run_once_the_runs_it_needs_have_finished(tmp_path):
+    study = _experiment("rl_pipeline")
+    assert study._needs("sac-mismatch-h2-distilled") == {"sac", "sac-after-opening", "sac-lighter-torso",
+                                                         "sac-shorter-legs"}
+    assert study._needs("sac-after-opening") == {"sac-lighter-torso"} and study._needs("sac") == set()
+    pending = [("sac-after-opening", 0), ("sac-lighter-torso", 0)]
+    assert study._next_ready(tmp_path, pending, running=[]) == ("sac-lighter-torso", 0)
+    assert study._next_ready(tmp_path, pending, running=["sac-lighter-torso seed 0"]) is None  # wait for it
+    with pytest.raises(SystemExit, match=r"sac-after-opening seed 0 needs \['sac-lighter-torso'\] seed 0 first"):
+        study._next_ready(tmp_path, pending, running=[])
+    (tmp_path / "sac-lighter-torso" / "seed0").mkdir(parents=True)
+    (tmp_path / "sac-lighter-torso" / "seed0" / "done.json").write_text("{}")
+    assert study._next_ready(tmp_path, pending, running=[]) == ("sac-after-opening", 0) and pending == []
+
+
+@pytest.mark.slow
+def test_rl_pipeline_trains_resumes_ships_and_evaluates_on_a_tiny_budget(env_kwargs, tmp_path):
+    """experiments/rl_pipeline.py end to end with every run cut to a few hundred steps."""
+    if env_kwargs:
+        pytest.skip("rl_pipeline trains on the shipped gait")
+    pytest.importorskip("stable_baselines3")
+    yaml = pytest.importorskip("yaml")
+    study = _experiment("rl_pipeline")
+    args = ["--out", str(tmp_path / "runs"), "--steps-scale", "3e-4", "--agents-dir", str(tmp_path / "agents"),
+            "--results", str(tmp_path / "results"), "--figure", str(tmp_path / "curves.png"), "--episodes", "1",
+            "--suite", "paper"]
+    assert study.main([*args, "--stage", "train"]) == 0
+    done = sorted(p.parent.name + "/" + p.parent.parent.name for p in (tmp_path / "runs").glob("*/*/done.json"))
+    assert len(done) == sum(len(m.seeds) for m in study.METHODS.values()) == 26
+    distilled = yaml.safe_load((tmp_path / "runs" / "sac-mismatch-h2-distilled" / "seed1" / "config.yml").read_text())
+    assert distilled["distilled_from"] == {
+        robot: f"sac:{tmp_path / 'runs' / teacher / 'seed1'}"
+        for robot, teacher in study.METHODS["sac-mismatch-h2-distilled"].distill.teachers.items()}
+    impact = yaml.safe_load((tmp_path / "runs" / "sac-mismatch-h2-impact-distilled" / "seed0" / "config.yml")
+                            .read_text())
+    assert impact["env_kwargs"]["observe_impact"] is True and impact["distill"]["first_step_teacher"] is None
+
+    tuned = yaml.safe_load((tmp_path / "runs" / "sac-mismatch-tuned" / "seed0" / "config.yml").read_text())
+    assert tuned["started_from"] == str(tmp_path / "runs" / "sac" / "seed0" / "model.zip")
+    assert tuned["total_timesteps"] == study._total_steps("sac", 3e-4) + study._steps("sac-mismatch-tuned", 3e-4)
+    assert study.main(args) == 0  # every run is done: the train stage is skipped, the rest runs
+    assert sorted(p.name for p in (tmp_path / "agents").iterdir()) == sorted(study.SHIPPED)
+    for method in study.SHIPPED:
+        shipped = tmp_path / "agents" / method
+        assert (shipped / "model.zip").exists() and (shipped / "config.yml").exists()
+        selection = json.loads((shipped / "selection.json").read_text())
+        assert selection["best_seed"] in study.METHODS[method][2]
+    results = json.loads((tmp_path / "results" / "results.json").read_text())
+    groups = {info["group"] for info in results["methods"].values()}
+    assert groups == {"reference", "beta0", *(m for m, spec in study.METHODS.items() if spec.evaluated)}
+    assert set(results["aggregates"]) == groups
+
+
+def test_mismatch_reach_searches_beta_sequences(tmp_path):
+    """The mismatch-reach study runs on a tiny budget and reports each stage's outcomes."""
+    study = _experiment("mismatch_reach")
+    out = tmp_path / "reach.json"
+    assert study.main(["--beam", "2", "--branch", "3", "--steps", "2", "--mismatch", "torso_mass-20%",
+                       "--first-step", "4", "--json", str(out)]) == 0
+    row = json.loads(out.read_text())["rows"][0]
+    stage = row["stages"][0]
+    assert stage["tried"] == 3 and stage["valid"] + sum(stage["failures"].values()) == 3
+    assert row["steps_reached"] == sum(s["valid"] > 0 for s in row["stages"])
+    first = row["first_step"]
+    assert first["tried"] == 4 and first["valid_both"] <= min(first["valid_gait"], first["valid_mismatch"])
+    assert first["valid_gait"] >= 3  # 99 % of such betas are valid on the gait's own robot (8192 drawn)
+
+
+def test_walk_on_draws_candidates_and_counts_shared_first_steps():
+    study = _experiment("walk_on")
+    own = {"gait": np.full(6, 0.4), "torso_mass-20%": np.full(6, -0.4), "leg_lengths-5%": np.full(6, 0.1)}
+    first = study.candidate_first_steps(np.random.default_rng(0), own, 40)
+    assert first.shape == (40, 6) and np.all(np.abs(first) <= 1.0)
+    # the teachers' own, zero, then 0.25 SAC + 0.75 specialist
+    np.testing.assert_allclose(first[:5], [own["gait"], own["torso_mass-20%"], own["leg_lengths-5%"], np.zeros(6),
+                                           np.full(6, -0.2)])
+    with pytest.raises(ValueError, match="candidates must be at least 7"):
+        study.candidate_first_steps(np.random.default_rng(0), own, 6)
+    # four first steps: the gait's robot walks on from 0 and 1, the lighter torso from 1, 2 and 3
+    first = np.linspace(-0.5, 0.5, 4)[:, None] * np.ones(6)
+    one = study.summarise_start(np.zeros(3), first, {"gait": np.array([6, 6, 0, -1]),
+                                                     "torso_mass-20%": np.array([1, 6, 6, 6])}, 6)
+    assert one["walk_on"] == {"gait": 2, "torso_mass-20%": 3}
+    assert one["shared_with_gait"] == {"torso_mass-20%": 1}
+    assert one["reach_after_gait_walk_on"] == {"torso_mass-20%": 6}
+    assert one["gait_reach_after_walk_on"] == {"torso_mass-20%": 6}
+    np.testing.assert_allclose(one["walk_on_action_range"]["gait"], [np.full(6, -0.5), np.full(6, -0.167)])
+    other = study.summarise_start(np.zeros(3), first[:2], {"gait": np.array([6, 0]),
+                                                           "torso_mass-20%": np.array([2, 6])}, 6)
+    assert other["shared_with_gait"] == {"torso_mass-20%": 0} and other["reach_after_gait_walk_on"] == {
+        "torso_mass-20%": 2}
+    total = study.summary([one, other])["torso_mass-20%"]
+    assert (total["starts"], total["walk_on"], total["walk_on_gait"], total["shared"]) == (2, 2, 2, 1)
+    assert total["shared_interval"][0] < 0.5 < total["shared_interval"][1]
+
+
+def test_walk_on_walks_the_guide_and_searches_beyond_it(env_kwargs):
+    """Guided by the reference, the gait's robot walks on from the reference's own first step,
+    and the beam search finds at least one further step wherever the guide does."""
+    from asym_biped_env.envs.config import EnvConfig
+    from training.evaluation import reference_policy
+
+    study = _experiment("walk_on")
+    config = EnvConfig.from_kwargs(**env_kwargs)
+    guide = reference_policy(config.loaded_gait, config)
+    robots = {name: study.Robot(name, guide, 0, env_kwargs) for name in ("gait", *study.LIGHTER)}
+    rng = np.random.default_rng(3)
+    first, reach = study.walk_on_from(robots, np.zeros(3), 8, 2, rng, beam=None)
+    assert first.shape == (8, 6) and set(reach) == set(robots)
+    assert reach["gait"][0] == 2  # the reference's own first step, then the reference: it walks on
+    assert all(np.all((-1 <= r) & (r <= 2)) for r in reach.values())
+    _, searched = study.walk_on_from(robots, np.zeros(3), 8, 2, np.random.default_rng(3), beam=(2, 3))
+    np.testing.assert_array_equal(searched["gait"] == -1, reach["gait"] == -1)  # the same first steps fail
+    assert np.all(searched["gait"] >= reach["gait"])  # the search adds to the guide's own walk
+    differences = study.impact_rate_differences(robots, np.zeros((2, 3)))
+    assert set(differences) == set(study.LIGHTER)
+    lighter = differences["torso_mass-20%"]
+    np.testing.assert_allclose(lighter["min"], lighter["max"])  # the same start twice
+    assert np.abs(lighter["mean"]).max() > 0.05  # a lighter torso changes the impact
