@@ -49,7 +49,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from asym_biped_env.envs.core import HISTORY_DIM, OBS_DIM, impact_slice
+from asym_biped_env.envs.observation import HISTORY_STEP_SIZE as HISTORY_DIM
+from asym_biped_env.envs.observation import ObservationLayout
 from asym_biped_env.published import PAPER_PERTURBATION, PAPER_WALK_STEPS
 from training.statistics import aggregate, wilson_interval
 
@@ -205,12 +206,13 @@ class AgentPolicy:
         """Its part of an evaluation env's observation, which may hold more earlier steps (for
         another agent): its own history and, if it trained with them, the impact's joint rates."""
         observation = np.asarray(observation)
-        own = observation[..., :OBS_DIM + HISTORY_DIM * self.history_steps]
+        own = observation[..., :ObservationLayout(self.history_steps).history.stop]
         if self.observe_impact:
             if not self._eval_impact:
                 raise ValueError(f"{self.path or 'this agent'} trained with observe_impact=True: it needs an env "
                                  f"with observe_impact=True, bound with bind(env config)")
-            own = np.concatenate([own, observation[..., impact_slice(self._eval_history)]], axis=-1)
+            rates = ObservationLayout(self._eval_history, True).impact_rates
+            own = np.concatenate([own, observation[..., rates]], axis=-1)
         return np.array(own, dtype=np.float32, copy=True)
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
@@ -219,14 +221,14 @@ class AgentPolicy:
             train_scale = np.broadcast_to(np.asarray(self.train_env_kwargs.get("observation_scale", self._eval_scale),
                                                      float), (3,))
             clip = float(self.train_env_kwargs.get("observation_clip", self._eval_clip))
-            earlier = [OBS_DIM + HISTORY_DIM * k for k in range(self.history_steps)]
+            earlier = [ObservationLayout(self.history_steps).earlier_step(k).start for k in range(self.history_steps)]
             for start in [0, *earlier]:  # the deviations: the current one, then each earlier step's
                 obs[..., start:start + 3] = np.clip(obs[..., start:start + 3] * self._eval_scale / train_scale,
                                                     -clip, clip)
             for start in earlier:  # and each earlier step's action, in the training's beta units
                 obs[..., start + 3:start + HISTORY_DIM] *= self._eval_beta / self._train_beta
             if self.observe_impact:  # the impact's joint rates, in the training's rate unit
-                rates = impact_slice(self.history_steps)
+                rates = ObservationLayout(self.history_steps, True).impact_rates
                 obs[..., rates] = np.clip(obs[..., rates] * self._eval_scale[1] / train_scale[1], -clip, clip)
         if self.vecnormalize is not None:
             obs = self.vecnormalize.normalize_obs(obs)

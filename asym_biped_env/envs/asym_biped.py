@@ -9,7 +9,8 @@ import numpy as np
 from gymnasium import spaces
 
 from asym_biped_env.envs.config import EnvConfig
-from asym_biped_env.envs.core import Walkers, observation_size, reward_terms, validate_actions
+from asym_biped_env.envs.core import Walkers, reward_terms, validate_actions
+from asym_biped_env.envs.observation import ObservationLayout
 from asym_biped_env.envs.rendering import Pose, WalkTrack, render_frame
 from asym_biped_env.model.biped import N_U, Stance
 
@@ -25,13 +26,14 @@ class AsymBipedEnv(gym.Env):
     period-2 gait under its heuristic motion controller (the inner loop). The agent is the
     paper's *event-based* controller: once per walking step, at the impact, it chooses the
     6-D parameter ``beta_v`` that shifts the virtual constraints of the coming step (Eq. 23-24).
-    One ``step`` integrates a whole walking step, to the next impact. The dynamics are pure
-    numpy/scipy (no physics engine).
+    One ``step`` integrates a whole walking step, to the next impact. The dynamics are the
+    package's own: the walking step is one numba-compiled kernel (no physics engine), compiled
+    once on first use and cached on disk.
 
     ## Action Space
 
-    ``Box(-1, 1, (6,), float32)``; ``beta_v = beta_scale * action`` (rad), one entry per actuated
-    joint q3..q8. Out-of-range actions are clipped (``info["action_clipped"]``); NaN, inf or a
+    ``Box(-1, 1, (6,), float32)``; ``beta_v = beta_scale * action`` (rad, ``config.beta(action)``),
+    one entry per actuated joint q3..q8. Out-of-range actions are clipped (``info["action_clipped"]``); NaN, inf or a
     wrong shape raise ``ValueError``.
 
     The default ``beta_scale`` = 0.3 rad is the range the reference policy needs, measured on
@@ -72,6 +74,10 @@ class AsymBipedEnv(gym.Env):
     at the same event at which it chooses beta. The impact map depends on the robot's masses
     and lengths, so they differ between robots that show the same ``z``: at an episode's start,
     before any history, they are the only entries that do. The reference policy ignores them.
+
+    ``env.unwrapped.observation_layout`` (an ``ObservationLayout``) gives each part's slice:
+    ``deviation``, ``stance``, ``history`` (with ``earlier_deviation(k)``, ``earlier_action(k)``)
+    and ``impact_rates`` (empty without ``observe_impact``); ``layout.size`` is the shape.
 
     ## Rewards
 
@@ -151,13 +157,18 @@ class AsymBipedEnv(gym.Env):
                                             record_dt=1.0 / self.metadata["render_fps"])
         self._track = WalkTrack()
         clip = self.config.observation_clip
-        self.observation_space = spaces.Box(-clip, clip, (observation_size(self.config),), np.float32)
+        self.observation_space = spaces.Box(-clip, clip, (self.observation_layout.size,), np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, (N_U,), np.float32)
         self._needs_reset = True
 
     @property
     def gait(self):
         return self.config.loaded_gait
+
+    @property
+    def observation_layout(self) -> ObservationLayout:
+        """Where each part of an observation lies (deviation, stance, history, impact rates)."""
+        return self._walkers.layout
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -178,7 +189,7 @@ class AsymBipedEnv(gym.Env):
         if self._needs_reset:
             raise RuntimeError("call reset() before step()")
         clipped, was_clipped = validate_actions(action, (N_U,))
-        beta = self.config.beta_scale * clipped
+        beta = self.config.beta(clipped)
         w = self._walkers
         res = w.step(beta[None])
         failure = res["failure"][0]

@@ -1,4 +1,14 @@
-"""Validated settings of AsymBiped-v0, shared by the single and the vector environment."""
+"""Validated settings of AsymBiped-v0, shared by the single and the vector environment.
+
+Every argument that fails its check raises :class:`EnvArgumentError` (a ``ValueError``) whose
+message names the argument, says what it expects and gives an example (:data:`EXAMPLES`): in
+Python's form, or the command line's for ``--env-kwargs``. :func:`check_env_argument` checks
+one argument on its own; :class:`EnvConfig` checks all of them, then how they combine, then
+loads the gait.
+
+The action's unit is here too: ``beta_v = beta_scale * action`` (rad), :func:`beta_of_action`,
+and its inverse :func:`action_of_beta`.
+"""
 
 from __future__ import annotations
 
@@ -7,6 +17,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any, cast
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from asym_biped_env.constraints.gait import Gait
 from asym_biped_env.constraints.outputs import OutputSelection
@@ -14,36 +25,209 @@ from asym_biped_env.hybrid.step import MODES, StepOptions
 from asym_biped_env.params import BipedParams
 from asym_biped_env.published import PAPER_PERTURBATION
 
-__all__ = ["EnvConfig", "OUTPUT_CHOICES", "DEFAULT_OBSERVATION_SCALE"]
+__all__ = ["EnvConfig", "EnvArgumentError", "EXAMPLES", "OUTPUT_CHOICES", "DEFAULT_OBSERVATION_SCALE",
+           "MAX_HISTORY_STEPS", "check_env_argument", "beta_of_action", "action_of_beta"]
 
 OUTPUT_CHOICES = ("heuristic", "paper", "actuated")
 # Units of the scaled observation: rad, rad/s, rad/s (about 5x the paper's perturbation).
 DEFAULT_OBSERVATION_SCALE = (0.05, 0.25, 0.25)
+MAX_HISTORY_STEPS = 10
+
+# A valid value of each argument, as the error messages show it (params, a BipedParams, has none:
+# it is given from Python only).
+EXAMPLES: dict[str, Any] = {
+    "mode": "full", "gait": "paper-x1", "beta_scale": 0.3, "reset_noise": (0.01, 0.05, 0.05), "outputs": "actuated",
+    "param_noise": 0.05, "plant_params": {"m3": 4.4}, "reset_scale_range": (0.1, 10.0),
+    "friction_coefficient": 0.6, "torque_limit": 50.0, "alive_bonus": 1.0, "deviation_weight": 0.1,
+    "beta_weight": 0.1, "fall_penalty": 10.0, "observation_scale": DEFAULT_OBSERVATION_SCALE,
+    "observation_clip": 10.0, "history_steps": 2, "observe_impact": True, "dt": 0.001,
+}
 
 
-def _positive(name, value, allow_none=False):
+def beta_of_action(action: ArrayLike, beta_scale: float) -> NDArray:
+    """beta_v (rad) of an action in the env's units: ``beta_scale * action`` (Eq. 23's parameter;
+    the envs clip the action to [-1, 1] first)."""
+    return beta_scale * np.asarray(action, dtype=np.float64)
+
+
+def action_of_beta(beta: ArrayLike, beta_scale: float) -> NDArray:
+    """The action of a beta_v (rad): ``beta / beta_scale``, not clipped (the inverse of
+    :func:`beta_of_action`)."""
+    return np.asarray(beta, dtype=np.float64) / beta_scale
+
+
+def _command_line_form(value: Any) -> str:
+    """``value`` as ``--env-kwargs KEY=VALUE`` takes it: a tuple as comma-separated numbers, a
+    dict quoted for the shell."""
+    if isinstance(value, tuple):
+        return ",".join(repr(v) for v in value)
+    if isinstance(value, str):
+        return value
+    text = repr(value)
+    return f'"{text}"' if any(c in text for c in " {}[]()'") else text
+
+
+class EnvArgumentError(ValueError):
+    """A bad AsymBiped-v0 argument: its ``name``, what it ``expected``, the value ``found``;
+    the message ends with an example of a valid value (:data:`EXAMPLES`)."""
+
+    def __init__(self, name: str, expected: str, found: Any):
+        self.name, self.expected, self.found = name, expected, found
+        super().__init__(self.message())
+
+    def message(self, command_line: bool = False) -> str:
+        """The message, with its example in Python's form or the command line's (``--env-kwargs``)."""
+        text = f"{self.name} must be {self.expected}, found {self.found!r}"
+        if self.name not in EXAMPLES:
+            return text
+        example = EXAMPLES[self.name]
+        if command_line:
+            return f"{text}; for example --env-kwargs {self.name}={_command_line_form(example)}"
+        return f"{text}; for example {self.name}={example!r}"
+
+
+# --------------------------------------------------------------- one argument each
+def _positive(name: str, value: Any, unit: str = "", allow_none: bool = False) -> float | None:
     if value is None and allow_none:
         return None
+    expected = f"{'None or ' if allow_none else ''}a finite positive number{unit}"
     try:
         v = float(value)
     except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a positive number, found {value!r}") from None
+        raise EnvArgumentError(name, expected, value) from None
     if not np.isfinite(v) or v <= 0:
-        raise ValueError(f"{name} must be a finite positive number, found {value!r}")
+        raise EnvArgumentError(name, expected, value)
     return v
 
 
-def _non_negative(name, value):
+def _non_negative(name: str, value: Any, expected: str = "a finite number >= 0") -> float:
     try:
         v = float(value)
     except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number >= 0, found {value!r}") from None
+        raise EnvArgumentError(name, expected, value) from None
     if not np.isfinite(v) or v < 0:
-        raise ValueError(f"{name} must be a finite number >= 0, found {value!r}")
+        raise EnvArgumentError(name, expected, value)
     return v
 
 
-MAX_HISTORY_STEPS = 10
+def _per_coordinate(name: str, value: Any, expected: str, positive: bool) -> tuple[float, ...]:
+    """One number for the three section coordinates, or three: each >= 0, or > 0 (``positive``)."""
+    try:
+        v = np.broadcast_to(np.asarray(value, dtype=float), (3,))
+    except (TypeError, ValueError):
+        raise EnvArgumentError(name, expected, value) from None
+    if not np.all(np.isfinite(v)) or np.any(v <= 0 if positive else v < 0):
+        raise EnvArgumentError(name, expected, value)
+    return tuple(float(x) for x in v)
+
+
+def _mode(value: Any) -> str:
+    if value not in MODES:
+        raise EnvArgumentError("mode", f"one of {MODES}", value)
+    return cast(str, value)
+
+
+def _params(value: Any) -> BipedParams | None:
+    if value is not None and not isinstance(value, BipedParams):
+        raise EnvArgumentError("params", "None (the gait's own) or a BipedParams (from Python)", value)
+    return value
+
+
+def _gait(value: Any) -> Gait | str | pathlib.Path | None:
+    if value is not None and not isinstance(value, (Gait, str, pathlib.Path)):
+        raise EnvArgumentError("gait", "None (the default gait), a shipped gait's name ('default', 'paper-x1'), a "
+                               "Gait or a path to a gait file", value)
+    return value
+
+
+def _outputs(value: Any) -> OutputSelection:
+    if isinstance(value, str) and value not in OUTPUT_CHOICES:
+        raise EnvArgumentError("outputs", f"one of {OUTPUT_CHOICES} or (left names, right names)", value)
+    return value
+
+
+def _param_noise(value: Any) -> float:
+    expected = "a relative spread >= 0 and < 0.5"
+    spread = _non_negative("param_noise", value, expected)
+    if spread >= 0.5:
+        raise EnvArgumentError("param_noise", expected, value)
+    return spread
+
+
+def _plant_params(value: Any) -> Any:
+    """plant_params' structure (its entries' fields are checked against the gait's robot later)."""
+    robots = list(value) if isinstance(value, (list, tuple)) else [value]
+    if value is not None and not (robots and all(isinstance(r, (BipedParams, dict)) for r in robots)):
+        raise EnvArgumentError("plant_params", "None (the gait's own robot), a BipedParams, a dict of the "
+                               "BipedParams fields that differ from the gait's robot, or a non-empty list of those "
+                               "(each episode draws one)", value)
+    return value
+
+
+def _reset_scale_range(value: Any) -> tuple[float, float] | None:
+    if value is None:
+        return None
+    expected = "None or (low, high) with 0 < low <= high (x reset_noise)"
+    try:
+        low, high = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise EnvArgumentError("reset_scale_range", expected, value) from None
+    if not (np.isfinite(low) and np.isfinite(high) and 0 < low <= high):
+        raise EnvArgumentError("reset_scale_range", expected, value)
+    return low, high
+
+
+def _history_steps(value: Any) -> int:
+    whole = isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+    if not (whole and 0 <= value <= MAX_HISTORY_STEPS):
+        raise EnvArgumentError("history_steps", f"a whole number of steps in 0..{MAX_HISTORY_STEPS}", value)
+    return int(value)
+
+
+def _observe_impact(value: Any) -> bool:
+    if not isinstance(value, (bool, np.bool_)):
+        raise EnvArgumentError("observe_impact", "True or False", value)
+    return bool(value)
+
+
+_CHECKS: dict[str, Any] = {
+    "mode": _mode,
+    "params": _params,
+    "gait": _gait,
+    "beta_scale": lambda v: _positive("beta_scale", v, " (rad of beta per action unit)"),
+    "reset_noise": lambda v: _per_coordinate("reset_noise", v, "a number or 3 numbers >= 0 (rad, rad/s, rad/s)",
+                                             positive=False),
+    "outputs": _outputs,
+    "param_noise": _param_noise,
+    "plant_params": _plant_params,
+    "reset_scale_range": _reset_scale_range,
+    "friction_coefficient": lambda v: _positive("friction_coefficient", v),
+    "torque_limit": lambda v: _positive("torque_limit", v, " (N m)", allow_none=True),
+    "alive_bonus": lambda v: _non_negative("alive_bonus", v),
+    "deviation_weight": lambda v: _non_negative("deviation_weight", v),
+    "beta_weight": lambda v: _non_negative("beta_weight", v),
+    "fall_penalty": lambda v: _non_negative("fall_penalty", v),
+    "observation_scale": lambda v: _per_coordinate("observation_scale", v, "3 positive numbers (rad, rad/s, rad/s)",
+                                                   positive=True),
+    "observation_clip": lambda v: _positive("observation_clip", v),
+    "history_steps": _history_steps,
+    "observe_impact": _observe_impact,
+    "dt": lambda v: _positive("dt", v, " (s, a fixed RK4 step; None: adaptive)", allow_none=True),
+}
+
+
+def _refuse_unknown(names) -> None:
+    unknown = sorted(set(names) - set(_CHECKS))
+    if unknown:
+        raise ValueError(f"unknown AsymBiped-v0 argument(s) {unknown}; expected some of {sorted(_CHECKS)}")
+
+
+def check_env_argument(name: str, value: Any) -> Any:
+    """One AsymBiped-v0 argument checked on its own (its type, shape and range; how it combines
+    with the others and the gait file are :class:`EnvConfig`'s): its normalised value, or
+    :class:`EnvArgumentError` naming it, what it expects and an example."""
+    _refuse_unknown([name])
+    return _CHECKS[name](value)
 
 
 def _robot(gait_params: BipedParams, given: BipedParams | dict[str, float]) -> BipedParams:
@@ -82,107 +266,55 @@ class EnvConfig:
     loaded_gait: Gait = field(init=False, repr=False, compare=False)  # set by __post_init__
 
     @classmethod
-    def from_kwargs(cls, **kwargs) -> EnvConfig:
-        known = set(cls.__dataclass_fields__) - {"loaded_gait"}
-        unknown = sorted(set(kwargs) - known)
-        if unknown:
-            raise ValueError(f"unknown AsymBiped-v0 argument(s) {unknown}; expected some of {sorted(known)}")
+    def from_kwargs(cls, **kwargs: Any) -> EnvConfig:
+        _refuse_unknown(kwargs)
         return cls(**kwargs)
 
-    def __post_init__(self):
-        from asym_biped_env.gait.io import GaitMismatchError, load_gait
-
-        if self.mode not in MODES:
-            raise ValueError(f"mode must be one of {MODES}, found {self.mode!r}")
-        if self.params is not None and not isinstance(self.params, BipedParams):
-            raise ValueError(f"params must be a BipedParams, found {type(self.params).__name__}")
-        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
-        set_("beta_scale", _positive("beta_scale", self.beta_scale))
-        try:
-            noise = np.broadcast_to(np.asarray(self.reset_noise, dtype=float), (3,))
-        except (TypeError, ValueError):
-            noise = None
-        if noise is None or not np.all(np.isfinite(noise)) or np.any(noise < 0):
-            raise ValueError(f"reset_noise must be a number or 3 numbers >= 0 (rad, rad/s, rad/s), found "
-                             f"{self.reset_noise!r}")
-        set_("reset_noise", tuple(float(v) for v in noise))
-        set_("param_noise", _non_negative("param_noise", self.param_noise))
-        if self.param_noise >= 0.5:
-            raise ValueError(f"param_noise is a relative spread and must be < 0.5, found {self.param_noise}")
-        robots: list[Any] = list(self.plant_params) if isinstance(self.plant_params, (list, tuple)) else [
-            self.plant_params]
-        if self.plant_params is not None and not (robots and all(isinstance(r, (BipedParams, dict)) for r in robots)):
-            raise ValueError(f"plant_params must be None (the gait's own robot), a BipedParams, a dict of the "
-                             f"BipedParams fields that differ from the gait's robot, or a non-empty list of those "
-                             f"(each episode draws one), found {self.plant_params!r}")
-        if self.reset_scale_range is not None:
-            try:
-                low, high = (_positive("reset_scale_range", v) for v in self.reset_scale_range)
-            except (TypeError, ValueError):
-                low = high = np.nan
-            if not low <= high:
-                raise ValueError(f"reset_scale_range must be None or (low, high) with 0 < low <= high (x reset_noise), "
-                                 f"found {self.reset_scale_range!r}")
-            set_("reset_scale_range", (low, high))
-        set_("friction_coefficient", _positive("friction_coefficient", self.friction_coefficient))
-        set_("torque_limit", _positive("torque_limit", self.torque_limit, allow_none=True))
+    def __post_init__(self) -> None:
+        for name, check in _CHECKS.items():  # each argument on its own, normalised
+            object.__setattr__(self, name, check(getattr(self, name)))
         if self.torque_limit is not None and self.mode != "full":
-            raise ValueError("torque_limit needs mode='full' (the zero dynamics has no torque saturation)")
-        for name in ("alive_bonus", "deviation_weight", "beta_weight", "fall_penalty"):
-            set_(name, _non_negative(name, getattr(self, name)))
-        try:
-            scale = np.broadcast_to(np.asarray(self.observation_scale, dtype=float), (3,))
-        except (TypeError, ValueError):
-            scale = np.array([np.nan])
-        if not np.all(np.isfinite(scale)) or np.any(scale <= 0):
-            raise ValueError(f"observation_scale must be 3 positive numbers, found {self.observation_scale!r}")
-        set_("observation_scale", tuple(float(v) for v in scale))
-        set_("observation_clip", _positive("observation_clip", self.observation_clip))
-        if not (isinstance(self.history_steps, (int, np.integer)) and not isinstance(self.history_steps, bool)
-                and 0 <= self.history_steps <= MAX_HISTORY_STEPS):
-            raise ValueError(f"history_steps must be a whole number of steps in 0..{MAX_HISTORY_STEPS}, found "
-                             f"{self.history_steps!r}")
-        set_("history_steps", int(self.history_steps))
-        if not isinstance(self.observe_impact, (bool, np.bool_)):
-            raise ValueError(f"observe_impact must be True or False, found {self.observe_impact!r}")
-        set_("observe_impact", bool(self.observe_impact))
-        if self.dt is not None:
-            set_("dt", _positive("dt", self.dt))
-        outputs = self.outputs
-        if isinstance(outputs, str) and outputs not in OUTPUT_CHOICES:
-            raise ValueError(f"outputs must be one of {OUTPUT_CHOICES} or (left names, right names), "
-                             f"found {outputs!r}")
-        gait = self.gait
-        if gait is not None and not isinstance(gait, (Gait, str, pathlib.Path)):
-            raise ValueError(f"gait must be None (the default gait), a shipped gait's name, a Gait or a path to a "
-                             f"gait file, found "
-                             f"{type(gait).__name__}")
-        try:
-            if isinstance(gait, Gait):  # "heuristic" keeps the gait's own selection
-                loaded = gait if outputs == "heuristic" else gait.with_outputs(outputs)
-            else:
-                loaded = load_gait(gait, params=self.params, outputs=outputs)
-        except FileNotFoundError as exc:
-            hint = " (the shipped default gait is missing: reinstall, or pass gait=PATH)" if gait is None else ""
-            raise ValueError(f"gait: {exc}{hint}") from None
-        except GaitMismatchError as exc:
-            raise ValueError(f"params: {exc}") from None
-        except ValueError as exc:
-            if "gait file of format" in str(exc) or str(exc).startswith("unknown gait"):
-                raise ValueError(f"gait: {exc}") from None
-            raise ValueError(f"outputs must be one of {OUTPUT_CHOICES} or (left names, right names) of "
-                             f"controlled variables, found {outputs!r}: {exc}") from None
+            raise ValueError(f"torque_limit needs mode='full' (the zero dynamics has no torque saturation), found "
+                             f"mode={self.mode!r}; for example mode='full', torque_limit={EXAMPLES['torque_limit']}")
+        loaded = self._load_gait()
         if self.params is not None and loaded.params != self.params:
             raise ValueError("params differ from the gait's design parameters; design a gait for them with "
                              "`asym-biped gait design --params ...`, or use plant_params or param_noise for mismatch "
                              "studies")
-        set_("loaded_gait", loaded)
+        object.__setattr__(self, "loaded_gait", loaded)
         if self.plant_params is not None:
-            try:
-                resolved = tuple(_robot(loaded.params, r) for r in robots)
-            except (TypeError, ValueError) as exc:
-                raise ValueError(f"plant_params: {exc}") from None
-            set_("plant_params", resolved if isinstance(self.plant_params, (list, tuple)) else resolved[0])
+            object.__setattr__(self, "plant_params", self._resolved_plants(loaded.params))
+
+    def _load_gait(self) -> Gait:
+        """The gait, with the output selection (its errors name the argument at fault)."""
+        from asym_biped_env.gait.io import GaitMismatchError, load_gait
+
+        gait, outputs = self.gait, self.outputs
+        try:
+            if isinstance(gait, Gait):  # "heuristic" keeps the gait's own selection
+                return gait if outputs == "heuristic" else gait.with_outputs(outputs)
+            return load_gait(gait, params=self.params, outputs=outputs)
+        except FileNotFoundError as exc:
+            hint = " (the shipped default gait is missing: reinstall, or pass gait=PATH)" if gait is None else ""
+            raise ValueError(f"gait: {exc}{hint}; for example gait={EXAMPLES['gait']!r}") from None
+        except GaitMismatchError as exc:
+            raise ValueError(f"params: {exc}") from None
+        except ValueError as exc:
+            if "gait file of format" in str(exc) or str(exc).startswith("unknown gait"):
+                raise ValueError(f"gait: {exc}; for example gait={EXAMPLES['gait']!r}") from None
+            raise ValueError(f"outputs must be one of {OUTPUT_CHOICES} or (left names, right names) of "
+                             f"controlled variables, found {outputs!r}: {exc}; for example "
+                             f"outputs={EXAMPLES['outputs']!r}") from None
+
+    def _resolved_plants(self, gait_params: BipedParams) -> BipedParams | tuple[BipedParams, ...]:
+        """plant_params as robots: each dict completed with the gait's robot."""
+        given = self.plant_params
+        robots = list(given) if isinstance(given, (list, tuple)) else [given]
+        try:
+            resolved = tuple(_robot(gait_params, r) for r in robots)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"plant_params: {exc}; for example plant_params={EXAMPLES['plant_params']!r}") from None
+        return resolved if isinstance(given, (list, tuple)) else resolved[0]
 
     def check_outputs_along_orbit(self) -> None:
         """outputs='paper' (C1/C2) can be singular along a gait's orbit: the env checks it once, by
@@ -202,6 +334,14 @@ class EnvConfig:
         robots = given if isinstance(given, tuple) else (self.loaded_gait.params if given is None else given,)
         assert all(isinstance(r, BipedParams) for r in robots)  # __post_init__ resolved every entry
         return cast(tuple[BipedParams, ...], robots)
+
+    def beta(self, action: ArrayLike) -> NDArray:
+        """beta_v (rad) of an action in [-1, 1]^6: ``beta_scale * action`` (:func:`beta_of_action`)."""
+        return beta_of_action(action, self.beta_scale)
+
+    def action(self, beta: ArrayLike) -> NDArray:
+        """The action of a beta_v (rad): ``beta / beta_scale``, not clipped (:func:`action_of_beta`)."""
+        return action_of_beta(beta, self.beta_scale)
 
     def step_options(self) -> StepOptions:
         return StepOptions(dt=self.dt, friction_coefficient=self.friction_coefficient, torque_limit=self.torque_limit,

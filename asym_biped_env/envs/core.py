@@ -1,8 +1,10 @@
 """Batched walking-step logic shared by AsymBipedEnv and AsymBipedVectorEnv.
 
 The state between two env steps is the pre-impact state ``x^-`` of the phase that just ended
-(and its stance). One env step is: impact and relabeling, then phase v with
-``beta_v = beta_scale * action`` to its guard, then the validity checks.
+(and its stance), with the post-impact state ``x^+`` that starts the coming step. One env step
+is phase v from ``x^+`` with ``beta_v = beta_scale * action`` (``EnvConfig.beta``) to its guard,
+the validity checks, then the impact and relabeling at its end: the compiled step computes that
+impact once, and it serves both the coming step and the observation's impact rates.
 """
 
 from __future__ import annotations
@@ -15,30 +17,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from asym_biped_env.envs.config import EnvConfig
+from asym_biped_env.envs.observation import HISTORY_STEP_SIZE, IMPACT_SIZE, ObservationLayout
 from asym_biped_env.hybrid.section import pre_impact_state
 from asym_biped_env.hybrid.step import section_coordinates, simulate_steps
 from asym_biped_env.model.biped import N_Q, BipedModel, Stance
 from asym_biped_env.params import BipedParams
 
-__all__ = ["Walkers", "OBS_DIM", "HISTORY_DIM", "IMPACT_DIM", "observation_size", "impact_slice", "reward_terms",
-           "validate_actions"]
+__all__ = ["Walkers", "reward_terms", "validate_actions"]
 
-OBS_DIM = 5  # (z - z*) / scale (3), one-hot of the stance that starts (2)
-HISTORY_DIM = 3 + 6  # per earlier step (history_steps): its starting (z - z*) / scale, its action
-IMPACT_DIM = N_Q  # observe_impact: the joint rates after the impact, minus the fixed point's, / scale
 _RANDOMISED = ("L1", "L2", "L3", "L4", "L5", "W", "m1", "m2", "m3", "m4", "m5")
-
-
-def observation_size(config: EnvConfig) -> int:
-    """Entries of an observation: OBS_DIM, HISTORY_DIM per step of history, then IMPACT_DIM
-    with observe_impact."""
-    return OBS_DIM + HISTORY_DIM * config.history_steps + (IMPACT_DIM if config.observe_impact else 0)
-
-
-def impact_slice(history_steps: int) -> slice:
-    """Where an observation with ``history_steps`` earlier steps holds the observe_impact entries."""
-    start = OBS_DIM + HISTORY_DIM * history_steps
-    return slice(start, start + IMPACT_DIM)
 
 
 def validate_actions(actions, shape: tuple) -> tuple[NDArray, NDArray]:
@@ -63,7 +50,14 @@ def reward_terms(config: EnvConfig, dz_scaled: NDArray, beta: NDArray, failed: N
 
 class Walkers:
     """n robots between steps (their states in numpy arrays; each step is one compiled kernel
-    call per coming stance). Every random draw comes from the rng passed in."""
+    call per coming stance). Every random draw comes from the rng passed in.
+
+    Each robot's state is in :attr:`ROBOT_STATE`: its pre-impact state, stance, section
+    coordinates and history, and its post-impact state ``q_plus``, ``dq_plus`` (the impact at
+    ``q_minus``, ``dq_minus``: computed at a reset, else taken from the step that ended there).
+    """
+
+    ROBOT_STATE = ("stance_prev", "q_minus", "dq_minus", "z_prev", "history", "q_plus", "dq_plus")
 
     def __init__(self, config: EnvConfig, n: int):
         config.check_outputs_along_orbit()
@@ -79,12 +73,15 @@ class Walkers:
         self.stance_prev = np.full(n, int(Stance.RIGHT))
         self.q_minus = np.zeros((n, N_Q))
         self.dq_minus = np.zeros((n, N_Q))
+        self.q_plus = np.zeros((n, N_Q))
+        self.dq_plus = np.zeros((n, N_Q))
         self.z_prev = np.zeros((n, 3))
+        self.layout = ObservationLayout.of(config)
         self.scale = np.asarray(config.observation_scale)
         self.z_star = {s: self.gait.z_star(s) for s in (Stance.LEFT, Stance.RIGHT)}
         # The latest step first: the scaled deviation it started from and its action (zeros before
         # the episode's first steps).
-        self.history = np.zeros((n, config.history_steps, HISTORY_DIM))
+        self.history = np.zeros((n, config.history_steps, HISTORY_STEP_SIZE))
         # The gait's own joint rates after the impact at each stance's fixed point (impact_rates).
         self.dq_plus_star: dict[Stance, NDArray] = {}
 
@@ -148,6 +145,7 @@ class Walkers:
             self.z_prev[idx] = z
         self.stance_prev[idx] = int(Stance.RIGHT)
         self.history[idx] = 0.0
+        self.q_plus[idx], self.dq_plus[idx] = self._post_impact(idx, Stance.RIGHT)
 
     def _episode_scale(self, rng: np.random.Generator) -> float:
         """The episode's multiple of reset_noise: 1, or log-uniform in reset_scale_range."""
@@ -178,27 +176,29 @@ class Walkers:
         return (self.z_prev[idx] - z_star) / self.scale
 
     def observation(self) -> NDArray:
+        """(n, layout.size) float32: every robot's observation (:class:`ObservationLayout`)."""
         clip = self.config.observation_clip
-        obs = np.empty((self.n, observation_size(self.config)), dtype=np.float32)
-        obs[:, :3] = np.clip(self.scaled_deviation(), -clip, clip)
+        layout = self.layout
+        obs = np.empty((self.n, layout.size), dtype=np.float32)
+        obs[:, layout.deviation] = np.clip(self.scaled_deviation(), -clip, clip)
         next_left = self.stance_prev == 2
-        obs[:, 3] = next_left
-        obs[:, 4] = ~next_left
-        obs[:, OBS_DIM:OBS_DIM + HISTORY_DIM * self.config.history_steps] = self.history.reshape(self.n, -1)
+        obs[:, layout.stance] = np.stack([next_left, ~next_left], axis=1)
+        obs[:, layout.history] = self.history.reshape(self.n, -1)
         if self.config.observe_impact:
-            obs[:, impact_slice(self.config.history_steps)] = np.clip(self.impact_rates(), -clip, clip)
+            obs[:, layout.impact_rates] = np.clip(self.impact_rates(), -clip, clip)
         return obs
 
     def impact_rates(self) -> NDArray:
         """(n, 8): each robot's joint rates just after the impact that starts its coming step, minus
         the gait's at the fixed point, over the rate scale (observation_scale[1]). The impact map
-        depends on the robot's masses and lengths: these tell robots apart that show the same z."""
+        depends on the robot's masses and lengths: these tell robots apart that show the same z.
+        The rates are those of the stored post-impact state: no impact is computed again."""
         if not self.dq_plus_star:
             self.dq_plus_star = {s: self._fixed_point_rates(s) for s in (Stance.LEFT, Stance.RIGHT)}
-        rates = np.empty((self.n, IMPACT_DIM))
+        rates = np.empty((self.n, IMPACT_SIZE))
         for group in self._groups(np.arange(self.n)):
             prev = Stance(int(self.stance_prev[group[0]]))
-            rates[group] = self._post_impact(group, prev)[1] - self.dq_plus_star[prev]
+            rates[group] = self.dq_plus[group] - self.dq_plus_star[prev]
         return rates / self.scale[1]
 
     def _remember(self, idx: NDArray, beta: NDArray) -> None:
@@ -208,7 +208,7 @@ class Walkers:
         clip = self.config.observation_clip
         self.history[idx, 1:] = self.history[idx, :-1]
         self.history[idx, 0, :3] = np.clip(self.scaled_deviation(idx), -clip, clip)
-        self.history[idx, 0, 3:] = np.clip(beta / self.config.beta_scale, -clip, clip)
+        self.history[idx, 0, 3:] = np.clip(self.config.action(beta), -clip, clip)
 
     def branch(self, rows) -> Walkers:
         """A new set of ``len(rows)`` robots, robot k a copy of robot ``rows[k]`` of this set: its
@@ -217,7 +217,7 @@ class Walkers:
         child = copy.copy(self)
         child.n = len(rows)
         child.models = [self.models[i] for i in rows]
-        for name in ("stance_prev", "q_minus", "dq_minus", "z_prev", "history"):
+        for name in self.ROBOT_STATE:
             setattr(child, name, getattr(self, name)[rows].copy())
         return child
 
@@ -236,11 +236,10 @@ class Walkers:
             stance = prev.other
             group_models = [self.models[i] for i in group]  # the plants: nominal, a mismatch, or per robot
             models = group_models[0] if all(m is group_models[0] for m in group_models) else group_models
-            q_plus, dq_plus = self._post_impact(group, prev)
             rows = np.array([pos[int(i)] for i in group])
             # One kernel call for the group: every robot has its own adaptive step size.
-            r = simulate_steps(models, self.gait.phase(stance), q_plus, dq_plus, beta[rows], self.config.mode,
-                               self.options)
+            r = simulate_steps(models, self.gait.phase(stance), self.q_plus[group], self.dq_plus[group], beta[rows],
+                               self.config.mode, self.options)
             if r.trajectory is not None:  # StepOptions.record (one robot): the step's samples
                 out["trajectory"] = r.trajectory
             for k, j in enumerate(rows):
@@ -253,10 +252,14 @@ class Walkers:
             self.q_minus[done], self.dq_minus[done] = r.q_minus[ok], r.dq_minus[ok]
             self.z_prev[done] = r.z[ok]
             self.stance_prev[done] = int(stance)
+            if done.size:  # the impact at the new pre-impact state, computed by the step kernel
+                assert r.impact is not None  # a valid step ends in a valid impact
+                self.q_plus[done], self.dq_plus[done] = r.impact.q_plus[ok], r.impact.dq_plus[ok]
         return out
 
-    def _post_impact(self, group, prev: Stance):
-        """Impact and relabeling of the robots' pre-impact states: one batched call per model."""
+    def _post_impact(self, group, prev: Stance) -> tuple[NDArray, NDArray]:
+        """Impact and relabeling of the robots' pre-impact states: one batched call per model
+        (at a reset; a step takes the impact its kernel computed)."""
         q_plus, dq_plus = np.empty((len(group), N_Q)), np.empty((len(group), N_Q))
         row = {int(i): k for k, i in enumerate(group)}
         for same in self._by_model(group):

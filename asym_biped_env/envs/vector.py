@@ -9,6 +9,12 @@ reward 0. With ``param_noise > 0`` every robot has its own model (in the same ke
 ``reset(seed=s)`` seeds env i like a single env with seed ``s + i`` (or takes a list of seeds).
 ``options["perturbation"]`` is (3,) for every env or (num_envs, 3); ``options["state"]`` is
 (q, dq), each (8,) or (num_envs, 8).
+
+Beyond the Gymnasium API: :attr:`~AsymBipedVectorEnv.observation_layout` (the slices of an
+observation); :meth:`~AsymBipedVectorEnv.reset_envs` (same-step autoreset, for the SB3 adapter);
+and, for rollouts that drop robots as they fall (``training.rollout``), stepping a subset of
+robots outside the episodes: :meth:`~AsymBipedVectorEnv.step_robots`,
+:meth:`~AsymBipedVectorEnv.robot_observations` and :meth:`~AsymBipedVectorEnv.scaled_deviations`.
 """
 
 from __future__ import annotations
@@ -19,7 +25,8 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from asym_biped_env.envs.config import EnvConfig
-from asym_biped_env.envs.core import Walkers, observation_size, reward_terms, validate_actions
+from asym_biped_env.envs.core import Walkers, reward_terms, validate_actions
+from asym_biped_env.envs.observation import ObservationLayout
 from asym_biped_env.model.biped import N_U
 from asym_biped_env.published import PAPER_WALK_STEPS
 
@@ -41,7 +48,8 @@ class AsymBipedVectorEnv(VectorEnv):
         self.num_envs = int(num_envs)
         self.max_episode_steps = max_episode_steps
         clip = self.config.observation_clip
-        self.single_observation_space = spaces.Box(-clip, clip, (observation_size(self.config),), np.float32)
+        layout = ObservationLayout.of(self.config)
+        self.single_observation_space = spaces.Box(-clip, clip, (layout.size,), np.float32)
         self.single_action_space = spaces.Box(-1.0, 1.0, (N_U,), np.float32)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
@@ -53,6 +61,11 @@ class AsymBipedVectorEnv(VectorEnv):
     @property
     def gait(self):
         return self.config.loaded_gait
+
+    @property
+    def observation_layout(self) -> ObservationLayout:
+        """Where each part of an observation lies (deviation, stance, history, impact rates)."""
+        return self._walkers.layout
 
     def reset(self, *, seed: int | list | None = None, options: dict | None = None):
         super().reset(seed=seed if isinstance(seed, int) or seed is None else None)
@@ -99,7 +112,7 @@ class AsymBipedVectorEnv(VectorEnv):
 
     def step(self, actions):
         clipped, was_clipped = validate_actions(actions, (self.num_envs, N_U))
-        beta = self.config.beta_scale * clipped
+        beta = self.config.beta(clipped)
         n = self.num_envs
         resetting = np.flatnonzero(self._autoreset)
         stepping = np.flatnonzero(~self._autoreset)
@@ -150,17 +163,32 @@ class AsymBipedVectorEnv(VectorEnv):
         self._autoreset[idx] = False
         return self._walkers.observation()[idx]
 
-    def step_envs(self, actions, idx) -> list:
-        """One walking step of envs ``idx`` that their episodes do not count (no reward, no time
-        step): an opening step taken by another policy (``controllers.opening``). A failed step is
-        not applied. Returns each env's failure reason, None for a valid step."""
-        idx = np.atleast_1d(idx)
-        clipped, _ = validate_actions(actions, (len(idx), N_U))
-        return list(self._walkers.step(self.config.beta_scale * clipped, idx)["failure"])
+    # ------------------------------------------------------ robots outside the episodes
+    def step_robots(self, actions, idx) -> tuple[list[str | None], np.ndarray]:
+        """One walking step of robots ``idx`` with ``actions`` (len(idx), 6), outside the
+        episodes: no reward, no time step, no autoreset (for rollouts that stop stepping a robot
+        once it falls). Actions are clipped to [-1, 1]; a failed step is not applied.
 
-    def observations(self) -> np.ndarray:
-        """Every env's current observation (a copy)."""
-        return self._walkers.observation()
+        Returns
+        -------
+        failures: each robot's failure reason, None for a valid step.
+        beta: (len(idx), 6) the beta_v it walked with, rad.
+        """
+        idx = np.atleast_1d(idx)
+        actions = np.asarray(actions, dtype=np.float64)
+        clipped, _ = validate_actions(actions, (len(idx), N_U))
+        beta = self.config.beta(clipped)
+        return list(self._walkers.step(beta, idx)["failure"]), beta
+
+    def robot_observations(self, idx=None) -> np.ndarray:
+        """The current observations of robots ``idx`` (default all), as ``step`` returns them."""
+        obs = self._walkers.observation()
+        return obs if idx is None else obs[idx]
+
+    def scaled_deviations(self, idx=None) -> np.ndarray:
+        """(len(idx), 3): each robot's section deviation at its last impact over
+        ``observation_scale``, ``(z - z*) / scale``: the observation's first entries, unclipped."""
+        return self._walkers.scaled_deviation(None if idx is None else np.atleast_1d(idx))
 
     def _mask(self, idx):
         m = np.zeros(self.num_envs, dtype=bool)
