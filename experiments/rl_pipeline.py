@@ -1,4 +1,4 @@
-"""The RL benchmark: PPO, SAC, residual PPO, SAC on mismatched robots and a distilled student against the reference.
+"""The RL pipeline: PPO, SAC, residual PPO, SAC on mismatched robots and a distilled student against the reference.
 
     python experiments/rl_pipeline.py [--out runs/rl] [--jobs 2] [--episodes 50] [--stage all]
                                       [--steps-scale 1.0] [--suite full]
@@ -12,12 +12,11 @@ Stages (``--stage``, default ``all`` runs them in order):
    episode's robot among the gait's own and four of the evaluation's mismatches
    (:data:`MISMATCH_TRAINING`); the ``-tuned`` methods continue another method's runs, each
    seed from the same seed's final model (``Method.start_from``); two specialists train on one
-   mismatched robot each, and ``sac-after-opening`` on the gait's robot after a specialist's
-   first step (``Method.opening``), as teachers only (not evaluated); ``sac-mismatch-h2-distilled`` learns
-   from the same seed's teachers through ``asym-biped distill`` (``Method.distill``: DAgger into
-   one policy with history, :mod:`training.distill`). A run that finished is skipped; one that
-   stopped resumes from its last checkpoint (a distillation from its last iteration), so the
-   command resumes as a whole. A run starts once the runs it needs have finished.
+   mismatched robot each, as teachers only (not evaluated); ``sac-mismatch-h2-impact-distilled``
+   learns from the same seed's teachers through ``asym-biped distill`` (``Method.distill``:
+   DAgger into one policy with history, :mod:`training.distill`). A run that finished is
+   skipped; one that stopped resumes from its last checkpoint (a distillation from its last
+   iteration), so the command resumes as a whole. A run starts once the runs it needs have finished.
    ``--jobs 2`` trains two runs at once, each with one numba thread.
 2. ``curves``: success rate (episodes that walk all 50 steps) and return of the runs'
    EvalCallback evaluations against walking steps, mean and std over seeds:
@@ -74,7 +73,6 @@ class Distillation(NamedTuple):
     iterations: int  # DAgger iterations
     episodes: int  # per iteration, over all robots
     options: tuple[str, ...] = ()  # more `asym-biped distill` arguments
-    far_teachers: dict[str, str] | None = None  # robot name -> the method that teaches it from far starts
 
 
 class Method(NamedTuple):
@@ -85,7 +83,6 @@ class Method(NamedTuple):
     env_kwargs: dict  # beyond the training distribution
     start_from: str | None = None  # a method whose run of the same seed this one continues
     distill: Distillation | None = None
-    opening: str | None = None  # a method whose run of the same seed takes every episode's first step
     train_options: tuple[str, ...] = ()  # more `asym-biped train` arguments
     evaluated: bool = True  # False for a teacher only
 
@@ -107,40 +104,25 @@ METHODS = {
                                     {"plant_params": [{}, {}, *mismatch_plants()], "history_steps": 2},
                                     start_from="sac-mismatch-h2"),
     # Specialists: SAC on one mismatched robot each, from perturbations of 0.1-1x (teachers of
-    # sac-mismatch-h2-distilled).
+    # sac-mismatch-h2-impact-distilled).
     "sac-lighter-torso": Method("sac", None, (0, 1), 100_000,
                                 {"plant_params": robot_fields("torso_mass-20%"), "reset_scale_range": (0.1, 1.0)},
                                 evaluated=False),
     "sac-shorter-legs": Method("sac", None, (0, 1), 100_000,
                                {"plant_params": robot_fields("leg_lengths-5%"), "reset_scale_range": (0.1, 1.0)},
                                evaluated=False),
-    # SAC on the gait's robot after the lighter-torso specialist's first step, from perturbations of
-    # 0.1-1x as the specialists: the one first step from which every teacher walks on there (a
-    # teacher only; from further out, SAC teaches the gait's robot).
-    "sac-after-opening": Method("sac", None, (0, 1), 100_000, {"reset_scale_range": (0.1, 1.0)},
-                                opening="sac-lighter-torso", evaluated=False),
-    # One SAC policy with the last two steps in its observation, distilled by DAgger from the teachers
-    # of the gait's robot (half the episodes) and of the two mismatches. From within the paper's box
-    # every robot's first step is the lighter-torso specialist's and sac-after-opening teaches the
-    # gait's robot; from further out SAC does, the first step included.
-    "sac-mismatch-h2-distilled": Method(
-        "sac", None, (0, 1), 0, {},
-        distill=Distillation({GAIT_ROBOT: "sac-after-opening", "torso_mass-20%": "sac-lighter-torso",
-                              "leg_lengths-5%": "sac-shorter-legs"}, 12, 512,
-                             ("--history-steps", "2", "--first-step-teacher", "torso_mass-20%",
-                              "--first-step-within", "1", "--far-first-step-teacher", GAIT_ROBOT,
-                              "--weight", f"{GAIT_ROBOT}=2"),
-                             far_teachers={GAIT_ROBOT: "sac"})),
-    # The same student, observing the impact's joint rates too (observe_impact): they tell the
-    # robots apart from the first step on, so each robot's own teacher labels every step of it,
-    # the first included (SAC for the gait's robot, at every perturbation).
+    # One SAC policy with the last two steps and the impact's joint rates in its observation
+    # (observe_impact), distilled by DAgger from the teachers of the gait's robot (half the episodes)
+    # and of the two mismatches. The impact's rates tell the robots apart from the first step on, so
+    # each robot's own teacher labels every step of it, the first included (SAC for the gait's
+    # robot, at every perturbation).
     "sac-mismatch-h2-impact-distilled": Method(
         "sac", None, (0, 1), 0, {"observe_impact": True},
         distill=Distillation({GAIT_ROBOT: "sac", "torso_mass-20%": "sac-lighter-torso",
                               "leg_lengths-5%": "sac-shorter-legs"}, 12, 512,
                              ("--history-steps", "2", "--weight", f"{GAIT_ROBOT}=2"))),
 }
-# The methods whose best seed ships as package data: the issue's three, and the one student that
+# The methods whose best seed ships as package data: PPO, SAC, residual PPO, and the one student that
 # walks the gait's robot and the lighter mismatches (the other mismatch methods walk one or the other).
 SHIPPED = ("ppo", "sac", "residual-ppo", "sac-mismatch-h2-impact-distilled")
 STAGES = ("train", "curves", "ship", "evaluate")
@@ -202,13 +184,12 @@ def _finished_run(out: pathlib.Path, method: str, seed: int, needed_by: str) -> 
 def _distill_command(out: pathlib.Path, method: str, seed: int, scale: float, env_kwargs: list[str]) -> list[str]:
     spec = METHODS[method].distill
     assert spec is not None
-    teachers, far = ([f"{robot}={_finished_run(out, teacher, seed, method)}" for robot, teacher in given.items()]
-                     for given in (spec.teachers, spec.far_teachers or {}))
+    teachers = [f"{robot}={_finished_run(out, teacher, seed, method)}" for robot, teacher in spec.teachers.items()]
     iterations, episodes = _distill_budget(method, scale)
     return [sys.executable, "-m", "asym_biped_env", "distill", "--teacher", *teachers,
             "--out", str(run_dir(out, method, seed)), "--seed", str(seed), "--iterations", str(iterations),
             "--episodes", str(episodes), "--eval-episodes", str(max(2, round(64 * min(scale, 1.0)))),
-            *(["--far-teacher", *far] if far else []), *spec.options, "--env-kwargs", *env_kwargs]
+            *spec.options, "--env-kwargs", *env_kwargs]
 
 
 def _train_command(out: pathlib.Path, method: str, seed: int, scale: float) -> list[str]:
@@ -226,8 +207,6 @@ def _train_command(out: pathlib.Path, method: str, seed: int, scale: float) -> l
                "--checkpoint-freq", str(CHECKPOINT_FREQ), "--no-progress", "--env-kwargs", *env_kwargs]
     if spec.residual is not None:
         command += ["--residual-scale", str(spec.residual)]
-    if spec.opening is not None:
-        command += ["--opening-agent", _finished_run(out, spec.opening, seed, method)]
     return command + list(spec.train_options) + _start_checkpoint(out, method, seed)
 
 
@@ -237,9 +216,7 @@ def _budget(method: str, scale: float) -> str:
     if spec.distill:
         iterations, episodes = _distill_budget(method, scale)
         teachers = ", ".join(f"{teacher} on {robot}" for robot, teacher in spec.distill.teachers.items())
-        far = ", ".join(f"{teacher} on {robot}" for robot, teacher in (spec.distill.far_teachers or {}).items())
-        return seeds + f"{iterations} DAgger iterations of {episodes} episodes (teachers: {teachers}" + (
-            f"; from far starts: {far})" if far else ")")
+        return seeds + f"{iterations} DAgger iterations of {episodes} episodes (teachers: {teachers})"
     return seeds + f"{_steps(method, scale):.2g} walking steps" + (
         f" (continuing {spec.start_from})" if spec.start_from else "")
 
@@ -247,9 +224,9 @@ def _budget(method: str, scale: float) -> str:
 def _needs(method: str) -> set[str]:
     """The methods whose run of the same seed this method's run needs first."""
     spec = METHODS[method]
-    needed = {m for m in (spec.start_from, spec.opening) if m is not None}
+    needed = {spec.start_from} if spec.start_from is not None else set()
     if spec.distill is not None:
-        needed |= set(spec.distill.teachers.values()) | set((spec.distill.far_teachers or {}).values())
+        needed |= set(spec.distill.teachers.values())
     return needed
 
 

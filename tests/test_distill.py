@@ -36,12 +36,7 @@ def test_robot_fields_are_the_fields_each_mismatch_changes():
     ({"teachers": {"legs": "sac:x"}}, "unknown robot 'legs'"),
     ({"weights": {"torso_mass+20%": 2.0}}, r"weights for robots without a teacher: \['torso_mass\+20%'\]"),
     ({"weights": {GAIT_ROBOT: 0.0}}, "weights must be positive"),
-    ({"first_step_teacher": "leg_lengths-5%"}, "first_step_teacher 'leg_lengths-5%' has no teacher"),
     ({"teacher_share": 1.5}, r"teacher_share must be in \[0, 1\]"),
-    ({"far_first_step_teacher": "leg_lengths-5%"}, "far_first_step_teacher 'leg_lengths-5%' has no teacher"),
-    ({"far_teachers": {"leg_lengths-5%": "sac:x"}}, r"far_teachers for robots without a teacher: \['leg_lengths"),
-    ({"far_first_step_teacher": GAIT_ROBOT}, "far_teachers and far_first_step_teacher need first_step_within"),
-    ({"first_step_within": -1.0}, "first_step_within must be a positive multiple"),
     ({"iterations": 0}, "iterations must be a positive whole number"),
     ({"history_steps": -1}, "history_steps must be a positive whole number"),
     ({"env_kwargs": {"plant_params": {"m3": 1.0}}}, r"env_kwargs may not set \['plant_params'\]"),
@@ -87,8 +82,8 @@ def test_distill_parser_and_malformed_pairs(capsys):
     assert "--teacher must be ROBOT=VALUE, found 'gait'" in capsys.readouterr().err
     assert main(["distill", "--teacher", "gait=pretrained:sac", "--weight", "gait=much"]) == 2
     assert "'much' is not a number" in capsys.readouterr().err
-    assert main(["distill", "--teacher", "gait=pretrained:sac", "--first-step-teacher", "torso_mass-20%"]) == 2
-    assert "has no teacher" in capsys.readouterr().err
+    assert main(["distill", "--teacher", "gait=pretrained:sac", "--weight", "torso_mass-20%=2"]) == 2
+    assert "weights for robots without a teacher: ['torso_mass-20%']" in capsys.readouterr().err
 
 
 @pytest.mark.slow
@@ -97,10 +92,8 @@ def test_a_tiny_distillation_labels_with_the_teachers_resumes_and_loads(env_kwar
     from training.evaluation import WalkerBatch, load_agent
 
     teachers = {GAIT_ROBOT: "pretrained:sac", "torso_mass-20%": "pretrained:sac"}
-    cfg = DistillConfig(teachers=teachers, out=str(tmp_path / "student"), first_step_teacher=GAIT_ROBOT,
-                        first_step_within=0.5, far_first_step_teacher="torso_mass-20%",
-                        far_teachers={"torso_mass-20%": "pretrained:sac"},
-                        iterations=2, episodes=8, epochs=2, eval_episodes=2, max_episode_steps=3,
+    cfg = DistillConfig(teachers=teachers, out=str(tmp_path / "student"), iterations=2, episodes=8, epochs=2,
+                        eval_episodes=2, max_episode_steps=3,
                         env_kwargs={**env_kwargs, "reset_scale_range": (0.1, 1.0)})
     model_path = distill(cfg, log=lambda *a: None)
     log = [json.loads(line) for line in (tmp_path / "student" / "distill_log.jsonl").read_text().splitlines()]

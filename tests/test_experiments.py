@@ -28,17 +28,28 @@ def _experiment(name: str) -> ModuleType:
 
 def test_rl_pipeline_starts_a_run_once_the_runs_it_needs_have_finished(tmp_path):
     study = _experiment("rl_pipeline")
-    assert study._needs("sac-mismatch-h2-distilled") == {"sac", "sac-after-opening", "sac-lighter-torso",
-                                                         "sac-shorter-legs"}
-    assert study._needs("sac-after-opening") == {"sac-lighter-torso"} and study._needs("sac") == set()
-    pending = [("sac-after-opening", 0), ("sac-lighter-torso", 0)]
-    assert study._next_ready(tmp_path, pending, running=[]) == ("sac-lighter-torso", 0)
-    assert study._next_ready(tmp_path, pending, running=["sac-lighter-torso seed 0"]) is None  # wait for it
-    with pytest.raises(SystemExit, match=r"sac-after-opening seed 0 needs \['sac-lighter-torso'\] seed 0 first"):
+    assert study._needs("sac-mismatch-h2-impact-distilled") == {"sac", "sac-lighter-torso", "sac-shorter-legs"}
+    assert study._needs("sac-mismatch-tuned") == {"sac"} and study._needs("sac") == set()
+    pending = [("sac-mismatch-tuned", 0), ("sac", 0)]
+    assert study._next_ready(tmp_path, pending, running=[]) == ("sac", 0)
+    assert study._next_ready(tmp_path, pending, running=["sac seed 0"]) is None  # wait for it
+    with pytest.raises(SystemExit, match=r"sac-mismatch-tuned seed 0 needs \['sac'\] seed 0 first"):
         study._next_ready(tmp_path, pending, running=[])
-    (tmp_path / "sac-lighter-torso" / "seed0").mkdir(parents=True)
-    (tmp_path / "sac-lighter-torso" / "seed0" / "done.json").write_text("{}")
-    assert study._next_ready(tmp_path, pending, running=[]) == ("sac-after-opening", 0) and pending == []
+    (tmp_path / "sac" / "seed0").mkdir(parents=True)
+    (tmp_path / "sac" / "seed0" / "done.json").write_text("{}")
+    assert study._next_ready(tmp_path, pending, running=[]) == ("sac-mismatch-tuned", 0) and pending == []
+
+
+def test_rl_pipeline_ships_the_shipped_agents_and_needs_only_its_own_methods():
+    from training.evaluation import pretrained_names
+
+    study = _experiment("rl_pipeline")
+    assert set(study.SHIPPED) == set(pretrained_names())  # training/agents/ holds exactly what the stage ships
+    assert all(study.METHODS[name].evaluated for name in study.SHIPPED)
+    for name in study.METHODS:
+        assert study._needs(name) <= set(study.METHODS), name
+    teachers = study.METHODS["sac-mismatch-h2-impact-distilled"].distill.teachers
+    assert teachers == {"gait": "sac", "torso_mass-20%": "sac-lighter-torso", "leg_lengths-5%": "sac-shorter-legs"}
 
 
 @pytest.mark.slow
@@ -53,15 +64,14 @@ def test_rl_pipeline_trains_resumes_ships_and_evaluates_on_a_tiny_budget(env_kwa
             "--results", str(tmp_path / "results"), "--figure", str(tmp_path / "curves.png"), "--episodes", "1",
             "--suite", "paper"]
     assert study.main([*args, "--stage", "train"]) == 0
-    done = sorted(p.parent.name + "/" + p.parent.parent.name for p in (tmp_path / "runs").glob("*/*/done.json"))
-    assert len(done) == sum(len(m.seeds) for m in study.METHODS.values()) == 26
-    distilled = yaml.safe_load((tmp_path / "runs" / "sac-mismatch-h2-distilled" / "seed1" / "config.yml").read_text())
-    assert distilled["distilled_from"] == {
-        robot: f"sac:{tmp_path / 'runs' / teacher / 'seed1'}"
-        for robot, teacher in study.METHODS["sac-mismatch-h2-distilled"].distill.teachers.items()}
-    impact = yaml.safe_load((tmp_path / "runs" / "sac-mismatch-h2-impact-distilled" / "seed0" / "config.yml")
+    done = {(p.parent.parent.name, p.parent.name) for p in (tmp_path / "runs").glob("*/*/done.json")}
+    assert done == {(method, f"seed{seed}") for method, spec in study.METHODS.items() for seed in spec.seeds}
+    impact = yaml.safe_load((tmp_path / "runs" / "sac-mismatch-h2-impact-distilled" / "seed1" / "config.yml")
                             .read_text())
-    assert impact["env_kwargs"]["observe_impact"] is True and impact["distill"]["first_step_teacher"] is None
+    assert impact["distilled_from"] == {
+        robot: f"sac:{tmp_path / 'runs' / teacher / 'seed1'}"
+        for robot, teacher in study.METHODS["sac-mismatch-h2-impact-distilled"].distill.teachers.items()}
+    assert impact["env_kwargs"]["observe_impact"] is True and impact["distill"]["weights"] == {"gait": 2.0}
 
     tuned = yaml.safe_load((tmp_path / "runs" / "sac-mismatch-tuned" / "seed0" / "config.yml").read_text())
     assert tuned["started_from"] == str(tmp_path / "runs" / "sac" / "seed0" / "model.zip")
@@ -72,7 +82,7 @@ def test_rl_pipeline_trains_resumes_ships_and_evaluates_on_a_tiny_budget(env_kwa
         shipped = tmp_path / "agents" / method
         assert (shipped / "model.zip").exists() and (shipped / "config.yml").exists()
         selection = json.loads((shipped / "selection.json").read_text())
-        assert selection["best_seed"] in study.METHODS[method][2]
+        assert selection["best_seed"] in study.METHODS[method].seeds
     results = json.loads((tmp_path / "results" / "results.json").read_text())
     groups = {info["group"] for info in results["methods"].values()}
     assert groups == {"reference", "beta0", *(m for m, spec in study.METHODS.items() if spec.evaluated)}

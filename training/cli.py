@@ -110,12 +110,6 @@ def add_train_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
     p.add_argument("--residual-scale", type=_positive_float, default=None, metavar="RAD",
                    help="train a residual agent: beta = beta_ref(z) + RAD * action, beta_ref the reference "
                    "policy (controllers.residual; its DEFAULT_RESIDUAL_SCALE is 0.02)")
-    p.add_argument("--opening-agent", default=None, metavar="AGENT",
-                   help="an agent ([algo:]PATH or pretrained:NAME) that takes every episode's first step; the "
-                   "trained agent walks on from there (controllers.opening)")
-    p.add_argument("--opening-within", type=_positive_float, default=None, metavar="X",
-                   help="take the opening only from starts within X times the paper's perturbation box; from "
-                   "the others the trained agent takes the first step itself (default: from every start)")
     p.add_argument("--verbose", type=int, default=0, help="SB3 verbosity (default 0)")
     p.set_defaults(func=_cmd_train)
     return p
@@ -127,14 +121,20 @@ def _cmd_search(args: argparse.Namespace) -> int:
         from training._deps import require_optuna
 
         require_optuna()
-        from training.search import run_search, write_best
+        from training.search import open_study, run_search, write_best_described
 
+        if args.create:
+            study = open_study(args.algo, args.storage, args.residual_scale, args.study_name, args.seed)
+            reference = study.user_attrs["reference_score"]["score"]
+            print(f"study {study.study_name!r} is ready in {args.storage} ({len(study.trials)} trials so far; the "
+                  f"reference policy scores {reference:.3f}): start the workers")
+            return 0
         study = run_search(args.algo, args.storage, args.trials, args.timesteps, args.out, args.residual_scale,
                            args.study_name, args.seed)
         best = study.best_trial
         print(f"best of {len(study.trials)} trials: trial {best.number}, objective {best.value:.3f}, {best.params}")
         if args.write:
-            print(f"wrote {write_best(study)}")
+            print(write_best_described(study, args.write, args.force))
         return 0
 
     return _reported("search", run)
@@ -147,7 +147,9 @@ def add_search_parser(subparsers: argparse._SubParsersAction) -> argparse.Argume
         description="Sample hyper-parameters with optuna's TPE, train each trial through asym-biped train's code "
         "path, score it on seeded episodes at 1x, 3x and 5x the paper's perturbation. The study lives in "
         "--storage: run the same command again to resume it, or on several machines sharing the database "
-        "to spread it. Needs the train extra.")
+        "to spread it. Before starting several workers on a fresh database, create its tables and the study "
+        "once with --create (workers that find none create them too, retrying while another does). Needs the "
+        "train extra; a postgresql:// storage also needs the postgres extra (pip install \"asym-biped[postgres]\").")
     p.add_argument("--algo", choices=("ppo", "sac"), default="ppo", help="algorithm (default ppo)")
     p.add_argument("--trials", type=_positive_int, default=10, help="trials this process runs (default 10)")
     p.add_argument("--timesteps", type=_timesteps, default=100_000,
@@ -159,8 +161,15 @@ def add_search_parser(subparsers: argparse._SubParsersAction) -> argparse.Argume
     p.add_argument("--residual-scale", type=_positive_float, default=None, metavar="RAD",
                    help="search for a residual agent with this scale (see asym-biped train)")
     p.add_argument("--seed", type=int, default=0, help="seed of the sampler; trial k trains with seed + k")
-    p.add_argument("--write", action="store_true",
-                   help="write the best trial to training/hyperparams/<algo>.yml (residual_<algo>.yml)")
+    step = p.add_mutually_exclusive_group()
+    step.add_argument("--create", action="store_true",
+                      help="only create the storage's tables and the study (recording the reference policy's "
+                      "score), then exit: run it once before starting several workers on a fresh database")
+    step.add_argument("--write", default=None, metavar="PATH",
+                      help="write the best trial to PATH as a zoo YAML file (e.g. training/hyperparams/ppo.yml "
+                      "to replace the shipped one); refused if PATH records a better best objective")
+    p.add_argument("--force", action="store_true", help="with --write: replace PATH even if it records a better "
+                   "best objective")
     p.set_defaults(func=_cmd_search)
     return p
 
@@ -186,11 +195,8 @@ def _cmd_distill(args: argparse.Namespace) -> int:
         from training.evaluation import parse_env_kwargs
 
         cfg = DistillConfig(teachers=_pairs(args.teacher, "--teacher"), out=args.out,
-                            weights=_pairs(args.weight, "--weight", float), first_step_teacher=args.first_step_teacher,
-                            first_step_within=args.first_step_within,
-                            far_teachers=_pairs(args.far_teacher, "--far-teacher"),
-                            far_first_step_teacher=args.far_first_step_teacher,
-                            history_steps=args.history_steps, iterations=args.iterations, episodes=args.episodes,
+                            weights=_pairs(args.weight, "--weight", float), history_steps=args.history_steps,
+                            iterations=args.iterations, episodes=args.episodes,
                             teacher_share=args.teacher_share, epochs=args.epochs, seed=args.seed,
                             eval_episodes=args.eval_episodes, env_kwargs=parse_env_kwargs(args.env_kwargs))
         print(f"wrote {distill(cfg)}")
@@ -211,17 +217,6 @@ def add_distill_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
                    help="a robot and the agent that walks it ([algo:]PATH or pretrained:NAME)")
     p.add_argument("--out", default="runs/distill", help="run directory (default runs/distill)")
     p.add_argument("--weight", nargs="*", default=[], metavar="ROBOT=W", help="share of the episodes (default 1 each)")
-    p.add_argument("--first-step-teacher", default=None, metavar="ROBOT",
-                   help="the robot whose teacher labels every robot's first step (default: each its own)")
-    p.add_argument("--first-step-within", type=_positive_float, default=None, metavar="X",
-                   help="episodes that start beyond X times the paper's perturbation box have the teachers of "
-                   "--far-teacher and --far-first-step-teacher")
-    p.add_argument("--far-teacher", nargs="*", default=[], metavar="ROBOT=AGENT",
-                   help="the agent that teaches a robot in the episodes from beyond --first-step-within (default: "
-                   "its --teacher)")
-    p.add_argument("--far-first-step-teacher", default=None, metavar="ROBOT",
-                   help="the robot whose far teacher labels the first step of the episodes from beyond "
-                   "--first-step-within (default: each robot's own)")
     p.add_argument("--history-steps", type=_non_negative_int, default=2, help="earlier steps the student sees "
                    "(default 2)")
     p.add_argument("--iterations", type=_positive_int, default=12, help="DAgger iterations (default 12)")

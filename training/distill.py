@@ -19,16 +19,10 @@ learning and structured prediction to no-regret online learning"):
 3. the student's actor is fitted to all the data (mean squared error of its deterministic
    action).
 
-The first step of an episode comes before any history, so the student cannot know the robot
-there, unless its env observes the impact (``observe_impact=True`` in ``env_kwargs``): the
-joint rates after the impact differ between robots from the first step on, and each robot's
-own teacher can label every step. Without them, ``first_step_teacher`` names the teacher that
-labels every robot's first step (its action then has to suit every robot, and every other
-teacher has to walk on from it: ``controllers.opening`` trains such teachers); without it each
-robot's first step is labelled by its own teacher, and the student learns their average. With
-``first_step_within``, the episodes that start beyond that multiple of the paper's perturbation
-box have teachers of their own: ``far_teachers`` (default: each robot's teacher) and
-``far_first_step_teacher`` for their first step.
+Each robot's own teacher labels every step of it, the first included. The first step comes
+before any history, so the student can tell the robots apart there only if its env observes the
+impact (``observe_impact=True`` in ``env_kwargs``): the joint rates after the impact differ
+between robots from the first step on. Without them it learns the teachers' average first step.
 
 The student is saved as a SAC model (actor and untrained critics), with a ``config.yml`` like
 ``asym-biped train``'s, so ``asym-biped evaluate --agent sac:DIR`` and ``asym-biped train
@@ -42,12 +36,17 @@ import json
 import pathlib
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from asym_biped_env.published import PAPER_WALK_STEPS
 from training._deps import require_sb3
+
+if TYPE_CHECKING:
+    from training.evaluation import AgentPolicy
 
 __all__ = ["GAIT_ROBOT", "DistillConfig", "robot_fields", "distill"]
 
@@ -79,13 +78,6 @@ class DistillConfig:
     teachers: dict[str, str]  # robot name -> agent ([algo:]PATH or pretrained:NAME)
     out: str = "runs/distill"
     weights: dict[str, float] = field(default_factory=dict)  # robot name -> share of the episodes (default 1 each)
-    first_step_teacher: str | None = None  # the robot whose teacher labels every robot's first step
-    # Episodes that start beyond first_step_within (a multiple of the paper's box) have their own
-    # teachers: far_teachers (robot name -> agent; default the robot's teacher), and the first step
-    # labelled by far_first_step_teacher's far teacher (default each robot's own).
-    first_step_within: float | None = None
-    far_teachers: dict[str, str] = field(default_factory=dict)
-    far_first_step_teacher: str | None = None
     history_steps: int = 2
     iterations: int = 12
     episodes: int = 512  # per iteration, over all robots
@@ -108,19 +100,6 @@ class DistillConfig:
         if unknown := sorted(set(self.weights) - set(self.teachers)):
             raise ValueError(f"weights for robots without a teacher: {unknown}; the teachers' robots are "
                              f"{sorted(self.teachers)}")
-        for name in ("first_step_teacher", "far_first_step_teacher"):
-            robot = getattr(self, name)
-            if robot is not None and robot not in self.teachers:
-                raise ValueError(f"{name} {robot!r} has no teacher; the teachers' robots are {sorted(self.teachers)}")
-        if unknown := sorted(set(self.far_teachers) - set(self.teachers)):
-            raise ValueError(f"far_teachers for robots without a teacher: {unknown}; the teachers' robots are "
-                             f"{sorted(self.teachers)}")
-        if self.first_step_within is None and (self.far_teachers or self.far_first_step_teacher):
-            raise ValueError("far_teachers and far_first_step_teacher need first_step_within (a multiple of the "
-                             "paper's box beyond which they teach)")
-        if self.first_step_within is not None and not self.first_step_within > 0:
-            raise ValueError(f"first_step_within must be a positive multiple of the paper's box, found "
-                             f"{self.first_step_within!r}")
         if fixed := sorted({"history_steps", "plant_params"} & set(self.env_kwargs)):
             raise ValueError(f"env_kwargs may not set {fixed}: the student's history is history_steps, and its "
                              f"robots are the teachers'")
@@ -179,27 +158,23 @@ def _batch(cfg: DistillConfig, robot: str, n: int, env_kwargs: dict):
     return WalkerBatch(n, cfg.max_episode_steps, kwargs)
 
 
-def _rollout(cfg: DistillConfig, robot: str, n: int, student, teachers: tuple[dict, dict], share: float,
-             rng: np.random.Generator, seed: int) -> tuple[np.ndarray, np.ndarray, float]:
-    """``n`` episodes of ``robot``: its states (observations), their labels (the teachers'
-    actions) and the share of episodes that walked ``max_episode_steps`` steps. ``teachers``:
-    (robot -> teacher, robot -> far teacher)."""
-    from controllers.opening import perturbation_multiple
-
+def _rollout(cfg: DistillConfig, robot: str, n: int, student: AgentPolicy, teachers: dict[str, AgentPolicy],
+             share: float, rng: np.random.Generator, seed: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """``n`` episodes of ``robot``: its states (observations), their labels (the actions of the
+    robot's teacher, ``teachers[robot]``) and the share of episodes that walked
+    ``max_episode_steps`` steps."""
     batch = _batch(cfg, robot, n, cfg.env_kwargs)
-    start = batch.reset([seed + i for i in range(n)])
-    for policy in (student, *teachers[0].values(), *teachers[1].values()):
+    batch.reset([seed + i for i in range(n)])
+    for policy in (student, *teachers.values()):
         policy.bind(batch.config)
-    within = np.inf if cfg.first_step_within is None else cfg.first_step_within
-    far = perturbation_multiple(start, batch.config) > within  # episodes that start beyond first_step_within
     active = np.ones(n, dtype=bool)
     states, labels = [], []
-    for step in range(cfg.max_episode_steps):
+    for _ in range(cfg.max_episode_steps):
         idx = np.flatnonzero(active)
         if not idx.size:
             break
         obs = batch.observation(idx)
-        label = _labels(cfg, robot, teachers, obs, step == 0, far[idx])
+        label = teachers[robot].predict(obs)[0]
         acted = student.predict(obs)[0]
         by_teacher = rng.random(len(idx)) < share
         acted[by_teacher] = label[by_teacher]
@@ -208,20 +183,6 @@ def _rollout(cfg: DistillConfig, robot: str, n: int, student, teachers: tuple[di
         failure, _ = batch.step(np.asarray(acted, np.float64), idx)
         active[idx[[f is not None for f in failure]]] = False
     return np.concatenate(states), np.concatenate(labels), float(active.mean())
-
-
-def _labels(cfg: DistillConfig, robot: str, teachers: tuple[dict, dict], obs: np.ndarray, first: bool,
-            far: np.ndarray) -> np.ndarray:
-    """The teachers' actions on observations of ``robot``: the robot's teacher, or its far teacher
-    in the episodes that started beyond first_step_within (``far``); on the first step,
-    first_step_teacher's and far_first_step_teacher's instead."""
-    near_teachers, far_teachers = teachers
-    near_teacher = near_teachers[(cfg.first_step_teacher or robot) if first else robot]
-    far_teacher = far_teachers[(cfg.far_first_step_teacher or robot) if first else robot]
-    labels = near_teacher.predict(obs)[0]
-    if far.any():
-        labels[far] = far_teacher.predict(obs[far])[0]
-    return labels
 
 
 def _fit(actor, obs: np.ndarray, actions: np.ndarray, cfg: DistillConfig, rng: np.random.Generator) -> float:
@@ -283,7 +244,7 @@ def _write_config(cfg: DistillConfig, out: pathlib.Path) -> None:
     (out / "config.yml").write_text(yaml.safe_dump(yaml_plain(record), sort_keys=False))
 
 
-def distill(cfg: DistillConfig, log=print) -> pathlib.Path:
+def distill(cfg: DistillConfig, log: Callable[[str], Any] = print) -> pathlib.Path:
     """Run (or resume) a distillation into ``cfg.out``; returns the student's model path."""
     require_sb3("asym-biped distill")
     import torch
@@ -294,10 +255,7 @@ def distill(cfg: DistillConfig, log=print) -> pathlib.Path:
     torch.set_num_threads(int(cfg.torch_threads))
     out = pathlib.Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
-    near = {robot: load_agent(path) for robot, path in cfg.teachers.items()}
-    far = {robot: load_agent(cfg.far_teachers[robot]) if robot in cfg.far_teachers else near[robot]
-           for robot in cfg.teachers}
-    teachers = (near, far)
+    teachers = {robot: load_agent(path) for robot, path in cfg.teachers.items()}
     model = _make_student(cfg, out)
     student = AgentPolicy(model, None, _student_env_kwargs(cfg), str(out / "model.zip"), "sac")
     data = _Data(out / "data.npz")

@@ -61,8 +61,6 @@ class TrainConfig:
     checkpoint_freq: int = 20_000  # walking steps between checkpoints (0: none)
     max_episode_steps: int = PAPER_WALK_STEPS
     residual_scale: float | None = None  # rad per action unit: a residual agent (controllers.residual)
-    opening_agent: str | None = None  # an agent that takes every episode's first step (controllers.opening)
-    opening_within: float | None = None  # ... only from within this multiple of the paper's box
     torch_threads: int = 1
     verbose: int = 0
 
@@ -221,23 +219,13 @@ def _started_from(resume: pathlib.Path | None, out: pathlib.Path) -> str | None:
 
 
 def _wrapper(cfg: TrainConfig):
-    """The native vector env's wrapper of a residual agent or of an opening agent, or None."""
-    if cfg.residual_scale is not None and cfg.opening_agent is not None:
-        raise ValueError("--residual-scale and --opening-agent do not combine: choose one")
-    if cfg.opening_within is not None and cfg.opening_agent is None:
-        raise ValueError("--opening-within needs --opening-agent (the agent that takes the opening step)")
-    if cfg.residual_scale is not None:  # beta = beta_ref(z) + residual_scale * action
-        from controllers.residual import ResidualVectorWrapper
+    """The native vector env's wrapper of a residual agent, or None."""
+    if cfg.residual_scale is None:
+        return None
+    from controllers.residual import ResidualVectorWrapper
 
-        residual_scale = cfg.residual_scale
-        return lambda native: ResidualVectorWrapper(native, residual_scale)
-    if cfg.opening_agent is not None:  # the agent's episodes start after another agent's first step
-        from controllers import OpeningStepVectorWrapper
-        from training.evaluation import load_agent
-
-        opening, within = load_agent(cfg.opening_agent), cfg.opening_within
-        return lambda native: OpeningStepVectorWrapper(native, opening, within=within)
-    return None
+    residual_scale = cfg.residual_scale  # beta = beta_ref(z) + residual_scale * action
+    return lambda native: ResidualVectorWrapper(native, residual_scale)
 
 
 def train(cfg: TrainConfig, callbacks=(), log=print) -> TrainResult:
@@ -307,7 +295,6 @@ def train(cfg: TrainConfig, callbacks=(), log=print) -> TrainResult:
     record = {
         "algo": cfg.algo, "env_id": ENV_ID, "seed": cfg.seed, "total_timesteps": total, "n_envs": n_envs,
         "env_kwargs": env_kwargs, "max_episode_steps": cfg.max_episode_steps, "residual_scale": cfg.residual_scale,
-        "opening_agent": cfg.opening_agent, "opening_within": cfg.opening_within,
         "hyperparams_file": str(config_file),
         "hyperparams": hp, "eval_freq": cfg.eval_freq, "n_eval_episodes": cfg.n_eval_episodes,
         "checkpoint_freq": cfg.checkpoint_freq, "resume": str(resume) if resume else None,
