@@ -64,13 +64,13 @@ class Guide(Protocol):
 
 def branch_walkers(walkers: Walkers, rows: ArrayLike) -> Walkers:
     """A new set of ``len(rows)`` robots, robot k a copy of robot ``rows[k]`` of ``walkers``: its
-    model, pre-impact state, stance and history (a search's children of one state). Stepping the
-    copies leaves ``walkers`` alone."""
+    model and its state (``Walkers.ROBOT_STATE``: pre-impact state, stance, history, ...), a
+    search's children of one state. Stepping the copies leaves ``walkers`` alone."""
     rows = np.asarray(rows, dtype=int)
     child = copy.copy(walkers)
     child.n = len(rows)
     child.models = [walkers.models[i] for i in rows]
-    for name in ("stance_prev", "q_minus", "dq_minus", "z_prev", "history"):
+    for name in walkers.ROBOT_STATE:
         setattr(child, name, getattr(walkers, name)[rows].copy())
     return child
 

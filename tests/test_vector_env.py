@@ -395,25 +395,3 @@ def test_mixed_stances_in_one_step_match_single_envs(env_kwargs):
     assert first["failure"] is None and second["failure"] is None
     np.testing.assert_allclose(out["z"][1], first["z"], rtol=0, atol=5e-6)
     np.testing.assert_allclose(out["z"][0], second["z"], rtol=0, atol=5e-6)
-
-
-def test_branched_walkers_step_like_the_robots_they_copy(env_kwargs):
-    """Walkers.branch copies robots (state, stance, history, model): the copies step as the
-    originals would, and stepping them leaves the originals alone."""
-    from asym_biped_env.envs.config import EnvConfig
-    from asym_biped_env.envs.core import Walkers
-
-    parent = Walkers(EnvConfig.from_kwargs(history_steps=1, **env_kwargs), 3)
-    parent.reset(np.arange(3), np.random.default_rng(0), perturbation=np.diag([0.005, 0.02, -0.02]))
-    betas = 0.002 * np.random.default_rng(1).uniform(-1.0, 1.0, (3, 6))  # small: every step below is valid
-    assert all(f is None for f in parent.step(betas)["failure"])  # a step: the histories are filled
-    child = parent.branch([2, 0, 0])
-    assert child.n == 3 and child.models == [parent.models[i] for i in (2, 0, 0)]
-    np.testing.assert_array_equal(child.observation(), parent.observation()[[2, 0, 0]])
-    before = parent.q_minus.copy()
-    assert all(f is None for f in child.step(betas)["failure"])
-    np.testing.assert_array_equal(parent.q_minus, before)  # the originals did not move
-    parent.step(betas[:2], idx=np.array([2, 0]))
-    np.testing.assert_allclose(child.z_prev[:2], parent.z_prev[[2, 0]], rtol=0, atol=5e-6)
-    np.testing.assert_allclose(child.observation()[:2], parent.observation()[[2, 0]], rtol=0, atol=1e-4)
-    assert np.abs(child.z_prev[2] - child.z_prev[1]).max() > 1e-6  # the same robot, another beta

@@ -9,7 +9,6 @@ impact once, and it serves both the coming step and the observation's impact rat
 
 from __future__ import annotations
 
-import copy
 from dataclasses import replace
 from typing import Any
 
@@ -209,17 +208,6 @@ class Walkers:
         self.history[idx, 1:] = self.history[idx, :-1]
         self.history[idx, 0, :3] = np.clip(self.scaled_deviation(idx), -clip, clip)
         self.history[idx, 0, 3:] = np.clip(self.config.action(beta), -clip, clip)
-
-    def branch(self, rows) -> Walkers:
-        """A new set of ``len(rows)`` robots, robot k a copy of robot ``rows[k]`` of this set: its
-        model, pre-impact state, stance and history (a search's children of one state)."""
-        rows = np.asarray(rows, dtype=int)
-        child = copy.copy(self)
-        child.n = len(rows)
-        child.models = [self.models[i] for i in rows]
-        for name in self.ROBOT_STATE:
-            setattr(child, name, getattr(self, name)[rows].copy())
-        return child
 
     # ----------------------------------------------------------------- step
     def step(self, beta: NDArray, idx=None) -> dict:
