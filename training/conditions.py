@@ -1,0 +1,127 @@
+"""The evaluation's conditions: what a condition changes in the env, the suites, and the
+``--env-kwargs`` of the command line.
+
+Conditions: the paper's perturbation (``x1``), the basin sweep (:data:`BASIN_SCALES` times the
+paper's box), model mismatch (:data:`~training.robots.MISMATCHES`: torso mass +-20 %, leg
+lengths +-5 %, left and right legs swapped; the gait and the reference gains stay those of the
+nominal model), a lower friction coefficient (:data:`LOW_FRICTION`), the full-order mode, each
+for the heuristic and the actuated output sets.
+
+Suites: ``"paper"`` (the default of ``asym-biped evaluate``: x1, heuristic outputs),
+``"quick"`` (the basin sweep, heuristic outputs) and ``"full"`` (everything).
+"""
+
+from __future__ import annotations
+
+import ast
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from asym_biped_env.envs.config import EnvArgumentError, EnvConfig, check_env_argument
+from asym_biped_env.published import PAPER_PERTURBATION
+from training.robots import MISMATCHES
+
+__all__ = ["SUITES", "BASIN_SCALES", "OUTPUT_SETS", "MISMATCHES", "LOW_FRICTION", "Condition", "suite_conditions",
+           "condition_env_kwargs", "parse_env_kwargs"]
+
+BASIN_SCALES = (0.1, 0.3, 1, 2, 3, 5, 10, 20)  # x the paper perturbation box (3: the aim of the robust gait)
+SUITES = ("paper", "quick", "full")
+OUTPUT_SETS = ("heuristic", "actuated")
+# The lower friction coefficient of the "friction" condition. The default gait's friction ratio
+# peaks at 0.347; at 1x the reference walks 97 % of 100 episodes at mu = 0.45, 73 % at 0.4
+# (the others slip) and 6 % at 0.35.
+LOW_FRICTION = 0.4
+
+
+@dataclass(frozen=True)
+class Condition:
+    """One evaluation setting: output set, perturbation scale, plant mismatch, mode."""
+
+    group: str  # "paper", "basin", "mismatch", "friction" or "full_order"
+    outputs: str = "heuristic"
+    scale: float = 1.0
+    mismatch: str | None = None
+    mode: str = "hzd"
+    friction: float | None = None  # None: the env's friction coefficient
+
+    @property
+    def name(self) -> str:
+        parts = [self.outputs, f"x{self.scale:g}"]
+        if self.mismatch:
+            parts.append(self.mismatch)
+        if self.friction is not None:
+            parts.append(f"mu{self.friction:g}")
+        if self.mode != "hzd":
+            parts.append(self.mode)
+        return "/".join(parts)
+
+
+def suite_conditions(suite: str = "paper", scales: Iterable[float] = BASIN_SCALES,
+                     output_sets: Iterable[str] = OUTPUT_SETS,
+                     mismatches: Iterable[str] = tuple(MISMATCHES)) -> list[Condition]:
+    """The conditions of a suite (``scales``, ``output_sets``, ``mismatches`` trim the full one)."""
+    if suite not in SUITES:
+        raise ValueError(f"suite must be one of {SUITES}, found {suite!r}")
+    if suite == "paper":
+        return [Condition("paper")]
+    if suite == "quick":
+        return [Condition("paper" if s == 1 else "basin", "heuristic", float(s)) for s in scales]
+    out = []
+    for outputs in output_sets:
+        out += [Condition("paper" if s == 1 else "basin", outputs, float(s)) for s in scales]
+        out += [Condition("mismatch", outputs, 1.0, m) for m in mismatches]
+        out.append(Condition("friction", outputs, 1.0, friction=LOW_FRICTION))
+        out.append(Condition("full_order", outputs, 1.0, None, "full"))
+    return out
+
+
+def condition_env_kwargs(cond: Condition, env_kwargs: dict | None = None) -> dict[str, Any]:
+    """The env's kwargs under a condition: ``env_kwargs`` with the condition's output set and
+    mode, its multiple of their ``reset_noise`` (default the paper's box), its friction and its
+    mismatched plant (built from the gait's robot)."""
+    kw = dict(env_kwargs or {})
+    base_noise = np.asarray(check_env_argument("reset_noise", kw.pop("reset_noise", PAPER_PERTURBATION)))
+    kw.update(outputs=cond.outputs, mode=cond.mode, reset_noise=tuple(cond.scale * base_noise))
+    if cond.friction is not None:
+        kw["friction_coefficient"] = cond.friction
+    if cond.mismatch:  # the simulated robot differs; the gait and the reference stay nominal
+        nominal = EnvConfig.from_kwargs(**{**kw, "mode": "hzd"}).loaded_gait.params
+        kw["plant_params"] = MISMATCHES[cond.mismatch](nominal)
+    return kw
+
+
+def _literal(text: str) -> Any:
+    """A Python/JSON literal when ``text`` is one, else ``text`` itself (a name, a path)."""
+    try:
+        return ast.literal_eval(text)
+    except (ValueError, SyntaxError):
+        low = text.strip().lower()
+        return {"true": True, "false": False, "none": None, "null": None}.get(low, text)
+
+
+def parse_env_kwargs(items: Iterable[str] | None) -> dict[str, Any]:
+    """``["k=v", ...]`` -> dict; values are Python/JSON literals when they parse, else strings
+    (``reset_noise=0.01,0.05,0.05`` is a tuple).
+
+    Each value is checked on its own against AsymBiped-v0's arguments (its type, shape and
+    range; how they combine is checked when the env is made): a bad one raises ``ValueError``
+    naming the key, what it expects and an example. The values are returned as given.
+    """
+    out = {}
+    for item in items or ():
+        if "=" not in item:
+            raise ValueError(f"--env-kwargs entries must be key=value, found {item!r}; for example "
+                             f"--env-kwargs reset_noise=0.01,0.05,0.05 observe_impact=True")
+        k, v = item.split("=", 1)
+        key, value = k.strip(), _literal(v)
+        try:
+            check_env_argument(key, value)
+        except EnvArgumentError as exc:
+            raise ValueError(f"--env-kwargs {item}: {exc.message(command_line=True)}") from None
+        except ValueError as exc:
+            raise ValueError(f"--env-kwargs {item}: {exc}") from None
+        out[key] = value
+    return out
