@@ -27,10 +27,18 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from asym_biped_env.published import PAPER_WALK_STEPS
 from training._deps import require_sb3
+
+if TYPE_CHECKING:
+    from gymnasium.vector import VectorEnv
+    from stable_baselines3.common.base_class import BaseAlgorithm
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.vec_env import VecEnv
 
 __all__ = ["ENV_ID", "ALGOS", "TrainConfig", "TrainResult", "hyperparams_file", "load_hyperparams", "train",
            "HYPERPARAMS_DIR"]
@@ -218,7 +226,7 @@ def _started_from(resume: pathlib.Path | None, out: pathlib.Path) -> str | None:
     return (yaml.safe_load(earlier.read_text()) or {}).get("started_from") if earlier.exists() else None
 
 
-def _wrapper(cfg: TrainConfig):
+def _wrapper(cfg: TrainConfig) -> Callable[[VectorEnv], VectorEnv] | None:
     """The native vector env's wrapper of a residual agent, or None."""
     if cfg.residual_scale is None:
         return None
@@ -228,24 +236,26 @@ def _wrapper(cfg: TrainConfig):
     return lambda native: ResidualVectorWrapper(native, residual_scale)
 
 
-def train(cfg: TrainConfig, callbacks=(), log=print) -> TrainResult:
-    """Train ``cfg.algo`` on AsymBiped-v0 and save the run into ``cfg.out``."""
-    require_sb3("asym-biped train")
-    import numpy as np
-    import torch
-    import yaml
-    from stable_baselines3 import A2C, PPO, SAC, TD3
-    from stable_baselines3.common.base_class import BaseAlgorithm
-    from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback, EvalCallback
-    from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
-    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+class _Settings(NamedTuple):
+    """What a run trains with: the algorithm, its hyper-parameters and the run's size."""
 
-    from asym_biped_env.sb3 import make_vec_env
+    algo_class: type[BaseAlgorithm]
+    config_file: pathlib.Path  # the zoo YAML file the hyper-parameters come from
+    hyperparams: dict  # as read from config_file
+    run: dict  # split_hyperparams' run settings: n_timesteps, policy, n_envs, normalize
+    algo_kwargs: dict  # the algorithm's constructor arguments
+    n_envs: int
+    total: int  # walking steps to train in all
+
+
+def _settings(cfg: TrainConfig) -> _Settings:
+    """The run's algorithm and hyper-parameters (``cfg.config``, else the shipped file), with
+    ``cfg``'s overrides of the number of envs and of timesteps, checked."""
+    from stable_baselines3 import A2C, PPO, SAC, TD3
 
     if cfg.algo not in ALGOS:
         raise ValueError(f"algo must be one of {ALGOS}, found {cfg.algo!r}")
     classes: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC, "td3": TD3, "a2c": A2C}
-    cls = classes[cfg.algo]
     config_file = pathlib.Path(cfg.config) if cfg.config else hyperparams_file(cfg.algo, cfg.residual_scale is not None)
     hp = load_hyperparams(cfg.algo, config_file)
     run, algo_kwargs = split_hyperparams(cfg.algo, hp)
@@ -253,55 +263,59 @@ def train(cfg: TrainConfig, callbacks=(), log=print) -> TrainResult:
     total = cfg.total_timesteps if cfg.total_timesteps is not None else run["n_timesteps"]
     if total is None or int(total) < 1:
         raise ValueError(f"--total-timesteps must be a positive number, found {total!r}")
-    total = int(total)
     if n_envs < 1:
         raise ValueError(f"--n-envs must be >= 1, found {n_envs}")
-    if cfg.torch_threads:
-        torch.set_num_threads(int(cfg.torch_threads))
-    out = pathlib.Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
-    env_kwargs = dict(cfg.env_kwargs)
-    normalize = run["normalize"]
-    off_policy = cfg.algo in OFF_POLICY
+    return _Settings(classes[cfg.algo], config_file, hp, run, algo_kwargs, n_envs, int(total))
 
-    wrapper = _wrapper(cfg)
 
-    def make(n, seed):
-        return VecMonitor(make_vec_env(n, max_episode_steps=cfg.max_episode_steps, seed=seed, wrapper=wrapper,
-                                       **env_kwargs))
-
-    venv = make(n_envs, cfg.seed)
+def _resume_checkpoint(cfg: TrainConfig) -> pathlib.Path | None:
+    """``--resume``'s model file (a run directory's model.zip), which must exist; None without it."""
     resume = pathlib.Path(cfg.resume) if cfg.resume else None
     if resume is not None and resume.is_dir():
         resume = resume / "model.zip"
     if resume is not None and not resume.exists():
         raise ValueError(f"--resume: no checkpoint at {resume}")
-    if normalize is not None:
-        stats = _companion(resume, "vecnormalize") if resume else None
-        venv = VecNormalize.load(str(stats), venv) if stats else VecNormalize(venv, **normalize)
-        venv.training = True
+    return resume
+
+
+def _model(cfg: TrainConfig, settings: _Settings, venv: VecEnv, resume: pathlib.Path | None, out: pathlib.Path,
+           log: Callable[[str], Any]) -> BaseAlgorithm:
+    """The model: loaded from ``resume`` (with its replay buffer, off-policy), else new."""
+    from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+
     tb = str(out / "tensorboard") if cfg.tensorboard else None
-    if resume is not None:
-        model = cls.load(str(resume), env=venv, device="cpu", tensorboard_log=tb)
-        if isinstance(model, OffPolicyAlgorithm):
-            buf = _companion(resume, "replay_buffer")
-            if buf:
-                model.load_replay_buffer(str(buf))
-        log(f"resumed {resume} at {model.num_timesteps} timesteps")
-    else:
-        model = cls(run["policy"], venv, seed=cfg.seed, device="cpu", tensorboard_log=tb, verbose=cfg.verbose,
-                    **algo_kwargs)
+    if resume is None:
+        return settings.algo_class(settings.run["policy"], venv, seed=cfg.seed, device="cpu", tensorboard_log=tb,
+                                   verbose=cfg.verbose, **settings.algo_kwargs)
+    model = settings.algo_class.load(str(resume), env=venv, device="cpu", tensorboard_log=tb)
+    if isinstance(model, OffPolicyAlgorithm):
+        buf = _companion(resume, "replay_buffer")
+        if buf:
+            model.load_replay_buffer(str(buf))
+    log(f"resumed {resume} at {model.num_timesteps} timesteps")
+    return model
+
+
+def _write_record(cfg: TrainConfig, settings: _Settings, resume: pathlib.Path | None, out: pathlib.Path) -> None:
+    """``out/config.yml``: everything needed to redo the run."""
+    import yaml
 
     record = {
-        "algo": cfg.algo, "env_id": ENV_ID, "seed": cfg.seed, "total_timesteps": total, "n_envs": n_envs,
-        "env_kwargs": env_kwargs, "max_episode_steps": cfg.max_episode_steps, "residual_scale": cfg.residual_scale,
-        "hyperparams_file": str(config_file),
-        "hyperparams": hp, "eval_freq": cfg.eval_freq, "n_eval_episodes": cfg.n_eval_episodes,
+        "algo": cfg.algo, "env_id": ENV_ID, "seed": cfg.seed, "total_timesteps": settings.total,
+        "n_envs": settings.n_envs, "env_kwargs": dict(cfg.env_kwargs), "max_episode_steps": cfg.max_episode_steps,
+        "residual_scale": cfg.residual_scale, "hyperparams_file": str(settings.config_file),
+        "hyperparams": settings.hyperparams, "eval_freq": cfg.eval_freq, "n_eval_episodes": cfg.n_eval_episodes,
         "checkpoint_freq": cfg.checkpoint_freq, "resume": str(resume) if resume else None,
         "started_from": _started_from(resume, out),
         "command": " ".join(sys.argv), "versions": software_versions(),
     }
     (out / "config.yml").write_text(yaml.safe_dump(yaml_plain(record), sort_keys=False))
+
+
+def _stop_and_chain() -> tuple[Any, type]:
+    """A callback that stops training once its ``requested`` is set (Ctrl-C), and the CallbackList
+    that stops at the first callback that asks to stop (the later ones, e.g. evaluation, do not run)."""
+    from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
     class _StopOnRequest(BaseCallback):
         requested = False
@@ -310,17 +324,24 @@ def train(cfg: TrainConfig, callbacks=(), log=print) -> TrainResult:
             return not self.requested
 
     class _Chain(CallbackList):
-        """Stops at the first callback that asks to stop (the later ones, e.g. evaluation, do not run)."""
-
         def _on_step(self) -> bool:
             return all(cb.on_step() for cb in self.callbacks)
 
-    stop = _StopOnRequest()
-    cbs = [stop, *callbacks]  # the caller's callbacks (e.g. a wall-clock budget) run before the evaluation
-    eval_cb = None
+    return _StopOnRequest(), _Chain
+
+
+def _periodic_callbacks(cfg: TrainConfig, settings: _Settings, make: Callable[[int, int], VecEnv],
+                        out: pathlib.Path) -> list:
+    """The EvalCallback (on its own envs, seeds from ``cfg.seed + 10000``) and the CheckpointCallback,
+    each when its frequency is not 0."""
+    import numpy as np
+    from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    normalize, n_envs = settings.run["normalize"], settings.n_envs
+    cbs: list = []
     if cfg.eval_freq:
-        n_eval = min(cfg.n_eval_episodes, 16)
-        eval_env = make(n_eval, cfg.seed + 10_000)
+        eval_env = make(min(cfg.n_eval_episodes, 16), cfg.seed + 10_000)
         if normalize is not None:
             eval_env = VecNormalize(eval_env, training=False, norm_obs=normalize.get("norm_obs", True),
                                     norm_reward=False)
@@ -330,14 +351,25 @@ def train(cfg: TrainConfig, callbacks=(), log=print) -> TrainResult:
         cbs.append(eval_cb)
     if cfg.checkpoint_freq:
         cbs.append(CheckpointCallback(max(cfg.checkpoint_freq // n_envs, 1), str(out / "checkpoints"), "model",
-                                      save_replay_buffer=off_policy, save_vecnormalize=normalize is not None))
+                                      save_replay_buffer=cfg.algo in OFF_POLICY,
+                                      save_vecnormalize=normalize is not None))
+    return cbs
+
+
+def _learn_and_save(model: BaseAlgorithm, venv: VecEnv, cbs: list, stop: Any, chain: type, cfg: TrainConfig,
+                    total: int, out: pathlib.Path, log: Callable[[str], Any]) -> TrainResult:
+    """Train up to ``total`` timesteps in all; Ctrl-C stops after the step in flight (a second one
+    aborts it). The model, VecNormalize statistics and replay buffer are saved either way."""
+    from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+    from stable_baselines3.common.vec_env import VecNormalize
+
     progress = sys.stdout.isatty() if cfg.progress is None else bool(cfg.progress)
     remaining = total - model.num_timesteps
     interrupted = False
     start_steps = model.num_timesteps
     t0 = time.perf_counter()
 
-    def on_sigint(signum, frame):
+    def on_sigint(signum: int, frame: Any) -> None:
         nonlocal interrupted
         if stop.requested:  # second Ctrl-C: abort the step in flight
             raise KeyboardInterrupt
@@ -348,7 +380,7 @@ def train(cfg: TrainConfig, callbacks=(), log=print) -> TrainResult:
     old_handler = signal.signal(signal.SIGINT, on_sigint) if in_main else None
     try:
         if remaining > 0:
-            model.learn(remaining, callback=_Chain(cbs), reset_num_timesteps=False, progress_bar=progress,
+            model.learn(remaining, callback=chain(cbs), reset_num_timesteps=False, progress_bar=progress,
                         tb_log_name=cfg.algo)
         else:
             log(f"already at {model.num_timesteps} >= {total} timesteps: nothing to train")
@@ -360,7 +392,7 @@ def train(cfg: TrainConfig, callbacks=(), log=print) -> TrainResult:
         wall = time.perf_counter() - t0
         model_path = out / "model.zip"
         model.save(str(model_path))
-        if normalize is not None:
+        if isinstance(venv, VecNormalize):
             venv.save(str(out / "vecnormalize.pkl"))
         if isinstance(model, OffPolicyAlgorithm):
             model.save_replay_buffer(str(out / "replay_buffer.pkl"))
@@ -372,7 +404,40 @@ def train(cfg: TrainConfig, callbacks=(), log=print) -> TrainResult:
     return TrainResult(model_path, int(model.num_timesteps), interrupted, wall, rate, out)
 
 
-def _restore_evaluations(eval_cb, npz: pathlib.Path, np) -> None:
+def train(cfg: TrainConfig, callbacks: Sequence[BaseCallback] = (), log: Callable[[str], Any] = print) -> TrainResult:
+    """Train ``cfg.algo`` on AsymBiped-v0 and save the run into ``cfg.out``."""
+    require_sb3("asym-biped train")
+    import torch
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+    from asym_biped_env.sb3 import make_vec_env
+
+    settings = _settings(cfg)
+    if cfg.torch_threads:
+        torch.set_num_threads(int(cfg.torch_threads))
+    out = pathlib.Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    env_kwargs, wrapper, normalize = dict(cfg.env_kwargs), _wrapper(cfg), settings.run["normalize"]
+
+    def make(n: int, seed: int) -> VecEnv:
+        return VecMonitor(make_vec_env(n, max_episode_steps=cfg.max_episode_steps, seed=seed, wrapper=wrapper,
+                                       **env_kwargs))
+
+    venv: VecEnv = make(settings.n_envs, cfg.seed)
+    resume = _resume_checkpoint(cfg)
+    if normalize is not None:
+        stats = _companion(resume, "vecnormalize") if resume else None
+        venv = VecNormalize.load(str(stats), venv) if stats else VecNormalize(venv, **normalize)
+        venv.training = True
+    model = _model(cfg, settings, venv, resume, out, log)
+    _write_record(cfg, settings, resume, out)
+    stop, chain = _stop_and_chain()
+    # the caller's callbacks (e.g. a wall-clock budget) run before the evaluation
+    cbs = [stop, *callbacks, *_periodic_callbacks(cfg, settings, make, out)]
+    return _learn_and_save(model, venv, cbs, stop, chain, cfg, settings.total, out, log)
+
+
+def _restore_evaluations(eval_cb: Any, npz: pathlib.Path, np: Any) -> None:
     """Keep the evaluations of an earlier (resumed) run in evaluations.npz."""
     if not npz.exists():
         return
