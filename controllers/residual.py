@@ -30,7 +30,7 @@ if TYPE_CHECKING:
 __all__ = ["DEFAULT_RESIDUAL_SCALE", "ResidualWrapper", "ResidualVectorWrapper"]
 
 # rad of beta per unit of action, chosen by measurement on the default gait (100 episodes of
-# 50 steps from the paper's box, benchmarks/bench_exploration.py). With uniform noise added to
+# 50 steps from the paper's box, experiments/exploration.py). With uniform noise added to
 # its beta on every joint at every step, the reference walks 97 % at +-0.01 rad (as without
 # noise), 29 % at +-0.03 and 0 % at +-0.1. With the policies' log_std_init = -1 (std 0.37 per
 # unit) this scale explores with a std of 0.0074 rad, inside that tolerance. (The reference's

@@ -37,7 +37,7 @@ class AsymBipedEnv(gym.Env):
     wrong shape raise ``ValueError``.
 
     The default ``beta_scale`` = 0.3 rad is the range the reference policy needs, measured on
-    the default gait by ``benchmarks/bench_exploration.py`` (200 episodes per scale). In the
+    the default gait by ``experiments/exploration.py`` (200 episodes per scale). In the
     first step from 5x the paper's perturbation, the reference's |beta| reaches its bound of
     0.3 rad on q3..q7 (90th percentile 0.30) and 0.19 rad on q8. From 1x, its 99th percentile
     over all steps is 0.02-0.07 rad. The joints differ by at most 1.5x, so one scale serves them
