@@ -30,9 +30,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from asym_biped_env.constraints.gait import Gait
+from asym_biped_env.envs.config import action_of_beta
+from asym_biped_env.envs.observation import ObservationLayout
 from asym_biped_env.event_design import lqr_weights, periodic_lqr
 from asym_biped_env.model.biped import N_U, Stance
 from asym_biped_env.poincare import PhaseJacobians, phase_jacobians, spectral_radius
@@ -40,6 +42,8 @@ from asym_biped_env.poincare import PhaseJacobians, phase_jacobians, spectral_ra
 __all__ = ["EventBasedController", "ZeroAction", "DESIGNS", "RankDeficientError"]
 
 DESIGNS = ("paper", "robust", "lqr")
+# The observation's first parts, which every AsymBiped-v0 observation starts with.
+_LAYOUT = ObservationLayout()
 
 
 class RankDeficientError(ValueError):
@@ -84,7 +88,7 @@ class EventBasedController:
     def __init__(self, gait: Gait, m: Sequence[float] = (4.0, 4.0), target_rho: float | None = None,
                  design: str = "lqr", regularization: float | str = "auto", max_beta: float | None = 0.3,
                  beta_scale: float = 0.3, jacobians: tuple[PhaseJacobians, PhaseJacobians] | None = None,
-                 observation_scale: NDArray | None = None, options=None, lqr_beta_weight: float = 0.01):
+                 observation_scale: ArrayLike | None = None, options=None, lqr_beta_weight: float = 0.01):
         if design not in DESIGNS:
             raise ValueError(f"design must be one of {DESIGNS}, found {design!r}")
         if not (np.isfinite(beta_scale) and beta_scale > 0):
@@ -191,23 +195,25 @@ class EventBasedController:
         """SB3-style: observations (obs_dim,) or (n, obs_dim) of AsymBiped-v0 -> (actions, None).
 
         The observation holds the scaled section deviation ``(z - z*) / observation_scale``
-        and a one-hot of the stance leg of the phase that starts (see the env docstring).
+        and a one-hot of the stance leg of the phase that starts (``ObservationLayout``'s
+        ``deviation`` and ``stance``); the reference reads nothing else.
         """
         obs = np.asarray(observation, dtype=float)
         single = obs.ndim == 1
         obs = np.atleast_2d(obs)
-        if obs.shape[1] < 5:
-            raise ValueError(f"observations must have at least 5 entries (dz, one-hot), found {obs.shape}")
+        if obs.shape[1] < _LAYOUT.size:
+            raise ValueError(f"observations must have at least {_LAYOUT.size} entries (dz, one-hot), found "
+                             f"{obs.shape}")
         scale = np.ones(3) if self.observation_scale is None else self.observation_scale
-        dz = obs[:, :3] * scale
-        left = obs[:, 3] > obs[:, 4]
+        dz = obs[:, _LAYOUT.deviation] * scale
+        left = _LAYOUT.coming_left(obs)
         betas = np.empty((len(obs), N_U))
         for stance in (Stance.LEFT, Stance.RIGHT):
             k = left if stance == Stance.LEFT else ~left
             betas[k] = -dz[k] @ self.gains[stance].K.T
         if self.max_beta is not None:
             betas = np.clip(betas, -self.max_beta, self.max_beta)
-        actions = np.clip(betas / self.beta_scale, -1.0, 1.0).astype(np.float32)
+        actions = np.clip(action_of_beta(betas, self.beta_scale), -1.0, 1.0).astype(np.float32)
         return (actions[0] if single else actions), None
 
     def summary(self) -> dict:

@@ -52,7 +52,7 @@ class _Residual:
                              f"{residual_scale!r}")
         self.reference = EventBasedController.from_env(env) if reference is None else reference
         self.residual_scale = scale
-        self._per_unit = scale / config.beta_scale  # env action units per residual action unit
+        self._per_unit = float(config.action(scale))  # env action units per residual action unit
         self._obs: np.ndarray | None = None
 
     def _env_action(self, action) -> np.ndarray:

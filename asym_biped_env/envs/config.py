@@ -309,7 +309,7 @@ class EnvConfig:
     def _resolved_plants(self, gait_params: BipedParams) -> BipedParams | tuple[BipedParams, ...]:
         """plant_params as robots: each dict completed with the gait's robot."""
         given = self.plant_params
-        robots = list(given) if isinstance(given, (list, tuple)) else [given]
+        robots: list[Any] = list(given) if isinstance(given, (list, tuple)) else [given]
         try:
             resolved = tuple(_robot(gait_params, r) for r in robots)
         except (TypeError, ValueError) as exc:
