@@ -1,6 +1,6 @@
 """How far can ANY beta sequence walk a mismatched robot? The ceiling for a policy under mismatch.
 
-The evaluation's mismatch conditions (``training.evaluation.MISMATCHES``) simulate a robot that
+The evaluation's mismatch conditions (``training.robots.MISMATCHES``) simulate a robot that
 differs from the gait's, while the gait's constraints stay nominal. Every method fails there
 within two steps. This benchmark asks whether a policy could do better at all: it searches over
 open-loop beta sequences, knowing the plant, with a beam search over walking steps.
@@ -38,7 +38,7 @@ from asym_biped_env.hybrid.section import pre_impact_state
 from asym_biped_env.hybrid.step import simulate_steps
 from asym_biped_env.model.biped import BipedModel
 from asym_biped_env.params import BipedParams
-from training.evaluation import MISMATCHES
+from training.robots import MISMATCHES
 
 
 def _candidate_betas(rng: np.random.Generator, n_states: int, branch: int, beta_max: float) -> np.ndarray:
@@ -64,7 +64,7 @@ def first_step_overlap(mismatches: Iterable[str], n: int, seed: int = 0) -> dict
     config = EnvConfig.from_kwargs()
     gait, options = config.loaded_gait, config.step_options()
     rng = np.random.default_rng(seed)
-    betas = rng.uniform(-1.0, 1.0, (n, 6)) * np.exp(rng.uniform(np.log(1e-3), 0.0, (n, 1))) * config.beta_scale
+    betas = config.beta(rng.uniform(-1.0, 1.0, (n, 6)) * np.exp(rng.uniform(np.log(1e-3), 0.0, (n, 1))))
 
     def valid(params: BipedParams) -> np.ndarray:
         plant = BipedModel(params)

@@ -48,7 +48,7 @@ import numpy as np
 
 from asym_biped_env.published import PAPER_WALK_STEPS
 from controllers.residual import DEFAULT_RESIDUAL_SCALE
-from training.distill import GAIT_ROBOT, robot_fields
+from training.robots import GAIT_ROBOT, HEAVIER_TORSO, LIGHTER_TORSO, LONGER_LEGS, SHORTER_LEGS, robot_fields
 from training.search import TRAINING_DISTRIBUTION
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -58,7 +58,7 @@ CHECKPOINT_FREQ = 50_000
 # The robots that sac-mismatch trains against, each episode one: the gait's own and the
 # evaluation's mismatches but the swapped legs, where no beta in the action box walks the first
 # step (experiments/mismatch_reach.py).
-MISMATCH_TRAINING = ("torso_mass+20%", "torso_mass-20%", "leg_lengths+5%", "leg_lengths-5%")
+MISMATCH_TRAINING = (HEAVIER_TORSO, LIGHTER_TORSO, LONGER_LEGS, SHORTER_LEGS)
 
 
 def mismatch_plants(names: Iterable[str] = MISMATCH_TRAINING) -> list[dict]:
@@ -106,10 +106,10 @@ METHODS = {
     # Specialists: SAC on one mismatched robot each, from perturbations of 0.1-1x (teachers of
     # sac-mismatch-h2-impact-distilled).
     "sac-lighter-torso": Method("sac", None, (0, 1), 100_000,
-                                {"plant_params": robot_fields("torso_mass-20%"), "reset_scale_range": (0.1, 1.0)},
+                                {"plant_params": robot_fields(LIGHTER_TORSO), "reset_scale_range": (0.1, 1.0)},
                                 evaluated=False),
     "sac-shorter-legs": Method("sac", None, (0, 1), 100_000,
-                               {"plant_params": robot_fields("leg_lengths-5%"), "reset_scale_range": (0.1, 1.0)},
+                               {"plant_params": robot_fields(SHORTER_LEGS), "reset_scale_range": (0.1, 1.0)},
                                evaluated=False),
     # One SAC policy with the last two steps and the impact's joint rates in its observation
     # (observe_impact), distilled by DAgger from the teachers of the gait's robot (half the episodes)
@@ -118,8 +118,8 @@ METHODS = {
     # robot, at every perturbation).
     "sac-mismatch-h2-impact-distilled": Method(
         "sac", None, (0, 1), 0, {"observe_impact": True},
-        distill=Distillation({GAIT_ROBOT: "sac", "torso_mass-20%": "sac-lighter-torso",
-                              "leg_lengths-5%": "sac-shorter-legs"}, 12, 512,
+        distill=Distillation({GAIT_ROBOT: "sac", LIGHTER_TORSO: "sac-lighter-torso",
+                              SHORTER_LEGS: "sac-shorter-legs"}, 12, 512,
                              ("--history-steps", "2", "--weight", f"{GAIT_ROBOT}=2"))),
 }
 # The methods whose best seed ships as package data: PPO, SAC, residual PPO, and the one student that

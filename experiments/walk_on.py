@@ -5,7 +5,7 @@
 
 A policy sees the same observation at an episode's start whichever robot it walks: the section
 deviation, and no history yet. It therefore takes one first step for the gait's robot and for a
-mismatched one (``training.evaluation.MISMATCHES``), and both must walk on from there.
+mismatched one (``training.robots.MISMATCHES``), and both must walk on from there.
 
 For each of ``--starts`` deviations drawn uniformly in the paper's box (1x), this draws
 ``--candidates`` first-step actions: the teachers' own (SAC for the gait's robot, the
@@ -48,12 +48,11 @@ from numpy.typing import ArrayLike
 
 from asym_biped_env.envs.core import Walkers
 from asym_biped_env.published import PAPER_PERTURBATION
+from training.robots import GAIT_ROBOT as GAIT
+from training.robots import HEAVIER, LIGHTER, LIGHTER_TORSO, SHORTER_LEGS
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-GAIT = "gait"
-LIGHTER = ("torso_mass-20%", "leg_lengths-5%")
-HEAVIER = ("torso_mass+20%", "leg_lengths+5%")
-TEACHERS = {GAIT: "sac", "torso_mass-20%": "sac-lighter-torso", "leg_lengths-5%": "sac-shorter-legs"}
+TEACHERS = {GAIT: "sac", LIGHTER_TORSO: "sac-lighter-torso", SHORTER_LEGS: "sac-shorter-legs"}
 
 
 class Guide(Protocol):
@@ -80,7 +79,7 @@ class Robot:
 
     def __init__(self, name: str, guide: Guide, history_steps: int, env_kwargs: dict | None = None):
         from asym_biped_env.envs.config import EnvConfig
-        from training.distill import robot_fields
+        from training.robots import robot_fields
 
         self.name, self.guide = name, guide
         kwargs = {**(env_kwargs or {}), "history_steps": history_steps}
@@ -95,7 +94,7 @@ class Robot:
 
     def step(self, walkers: Walkers, actions: np.ndarray, rows: Sequence[int] | np.ndarray) -> dict:
         """One walking step of robots ``rows`` with ``actions`` (clipped to the box)."""
-        return walkers.step(self.config.beta_scale * np.clip(actions, -1.0, 1.0), np.asarray(rows))
+        return walkers.step(self.config.beta(np.clip(actions, -1.0, 1.0)), np.asarray(rows))
 
 
 def _valid(result: dict) -> np.ndarray:
@@ -105,7 +104,7 @@ def _valid(result: dict) -> np.ndarray:
 def candidate_first_steps(rng: np.random.Generator, own: dict[str, np.ndarray], k: int) -> np.ndarray:
     """``k`` first-step actions (k, 6) in the box: ``own`` (robot -> its teacher's action), the
     blends 0.25/0.5/0.75 of SAC's and the lighter-torso specialist's, zero, then draws."""
-    sac, specialist = own[GAIT], own["torso_mass-20%"]
+    sac, specialist = own[GAIT], own[LIGHTER_TORSO]
     fixed = [*own.values(), np.zeros(6), *(w * sac + (1 - w) * specialist for w in (0.25, 0.5, 0.75))]
     if k < len(fixed):
         raise ValueError(f"candidates must be at least {len(fixed)} (the teachers' own, zero and 3 blends), found {k}")

@@ -1,7 +1,7 @@
 """Teacher-student distillation into one policy with history (``asym-biped distill``).
 
 Each *teacher* is an agent that walks one robot: the gait's own, or one of the evaluation's
-mismatches (:data:`training.evaluation.MISMATCHES`). The *student* sees only what every agent
+mismatches (:data:`training.robots.MISMATCHES`). The *student* sees only what every agent
 sees, its observation with ``history_steps`` earlier steps (their deviations and actions),
 never which robot it walks: it has to tell the robots apart from that history. This is the
 privileged-teacher scheme of learnt legged locomotion (Lee et al. 2020, "Learning quadrupedal
@@ -44,31 +44,12 @@ import numpy as np
 
 from asym_biped_env.published import PAPER_WALK_STEPS
 from training._deps import require_sb3
+from training.robots import GAIT_ROBOT, robot_fields  # the teachers' robots, by name
 
 if TYPE_CHECKING:
-    from training.evaluation import AgentPolicy
+    from training.agents import AgentPolicy
 
 __all__ = ["GAIT_ROBOT", "DistillConfig", "robot_fields", "distill"]
-
-GAIT_ROBOT = "gait"  # the name of the gait's own robot among the teachers' robots
-
-
-def robot_fields(name: str, env_kwargs: dict | None = None) -> dict[str, float]:
-    """plant_params of a robot by name: ``{}`` for the gait's own, else the fields of the
-    :data:`~training.evaluation.MISMATCHES` entry that differ from the gait's robot (the gait of
-    ``env_kwargs``, by default the default gait)."""
-    from dataclasses import asdict
-
-    from asym_biped_env.envs.config import EnvConfig
-    from training.evaluation import MISMATCHES
-
-    if name == GAIT_ROBOT:
-        return {}
-    if name not in MISMATCHES:
-        raise ValueError(f"unknown robot {name!r}; expected {GAIT_ROBOT!r} or one of {sorted(MISMATCHES)}")
-    gait_robot = EnvConfig.from_kwargs(**(env_kwargs or {})).loaded_gait.params
-    nominal, changed = asdict(gait_robot), asdict(MISMATCHES[name](gait_robot))
-    return {k: v for k, v in changed.items() if v != nominal[k]}
 
 
 @dataclass
@@ -151,7 +132,7 @@ def _student_env_kwargs(cfg: DistillConfig) -> dict:
 
 
 def _batch(cfg: DistillConfig, robot: str, n: int, env_kwargs: dict):
-    from training.evaluation import WalkerBatch
+    from training.rollout import WalkerBatch
 
     kwargs = {**env_kwargs, "history_steps": int(cfg.history_steps),
               "plant_params": robot_fields(robot, cfg.env_kwargs) or None}
@@ -207,7 +188,7 @@ def _fit(actor, obs: np.ndarray, actions: np.ndarray, cfg: DistillConfig, rng: n
 
 def _evaluate(cfg: DistillConfig, student) -> dict[str, float]:
     """The student's success per robot at 1x the paper's perturbation (seeds the training does not use)."""
-    from training.evaluation import run_policy
+    from training.rollout import run_policy
 
     out = {}
     kwargs = {k: v for k, v in cfg.env_kwargs.items() if k != "reset_scale_range"}
@@ -249,7 +230,7 @@ def distill(cfg: DistillConfig, log: Callable[[str], Any] = print) -> pathlib.Pa
     require_sb3("asym-biped distill")
     import torch
 
-    from training.evaluation import AgentPolicy, load_agent
+    from training.agents import AgentPolicy, load_agent
 
     cfg.validate()
     torch.set_num_threads(int(cfg.torch_threads))
