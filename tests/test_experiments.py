@@ -9,12 +9,14 @@ from __future__ import annotations
 import importlib.util
 import json
 import pathlib
+import re
 from types import ModuleType
 
 import numpy as np
 import pytest
 
-EXPERIMENTS = pathlib.Path(__file__).resolve().parent.parent / "experiments"
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+EXPERIMENTS = ROOT / "experiments"
 
 
 def _experiment(name: str) -> ModuleType:
@@ -24,6 +26,25 @@ def _experiment(name: str) -> ModuleType:
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def test_the_index_has_an_entry_for_every_study_and_names_files_that_exist():
+    index = (EXPERIMENTS / "README.md").read_text()
+    for study in sorted(EXPERIMENTS.glob("*.py")):
+        assert f"## {study.name}\n" in index, f"experiments/README.md has no entry for {study.name}"
+        assert f"python experiments/{study.name}" in index, f"the index gives no command for {study.name}"
+    named = set(re.findall(r"`((?:docs|training)/[^`\s]+)`", index))
+    assert "docs/results/walk-on/summary.md" in named
+    missing = sorted(path for path in named if not _exists(path))
+    assert not missing, f"experiments/README.md names files that do not exist: {missing}"
+
+
+def _exists(path: str) -> bool:
+    """Whether ``path`` (relative to the repository, with a ``*`` glob or a ``{a,b}`` choice) names files."""
+    choice = re.fullmatch(r"(.*)\{(.*)\}(.*)", path)
+    if choice:
+        return all(_exists(choice[1] + option + choice[3]) for option in choice[2].split(","))
+    return any(ROOT.glob(path)) if "*" in path else (ROOT / path).exists()
 
 
 def test_rl_pipeline_starts_a_run_once_the_runs_it_needs_have_finished(tmp_path):
