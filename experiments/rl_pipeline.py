@@ -48,6 +48,7 @@ import numpy as np
 
 from asym_biped_env.published import PAPER_WALK_STEPS
 from controllers.residual import DEFAULT_RESIDUAL_SCALE
+from training.agents import SHIPPED  # the methods whose best seed ships as package data
 from training.robots import GAIT_ROBOT, HEAVIER_TORSO, LIGHTER_TORSO, LONGER_LEGS, SHORTER_LEGS, robot_fields
 from training.search import TRAINING_DISTRIBUTION
 
@@ -122,9 +123,6 @@ METHODS = {
                               SHORTER_LEGS: "sac-shorter-legs"}, 12, 512,
                              ("--history-steps", "2", "--weight", f"{GAIT_ROBOT}=2"))),
 }
-# The methods whose best seed ships as package data: PPO, SAC, residual PPO, and the one student that
-# walks the gait's robot and the lighter mismatches (the other mismatch methods walk one or the other).
-SHIPPED = ("ppo", "sac", "residual-ppo", "sac-mismatch-h2-impact-distilled")
 STAGES = ("train", "curves", "ship", "evaluate")
 
 

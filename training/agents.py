@@ -28,7 +28,9 @@ if TYPE_CHECKING:
 __all__ = ["SHIPPED", "AgentPolicy", "load_agent", "pretrained_names", "pretrained_dir", "reference_policy",
            "cached_reference"]
 
-# The shipped agents (training/agents/<name>), as ``pretrained:NAME``.
+# The shipped agents (training/agents/<name>, ``pretrained:NAME``), each the best seed of its method
+# (experiments/rl_pipeline.py): PPO, SAC, residual PPO, and the one student that walks the gait's robot
+# and the lighter mismatches (the other mismatch methods walk one or the other).
 SHIPPED = ("ppo", "sac", "residual-ppo", "sac-mismatch-h2-impact-distilled")
 
 
