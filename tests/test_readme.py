@@ -152,7 +152,7 @@ def test_command_parses(command):
 
 
 def test_the_readme_names_every_shipped_agent():
-    from training.evaluation import pretrained_names
+    from training.agents import pretrained_names
 
     named = set(re.findall(r"pretrained:([\w-]+)", README.read_text()))
     shipped = set(pretrained_names())
