@@ -134,14 +134,15 @@ def test_reference_controller_converges_through_the_env(env_kwargs):
     controller = EventBasedController.from_env(env)
     assert controller.rho_closed < min(1.0, controller.rho_open)
     finals = {}
+    deviation = env.unwrapped.observation_layout.deviation
     for name, policy in (("reference", controller), ("zero", ZeroAction.from_env(env))):
         obs, _ = env.reset(seed=0)
-        start = np.linalg.norm(obs[:3])
+        start = np.linalg.norm(obs[deviation])
         for _ in range(8):
             obs, _, terminated, _, info = env.step(policy.predict(obs)[0])
             if terminated:
                 break
         assert not terminated or name == "zero", info["failure"]
-        finals[name] = np.inf if terminated else np.linalg.norm(obs[:3]) / start
+        finals[name] = np.inf if terminated else np.linalg.norm(obs[deviation]) / start
     assert finals["reference"] < 1.0
     assert finals["reference"] < 0.5 * finals["zero"]

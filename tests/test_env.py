@@ -649,22 +649,24 @@ def test_history_steps_append_the_earlier_steps_deviation_and_action(env_kwargs)
     its action, the latest first; zeros before the episode's first steps and after a reset."""
     e = gym.make(ENV_ID, history_steps=2, reset_noise=(0.001, 0.005, 0.005), **env_kwargs)
     assert e.observation_space.shape == (5 + 2 * 9,)
+    layout = e.unwrapped.observation_layout
+    latest, before = layout.earlier_step(0), layout.earlier_step(1)
     obs0, _ = e.reset(seed=5)
-    np.testing.assert_array_equal(obs0[5:], 0.0)
+    np.testing.assert_array_equal(obs0[layout.history], 0.0)
     a1, a2 = np.full(6, 0.01, np.float32), np.full(6, -0.02, np.float32)
     obs1, *_ = e.step(a1)
-    np.testing.assert_array_equal(obs1[5:8], obs0[:3])
-    np.testing.assert_allclose(obs1[8:14], a1, rtol=1e-6)
-    np.testing.assert_array_equal(obs1[14:], 0.0)
+    np.testing.assert_array_equal(obs1[layout.earlier_deviation(0)], obs0[layout.deviation])
+    np.testing.assert_allclose(obs1[layout.earlier_action(0)], a1, rtol=1e-6)
+    np.testing.assert_array_equal(obs1[before], 0.0)
     obs2, _, terminated, _, _ = e.step(a2)
     assert not terminated
-    np.testing.assert_array_equal(obs2[5:8], obs1[:3])
-    np.testing.assert_allclose(obs2[8:14], a2, rtol=1e-6)
-    np.testing.assert_array_equal(obs2[14:], obs1[5:14])
+    np.testing.assert_array_equal(obs2[layout.earlier_deviation(0)], obs1[layout.deviation])
+    np.testing.assert_allclose(obs2[layout.earlier_action(0)], a2, rtol=1e-6)
+    np.testing.assert_array_equal(obs2[before], obs1[latest])
     plain = gym.make(ENV_ID, reset_noise=(0.001, 0.005, 0.005), **env_kwargs)  # no history: the same walk
     plain.reset(seed=5)
     plain.step(a1)
-    np.testing.assert_array_equal(obs2[:5], plain.step(a2)[0])
+    np.testing.assert_array_equal(obs2[:layout.history.start], plain.step(a2)[0])
     obs3, _ = e.reset(seed=5)
     np.testing.assert_array_equal(obs3, obs0)
 
@@ -678,24 +680,174 @@ def test_observe_impact_appends_the_joint_rates_after_the_impact(env_kwargs):
 
     env = gym.make("AsymBiped-v0", observe_impact=True, history_steps=1, **env_kwargs)
     assert env.observation_space.shape == (5 + 9 + 8,)
+    rates = env.unwrapped.observation_layout.impact_rates
     obs, _ = env.reset(seed=0, options={"perturbation": (0.0, 0.0, 0.0)})
-    np.testing.assert_allclose(obs[14:], 0.0, atol=1e-6)
+    np.testing.assert_allclose(obs[rates], 0.0, atol=1e-6)
     obs, *_ = env.step(np.zeros(6))
-    np.testing.assert_allclose(obs[14:], 0.0, atol=1e-3)  # the orbit's next impact: the other stance's fixed point
+    np.testing.assert_allclose(obs[rates], 0.0, atol=1e-3)  # the orbit's next impact: the other stance's fixed point
     gait = env.unwrapped.config.loaded_gait
     lighter = gym.make("AsymBiped-v0", observe_impact=True, plant_params={"m3": 0.8 * gait.params.m3}, **env_kwargs)
     deviation = (0.004, -0.02, 0.03)
     obs_gait, _ = env.reset(seed=1, options={"perturbation": deviation})
     obs_lighter, _ = lighter.reset(seed=1, options={"perturbation": deviation})
-    np.testing.assert_array_equal(obs_lighter[:5], obs_gait[:5])  # the same section deviation
-    assert np.abs(obs_lighter[5:] - obs_gait[14:]).max() > 0.1  # but not the same impact
+    lighter_rates = lighter.unwrapped.observation_layout.impact_rates  # no history there
+    np.testing.assert_array_equal(obs_lighter[:lighter_rates.start], obs_gait[:5])  # the same section deviation
+    assert np.abs(obs_lighter[lighter_rates] - obs_gait[rates]).max() > 0.1  # but not the same impact
     # the entries, from the impact of each robot's own pre-impact state
     scale = env.unwrapped.config.observation_scale[1]
     z_star = gait.z_star(Stance.RIGHT)[None]
     q, dq, _ = pre_impact_state(gait.model, gait.phase(Stance.RIGHT), z_star)
     star = gait.model.impact(q, dq, Stance.RIGHT).dq_plus[0]
     q, dq, _ = pre_impact_state(gait.model, gait.phase(Stance.RIGHT), z_star + np.asarray(deviation))
-    np.testing.assert_allclose(obs_gait[14:], (gait.model.impact(q, dq, Stance.RIGHT).dq_plus[0] - star) / scale,
+    np.testing.assert_allclose(obs_gait[rates], (gait.model.impact(q, dq, Stance.RIGHT).dq_plus[0] - star) / scale,
                                rtol=0, atol=1e-5)
     with pytest.raises(ValueError, match="observe_impact must be True or False"):
         gym.make("AsymBiped-v0", observe_impact="yes", **env_kwargs)
+
+
+# ------------------------------------------------------------ the observation layout
+LAYOUTS = [(0, False), (0, True), (2, False), (2, True)]
+
+
+@pytest.mark.parametrize("history_steps, observe_impact", LAYOUTS, ids=[f"h{h}-impact{i}" for h, i in LAYOUTS])
+def test_the_observation_layout_covers_the_observation_exactly(env_kwargs, history_steps, observe_impact):
+    """Its parts follow each other from 0 to the observation's end, in the documented sizes
+    (5, 9 per earlier step, then 8 with observe_impact); the single and the vector env agree."""
+    from asym_biped_env.envs import AsymBipedVectorEnv
+
+    e = gym.make(ENV_ID, history_steps=history_steps, observe_impact=observe_impact, **env_kwargs)
+    layout = e.unwrapped.observation_layout
+    assert (layout.history_steps, layout.observe_impact) == (history_steps, observe_impact)
+    assert layout.size == e.observation_space.shape[0] == 5 + 9 * history_steps + (8 if observe_impact else 0)
+    starts = [part.start for part in layout.parts.values()]
+    stops = [part.stop for part in layout.parts.values()]
+    assert starts == [0, *stops[:-1]] and stops[-1] == layout.size  # contiguous, in order, to the end
+    sizes = {name: part.stop - part.start for name, part in layout.parts.items()}
+    assert sizes == {"deviation": 3, "stance": 2, "history": 9 * history_steps,
+                     "impact_rates": 8 if observe_impact else 0}
+    covered = np.concatenate([np.arange(layout.size)[part] for part in layout.parts.values()])
+    np.testing.assert_array_equal(covered, np.arange(layout.size))
+    for k in range(history_steps):
+        assert layout.earlier_deviation(k).stop == layout.earlier_action(k).start
+        assert layout.earlier_action(k).stop - layout.earlier_deviation(k).start == 9
+    with pytest.raises(IndexError, match="outside the history"):
+        layout.earlier_step(history_steps)
+    vec = AsymBipedVectorEnv(2, history_steps=history_steps, observe_impact=observe_impact, **env_kwargs)
+    assert vec.observation_layout == layout and vec.single_observation_space.shape == (layout.size,)
+
+
+def test_the_layout_decodes_the_observation(env_kwargs):
+    """Deviation, stance, earlier step and impact rates, read through the layout, are what the
+    env put there (info's z, the stance, the step's own deviation and action)."""
+    e = gym.make(ENV_ID, history_steps=1, observe_impact=True, reset_noise=(0.001, 0.005, 0.005), **env_kwargs)
+    layout, config = e.unwrapped.observation_layout, e.unwrapped.config
+    obs0, info0 = e.reset(seed=2)
+    scale = np.asarray(config.observation_scale)
+    z_star = e.unwrapped.gait.z_star(Stance.RIGHT)
+    np.testing.assert_allclose(obs0[layout.deviation], (info0["z"] - z_star) / scale, rtol=1e-5, atol=1e-6)
+    assert layout.coming_left(obs0)  # a reset ends right support: the coming step is in left support
+    assert layout.first_step(obs0)
+    action = np.full(6, 0.01, np.float32)
+    obs1, *_ = e.step(action)
+    assert layout.coming_left(obs1) != layout.coming_left(obs0) and not layout.first_step(obs1)
+    np.testing.assert_array_equal(obs1[layout.earlier_deviation(0)], obs0[layout.deviation])
+    np.testing.assert_allclose(obs1[layout.earlier_action(0)], action, rtol=1e-6)
+    walkers = e.unwrapped._walkers
+    np.testing.assert_allclose(obs1[layout.impact_rates], np.clip(walkers.impact_rates()[0], -10, 10), rtol=1e-6)
+
+
+def test_extract_takes_a_smaller_layouts_entries(env_kwargs):
+    from asym_biped_env.envs import ObservationLayout
+
+    big, small = ObservationLayout(3, True), ObservationLayout(1, True)
+    obs = np.arange(big.size, dtype=np.float32)[None]
+    own = small.extract(obs, big)
+    assert own.shape == (1, small.size)
+    np.testing.assert_array_equal(own[0, :small.history.stop], obs[0, :small.history.stop])
+    np.testing.assert_array_equal(own[0, small.impact_rates], obs[0, big.impact_rates])
+    with pytest.raises(ValueError, match="does not hold"):
+        big.extract(own, small)
+    with pytest.raises(ValueError, match="does not hold"):
+        small.extract(obs[:, :ObservationLayout(3).size], ObservationLayout(3))
+
+
+# ------------------------------------------------------------------ action -> beta
+def test_action_to_beta_is_the_configs(env_kwargs):
+    """beta = beta_scale * action, by EnvConfig.beta in the env, the vector env and the history;
+    EnvConfig.action is its inverse."""
+    from asym_biped_env.envs import AsymBipedVectorEnv
+    from asym_biped_env.envs.config import action_of_beta, beta_of_action
+
+    e = gym.make(ENV_ID, beta_scale=0.2, history_steps=1, **env_kwargs)
+    config = e.unwrapped.config
+    action = np.array([0.1, -0.2, 0.05, 0.0, 0.3, -0.1], dtype=np.float32)
+    e.reset(seed=0)
+    obs, *_, info = e.step(action)
+    np.testing.assert_array_equal(info["beta"], config.beta(action))
+    np.testing.assert_array_equal(info["beta"], 0.2 * action.astype(np.float64))
+    np.testing.assert_array_equal(beta_of_action(action, 0.2), config.beta(action))
+    np.testing.assert_allclose(config.action(config.beta(action)), action, rtol=1e-12)
+    np.testing.assert_array_equal(action_of_beta(info["beta"], 0.2), config.action(info["beta"]))
+    np.testing.assert_allclose(obs[e.unwrapped.observation_layout.earlier_action(0)], action, rtol=1e-6)
+    vec = AsymBipedVectorEnv(2, beta_scale=0.2, **env_kwargs)
+    vec.reset(seed=0)
+    *_, vinfo = vec.step(np.stack([action, -action]))
+    np.testing.assert_array_equal(vinfo["beta"], vec.config.beta(np.stack([action, -action])))
+
+
+# ------------------------------------------------------------------ one impact per step
+def test_the_impact_is_computed_once_per_step(env_kwargs, monkeypatch):
+    """With observe_impact, a step computes its impact once, in the step kernel: no impact map
+    is evaluated again for the coming step or for the observation's rates, and the stored
+    post-impact state is the impact map's at the pre-impact state, bit for bit."""
+    from asym_biped_env.model import BipedModel
+
+    e = gym.make(ENV_ID, observe_impact=True, **env_kwargs)
+    e.reset(seed=4, options={"perturbation": (0.0, 0.0, 0.0)})  # it computes its start's impact
+    calls = []
+    impact = BipedModel.impact
+    monkeypatch.setattr(BipedModel, "impact", lambda self, *a, **k: calls.append(1) or impact(self, *a, **k))
+    for _ in range(3):
+        _, _, terminated, _, _ = e.step(np.zeros(6, np.float32))
+        assert not terminated
+    assert calls == []  # neither the steps nor the observations evaluated an impact
+    monkeypatch.setattr(BipedModel, "impact", impact)
+    w = e.unwrapped._walkers
+    again = w.models[0].impact(w.q_minus, w.dq_minus, Stance(int(w.stance_prev[0])))
+    np.testing.assert_array_equal(w.dq_plus, again.dq_plus)
+    np.testing.assert_array_equal(w.q_plus, again.q_plus)
+
+
+# ---------------------------------------------------------------- argument messages
+@pytest.mark.parametrize("name, value, expected", [b for b in BAD_KWARGS if b[0] not in ("not_an_argument",)],
+                         ids=[f"{n}={v!r}" for n, v, _ in BAD_KWARGS if n != "not_an_argument"])
+def test_a_bad_argument_names_an_example(name, value, expected):
+    from asym_biped_env.envs.config import EXAMPLES
+
+    with pytest.raises(ValueError) as exc:  # noqa: PT011 - the message is checked below
+        gym.make(ENV_ID, **{name: value})
+    message = str(exc.value)
+    shown = name if name in EXAMPLES else ("mode" if name == "torque_limit" else None)
+    if shown is not None and name != "params":
+        assert "for example" in message and f"{shown}=" in message.split("for example")[-1], message
+
+
+def test_every_example_is_accepted():
+    from asym_biped_env.envs.config import EXAMPLES, EnvConfig, check_env_argument
+
+    for name, value in EXAMPLES.items():
+        check_env_argument(name, value)
+    EnvConfig.from_kwargs(**{**EXAMPLES, "gait": None, "outputs": "heuristic"})
+    with pytest.raises(ValueError, match="unknown AsymBiped-v0 argument"):
+        check_env_argument("reset_nois", 0.1)
+
+
+# ------------------------------------------------------------------ the package
+def test_envs_is_reachable_after_importing_the_package():
+    """``help(asym_biped_env.envs.AsymBipedEnv)`` after a plain ``import asym_biped_env``."""
+    import subprocess
+
+    code = ("import asym_biped_env, pydoc; text = pydoc.render_doc(asym_biped_env.envs.AsymBipedEnv); "
+            "assert 'numba-compiled' in text and 'numpy/scipy' not in text, text[:500]")
+    proc = subprocess.run([sys.executable, "-c", code], check=False, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr

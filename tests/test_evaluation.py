@@ -320,3 +320,64 @@ def test_a_condition_observes_the_impact_for_an_agent_that_needs_it(env_kwargs):
     agent = AgentPolicy(model, train_env_kwargs={"observe_impact": True})
     run_condition(Condition("paper"), {"reference": "reference", "agent": agent}, 2, 0, env_kwargs, max_steps=1)
     assert model.seen[0].shape == (2, 13)
+
+
+# ------------------------------------------------------- --env-kwargs messages
+BAD_ENV_KWARGS = [
+    ("reset_noise=0.1,0.5", "reset_noise", "3 numbers >= 0", "--env-kwargs reset_noise=0.01,0.05,0.05"),
+    ("reset_noise=(0.1,", "reset_noise", "3 numbers >= 0", "--env-kwargs reset_noise=0.01,0.05,0.05"),
+    ("beta_scale=abc", "beta_scale", "positive number", "--env-kwargs beta_scale=0.3"),
+    ("history_steps=1.5", "history_steps", "whole number of steps in 0..10", "--env-kwargs history_steps=2"),
+    ("observe_impact=yes", "observe_impact", "True or False", "--env-kwargs observe_impact=True"),
+    ("plant_params=3", "plant_params", "a dict of the BipedParams fields", "--env-kwargs plant_params=\"{'m3': 4.4}\""),
+    ("observation_scale=0,1,1", "observation_scale", "3 positive numbers", "observation_scale=0.05,0.25,0.25"),
+    ("mode=rk4", "mode", "one of ('hzd', 'full')", "--env-kwargs mode=full"),
+    ("reset_scale_range=3", "reset_scale_range", "(low, high)", "--env-kwargs reset_scale_range=0.1,10.0"),
+    ("resetnoise=0.1", "resetnoise", "expected some of", "reset_noise"),
+    ("nokey", "key=value", "found 'nokey'", "for example --env-kwargs reset_noise=0.01,0.05,0.05"),
+]
+
+
+@pytest.mark.parametrize("item, key, expected, example", BAD_ENV_KWARGS, ids=[b[0] for b in BAD_ENV_KWARGS])
+def test_a_bad_env_kwarg_names_the_key_what_it_expects_and_an_example(item, key, expected, example):
+    with pytest.raises(ValueError) as exc:  # noqa: PT011 - the message is checked below
+        parse_env_kwargs([item])
+    message = str(exc.value)
+    assert key in message and expected in message and example in message, message
+
+
+def test_a_bad_reset_noise_from_python_names_the_key(env_kwargs):
+    """run_condition checks reset_noise before scaling it (it once ended in numpy's broadcast error)."""
+    from asym_biped_env.envs.config import EnvArgumentError
+    from controllers import ZeroAction
+    from training.evaluation import run_condition
+
+    with pytest.raises(EnvArgumentError, match=r"reset_noise must be a number or 3 numbers.*for example reset_noise="):
+        run_condition(Condition("paper"), {"beta0": ZeroAction()}, 1, 0, {**env_kwargs, "reset_noise": (0.1, 0.5)})
+
+
+def test_parse_env_kwargs_keeps_the_values_as_given():
+    assert parse_env_kwargs(["reset_noise=0.01,0.05,0.05", "observe_impact=true", "plant_params={'m3': 4.4}"]) == {
+        "reset_noise": (0.01, 0.05, 0.05), "observe_impact": True, "plant_params": {"m3": 4.4}}
+
+
+# ------------------------------------------------------------ one home per name
+def test_the_evaluation_facade_re_exports_each_modules_own_objects():
+    import training.evaluation as facade
+    from training import agents, conditions, report, robots, rollout
+
+    homes = (agents, conditions, report, rollout)
+    for name in facade.__all__:
+        owners = [m for m in homes if name in m.__all__]
+        assert len(owners) == 1, (name, owners)
+        assert getattr(facade, name) is getattr(owners[0], name)
+    assert conditions.MISMATCHES is robots.MISMATCHES and set(robots.ROBOTS) == {robots.GAIT_ROBOT, *MISMATCHES}
+
+
+def test_the_robots_are_named_once():
+    from training import distill, robots
+
+    assert distill.GAIT_ROBOT is robots.GAIT_ROBOT and distill.robot_fields is robots.robot_fields
+    assert robots.LIGHTER == (robots.LIGHTER_TORSO, robots.SHORTER_LEGS)
+    assert robots.HEAVIER == (robots.HEAVIER_TORSO, robots.LONGER_LEGS)
+    assert set(MISMATCHES) == {*robots.LIGHTER, *robots.HEAVIER, robots.SWAPPED_ASYMMETRY}

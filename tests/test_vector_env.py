@@ -395,3 +395,29 @@ def test_mixed_stances_in_one_step_match_single_envs(env_kwargs):
     assert first["failure"] is None and second["failure"] is None
     np.testing.assert_allclose(out["z"][1], first["z"], rtol=0, atol=5e-6)
     np.testing.assert_allclose(out["z"][0], second["z"], rtol=0, atol=5e-6)
+
+
+# ------------------------------------------------- robots stepped outside the episodes
+def test_step_robots_steps_only_the_given_robots_outside_the_episodes(env_kwargs):
+    """step_robots: the given robots walk one step as a single env would (the same observation
+    and z), the others stay; no reward, time step or autoreset; beta is EnvConfig.beta of the
+    clipped actions. robot_observations and scaled_deviations read the current state."""
+    vec = AsymBipedVectorEnv(3, history_steps=1, **env_kwargs)
+    obs0, _ = vec.reset(seed=20)
+    np.testing.assert_array_equal(vec.robot_observations(), obs0)
+    layout = vec.observation_layout
+    np.testing.assert_allclose(vec.scaled_deviations([0, 2]), obs0[[0, 2]][:, layout.deviation], rtol=1e-6)
+    actions = np.array([[0.01] * 6, [5.0] * 6])  # the second is clipped to the box
+    failures, beta = vec.step_robots(actions, [2, 0])
+    assert failures == [None, None]
+    np.testing.assert_array_equal(beta, vec.config.beta(np.clip(actions, -1.0, 1.0)))
+    after = vec.robot_observations()
+    np.testing.assert_array_equal(after[1], obs0[1])  # not stepped
+    np.testing.assert_array_equal(vec.robot_observations([2, 0]), after[[2, 0]])
+    single = AsymBipedEnv(history_steps=1, **env_kwargs)
+    single.reset(seed=22)
+    single_obs, *_ = single.step(np.full(6, 0.01, np.float32))
+    np.testing.assert_allclose(after[2], single_obs, rtol=0, atol=1e-5)
+    assert np.all(vec._elapsed == 0)  # outside the episodes: no time step counted
+    with pytest.raises(ValueError, match=r"shape \(1, 6\)"):
+        vec.step_robots(np.zeros((1, 5)), [1])
