@@ -1,11 +1,16 @@
 """Tests of the ``asym-biped`` command-line entry point."""
 
+import argparse
+import os
+import re
 import subprocess
 import sys
 
 import pytest
 
-from training.cli import main
+from training.cli import build_parser, main
+
+SUBCOMMANDS = {"demo", "gait", "reproduce", "evaluate", "train", "search", "distill", "animate"}
 
 
 def test_unknown_subcommand_exits_2_with_usage(capsys):
@@ -22,13 +27,29 @@ def test_no_subcommand_returns_2_with_usage(capsys):
     assert "usage:" in capsys.readouterr().err
 
 
+def test_the_parser_has_exactly_the_subcommands():
+    (subparsers,) = [a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction)]
+    assert set(subparsers.choices) == SUBCOMMANDS
+
+
+def _listed_subcommands(help_text: str) -> set[str]:
+    """The subcommand names of ``--help``'s "positional arguments" section: argparse indents
+    each by 4 spaces under COMMAND (and its wrapped help lines further)."""
+    section = help_text.split("positional arguments:\n", 1)[1].split("\n\n", 1)[0]
+    return set(re.findall(r"^ {4}(\S+)", section, flags=re.MULTILINE))
+
+
+def test_listed_subcommands_are_whole_names():
+    assert _listed_subcommands("positional arguments:\n  COMMAND\n    demo      a demo\n    reproduce\n"
+                               "              the paper's results\n\noptions:\n    -h") == {"demo", "reproduce"}
+
+
 @pytest.mark.parametrize("package", ["asym_biped_env", "training"])
 def test_module_help_lists_every_subcommand(package):
     proc = subprocess.run([sys.executable, "-m", package, "--help"], check=False, capture_output=True, text=True,
-                          timeout=120)
+                          timeout=120, env={**os.environ, "COLUMNS": "80"})
     assert proc.returncode == 0, proc.stderr
-    for command in ("demo", "gait", "reproduce", "evaluate", "train", "search", "animate"):
-        assert command in proc.stdout
+    assert _listed_subcommands(proc.stdout) == SUBCOMMANDS
 
 
 def test_animate_writes_a_gif_of_the_walk(tmp_path, capsys):

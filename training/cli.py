@@ -121,14 +121,20 @@ def _cmd_search(args: argparse.Namespace) -> int:
         from training._deps import require_optuna
 
         require_optuna()
-        from training.search import run_search, write_best
+        from training.search import open_study, run_search, write_best_described
 
+        if args.create:
+            study = open_study(args.algo, args.storage, args.residual_scale, args.study_name, args.seed)
+            reference = study.user_attrs["reference_score"]["score"]
+            print(f"study {study.study_name!r} is ready in {args.storage} ({len(study.trials)} trials so far; the "
+                  f"reference policy scores {reference:.3f}): start the workers")
+            return 0
         study = run_search(args.algo, args.storage, args.trials, args.timesteps, args.out, args.residual_scale,
                            args.study_name, args.seed)
         best = study.best_trial
         print(f"best of {len(study.trials)} trials: trial {best.number}, objective {best.value:.3f}, {best.params}")
         if args.write:
-            print(f"wrote {write_best(study)}")
+            print(write_best_described(study, args.write, args.force))
         return 0
 
     return _reported("search", run)
@@ -141,7 +147,9 @@ def add_search_parser(subparsers: argparse._SubParsersAction) -> argparse.Argume
         description="Sample hyper-parameters with optuna's TPE, train each trial through asym-biped train's code "
         "path, score it on seeded episodes at 1x, 3x and 5x the paper's perturbation. The study lives in "
         "--storage: run the same command again to resume it, or on several machines sharing the database "
-        "to spread it. Needs the train extra.")
+        "to spread it. Before starting several workers on a fresh database, create its tables and the study "
+        "once with --create (workers that find none create them too, retrying while another does). Needs the "
+        "train extra; a postgresql:// storage also needs the postgres extra (pip install \"asym-biped[postgres]\").")
     p.add_argument("--algo", choices=("ppo", "sac"), default="ppo", help="algorithm (default ppo)")
     p.add_argument("--trials", type=_positive_int, default=10, help="trials this process runs (default 10)")
     p.add_argument("--timesteps", type=_timesteps, default=100_000,
@@ -153,8 +161,15 @@ def add_search_parser(subparsers: argparse._SubParsersAction) -> argparse.Argume
     p.add_argument("--residual-scale", type=_positive_float, default=None, metavar="RAD",
                    help="search for a residual agent with this scale (see asym-biped train)")
     p.add_argument("--seed", type=int, default=0, help="seed of the sampler; trial k trains with seed + k")
-    p.add_argument("--write", action="store_true",
-                   help="write the best trial to training/hyperparams/<algo>.yml (residual_<algo>.yml)")
+    step = p.add_mutually_exclusive_group()
+    step.add_argument("--create", action="store_true",
+                      help="only create the storage's tables and the study (recording the reference policy's "
+                      "score), then exit: run it once before starting several workers on a fresh database")
+    step.add_argument("--write", default=None, metavar="PATH",
+                      help="write the best trial to PATH as a zoo YAML file (e.g. training/hyperparams/ppo.yml "
+                      "to replace the shipped one); refused if PATH records a better best objective")
+    p.add_argument("--force", action="store_true", help="with --write: replace PATH even if it records a better "
+                   "best objective")
     p.set_defaults(func=_cmd_search)
     return p
 
