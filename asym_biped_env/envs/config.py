@@ -13,6 +13,7 @@ and its inverse :func:`action_of_beta`.
 from __future__ import annotations
 
 import pathlib
+from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field
 from typing import Any, cast
 
@@ -216,7 +217,7 @@ _CHECKS: dict[str, Any] = {
 }
 
 
-def _refuse_unknown(names) -> None:
+def _refuse_unknown(names: Iterable[str]) -> None:
     unknown = sorted(set(names) - set(_CHECKS))
     if unknown:
         raise ValueError(f"unknown AsymBiped-v0 argument(s) {unknown}; expected some of {sorted(_CHECKS)}")

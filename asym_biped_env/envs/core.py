@@ -245,7 +245,7 @@ class Walkers:
                 self.q_plus[done], self.dq_plus[done] = r.impact.q_plus[ok], r.impact.dq_plus[ok]
         return out
 
-    def _post_impact(self, group, prev: Stance) -> tuple[NDArray, NDArray]:
+    def _post_impact(self, group: NDArray, prev: Stance) -> tuple[NDArray, NDArray]:
         """Impact and relabeling of the robots' pre-impact states: one batched call per model
         (at a reset; a step takes the impact its kernel computed)."""
         q_plus, dq_plus = np.empty((len(group), N_Q)), np.empty((len(group), N_Q))

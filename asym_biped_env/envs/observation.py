@@ -16,6 +16,7 @@ from here: ``env.unwrapped.observation_layout`` and ``vector_env.observation_lay
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -39,7 +40,7 @@ class ObservationLayout:
     observe_impact: bool = False
 
     @classmethod
-    def of(cls, config) -> ObservationLayout:
+    def of(cls, config: Any) -> ObservationLayout:
         """The layout of an env's observations (an EnvConfig, or anything with its two fields)."""
         return cls(int(config.history_steps), bool(config.observe_impact))
 

@@ -23,6 +23,7 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
+from numpy.typing import ArrayLike
 
 from asym_biped_env.envs.config import EnvConfig
 from asym_biped_env.envs.core import Walkers, reward_terms, validate_actions
@@ -164,7 +165,7 @@ class AsymBipedVectorEnv(VectorEnv):
         return self._walkers.observation()[idx]
 
     # ------------------------------------------------------ robots outside the episodes
-    def step_robots(self, actions, idx) -> tuple[list[str | None], np.ndarray]:
+    def step_robots(self, actions: ArrayLike, idx: ArrayLike) -> tuple[list[str | None], np.ndarray]:
         """One walking step of robots ``idx`` with ``actions`` (len(idx), 6), outside the
         episodes: no reward, no time step, no autoreset (for rollouts that stop stepping a robot
         once it falls). Actions are clipped to [-1, 1]; a failed step is not applied.
@@ -180,12 +181,12 @@ class AsymBipedVectorEnv(VectorEnv):
         beta = self.config.beta(clipped)
         return list(self._walkers.step(beta, idx)["failure"]), beta
 
-    def robot_observations(self, idx=None) -> np.ndarray:
+    def robot_observations(self, idx: ArrayLike | None = None) -> np.ndarray:
         """The current observations of robots ``idx`` (default all), as ``step`` returns them."""
         obs = self._walkers.observation()
-        return obs if idx is None else obs[idx]
+        return obs if idx is None else obs[np.asarray(idx, dtype=np.intp)]
 
-    def scaled_deviations(self, idx=None) -> np.ndarray:
+    def scaled_deviations(self, idx: ArrayLike | None = None) -> np.ndarray:
         """(len(idx), 3): each robot's section deviation at its last impact over
         ``observation_scale``, ``(z - z*) / scale``: the observation's first entries, unclipped."""
         return self._walkers.scaled_deviation(None if idx is None else np.atleast_1d(idx))
