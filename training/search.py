@@ -303,7 +303,7 @@ def write_best(study: Study, path: str | pathlib.Path, n_timesteps: int | None =
     if previous is not None and round(study.best_value, 3) < previous and not force:
         raise ValueError(f"{path} records a best objective of {previous:.3f}, better than this study's "
                          f"{study.best_value:.3f} ({len(done)} complete trials): not replaced (the study keeps "
-                         f"its trials; write to another file, or force the replacement)")
+                         f"its trials; write to another file, or replace it with --force, force=True in Python)")
     algo, residual = study.user_attrs["algo"], study.user_attrs["residual"]
     hp = _trial_hyperparams(study, study.best_trial)
     if n_timesteps is None:
