@@ -7,15 +7,20 @@ singular or non-finite system is reported by the return value, never by an excep
 
 from __future__ import annotations
 
+from typing import TypeAlias
+
 import numpy as np
+from numpy.typing import NDArray
 
 from asym_biped_env._jit import jit
 
 __all__ = ["cholesky_solve", "lu_solve", "smallest_singular_value"]
 
+_Array: TypeAlias = NDArray[np.float64]  # the kernels' arrays, read and written in place
+
 
 @jit
-def cholesky_solve(A, B):
+def cholesky_solve(A: _Array, B: _Array) -> bool:
     """Solve A X = B for symmetric positive definite A (n, n), B (n, k), both overwritten:
     A by its Cholesky factor (with the reciprocals of its diagonal on the diagonal), B by X.
     Returns False if A is not positive definite."""
@@ -48,7 +53,7 @@ def cholesky_solve(A, B):
 
 
 @jit
-def lu_solve(A, b):
+def lu_solve(A: _Array, b: _Array) -> bool:
     """Solve A x = b, A (n, n) and b (n,) overwritten (b by x), by Gaussian elimination with
     partial pivoting. Returns False if a pivot is zero or not finite (A singular)."""
     n = A.shape[0]
@@ -79,7 +84,7 @@ def lu_solve(A, b):
 
 
 @jit
-def singular_values_exceed(A, bound, G):
+def singular_values_exceed(A: _Array, bound: float, G: _Array) -> bool:
     """True when every singular value of A (m, n), m >= n, exceeds ``bound``: then and only
     then is A^T A - bound^2 I positive definite, which its Cholesky factorisation decides.
     G (n, n) is scratch. Exact up to rounding in A^T A (about 1e-16 ||A||^2 / bound), for
@@ -109,7 +114,7 @@ def singular_values_exceed(A, bound, G):
 
 
 @jit
-def smallest_singular_value(A):
+def smallest_singular_value(A: _Array) -> float:
     """The smallest singular value of A (m, n), m >= n, overwritten; 0 if A is not finite.
 
     One-sided Jacobi (Hestenes 1958; Demmel & Veselic 1992): plane rotations of column pairs

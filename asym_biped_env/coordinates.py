@@ -37,16 +37,16 @@ class Stance(enum.IntEnum):
 
 
 @jit
-def phase_variable(q):
+def phase_variable(q: NDArray[np.float64]) -> float:
     """theta of one configuration q (8,), or its rate from dq (8,): the compiled kernels' form."""
     return -q[0] - 0.5 * q[2]
 
 
-def theta_of(q: NDArray) -> NDArray:
+def theta_of(q: NDArray[np.float64]) -> NDArray[np.float64]:
     """theta = -q1 - q3 / 2 of configurations (..., 8), or its rate from velocities (..., 8)."""
     return -q[..., 0] - 0.5 * q[..., 2]
 
 
-def section_coordinates(q: NDArray, dq: NDArray) -> NDArray:
+def section_coordinates(q: NDArray[np.float64], dq: NDArray[np.float64]) -> NDArray[np.float64]:
     """z = (q2, dtheta, dq2) of states (..., 8)."""
     return np.stack([q[..., 1], theta_of(dq), dq[..., 1]], axis=-1)

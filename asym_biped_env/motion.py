@@ -16,8 +16,10 @@ The kernels below work on one robot, from the model's mass rows
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TypeAlias
 
 import numpy as np
+from numpy.typing import NDArray
 
 from asym_biped_env._jit import jit
 from asym_biped_env._linalg import cholesky_solve, lu_solve, singular_values_exceed, smallest_singular_value
@@ -25,6 +27,8 @@ from asym_biped_env.coordinates import N_Q, N_U, phase_variable
 
 __all__ = ["MotionGains", "mass_matrix_solve", "output_jacobian_times", "control_law", "decoupling_sigma",
            "decoupling_exceeds"]
+
+_Array: TypeAlias = NDArray[np.float64]  # the kernels' arrays, read and written in place
 
 
 @dataclass(frozen=True)
@@ -35,7 +39,7 @@ class MotionGains:
     kd: float = 2.0
     epsilon: float = 0.05  # s; the outputs converge at about 1 / epsilon rad/s
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for name in ("kp", "kd", "epsilon"):
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
@@ -43,7 +47,7 @@ class MotionGains:
 
 
 @jit
-def mass_matrix_solve(R, X, D):
+def mass_matrix_solve(R: _Array, X: _Array, D: _Array) -> bool:
     """X (8, 7) = D^-1 [B | H] with D = R8^T R8, H = R8^T r (Eq. 3); B selects q3..q8.
     ``D`` (8, 8) is scratch. Returns False if D is not positive definite (a non-finite state)."""
     for i in range(N_Q):
@@ -63,7 +67,7 @@ def mass_matrix_solve(R, X, D):
 
 
 @jit
-def output_jacobian_times(X, N, dphi, out):
+def output_jacobian_times(X: _Array, N: _Array, dphi: _Array, out: _Array) -> None:
     """out = J X for J = d ytil / dq (6, 8): the rows of q_a + N q2 - phi(theta) with
     theta = -q1 - q3 / 2, so J X = X[2:] + N X[1] + phi' (X[0] + X[2] / 2)."""
     for i in range(N_U):
@@ -72,7 +76,8 @@ def output_jacobian_times(X, N, dphi, out):
 
 
 @jit
-def control_law(R, q, dq, phi3, N, kp_eps2, kd_eps, X, JX, u, ddq, work):
+def control_law(R: _Array, q: _Array, dq: _Array, phi3: _Array, N: _Array, kp_eps2: float, kd_eps: float, X: _Array,
+                JX: _Array, u: _Array, ddq: _Array, work: _Array) -> bool:
     """Eq. (25) and Eq. (3): the torques u (6,) and accelerations ddq (8,) of one robot.
 
     ``phi3`` (3, 6) holds phi, phi', phi'' at theta(q); X (8, 7) and JX (6, 7) are filled with
@@ -101,7 +106,7 @@ def control_law(R, q, dq, phi3, N, kp_eps2, kd_eps, X, JX, u, ddq, work):
 
 
 @jit(inline=True)
-def _decoupling_matrix(M13, JX, A):
+def _decoupling_matrix(M13: _Array, JX: _Array, A: _Array) -> None:
     """The paper's decoupling matrix ``M13 J D^-1 B`` (JX[:, :6]) into A (6, 6)."""
     for i in range(N_U):
         for c in range(N_U):
@@ -112,14 +117,14 @@ def _decoupling_matrix(M13, JX, A):
 
 
 @jit
-def decoupling_sigma(M13, JX, A):
+def decoupling_sigma(M13: _Array, JX: _Array, A: _Array) -> float:
     """Smallest singular value of the decoupling matrix; ``A`` (6, 6) is scratch."""
     _decoupling_matrix(M13, JX, A)
     return smallest_singular_value(A)
 
 
 @jit
-def decoupling_exceeds(M13, JX, bound, A, G):
+def decoupling_exceeds(M13: _Array, JX: _Array, bound: float, A: _Array, G: _Array) -> bool:
     """True when the decoupling matrix's smallest singular value exceeds ``bound``: the exact
     test without the value (one Cholesky factorisation, 0.14 us here, instead of the Jacobi
     sweeps, 2.2 us). ``A`` (6, 6) and ``G`` (at least 6 x 6) are scratch."""

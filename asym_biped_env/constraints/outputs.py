@@ -26,7 +26,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TypeAlias
+from typing import TypeAlias, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -104,7 +104,7 @@ class OutputMatrices:
     M11: NDArray[np.float64]  # (6,)
     M12: NDArray[np.float64]  # (6,)
     M13: NDArray[np.float64]  # (6, 6)
-    N: NDArray[np.floating]  # (6,) M13^-1 M12: gain from the roll error q2 - q2* into q_a
+    N: NDArray[np.float64]  # (6,) M13^-1 M12: gain from the roll error q2 - q2* into q_a
     condition_M13: float
 
     @property
@@ -129,7 +129,7 @@ def output_matrices(model: BipedModel, names: Sequence[str], stance: Stance,
             f"output selection {names} in {Stance(stance).name} support: M13 is singular or badly "
             f"conditioned (condition number {cond:.3g} > {M13_CONDITION_LIMIT:.0e}); the "
             f"variables do not determine the actuated joints")
-    N = np.linalg.solve(M13, M12)
+    N = cast(NDArray[np.float64], np.linalg.solve(M13, M12))  # numpy's stubs widen float64 to floating
     return OutputMatrices(names, M11, M12, M13, N, cond)
 
 

@@ -23,30 +23,34 @@ from __future__ import annotations
 
 import pathlib
 import time
+from typing import TypeAlias
 
 import numpy as np
+from numpy.typing import NDArray
 
 N_Q = 8
 
+_Value: TypeAlias = "_Var | float"  # a traced float, or a constant
+
 
 class _Tape:
-    def __init__(self):
-        self.lines: list[tuple[str, str, tuple]] = []  # (name, source, operand names)
+    def __init__(self) -> None:
+        self.lines: list[tuple[str, str, tuple[str, ...]]] = []  # (name, source, operand names)
 
-    def emit(self, src: str, deps: tuple) -> _Var:
+    def emit(self, src: str, deps: tuple[str, ...]) -> _Var:
         name = f"t{len(self.lines)}"
         self.lines.append((name, src, deps))
         return _Var(name, self)
 
 
-def _src(x) -> str:
+def _src(x: _Value) -> str:
     if isinstance(x, _Var):
         return x.name
     v = float(x)
     return f"({v!r})" if v < 0 or (v == 0 and np.signbit(v)) else repr(v)
 
 
-def _deps(*xs) -> tuple:
+def _deps(*xs: _Value) -> tuple[str, ...]:
     return tuple(x.name for x in xs if isinstance(x, _Var))
 
 
@@ -55,27 +59,26 @@ class _Var:
 
     __slots__ = ("name", "tape")
 
-    def __init__(self, name: str, tape: _Tape):
+    def __init__(self, name: str, tape: _Tape) -> None:
         self.name, self.tape = name, tape
 
-    def _bin(self, a, op, b):
-        fa, fb = not isinstance(a, _Var), not isinstance(b, _Var)
-        if fa and fb:  # both constants: fold (same IEEE operation)
+    def _bin(self, a: _Value, op: str, b: _Value) -> _Value:
+        if not isinstance(a, _Var) and not isinstance(b, _Var):  # both constants: fold (same IEEE operation)
             a, b = float(a), float(b)
             return a + b if op == "+" else a - b if op == "-" else a * b
         if op == "+":
-            if fb and float(b) == 0.0:
+            if not isinstance(b, _Var) and float(b) == 0.0:
                 return a
-            if fa and float(a) == 0.0:
+            if not isinstance(a, _Var) and float(a) == 0.0:
                 return b
         elif op == "-":
-            if fb and float(b) == 0.0:
+            if not isinstance(b, _Var) and float(b) == 0.0:
                 return a
-            if fa and float(a) == 0.0:
+            if not isinstance(a, _Var) and float(a) == 0.0:
                 return -b
         else:
-            for x, y, fx in ((a, b, fa), (b, a, fb)):
-                if fx:
+            for x, y in ((a, b), (b, a)):
+                if not isinstance(x, _Var):
                     v = float(x)
                     if v == 0.0:
                         return 0.0
@@ -85,41 +88,41 @@ class _Var:
                         return -y
         return self.tape.emit(f"{_src(a)} {op} {_src(b)}", _deps(a, b))
 
-    def __add__(self, o):
+    def __add__(self, o: _Value) -> _Value:
         return self._bin(self, "+", o)
 
-    def __radd__(self, o):
+    def __radd__(self, o: _Value) -> _Value:
         return self._bin(o, "+", self)
 
-    def __sub__(self, o):
+    def __sub__(self, o: _Value) -> _Value:
         return self._bin(self, "-", o)
 
-    def __rsub__(self, o):
+    def __rsub__(self, o: _Value) -> _Value:
         return self._bin(o, "-", self)
 
-    def __mul__(self, o):
+    def __mul__(self, o: _Value) -> _Value:
         return self._bin(self, "*", o)
 
-    def __rmul__(self, o):
+    def __rmul__(self, o: _Value) -> _Value:
         return self._bin(o, "*", self)
 
-    def __neg__(self):
+    def __neg__(self) -> _Var:
         line = self.tape.lines[int(self.name[1:])] if self.name.startswith("t") else None
         if line is not None and line[1].startswith("-") and len(line[2]) == 1 and line[1] == f"-{line[2][0]}":
             return _Var(line[2][0], self.tape)  # -(-x) = x
         return self.tape.emit(f"-{self.name}", (self.name,))
 
-    def __pos__(self):
+    def __pos__(self) -> _Var:
         return self
 
-    def sin(self):
+    def sin(self) -> _Var:
         return self.tape.emit(f"sin({self.name})", (self.name,))
 
-    def cos(self):
+    def cos(self) -> _Var:
         return self.tape.emit(f"cos({self.name})", (self.name,))
 
 
-def _leaf_array(tape, values, prefix, counter):
+def _leaf_array(tape: _Tape, values: NDArray[np.float64], prefix: str, counter: list[int]) -> NDArray[np.object_]:
     """Object array like ``values``: a leaf variable where values != 0, else 0.0."""
     out = np.full(values.shape, 0.0, dtype=object)
     for idx in zip(*np.nonzero(values)):
@@ -128,7 +131,7 @@ def _leaf_array(tape, values, prefix, counter):
     return out
 
 
-def _trace(name: str):
+def _trace(name: str) -> tuple[_Tape, list[str], int, list[_Value]]:
     from asym_biped_env.model import kinematics as K
     from asym_biped_env.params import BipedParams
 
@@ -140,7 +143,7 @@ def _trace(name: str):
     p = BipedParams()  # any valid parameters: only the pattern of non-zero constants matters
     Kf = K.constants(name, (p.L1, p.L2, p.W, p.L3, p.L4, p.L5), (p.m1, p.m2, p.m3, p.m4, p.m5), p.g)
     counter = [0]
-    Kt = {key: _leaf_array(tape, np.asarray(Kf[key]), "k", counter) for key in sorted(Kf)}
+    Kt: K.Constants = {key: _leaf_array(tape, np.asarray(Kf[key]), "k", counter) for key in sorted(Kf)}
     assert counter[0] == len(K.constant_tuple(Kf))
     outs = [np.full((1, *s), 0.0, dtype=object) for s in K.SHAPES[name]]
     getattr(K.CHAIN_EVAL, name)(K._Arena(1, trace=True), q, dq, Kt, outs)

@@ -4,7 +4,7 @@ from math import cos, sin
 
 from asym_biped_env._jit import jit
 
-FINGERPRINT = '03d25128fce0c54c'
+FINGERPRINT = '8eba214c5108279b'
 
 @jit
 def mass_rows(q, dq, k, out):

@@ -48,12 +48,23 @@ import math
 import pathlib
 import threading
 import warnings
+from collections.abc import Mapping, Sequence
+from types import ModuleType
+from typing import Any, TypeAlias, cast
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 __all__ = ["N_POINTS", "FOOT", "CHUNK", "CHAIN", "SHAPES", "GENERATED", "Single", "batch",
            "dynamics_batch", "mass_matrix_and_bias", "constants", "constant_array"]
+
+# The algorithm's arrays: float64 in the batch code, object arrays of tracer variables while
+# ``_generate.py`` records it.
+Values: TypeAlias = NDArray[np.float64] | NDArray[np.object_]
+Constants: TypeAlias = Mapping[str, Values]  # of one function and phase (see :func:`constants`)
+_Step: TypeAlias = tuple[int, int, int, bool, int]  # of a frame plan: joint, x slot, y slot, plus, out slot
+_Index: TypeAlias = tuple[NDArray[np.int_], NDArray[np.int_]]  # (components, slots) into the frame columns
+_Plan: TypeAlias = tuple[tuple[_Step, ...], int, _Index, _Index, NDArray[np.int_]]  # steps, slots, axes, links, final
 
 # ------------------------------------------------------------------------------ chain table
 # Joint j = 1..8 turns the previous frame about its own axis (0 = x, 1 = y, 2 = z) by sign*q_j.
@@ -121,11 +132,11 @@ _W5 = np.array([0, 1, 2, 0, 1])  # components x y z x y: cross(a, b) = a[1:4] b[
 class _Arena:
     """Buffers of one chunk: cached float arrays (batch) or fresh object arrays (tracing)."""
 
-    def __init__(self, n: int, trace: bool = False):
+    def __init__(self, n: int, trace: bool = False) -> None:
         self.n, self.trace = n, trace
-        self.bufs: dict[str, np.ndarray] = {}
+        self.bufs: dict[str, Values] = {}
 
-    def __call__(self, name, shape, fill=None):
+    def __call__(self, name: str, shape: tuple[int, ...], fill: float | None = None) -> Values:
         buf = self.bufs.get(name)
         if buf is None or buf.shape != shape:
             if self.trace:
@@ -136,7 +147,7 @@ class _Arena:
         return buf
 
 
-def _frame_plan(required: set):
+def _frame_plan(required: set[tuple[int, int]]) -> tuple[tuple[_Step, ...], int, dict[tuple[int, int], int]]:
     """Rotation chain F_j = F_{j-1} Rot_k(sign q_j), column by column, only what is needed.
 
     ``required`` holds (frame, column) pairs. Frame columns live in the slots of one array;
@@ -172,7 +183,7 @@ def _frame_plan(required: set):
             if col in live[j] or col == k:
                 slot_of[(j, col)] = cur[col]
 
-    def slot(ref):
+    def slot(ref: tuple[str, int]) -> int:
         return ref[1] if ref[0] == "S" else n + ref[1]
 
     planned = tuple((j, slot(x), slot(y), plus, out) for j, x, y, plus, out in steps)
@@ -183,7 +194,7 @@ class _PointSet:
     """Index tables of a set of points: (point, joint) pairs with a non-zero Jacobian column,
     stored joint-major, and their places in the dense outputs."""
 
-    def __init__(self, names: tuple, frame: np.ndarray, jacobians: bool = True):
+    def __init__(self, names: tuple[str, ...], frame: NDArray[np.int_], jacobians: bool = True) -> None:
         self.names = names
         coef = np.array([POINTS[n] for n in names])
         self.coef = coef
@@ -228,7 +239,7 @@ class _PointSet:
 class _Chain:
     """The vectorised evaluator of the chain table (see the module docstring)."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.sign = np.array([s for _, s in JOINTS])
         self.frame = np.array([f for _, f, _, _, _ in LINKS])
         if self.frame.min() < 1:
@@ -237,7 +248,7 @@ class _Chain:
         self.link_scale = np.array([sc for *_, sc in LINKS])
         axes = {(j, JOINTS[j][0]) for j in range(N_Q)}
         links = {(f, k) for _, f, k, _, _ in LINKS}
-        self.plans = {}
+        self.plans: dict[str, _Plan] = {}
         for name, req in (("links", axes | links), ("final", axes | links | {(N_Q, k) for k in range(3)})):
             steps, n_slot, slot_of = _frame_plan(req)
             ax = np.array([slot_of[(j, JOINTS[j][0])] for j in range(N_Q)])
@@ -250,7 +261,8 @@ class _Chain:
                      SKELETON: _PointSet(SKELETON, self.frame, jacobians=False)}
 
     # -------------------------------------------------------------------- constants
-    def constants(self, names: tuple, lengths, masses=None, g=0.0) -> dict:
+    def constants(self, names: tuple[str, ...], lengths: Sequence[float], masses: Sequence[float] | None = None,
+                  g: float = 0.0) -> dict[str, NDArray[np.float64]]:
         """Per-phase constants: ``C`` (P, links) = coefficients x link lengths (x sqrt(mass)),
         and with masses ``gz`` (P, 1) = sqrt(mass) g."""
         ls = np.asarray(lengths, dtype=float)[self.link_len] * self.link_scale
@@ -261,7 +273,7 @@ class _Chain:
         return {"C": coef * ls * w[:, None], "gz": (w * g)[:, None]}
 
     # ------------------------------------------------------------------- the steps
-    def _axes_links(self, ws, q, plan_name):
+    def _axes_links(self, ws: _Arena, q: Values, plan_name: str) -> tuple[Values, Values, Values, _Plan]:
         """Signed world joint axes A (5, nj, n) and unit link directions U (5, nl, n)."""
         n = ws.n
         steps, n_slot, ix_a, ix_u, _ = plan = self.plans[plan_name]
@@ -288,7 +300,7 @@ class _Chain:
         U[...] = FRT[ix_u]
         return A, U, FR, plan
 
-    def _jacobian_pairs(self, ws, ps, A, U, C):
+    def _jacobian_pairs(self, ws: _Arena, ps: _PointSet, A: Values, U: Values, C: Values) -> Values:
         """Columns a_j x r_pj of the (point, joint) pairs, (3, n_pair, n), joint-major, where
         r_pj = sum of the point's link vectors from the first link joint j turns on."""
         n, nl, P = ws.n, len(LINKS), len(ps.names)
@@ -308,7 +320,7 @@ class _Chain:
             Jg -= Tg
         return J
 
-    def _combine(self, ws, name, ps, C, V):
+    def _combine(self, ws: _Arena, name: str, ps: _PointSet, C: Values, V: Values) -> Values:
         """sum_l C[:, l] V[:, l] over the links, in order: (3, P, n) from V (3+, nl, n)."""
         n, P = ws.n, len(ps.names)
         X = ws(name + "x", (3, len(LINKS), P, n))
@@ -319,7 +331,7 @@ class _Chain:
             out += X[:, link]
         return out
 
-    def _bias(self, ws, ps, A, U, dq, C):
+    def _bias(self, ws: _Arena, ps: _PointSet, A: Values, U: Values, dq: Values, C: Values) -> Values:
         """Velocity-product accelerations (d/dt J) dq of the points, (3, P, n)."""
         n, nl = ws.n, len(LINKS)
         mul = np.multiply
@@ -358,7 +370,8 @@ class _Chain:
     # --------------------------------------------------------------- the functions
     # Each writes its outputs for the chunk of robots q (n, 8) into `out` (arrays with the
     # robots first), and is traced, with n = 1, into the code for one robot.
-    def mass_rows(self, ws, q, dq, K, out, bias=True):
+    def mass_rows(self, ws: _Arena, q: Values, dq: Values | None, K: Constants, out: list[Values],
+                  bias: bool = True) -> None:
         """out[0] (n, 15, 9): rows (xyz, mass) of [sqrt(m) J | sqrt(m) (Jdot dq + g e_z)];
         the last column stays zero without ``bias``. ``out[0]`` must hold zeros where J has
         structural zeros (its previous contents from this function are fine)."""
@@ -368,15 +381,17 @@ class _Chain:
         rows = out[0].reshape(ws.n, -1)
         rows[:, ps.row_dest] = J.reshape(-1, ws.n).T
         if bias:
+            assert dq is not None, "the velocity-product terms need dq"
             f = self._bias(ws, ps, A, U, dq, K["C"])
             f[2] += K["gz"]
             rows[:, ps.row_fdest] = f.reshape(-1, ws.n).T
 
-    def mass_jac_rows(self, ws, q, dq, K, out):
+    def mass_jac_rows(self, ws: _Arena, q: Values, dq: Values | None, K: Constants, out: list[Values]) -> None:
         """As ``mass_rows`` without the velocity-product accelerations (the mass matrix only)."""
         self.mass_rows(ws, q, dq, K, out, bias=False)
 
-    def points_jacobians(self, ws, q, dq, K, out, bias=False):
+    def points_jacobians(self, ws: _Arena, q: Values, dq: Values | None, K: Constants, out: list[Values],
+                         bias: bool = False) -> None:
         """out: positions (n, P, 3), Jacobians (n, P, 3, 8) [, velocity-product accel (n, P, 3)]."""
         ps = self.sets[KIN_POINTS]
         A, U, _, _ = self._axes_links(ws, q, "links")
@@ -384,17 +399,18 @@ class _Chain:
         J = self._jacobian_pairs(ws, ps, A, U, K["C"])
         out[1].reshape(ws.n, -1)[:, ps.jac_dest] = J.reshape(-1, ws.n).T
         if bias:
+            assert dq is not None, "the velocity-product terms need dq"
             out[2][...] = self._bias(ws, ps, A, U, dq, K["C"]).transpose(2, 1, 0)
 
-    def dynamics_terms(self, ws, q, dq, K, out):
+    def dynamics_terms(self, ws: _Arena, q: Values, dq: Values | None, K: Constants, out: list[Values]) -> None:
         self.points_jacobians(ws, q, dq, K, out, bias=True)
 
-    def skeleton(self, ws, q, dq, K, out):
+    def skeleton(self, ws: _Arena, q: Values, dq: Values | None, K: Constants, out: list[Values]) -> None:
         """out[0] (n, 6, 3): knee, hip, swing hip, swing knee, swing foot, torso end."""
         _, U, _, _ = self._axes_links(ws, q, "links")
         out[0][...] = self._combine(ws, "pos", self.sets[SKELETON], K["C"], U).transpose(2, 1, 0)
 
-    def shin(self, ws, q, dq, K, out):
+    def shin(self, ws: _Arena, q: Values, dq: Values | None, K: Constants, out: list[Values]) -> None:
         """out: the swing-shin rotation R5 (n, 3, 3) and its angular-velocity Jacobian (n, 3, 8)."""
         A, _, FR, plan = self._axes_links(ws, q, "final")
         out[0][...] = FR[plan[4]].transpose(2, 1, 0)  # R[n, i, col] = FR[slot(col), i, n]
@@ -414,10 +430,12 @@ FUNCTIONS = {
 }
 
 
-def constants(name: str, lengths, masses=None, g=0.0) -> dict:
+def constants(name: str, lengths: Sequence[float] | None, masses: Sequence[float] | None = None,
+              g: float = 0.0) -> dict[str, NDArray[np.float64]]:
     points, _, with_masses = FUNCTIONS[name]
     if points is None:
         return {}
+    assert lengths is not None, f"{name} needs the link lengths"
     return CHAIN_EVAL.constants(points, lengths, masses if with_masses else None, g)
 
 
@@ -445,7 +463,7 @@ def _arena(name: str, n: int) -> _Arena:
     return ws
 
 
-def batch(name: str, q, dq, K: dict) -> list:
+def batch(name: str, q: NDArray[np.float64], dq: NDArray[np.float64] | None, K: Constants) -> list[NDArray[np.float64]]:
     """Run function ``name`` of the evaluator on robots q, dq (N, 8), one phase; returns its
     outputs (``SHAPES[name]``, robots first)."""
     N = q.shape[0]
@@ -457,7 +475,8 @@ def batch(name: str, q, dq, K: dict) -> list:
     return outs
 
 
-def mass_matrix_and_bias(rows: NDArray[np.float64], want_h: bool = True):
+def mass_matrix_and_bias(rows: NDArray[np.float64],
+                         want_h: bool = True) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
     """D (n, 8, 8) and H (n, 8) from the rows (n, 15, 9) of ``mass_rows``: one small matmul
     per robot, the same for one robot and for a batch."""
     mj = np.ascontiguousarray(rows[:, :, :N_Q])  # a second buffer: the same one on both sides of @ is slow
@@ -466,7 +485,8 @@ def mass_matrix_and_bias(rows: NDArray[np.float64], want_h: bool = True):
     return (D, np.ascontiguousarray(dh[:, :, N_Q])) if want_h else (D, None)
 
 
-def dynamics_batch(q, dq, K: dict):
+def dynamics_batch(q: NDArray[np.float64], dq: NDArray[np.float64] | None,
+                   K: Constants) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
     """D (N, 8, 8) and H (N, 8) (None without dq) for robots q, dq (N, 8), one phase."""
     N = q.shape[0]
     D = np.empty((N, N_Q, N_Q))
@@ -476,7 +496,8 @@ def dynamics_batch(q, dq, K: dict):
     for s0 in range(0, N, CHUNK):
         s1 = min(N, s0 + CHUNK)
         ws = _arena(name, s1 - s0)
-        rows = ws("rows", (s1 - s0, N_MASS_ROWS, N_Q + 1), fill=0.0)  # zeros persist between chunks
+        # zeros persist between chunks; an arena that is not tracing holds floats
+        rows = cast(NDArray[np.float64], ws("rows", (s1 - s0, N_MASS_ROWS, N_Q + 1), fill=0.0))
         fn(ws, q[s0:s1], None if dq is None else dq[s0:s1], K, [rows])
         d, h = mass_matrix_and_bias(rows, dq is not None)
         D[s0:s1] = d
@@ -489,7 +510,7 @@ def dynamics_batch(q, dq, K: dict):
 _SIZES = {name: sum(math.prod(s) for s in shapes) for name, shapes in SHAPES.items()}
 
 
-def _load_generated():
+def _load_generated() -> ModuleType | None:
     """The module ``_generated`` when it was traced from this file's algorithm, else None
     (with a warning: the model then runs the numpy batch code, slower, same numbers)."""
     try:
@@ -504,15 +525,17 @@ def _load_generated():
     return _generated
 
 
-GENERATED = _load_generated()  # the compiled one-robot functions, or None when stale
+# The compiled one-robot functions (the module ``_generated``), or None when stale. Any: its users
+# test ``kernels.AVAILABLE``, which a type checker cannot narrow this by.
+GENERATED: Any = _load_generated()
 
 
-def constant_tuple(K: dict) -> tuple:
+def constant_tuple(K: Constants) -> tuple[float, ...]:
     """The non-zero constants in the order the generated code takes them."""
     return tuple(float(v) for k in sorted(K) for v in np.asarray(K[k]).flat if v != 0.0)
 
 
-def constant_array(K: dict) -> NDArray[np.float64]:
+def constant_array(K: Constants) -> NDArray[np.float64]:
     """:func:`constant_tuple` as the float64 array ``k`` that the compiled functions take."""
     return np.array(constant_tuple(K), dtype=np.float64)
 
@@ -527,7 +550,8 @@ class Single:
 
     __slots__ = ("name", "fn", "k", "K", "size", "with_dq", "with_k")
 
-    def __init__(self, name: str, lengths=None, masses=None, g=0.0):
+    def __init__(self, name: str, lengths: Sequence[float] | None = None, masses: Sequence[float] | None = None,
+                 g: float = 0.0) -> None:
         self.name, self.size = name, _SIZES[name]
         points, self.with_dq, _ = FUNCTIONS[name]
         self.K = constants(name, lengths, masses, g)
@@ -535,14 +559,14 @@ class Single:
         self.with_k = points is not None
         self.fn = None if GENERATED is None else getattr(GENERATED, name)
 
-    def __call__(self, q, dq=None) -> NDArray[np.float64]:
+    def __call__(self, q: ArrayLike, dq: ArrayLike | None = None) -> NDArray[np.float64]:
         q = np.array(q, dtype=np.float64, order="C")  # a writeable C copy: one compiled signature
         dq = None if dq is None else np.array(dq, dtype=np.float64, order="C")
         if self.fn is None:  # stale generated code: the batch code with n = 1 (slower, same results)
             outs = batch(self.name, q[None], None if dq is None else dq[None], self.K)
             return np.concatenate([o.reshape(-1) for o in outs])
         out = np.empty(self.size)
-        args = (q, dq) if self.with_dq else (q,)
+        args: tuple[NDArray[np.float64] | None, ...] = (q, dq) if self.with_dq else (q,)
         if self.with_k:
             args += (self.k,)
         self.fn(*args, out)
