@@ -438,19 +438,29 @@ if __name__ == "__main__":  # write the reference with the implementation on the
     np.savez_compressed(sys.argv[1], **data)
 
 
-def test_small_batches_run_on_the_calling_thread_with_the_same_numbers():
-    """Below SERIAL_BATCH robots the parallel kinematics run on one thread (waking the OpenMP
-    pool costs more than they do); numba's thread count comes back, and the numbers agree."""
-    import numba
+def test_run_batch_covers_every_robot_once_and_small_batches_stay_on_the_calling_thread():
+    """run_batch splits robots 0..n-1 into ranges that cover each robot exactly once; below
+    SERIAL_BATCH robots it runs one range on the calling thread, above it several threads
+    take ranges; and the numbers of a small and a large batch agree bitwise."""
+    import threading
 
-    from asym_biped_env._jit import JIT_ENABLED, SERIAL_BATCH, batch_threads
+    from asym_biped_env._jit import JIT_ENABLED, SERIAL_BATCH, batch_thread_count, run_batch
 
-    before = numba.get_num_threads()
-    with batch_threads(SERIAL_BATCH - 1):
-        assert numba.get_num_threads() == (1 if JIT_ENABLED else before)
-    assert numba.get_num_threads() == before
-    with batch_threads(SERIAL_BATCH):
-        assert numba.get_num_threads() == before
+    calls: list[tuple[int, int, int]] = []
+
+    def record(first, last, out):
+        calls.append((int(first), int(last), threading.get_ident()))
+        out[first:last] += 1
+
+    for n in (1, SERIAL_BATCH - 1, SERIAL_BATCH, 5 * SERIAL_BATCH + 3):
+        calls.clear()
+        out = np.zeros(n, dtype=np.int64)
+        run_batch(record, n, out)
+        np.testing.assert_array_equal(out, 1)
+        if n < SERIAL_BATCH or not JIT_ENABLED or batch_thread_count() == 1:
+            assert calls == [(0, n, threading.get_ident())]
+        else:
+            assert len(calls) > 1 and len({ident for _, _, ident in calls}) > 1, calls
     model = BipedModel()
     q = np.random.default_rng(3).uniform(-0.5, 0.5, (SERIAL_BATCH + 5, 8))
     small, large = model.points_and_jacobians(q[:3], 1), model.points_and_jacobians(q, 1)

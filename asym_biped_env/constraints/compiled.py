@@ -182,7 +182,7 @@ def _add_hs(theta, robot, out):
         out[2, j] += beta * second
 
 
-@jit(inline=True)
+@jit
 def phi_rows(theta, robot, bezier, hc, N, roll_breaks, roll_coeffs, roll_ends, uses_roll, out):
     """phi(theta), phi'(theta), phi''(theta) of one robot into out (3, 6)."""
     out[:, :] = 0.0

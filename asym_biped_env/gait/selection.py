@@ -29,7 +29,6 @@ from asym_biped_env.constraints.outputs import (
 )
 from asym_biped_env.coordinates import N_Q, N_U, Stance, theta_of
 from asym_biped_env.hybrid.step import StepOptions, simulate_steps
-from asym_biped_env.motion import output_jacobian_times
 
 __all__ = ["CANDIDATE_SELECTIONS", "decoupling_along_orbit", "decoupling_profile", "decoupling_collapse",
            "rank_output_selections", "format_ranking"]
@@ -94,10 +93,10 @@ def decoupling_profile(gait: Gait, selection, stance, record_dt: float = 5e-4) -
     D, H = model.dynamics(q, dq, stance)
     X = np.linalg.solve(D, np.concatenate([np.broadcast_to(model.actuation_matrix, (len(q), N_Q, N_U)),
                                            H[:, :, None]], axis=2))
-    A, JX = np.empty((len(q), N_U, N_U)), np.empty((N_U, N_U + 1))
-    for k in range(len(q)):
-        output_jacobian_times(X[k], outputs.N, (dq[k, 2:] + outputs.N * dq[k, 1]) / dtheta[k], JX)
-        A[k] = outputs.M13 @ JX[:, :N_U]
+    dphi = (dq[:, 2:] + outputs.N * dq[:, 1:2]) / dtheta[:, None]
+    # J X for J = d ytil / dq (motion.output_jacobian_times, batched)
+    JX = X[:, 2:] + outputs.N[:, None] * X[:, 1:2] + dphi[:, :, None] * (X[:, 0:1] + 0.5 * X[:, 2:3])
+    A = outputs.M13 @ JX[:, :, :N_U]
     return {"s": trajectory["s"], "sigma": np.linalg.svd(A, compute_uv=False)[:, -1], "det": np.linalg.det(A),
             "roll_rate": dq[:, 1] / dtheta}
 

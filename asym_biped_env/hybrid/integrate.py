@@ -195,25 +195,33 @@ def _views(memory, d):
     return K, q, F, x, f, x_new, f_new, tmp
 
 
-def make_event_integrator(rhs, event, accept, limit_step):
-    """The compiled integrator of one system (see the module docstring).
+@jit(inline=True)
+def _record(F, x, t, h, t_stop, record_dt, record_t, record_x, n_record, tmp):
+    """Samples of the grid k record_dt within (t, t_stop] on the dense output of the
+    step (t, t + h]."""
+    while h > 0.0 and n_record < record_t.size:
+        t_k = n_record * record_dt
+        if t_k > t_stop:
+            break
+        _dense_value(F, x, (t_k - t) / h, tmp)
+        n_record = _append(t_k, tmp, record_t, record_x, n_record)
+    return n_record
 
-    Returns ``integrate(x0, p, settings, memory, x_event, record_t, record_x)`` ->
-    ``(status, t_end, n_rhs, integral, n_record)``: ``status`` REACHED_EVENT with the event
-    state in ``x_event`` at time ``t_end``, or the code that stopped it (at ``t_end``);
-    ``integral`` of the integrand up to ``t_end``; ``n_record`` samples written to
-    ``record_t`` / ``record_x`` (their length bounds the recording). ``memory`` holds
-    :func:`memory_size` floats of work memory and must outlive the call.
-    """
 
-    @jit
-    def rhs_once(x, p, f):
-        """The right-hand side as a function of its own, for the evaluations outside the
-        stage loop (one in twelve): each call site that inlines it costs about 10 s of the
-        first compile and gains nothing measurable."""
-        return rhs(x, p, f)
+@jit(inline=True)
+def _append(t, x, record_t, record_x, n_record):
+    """One more recorded sample (the initial, event or failure point), if there is room."""
+    if n_record < record_t.size:
+        record_t[n_record] = t
+        record_x[n_record, :] = x
+        n_record += 1
+    return n_record
 
-    @jit
+
+def _make_stages(rhs):
+    """The stage evaluations of a system's steps: (DOP853 step, RK4 step, dense output)."""
+
+    @jit(inline=True)
     def tableau_stages(x, h, p, K, q, first, stop, tmp):
         """Stages first..stop-1 of the DOP853 tableau into K, their integrands into q; the
         first non-zero rhs status, or 0."""
@@ -225,7 +233,7 @@ def make_event_integrator(rhs, event, accept, limit_step):
                 return status
         return 0
 
-    @jit
+    @jit(inline=True)
     def stages_dop853(x, f, h, p, K, q, x_new, tmp):
         """Stages 1..11 into K (stage 0 is f) and the order-8 solution; the rhs status."""
         K[0, :] = f
@@ -234,7 +242,7 @@ def make_event_integrator(rhs, event, accept, limit_step):
             _combine(x, h, B, K, N_STAGES, x_new)
         return status
 
-    @jit
+    @jit(inline=True)
     def stages_rk4(x, f, h, p, K, q, x_new, tmp):
         """The classical RK4 step: stages k2..k4 into K[1..3], the solution into x_new."""
         K[0, :] = f
@@ -242,7 +250,7 @@ def make_event_integrator(rhs, event, accept, limit_step):
             frac = 1.0 if s == 3 else 0.5
             for i in range(x.size):
                 tmp[i] = x[i] + frac * h * K[s - 1, i]
-            status, integrand = rhs_once(tmp, p, K[s])
+            status, integrand = rhs(tmp, p, K[s])
             q[s] = integrand
             if status != 0:
                 return status
@@ -250,7 +258,7 @@ def make_event_integrator(rhs, event, accept, limit_step):
             x_new[i] = x[i] + (h / 6.0) * (K[0, i] + 2.0 * K[1, i] + 2.0 * K[2, i] + K[3, i])
         return 0
 
-    @jit
+    @jit(inline=True)
     def dense_rows(x, f, x_new, f_new, h, p, K, q, fixed, F, tmp):
         """Fill F with the step's dense output; the 3 extra DOP853 stages are evaluated here."""
         if fixed:
@@ -262,7 +270,13 @@ def make_event_integrator(rhs, event, accept, limit_step):
             _dense_coefficients(x, x_new, f_new, K, h, F)
         return status
 
-    @jit
+    return stages_dop853, stages_rk4, dense_rows
+
+
+def _make_locate(event):
+    """The location of a system's event on a step's dense output."""
+
+    @jit(inline=True)
     def locate(F, x, g0, g1, p, out):
         """tau in [0, 1] where g on the dense output vanishes (Illinois); out = x(tau)."""
         lo, hi, g_lo, g_hi = 0.0, 1.0, g0, g1
@@ -287,28 +301,13 @@ def make_event_integrator(rhs, event, accept, limit_step):
         _dense_value(F, x, tau, out)
         return tau
 
-    @jit
-    def record(F, x, t, h, t_stop, record_dt, record_t, record_x, n_record, tmp):
-        """Samples of the grid k record_dt within (t, t_stop] on the dense output of the
-        step (t, t + h]."""
-        while h > 0.0 and n_record < record_t.size:
-            t_k = n_record * record_dt
-            if t_k > t_stop:
-                break
-            _dense_value(F, x, (t_k - t) / h, tmp)
-            n_record = append(t_k, tmp, record_t, record_x, n_record)
-        return n_record
+    return locate
 
-    @jit
-    def append(t, x, record_t, record_x, n_record):
-        """One more recorded sample (the initial, event or failure point), if there is room."""
-        if n_record < record_t.size:
-            record_t[n_record] = t
-            record_x[n_record, :] = x
-            n_record += 1
-        return n_record
 
-    @jit
+def _make_attempt(rhs, stages_dop853, stages_rk4):
+    """One step of a system, retried with smaller steps until its error estimate accepts it."""
+
+    @jit(inline=True)
     def attempt(x, f, h, p, K, q, x_new, f_new, fixed, rtol, atol, tmp):
         """One step from x, retried with a smaller h while the error estimate rejects it.
         Returns (status, h taken, error norm, rhs evaluations, integrand at x_new, rejected)."""
@@ -322,7 +321,7 @@ def make_event_integrator(rhs, event, accept, limit_step):
                 n_rhs += N_STAGES - 1
             q_new = 0.0
             if status == 0:
-                status, q_new = rhs_once(x_new, p, f_new)
+                status, q_new = rhs(x_new, p, f_new)
                 n_rhs += 1
             if fixed:
                 err = 0.0 if status == 0 else np.inf
@@ -335,17 +334,40 @@ def make_event_integrator(rhs, event, accept, limit_step):
             h = max(h * max(0.2, 0.9 * err ** (-1.0 / ORDER)), H_MIN)
             rejected = True
 
-    @jit
+    return attempt
+
+
+def _make_finish(rhs, accept, locate):
+    """The end of a system's integration at its event inside a step."""
+
+    @jit(inline=True)
     def finish_at_event(F, x, f, t, h, g_prev, g_new, p, q, q_new, step_integral, fixed, x_event, f_event):
         """Locate the event in the step, accept its point; (status, t_event, partial integral)."""
         tau = locate(F, x, g_prev, g_new, p, x_event)
         partial = _partial_integral(q, q_new, step_integral, h, tau, fixed)
-        status, _ = rhs_once(x_event, p, f_event)  # the event point is accepted like the others
+        status, _ = rhs(x_event, p, f_event)  # the event point is accepted like the others
         if status == 0:
             status = accept(t + tau * h, x, f, x_event, f_event, tau * h, p)
         return (status if status != 0 else REACHED_EVENT), t + tau * h, partial
 
-    @jit
+    return finish_at_event
+
+
+def make_event_integrator(rhs, event, accept, limit_step):
+    """The compiled integrator of one system (see the module docstring).
+
+    Returns ``integrate(x0, p, settings, memory, x_event, record_t, record_x)`` ->
+    ``(status, t_end, n_rhs, integral, n_record)``: ``status`` REACHED_EVENT with the event
+    state in ``x_event`` at time ``t_end``, or the code that stopped it (at ``t_end``);
+    ``integral`` of the integrand up to ``t_end``; ``n_record`` samples written to
+    ``record_t`` / ``record_x`` (their length bounds the recording). ``memory`` holds
+    :func:`memory_size` floats of work memory and must outlive the call.
+    """
+    stages_dop853, stages_rk4, dense_rows = _make_stages(rhs)
+    attempt = _make_attempt(rhs, stages_dop853, stages_rk4)
+    finish_at_event = _make_finish(rhs, accept, _make_locate(event))
+
+    @jit(inline=True)
     def integrate(x0, p, settings, memory, x_event, record_t, record_x):
         d = x0.size
         t_max, rtol, atol = settings[T_MAX], settings[RTOL], settings[ATOL]
@@ -356,11 +378,11 @@ def make_event_integrator(rhs, event, accept, limit_step):
         q[:] = 0.0
         F[:, :] = 0.0
         x[:] = x0
-        status, integrand = rhs_once(x, p, f)
+        status, integrand = rhs(x, p, f)
         q[0] = integrand
         n_rhs, n_record, integral, t = 1, 0, 0.0, 0.0
         if record_dt > 0.0:
-            n_record = append(0.0, x, record_t, record_x, 0)
+            n_record = _append(0.0, x, record_t, record_x, 0)
         if status == 0:
             status = accept(0.0, x, f, x, f, 0.0, p)
         if status != 0:
@@ -388,19 +410,19 @@ def make_event_integrator(rhs, event, accept, limit_step):
                 status, t_event, partial = finish_at_event(F, x, f, t, h, g_prev, g_new, p, q, q_new, step_integral,
                                                            fixed, x_event, f_new)
                 if record_dt > 0.0:
-                    n_record = record(F, x, t, h, t_event, record_dt, record_t, record_x, n_record, tmp)
-                    n_record = append(t_event, x_event, record_t, record_x, n_record)
+                    n_record = _record(F, x, t, h, t_event, record_dt, record_t, record_x, n_record, tmp)
+                    n_record = _append(t_event, x_event, record_t, record_x, n_record)
                 return status, t_event, n_rhs + 1, integral + partial, n_record
             if record_dt > 0.0:
-                n_record = record(F, x, t, h, t + h, record_dt, record_t, record_x, n_record, tmp)
+                n_record = _record(F, x, t, h, t + h, record_dt, record_t, record_x, n_record, tmp)
                 if not fixed:  # the dense output's stages came after x_new's evaluation
-                    rhs_once(x_new, p, f_new)
+                    rhs(x_new, p, f_new)
                     n_rhs += 1
             integral += step_integral
             status = accept(t + h, x, f, x_new, f_new, h, p)
             if status != 0:
                 if record_dt > 0.0:  # the point that failed closes the record
-                    n_record = append(t + h, x_new, record_t, record_x, n_record)
+                    n_record = _append(t + h, x_new, record_t, record_x, n_record)
                 return status, t + h, n_rhs, integral, n_record
             t += h
             x[:] = x_new

@@ -5,10 +5,11 @@ A step starts from the post-impact state ``x+`` of phase v, with ``h_c`` fitted 
 2-DOF zero dynamics (exact on the manifold), and ``"full"``, the 16-dim closed loop under the
 inner loop of Eq. 25.
 
-The step is one compiled kernel per robot (``systems.py`` + ``integrate.py``): DOP853 with
-its own adaptive step size, the guard located on its dense output, the validity figures
-taken at every accepted point (at most ``max_step`` apart). A batch of robots is a parallel
-loop over those kernels, so robots never share a step size and a failure stays with its
+The step is one compiled kernel per mode (``systems.py`` + ``integrate.py``), a loop over a
+range of robots, each with DOP853 at its own adaptive step size, the guard located on its
+dense output, the validity figures taken at every accepted point (at most ``max_step``
+apart). A large batch runs the kernel on several threads at once, each on its own range of
+robots (``_jit.run_batch``), so robots never share a step size and a failure stays with its
 robot. The kernel ends with the impact map at ``x^-`` (Eq. 5 and the relabeling), which
 gives the next step's ``x+``, and its checks (impulse inside the friction cone, lift-off).
 A physical failure is a result (``StepResult.failure``), never an exception.
@@ -26,7 +27,7 @@ from typing import Generic, NamedTuple, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
-from asym_biped_env._jit import jit, prange
+from asym_biped_env._jit import BOOL, F8, I8, f8, i8, jit, named_tuple, run_batch, signature
 from asym_biped_env.constraints.compiled import fit_hc, pack_constraint, pack_phase
 from asym_biped_env.constraints.virtual import OFF_ORBIT_RULES, PhaseSpec, StepConstraint
 from asym_biped_env.coordinates import N_Q, N_U, Stance, section_coordinates, theta_of
@@ -187,7 +188,6 @@ class ImpactArrays(NamedTuple):
         return cls(*(np.full((n, *shape), np.nan) for shape in ((N_Q,), (N_Q,), (4,), (N_Q + 4,), (), ())))
 
 
-_integrate = make_event_integrator(systems.phase_rhs, systems.guard, systems.accept_point, systems.limit_step)
 # Each robot's work memory, one row of the kernels' ``work``: its PhaseParams' arrays, then
 # the integrator's.
 WORK_SIZE = systems.N_WORK + memory_size(2 * N_Q)
@@ -199,13 +199,13 @@ def _row(a, r):
     return a[r % a.shape[0]]
 
 
-# The kernels' arguments, in this order (flat: parallel loops take no tuples of arrays).
+# The step kernels' arguments, in this order.
 KERNEL_ARGS = ("mode", "x0", "robot", "bezier", "hc", "N", "M13", "roll_breaks", "roll_coeffs", "roll_ends",
                "uses_roll", "monitor_N", "monitor_M13", "has_monitor", "mass_k", "points_k", "sqrt_m", "masses",
                "limits", "settings", "stats", "q_plus", "dq_plus", "hc_fraction")
 
 
-@jit
+@jit(inline=True)
 def _impact(r, q_minus, dq_minus, points_k, masses, mu, points, impact):
     """Eq. (5) and the relabeling at robot r's pre-impact state, into its row of ``impact``
     (q+, dq+, impulse, dq_e+, heading, step length; ``IMPACT_FIELDS``); its status."""
@@ -223,73 +223,64 @@ def _impact(r, q_minus, dq_minus, points_k, masses, mu, points, impact):
     return REACHED_EVENT
 
 
-@jit
-def _step_robot(r, mode, x0, robot, bezier, hc, N, M13, roll_breaks, roll_coeffs, roll_ends, uses_roll, monitor_N,
-                monitor_M13, has_monitor, mass_k, points_k, sqrt_m, masses, limits, settings, stats, q_plus, dq_plus,
-                hc_fraction, x_event, q_minus, dq_minus, work, status, t_end, n_rhs, effort, impact):
-    """The step of robot r of a batch, with its own adaptive step size, then its impact.
-    Arrays with one row (bezier, monitor, model constants) are shared by all robots; row r of
-    ``work`` (n, WORK_SIZE) is the robot's work memory, which its borrowed PhaseParams view."""
-    p = systems.phase_params(mode, robot[r], _row(bezier, r), hc[r], N, M13, roll_breaks, roll_coeffs, roll_ends,
-                             uses_roll, _row(monitor_N, r), _row(monitor_M13, r), has_monitor, _row(mass_k, r),
-                             _row(points_k, r), _row(sqrt_m, r), limits, stats[r], work[r, :systems.N_WORK])
-    if hc_fraction > 0.0:
-        fit_hc(q_plus[r], dq_plus[r], p.robot, p.bezier, p.hc, N, roll_breaks, roll_coeffs, roll_ends, uses_roll,
-               hc_fraction, p.phi3)
-    st, t, count, integral, _ = _integrate(x0[r], p, settings, work[r, systems.N_WORK:], x_event[r], np.empty(0),
-                                           np.empty((0, 1)))
-    t_end[r], n_rhs[r], effort[r] = t, count, integral
-    if st == REACHED_EVENT:
-        systems.configuration(x_event[r], p, p.phi3, q_minus[r], dq_minus[r], p.Y)
-        st = _impact(r, q_minus[r], dq_minus[r], p.points_k, _row(masses, r), limits[systems.MU], p.points, impact)
-    status[r] = st
+# The step kernel's signature, argument by argument (KERNEL_ARGS, then the outputs).
+IMPACT_TYPE = named_tuple(ImpactArrays, f8(2), f8(2), f8(2), f8(2), f8(1), f8(1))
+STEP_SIGNATURE = signature(
+    I8, I8,  # first, last: the robots of this call
+    I8, f8(2), f8(2), f8(3), f8(3), f8(1), f8(2), f8(1), f8(2), f8(1), BOOL,  # mode .. uses_roll
+    f8(2), f8(3), BOOL, f8(2), f8(2), f8(2), f8(2),  # monitor_N .. masses
+    f8(1), f8(1), f8(2), f8(2), f8(2), F8,  # limits .. hc_fraction
+    f8(2), f8(2), f8(2), f8(2), i8(1), f8(1), i8(1), f8(1), IMPACT_TYPE,  # x_event .. impact
+    f8(1), f8(2), f8(2), i8(1))  # record_t, record_x, witness, n_record
 
 
-@jit(parallel=True)
-def _step_parallel(mode, x0, robot, bezier, hc, N, M13, roll_breaks, roll_coeffs, roll_ends, uses_roll, monitor_N,
-                   monitor_M13, has_monitor, mass_k, points_k, sqrt_m, masses, limits, settings, stats, q_plus, dq_plus,
-                   hc_fraction, x_event, q_minus, dq_minus, work, status, t_end, n_rhs, effort, impact):
-    """Every robot's step, in parallel over the cores."""
-    for r in prange(x0.shape[0]):
-        _step_robot(r, mode, x0, robot, bezier, hc, N, M13, roll_breaks, roll_coeffs, roll_ends, uses_roll,
-                    monitor_N, monitor_M13, has_monitor, mass_k, points_k, sqrt_m, masses, limits, settings, stats,
-                    q_plus, dq_plus, hc_fraction, x_event, q_minus, dq_minus, work, status, t_end, n_rhs, effort,
-                    impact)
+def _make_step_kernel(rhs, cost: float):
+    """The step kernel of one phase system (``rhs``: systems.zero_dynamics_rhs or
+    systems.full_order_rhs), with its own event integrator: each mode compiles only its own."""
+    integrate = make_event_integrator(rhs, systems.guard, systems.accept_point, systems.limit_step)
+
+    @jit(signature=STEP_SIGNATURE, cost=cost)
+    def step_robots(first, last, mode, x0, robot, bezier, hc, N, M13, roll_breaks, roll_coeffs, roll_ends,
+                    uses_roll, monitor_N, monitor_M13, has_monitor, mass_k, points_k, sqrt_m, masses, limits,
+                    settings, stats, q_plus, dq_plus, hc_fraction, x_event, q_minus, dq_minus, work, status, t_end,
+                    n_rhs, effort, impact, record_t, record_x, witness, n_record):
+        """The step of each robot r in first..last-1, with its own adaptive step size, then its
+        impact (a batch runs this on several threads at once, each on its own range of robots:
+        ``_jit.run_batch``).
+
+        Arrays with one row (bezier, monitor, model constants) are shared by all robots; row r
+        of ``work`` (n, WORK_SIZE) is the robot's work memory, which its borrowed PhaseParams
+        view. A robot alone in its batch may record its trajectory and witnesses into record_t
+        / record_x / witness (their length bounds the recording; length 0 records nothing):
+        n_record[0] samples."""
+        for r in range(first, last):
+            p = systems.phase_params(mode, robot[r], _row(bezier, r), hc[r], N, M13, roll_breaks, roll_coeffs,
+                                     roll_ends, uses_roll, _row(monitor_N, r), _row(monitor_M13, r), has_monitor,
+                                     _row(mass_k, r), _row(points_k, r), _row(sqrt_m, r), limits, stats[r],
+                                     work[r, :systems.N_WORK])
+            if hc_fraction > 0.0:
+                fit_hc(q_plus[r], dq_plus[r], p.robot, p.bezier, p.hc, N, roll_breaks, roll_coeffs, roll_ends,
+                       uses_roll, hc_fraction, p.phi3)
+            st, t, count, integral, recorded = integrate(x0[r], p, settings, work[r, systems.N_WORK:], x_event[r],
+                                                          record_t, record_x)
+            t_end[r], n_rhs[r], effort[r] = t, count, integral
+            for k in range(recorded):  # the witnesses of each sample, from its own evaluation
+                f = p.x[:x0.shape[1]]
+                if rhs(record_x[k], p, f)[0] == 0:
+                    systems.evaluated_witnesses(f, p, witness[k])
+            n_record[0] += recorded
+            if st == REACHED_EVENT:
+                systems.configuration(x_event[r], p, p.phi3, q_minus[r], dq_minus[r], p.Y)
+                st = _impact(r, q_minus[r], dq_minus[r], p.points_k, _row(masses, r), limits[systems.MU], p.points,
+                             impact)
+            status[r] = st
+
+    return step_robots
 
 
-@jit
-def _step_serial(mode, x0, robot, bezier, hc, N, M13, roll_breaks, roll_coeffs, roll_ends, uses_roll, monitor_N,
-                 monitor_M13, has_monitor, mass_k, points_k, sqrt_m, masses, limits, settings, stats, q_plus, dq_plus,
-                 hc_fraction, x_event, q_minus, dq_minus, work, status, t_end, n_rhs, effort, impact):
-    """Every robot's step in turn (one robot: no thread start-up)."""
-    for r in range(x0.shape[0]):
-        _step_robot(r, mode, x0, robot, bezier, hc, N, M13, roll_breaks, roll_coeffs, roll_ends, uses_roll,
-                    monitor_N, monitor_M13, has_monitor, mass_k, points_k, sqrt_m, masses, limits, settings, stats,
-                    q_plus, dq_plus, hc_fraction, x_event, q_minus, dq_minus, work, status, t_end, n_rhs, effort,
-                    impact)
-
-
-@jit
-def _step_recorded(mode, x0, robot, bezier, hc, N, M13, roll_breaks, roll_coeffs, roll_ends, uses_roll, monitor_N,
-                   monitor_M13, has_monitor, mass_k, points_k, sqrt_m, masses, limits, settings, stats, q_plus, dq_plus,
-                   hc_fraction, x_event, q_minus, dq_minus, work, impact, record_t, record_x, witness):
-    """One robot's step with its trajectory sampled on the dense output, the witnesses
-    (``systems.WITNESS``) at every sample, and its impact. Returns (status, t_end, n_rhs,
-    effort, n_record)."""
-    p = systems.phase_params(mode, robot[0], bezier[0], hc[0], N, M13, roll_breaks, roll_coeffs, roll_ends,
-                             uses_roll, monitor_N[0], monitor_M13[0], has_monitor, mass_k[0], points_k[0], sqrt_m[0],
-                             limits, stats[0], work[0, :systems.N_WORK])
-    if hc_fraction > 0.0:
-        fit_hc(q_plus[0], dq_plus[0], p.robot, p.bezier, p.hc, N, roll_breaks, roll_coeffs, roll_ends, uses_roll,
-               hc_fraction, p.phi3)
-    st, t, count, integral, n_record = _integrate(x0[0], p, settings, work[0, systems.N_WORK:], x_event[0], record_t,
-                                                  record_x)
-    for k in range(n_record):
-        systems.witnesses(record_x[k], p, witness[k])
-    if st == REACHED_EVENT:
-        systems.configuration(x_event[0], p, p.phi3, q_minus[0], dq_minus[0], p.Y)
-        st = _impact(0, q_minus[0], dq_minus[0], p.points_k, masses[0], limits[systems.MU], p.points, impact)
-    return st, t, count, integral, n_record
+# The step kernels by mode (MODES), with their compile costs (s, on one core; measured).
+_STEP_KERNELS = (_make_step_kernel(systems.zero_dynamics_rhs, cost=80.0),
+                 _make_step_kernel(systems.full_order_rhs, cost=80.0))
 
 
 # ------------------------------------------------------------------------ the Python side
@@ -326,7 +317,7 @@ def _kernel_args(model: BipedModel | Sequence[BipedModel], phase: PhaseSpec, q_p
     return (MODES.index(mode), packed.robot, packed.bezier, packed.hc, packed.N, packed.M13, packed.roll_breaks,
             packed.roll_coeffs, packed.roll_ends, packed.uses_roll, mon_N, mon_M13, has_monitor, mass_k, points_k,
             sqrt_m, masses, options.limits(phase.stance), options.settings(mode), systems.initial_stats(n),
-            np.ascontiguousarray(q_plus), np.ascontiguousarray(dq_plus), hc_fraction)
+            np.ascontiguousarray(q_plus), np.ascontiguousarray(dq_plus), float(hc_fraction))
 
 
 def _failure(status: int) -> str | None:
@@ -366,23 +357,17 @@ def _run(args: tuple, x0: NDArray, record: bool, t_max: float, record_dt: float)
     q_minus, dq_minus = np.full((n, N_Q), np.nan), np.full((n, N_Q), np.nan)
     impact = ImpactArrays.empty(n)
     work = np.empty((n, WORK_SIZE))
-    if not record:
-        status, t_end = np.zeros(n, dtype=np.int64), np.zeros(n)
-        n_rhs, effort = np.zeros(n, dtype=np.int64), np.zeros(n)
-        kernel = _step_serial if n == 1 else _step_parallel
-        # one packed tuple: mypy cannot place positional arguments after a *args of unknown length
-        kernel(*(*args, x_event, q_minus, dq_minus, work, status, t_end, n_rhs, effort, impact))
-        trajectory = None
-    else:
-        size = int(t_max / record_dt) + 3
-        record_t, record_x = np.zeros(size), np.zeros((size, d))
-        witness = np.zeros((size, len(systems.WITNESS)))
-        st, t, count, integral, n_record = _step_recorded(*(*args, x_event, q_minus, dq_minus, work, impact,
-                                                            record_t, record_x, witness))
-        status, t_end = np.array([st]), np.array([t])
-        n_rhs, effort = np.array([count]), np.array([integral])
-        w = witness[:n_record]
-        trajectory = {"t": record_t[:n_record].copy(), "q": w[:, 0:8].copy(), "dq": w[:, 8:16].copy(),
+    status, t_end = np.zeros(n, dtype=np.int64), np.zeros(n)
+    n_rhs, effort = np.zeros(n, dtype=np.int64), np.zeros(n)
+    size = int(t_max / record_dt) + 3 if record else 0
+    record_t, record_x = np.zeros(size), np.zeros((size, d))
+    witness, n_record = np.zeros((size, len(systems.WITNESS))), np.zeros(1, dtype=np.int64)
+    run_batch(_STEP_KERNELS[args[0]], n, *args, x_event, q_minus, dq_minus, work, status, t_end, n_rhs, effort, impact,
+              record_t, record_x, witness, n_record)
+    trajectory = None
+    if record:
+        w = witness[:n_record[0]]
+        trajectory = {"t": record_t[:n_record[0]].copy(), "q": w[:, 0:8].copy(), "dq": w[:, 8:16].copy(),
                       "ddq": w[:, 16:24].copy(), "u": w[:, 24:30].copy(), "grf": w[:, 30:33].copy(),
                       "s": w[:, systems.W_S].copy(), "decoupling_sigma": w[:, systems.W_SIGMA].copy(),
                       "monitor_decoupling_sigma": w[:, systems.W_MONITOR].copy()}

@@ -40,8 +40,8 @@ from asym_biped_env.motion import (
 )
 
 __all__ = ["HZD", "FULL", "PhaseParams", "FAILURE_REASONS", "LIMITS", "STATS", "WITNESS",
-           "zero_dynamics_rhs", "full_order_rhs", "phase_rhs", "guard", "accept_point", "limit_step",
-           "witnesses", "configuration", "initial_stats", "phase_params", "N_WORK"]
+           "zero_dynamics_rhs", "full_order_rhs", "guard", "accept_point", "limit_step", "evaluated_witnesses",
+           "configuration", "initial_stats", "phase_params", "N_WORK"]
 
 HZD, FULL = 0, 1
 N_ROWS, N_COLS = 15, N_Q + 1  # mass rows: (xyz, mass) x [J | bias]
@@ -262,7 +262,7 @@ def _zero_dynamics(x, f, robot, bezier, hc, N, roll_breaks, roll_coeffs, roll_en
     return ok
 
 
-@jit(inline=True)
+@jit
 def zero_dynamics_rhs(x, p, f):
     """d/dt (theta, q2, dtheta, dq2); the integrand is |u|^2."""
     ok = _zero_dynamics(x, f, p.robot, p.bezier, p.hc, p.N, p.roll_breaks, p.roll_coeffs, p.roll_ends, p.uses_roll,
@@ -294,19 +294,12 @@ def _full_order_terms(x, p, f):
                        p.u, p.ddq, p.work)
 
 
-@jit(inline=True)
+@jit
 def full_order_rhs(x, p, f):
     """d/dt [q, dq] under the inner loop; the integrand is |u|^2."""
     if not _full_order_terms(x, p, f):
         return (SINGULAR_DECOUPLING if np.all(np.isfinite(x)) else SOLVER_FAILURE), 0.0
     return 0, _squared_norm(p.u)
-
-
-@jit(inline=True)
-def phase_rhs(x, p, f):
-    if p.mode == HZD:
-        return zero_dynamics_rhs(x, p, f)
-    return full_order_rhs(x, p, f)
 
 
 # --------------------------------------------------------------------------------- guard
@@ -430,8 +423,8 @@ def _full_order_witnesses(p, w):
     return True
 
 
-@jit(inline=True)
-def _evaluated_witnesses(f, p, w):
+@jit
+def evaluated_witnesses(f, p, w):
     """All witnesses of the point whose right-hand side f was evaluated last; False if its
     decoupling system is singular."""
     ok = _zero_dynamics_witnesses(f, p, w) if p.mode == HZD else _full_order_witnesses(p, w)
@@ -442,16 +435,6 @@ def _evaluated_witnesses(f, p, w):
     w[W_DTHETA] = phase_variable(dq)
     w[W_S] = _progress(q, p.robot)
     return ok
-
-
-@jit
-def witnesses(x, p, w):
-    """All witnesses of a state x into w (len(WITNESS),); False if its system is singular."""
-    f = p.x[:x.size] if p.mode == FULL else p.x[:4]
-    status, _ = phase_rhs(x, p, f)
-    if status != 0:
-        return False
-    return _evaluated_witnesses(f, p, w)
 
 
 # ------------------------------------------------------------------------ accepted points
@@ -552,7 +535,7 @@ def accept_point(t, x_prev, f_prev, x, f, h, p):
     """The integrator's accepted point, whose right-hand side f was evaluated last:
     witnesses, running figures, checks."""
     w = p.w
-    if not _evaluated_witnesses(f, p, w):
+    if not evaluated_witnesses(f, p, w):
         return SOLVER_FAILURE
     if h > 0.0:
         _between_samples(x_prev, f_prev, x, f, h, p, w)

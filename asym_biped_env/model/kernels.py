@@ -1,10 +1,11 @@
-"""Compiled kernels of the model: one robot, and parallel loops over robots.
+"""Compiled kernels of the model: one robot, and loops over a range of robots.
 
 Every kernel is ``@jit`` (``asym_biped_env._jit``) and takes plain float64 arrays: the state,
 the phase constants ``k`` of the generated functions (``kinematics.constant_array``), and
 the outputs, which it fills. The one-robot kernels (``*_one``) are what the batch kernels
-(``*_batch``, ``prange`` over robots) run per robot, so a robot gets bitwise the same numbers
-alone or inside any batch. A batch takes the constants of both phases as a table (row 0 left
+(``*_batch``, robots ``first..last-1``, spread over threads by ``_jit.run_batch``) run per
+robot, so a robot gets bitwise the same numbers alone or inside any batch; one robot is a
+batch of one. A batch takes the constants of both phases as a table (row 0 left
 support, row 1 right support) and a phase index per robot (0 / 1), so a mixed-stance batch
 is one call.
 
@@ -34,7 +35,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from asym_biped_env._jit import batch_threads, jit, prange
+from asym_biped_env._jit import I8, f8, i8, jit, run_batch, signature
 from asym_biped_env._linalg import lu_solve
 from asym_biped_env.model import kinematics
 
@@ -126,35 +127,35 @@ def mass_matrix_one(q, k, D):
     _mass_matrix_from_rows(rows, D)
 
 
-@jit(parallel=True)
-def dynamics_batch(q, dq, k_table, phase, D, H):
+@jit(signature=signature(I8, I8, f8(2), f8(2), f8(2), i8(1), f8(3), f8(2)), cost=4.0)
+def dynamics_batch(first, last, q, dq, k_table, phase, D, H):
     """:func:`dynamics_one` for robots q, dq (N, 8); constants ``k_table[phase[n]]``."""
-    for n in prange(q.shape[0]):
+    for n in range(first, last):
         dynamics_one(q[n], dq[n], k_table[phase[n]], D[n], H[n])
 
 
-@jit(parallel=True)
-def mass_matrix_batch(q, k_table, phase, D):
+@jit(signature=signature(I8, I8, f8(2), f8(2), i8(1), f8(3)), cost=3.0)
+def mass_matrix_batch(first, last, q, k_table, phase, D):
     """:func:`mass_matrix_one` for robots q (N, 8)."""
-    for n in prange(q.shape[0]):
+    for n in range(first, last):
         mass_matrix_one(q[n], k_table[phase[n]], D[n])
 
 
 # ============================================================================== kinematics
-@jit(parallel=True)
-def points_jacobians_batch(q, k_table, phase, positions, jacobians):
+@jit(signature=signature(I8, I8, f8(2), f8(2), i8(1), f8(2), f8(2)), cost=4.0)
+def points_jacobians_batch(first, last, q, k_table, phase, positions, jacobians):
     """Points (N, 18) and their Jacobians (N, 144) (flat (6, 3) and (6, 3, 8) per robot)."""
-    for n in prange(q.shape[0]):
+    for n in range(first, last):
         flat = np.empty(POINTS_SIZE)
         points_jacobians(q[n], k_table[phase[n]], flat)
         positions[n, :] = flat[:POSITIONS_SIZE]
         jacobians[n, :] = flat[POSITIONS_SIZE:]
 
 
-@jit(parallel=True)
-def dynamics_terms_batch(q, dq, k_table, phase, positions, jacobians, bias):
+@jit(signature=signature(I8, I8, f8(2), f8(2), f8(2), i8(1), f8(2), f8(2), f8(2)), cost=6.0)
+def dynamics_terms_batch(first, last, q, dq, k_table, phase, positions, jacobians, bias):
     """As :func:`points_jacobians_batch`, and the velocity-product accelerations (N, 18)."""
-    for n in prange(q.shape[0]):
+    for n in range(first, last):
         flat = np.empty(TERMS_SIZE)
         dynamics_terms(q[n], dq[n], k_table[phase[n]], flat)
         positions[n, :] = flat[:POSITIONS_SIZE]
@@ -162,10 +163,10 @@ def dynamics_terms_batch(q, dq, k_table, phase, positions, jacobians, bias):
         bias[n, :] = flat[POINTS_SIZE:]
 
 
-@jit(parallel=True)
-def skeleton_batch(q, k_table, phase, out):
+@jit(signature=signature(I8, I8, f8(2), f8(2), i8(1), f8(2)), cost=1.5)
+def skeleton_batch(first, last, q, k_table, phase, out):
     """Knee, hip, swing hip, swing knee, swing foot, torso end: out (N, 18)."""
-    for n in prange(q.shape[0]):
+    for n in range(first, last):
         skeleton(q[n], k_table[phase[n]], out[n])
 
 
@@ -205,10 +206,10 @@ def relabel_one(q, q_plus):
     return relabel_from_rotation(q, flat[:9], q_plus)
 
 
-@jit(parallel=True)
-def relabel_batch(q, q_plus, heading):
+@jit(signature=signature(I8, I8, f8(2), f8(2), f8(1)), cost=1.5)
+def relabel_batch(first, last, q, q_plus, heading):
     """:func:`relabel_one` for robots q (N, 8)."""
-    for n in prange(q.shape[0]):
+    for n in range(first, last):
         heading[n] = relabel_one(q[n], q_plus[n])
 
 
@@ -339,10 +340,10 @@ def impact_one(q, dq, k_points, masses, q_plus, dq_plus, impulse, dq_extended_pl
                                   q_plus, dq_plus, impulse, dq_extended_plus)
 
 
-@jit(parallel=True)
-def impact_batch(q, dq, k_table, mass_table, phase, q_plus, dq_plus, impulse, dq_extended_plus, heading):
+@jit(signature=signature(I8, I8, f8(2), f8(2), f8(2), f8(2), i8(1), f8(2), f8(2), f8(2), f8(2), f8(1)), cost=10.0)
+def impact_batch(first, last, q, dq, k_table, mass_table, phase, q_plus, dq_plus, impulse, dq_extended_plus, heading):
     """:func:`impact_one` for robots q, dq (N, 8), constants and masses by phase."""
-    for n in prange(q.shape[0]):
+    for n in range(first, last):
         i = phase[n]
         heading[n] = impact_one(q[n], dq[n], k_table[i], mass_table[i],
                                 q_plus[n], dq_plus[n], impulse[n], dq_extended_plus[n])
@@ -392,108 +393,6 @@ def phase_tables(lengths: tuple, masses: tuple, g: float) -> PhaseTables:
 # ========================================================================= the two back ends
 # Both take q, dq of shape (8,) (one robot) or (N, 8), float64, C-contiguous and writeable, and
 # ``phase`` 0 (left support) / 1 (right support), or for a batch an int64 array (N,) of them.
-class CompiledKernels:
-    """The model's kinematics and dynamics from the compiled kernels above."""
-
-    def __init__(self, tables: PhaseTables):
-        self.tables = tables
-        self._mass_k = tuple(tables.mass_rows)  # row views: no indexing on the one-robot path
-        self._point_k = tuple(tables.points)
-        self._skeleton_k = tuple(tables.skeleton)
-        self._masses = tuple(tables.masses)
-
-    @staticmethod
-    def _phases(phase, n: int) -> NDArray[np.int64]:
-        return np.full(n, phase, dtype=np.int64) if isinstance(phase, int) else phase
-
-    def dynamics(self, q, dq, phase):
-        """D (..., 8, 8) and H (..., 8) of Eq. 3."""
-        if q.ndim == 1:
-            D, H = np.empty((N_Q, N_Q)), np.empty(N_Q)
-            dynamics_one(q, dq, self._mass_k[phase], D, H)
-            return D, H
-        n = q.shape[0]
-        D, H = np.empty((n, N_Q, N_Q)), np.empty((n, N_Q))
-        with batch_threads(q.shape[0]):
-            dynamics_batch(q, dq, self.tables.mass_rows, self._phases(phase, n), D, H)
-        return D, H
-
-    def mass_matrix(self, q, phase):
-        """D (..., 8, 8) of Eq. 3."""
-        if q.ndim == 1:
-            D = np.empty((N_Q, N_Q))
-            mass_matrix_one(q, self._mass_k[phase], D)
-            return D
-        D = np.empty((q.shape[0], N_Q, N_Q))
-        with batch_threads(q.shape[0]):
-            mass_matrix_batch(q, self.tables.mass_rows, self._phases(phase, q.shape[0]), D)
-        return D
-
-    def points_jacobians(self, q, phase):
-        """Points (..., 6, 3) and their Jacobians (..., 6, 3, 8)."""
-        if q.ndim == 1:
-            flat = np.empty(POINTS_SIZE)
-            points_jacobians(q, self._point_k[phase], flat)
-            return flat[:POSITIONS_SIZE].reshape(N_POINTS, 3), flat[POSITIONS_SIZE:].reshape(N_POINTS, 3, N_Q)
-        n = q.shape[0]
-        positions, jacobians = np.empty((n, N_POINTS, 3)), np.empty((n, N_POINTS, 3, N_Q))
-        with batch_threads(q.shape[0]):
-            points_jacobians_batch(q, self.tables.points, self._phases(phase, n),
-                                   positions.reshape(n, POSITIONS_SIZE), jacobians.reshape(n, JACOBIANS_SIZE))
-        return positions, jacobians
-
-    def dynamics_terms(self, q, dq, phase):
-        """Points, Jacobians and velocity-product accelerations (d/dt J) dq (..., 6, 3)."""
-        if q.ndim == 1:
-            flat = np.empty(TERMS_SIZE)
-            dynamics_terms(q, dq, self._point_k[phase], flat)
-            return (flat[:POSITIONS_SIZE].reshape(N_POINTS, 3),
-                    flat[POSITIONS_SIZE:POINTS_SIZE].reshape(N_POINTS, 3, N_Q),
-                    flat[POINTS_SIZE:].reshape(N_POINTS, 3))
-        n = q.shape[0]
-        positions, bias = np.empty((n, N_POINTS, 3)), np.empty((n, N_POINTS, 3))
-        jacobians = np.empty((n, N_POINTS, 3, N_Q))
-        with batch_threads(q.shape[0]):
-            dynamics_terms_batch(q, dq, self.tables.points, self._phases(phase, n),
-                                 positions.reshape(n, POSITIONS_SIZE), jacobians.reshape(n, JACOBIANS_SIZE),
-                                 bias.reshape(n, POSITIONS_SIZE))
-        return positions, jacobians, bias
-
-    def skeleton(self, q, phase):
-        """Knee, hip, swing hip, swing knee, swing foot, torso end (..., 6, 3)."""
-        if q.ndim == 1:
-            out = np.empty(SKELETON_SIZE)
-            skeleton(q, self._skeleton_k[phase], out)
-            return out.reshape(SKELETON_SIZE // 3, 3)
-        out = np.empty((q.shape[0], SKELETON_SIZE))
-        with batch_threads(q.shape[0]):
-            skeleton_batch(q, self.tables.skeleton, self._phases(phase, q.shape[0]), out)
-        return out.reshape(q.shape[0], SKELETON_SIZE // 3, 3)
-
-    def relabel(self, q):
-        """q+ (..., 8) and the heading (...,) of Sect. 2.2."""
-        q_plus = np.empty_like(q)
-        if q.ndim == 1:
-            return q_plus, np.float64(relabel_one(q, q_plus))
-        heading = np.empty(q.shape[0])
-        with batch_threads(q.shape[0]):
-            relabel_batch(q, q_plus, heading)
-        return q_plus, heading
-
-    def impact(self, q, dq, phase):
-        """q+, dq+, impulse (..., 4), dq_e+ (..., 12), heading: Eq. 5 and the relabeling."""
-        q_plus, dq_plus = np.empty_like(q), np.empty_like(q)
-        impulse, dq_e = np.empty((*q.shape[:-1], 4)), np.empty((*q.shape[:-1], N_E))
-        if q.ndim == 1:
-            psi = impact_one(q, dq, self._point_k[phase], self._masses[phase], q_plus, dq_plus, impulse, dq_e)
-            return q_plus, dq_plus, impulse, dq_e, np.float64(psi)
-        heading = np.empty(q.shape[0])
-        with batch_threads(q.shape[0]):
-            impact_batch(q, dq, self.tables.points, self.tables.masses, self._phases(phase, q.shape[0]),
-                         q_plus, dq_plus, impulse, dq_e, heading)
-        return q_plus, dq_plus, impulse, dq_e, heading
-
-
 def _one_robot(batch_method):
     """A method on batches (N, 8) that also takes one robot (8,): run it with N = 1."""
     def method(self, q, *args):
@@ -505,6 +404,80 @@ def _one_robot(batch_method):
 
     method.__doc__ = batch_method.__doc__
     return method
+
+
+class CompiledKernels:
+    """The model's kinematics and dynamics from the compiled kernels above: one robot (8,) is a
+    batch of one, so every call runs the same batch kernel."""
+
+    def __init__(self, tables: PhaseTables):
+        self.tables = tables
+
+    @staticmethod
+    def _phases(phase: int | NDArray[np.int64], n: int) -> NDArray[np.int64]:
+        return np.full(n, phase, dtype=np.int64) if isinstance(phase, int) else phase
+
+    @_one_robot
+    def dynamics(self, q: NDArray, dq: NDArray, phase: int | NDArray[np.int64]) -> tuple[NDArray, NDArray]:
+        """D (..., 8, 8) and H (..., 8) of Eq. 3."""
+        n = q.shape[0]
+        D, H = np.empty((n, N_Q, N_Q)), np.empty((n, N_Q))
+        run_batch(dynamics_batch, n, q, dq, self.tables.mass_rows, self._phases(phase, n), D, H)
+        return D, H
+
+    @_one_robot
+    def mass_matrix(self, q: NDArray, phase: int | NDArray[np.int64]) -> NDArray:
+        """D (..., 8, 8) of Eq. 3."""
+        n = q.shape[0]
+        D = np.empty((n, N_Q, N_Q))
+        run_batch(mass_matrix_batch, n, q, self.tables.mass_rows, self._phases(phase, n), D)
+        return D
+
+    @_one_robot
+    def points_jacobians(self, q: NDArray, phase: int | NDArray[np.int64]) -> tuple[NDArray, NDArray]:
+        """Points (..., 6, 3) and their Jacobians (..., 6, 3, 8)."""
+        n = q.shape[0]
+        positions, jacobians = np.empty((n, N_POINTS, 3)), np.empty((n, N_POINTS, 3, N_Q))
+        run_batch(points_jacobians_batch, n, q, self.tables.points, self._phases(phase, n),
+                  positions.reshape(n, POSITIONS_SIZE), jacobians.reshape(n, JACOBIANS_SIZE))
+        return positions, jacobians
+
+    @_one_robot
+    def dynamics_terms(self, q: NDArray, dq: NDArray,
+                       phase: int | NDArray[np.int64]) -> tuple[NDArray, NDArray, NDArray]:
+        """Points, Jacobians and velocity-product accelerations (d/dt J) dq (..., 6, 3)."""
+        n = q.shape[0]
+        positions, bias = np.empty((n, N_POINTS, 3)), np.empty((n, N_POINTS, 3))
+        jacobians = np.empty((n, N_POINTS, 3, N_Q))
+        run_batch(dynamics_terms_batch, n, q, dq, self.tables.points, self._phases(phase, n),
+                  positions.reshape(n, POSITIONS_SIZE), jacobians.reshape(n, JACOBIANS_SIZE),
+                  bias.reshape(n, POSITIONS_SIZE))
+        return positions, jacobians, bias
+
+    @_one_robot
+    def skeleton(self, q: NDArray, phase: int | NDArray[np.int64]) -> NDArray:
+        """Knee, hip, swing hip, swing knee, swing foot, torso end (..., 6, 3)."""
+        n = q.shape[0]
+        out = np.empty((n, SKELETON_SIZE))
+        run_batch(skeleton_batch, n, q, self.tables.skeleton, self._phases(phase, n), out)
+        return out.reshape(n, SKELETON_SIZE // 3, 3)
+
+    @_one_robot
+    def relabel(self, q: NDArray) -> tuple[NDArray, NDArray]:
+        """q+ (..., 8) and the heading (...,) of Sect. 2.2."""
+        q_plus, heading = np.empty_like(q), np.empty(q.shape[0])
+        run_batch(relabel_batch, q.shape[0], q, q_plus, heading)
+        return q_plus, heading
+
+    @_one_robot
+    def impact(self, q: NDArray, dq: NDArray, phase: int | NDArray[np.int64]) -> tuple[NDArray, ...]:
+        """q+, dq+, impulse (..., 4), dq_e+ (..., 12), heading: Eq. 5 and the relabeling."""
+        n = q.shape[0]
+        q_plus, dq_plus = np.empty_like(q), np.empty_like(q)
+        impulse, dq_e, heading = np.empty((n, 4)), np.empty((n, N_E)), np.empty(n)
+        run_batch(impact_batch, n, q, dq, self.tables.points, self.tables.masses, self._phases(phase, n),
+                  q_plus, dq_plus, impulse, dq_e, heading)
+        return q_plus, dq_plus, impulse, dq_e, heading
 
 
 class NumpyKernels:
