@@ -322,6 +322,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 def add_evaluate_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Register ``asym-biped evaluate``."""
+    from training.agents import SHIPPED
+
     p = subparsers.add_parser(
         "evaluate", help="the reference policy vs beta = 0 (and SB3 agents) on the same seeds",
         description="Run the event-based reference policy, beta = 0 and each --agent on the same seeded "
@@ -330,7 +332,7 @@ def add_evaluate_parser(subparsers: argparse._SubParsersAction) -> argparse.Argu
         "results.md and plots to --out.")
     p.add_argument("--agent", nargs="+", action="extend", default=[], metavar="PATH",
                    help="SB3 model.zip or run directory, optionally prefixed by the algorithm (ppo:PATH), or "
-                   "a shipped agent: pretrained:ppo, pretrained:sac, pretrained:residual-ppo")
+                   "a shipped agent: " + ", ".join(f"pretrained:{name}" for name in SHIPPED))
     p.add_argument("--suite", choices=("paper", "quick", "full"), default=None,
                    help="paper (the default): the paper's perturbation only; quick: basin sweep; full: the whole "
                    "suite")
