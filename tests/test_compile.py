@@ -37,9 +37,10 @@ def test_shares_give_every_kernel_to_one_worker_the_largest_first():
 def test_every_entry_kernel_declares_its_one_signature():
     for module in _compile.KERNEL_MODULES:
         __import__(module)
-    names = {k.name for k in _jit.ENTRY_KERNELS}
-    assert {"model.kernels.impact_batch", "model.kernels.dynamics_batch"} <= names
-    assert sum(".step_robots" in n for n in names) == 2  # one step kernel per mode
+    names = [k.name for k in _jit.ENTRY_KERNELS]
+    assert len(set(names)) == len(names), names
+    assert {"model.kernels.impact_batch", "model.kernels.dynamics_batch", "hybrid.step.step_hzd",
+            "hybrid.step.step_full"} <= set(names)  # one step kernel per mode
     assert all(k.signature is not None and k.cost > 0 for k in _jit.ENTRY_KERNELS)
 
 

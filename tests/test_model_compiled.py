@@ -147,9 +147,9 @@ def test_mixed_batch_is_one_kernel_call(monkeypatch):
     calls = []
     original = kernels.dynamics_batch
 
-    def spy(q, dq, k_table, phase, D, H):
+    def spy(first, last, q, dq, k_table, phase, D, H):
         calls.append(phase.copy())
-        return original(q, dq, k_table, phase, D, H)
+        return original(first, last, q, dq, k_table, phase, D, H)
 
     monkeypatch.setattr(kernels, "dynamics_batch", spy)
     stance = np.array([1, 2, 2, 1, 2])
@@ -406,8 +406,10 @@ WARM = """
         model.dynamics(qq, dd, s), model.mass_matrix(qq, s), model.points_and_jacobians(qq, s)
         model.swing_foot_acceleration_bias(qq, dd, s), model.skeleton(qq, s), model.relabel(qq, s)
         model.impact(qq, dd, s)
+    from asym_biped_env._jit import ENTRY_KERNELS
     dispatchers = {f"kernels.{n}": d for n, d in vars(kernels).items() if hasattr(d, "stats")}
     dispatchers.update({f"_generated.{n}": d for n, d in vars(GENERATED).items() if hasattr(d, "stats")})
+    dispatchers.update({k.name: k.dispatcher for k in ENTRY_KERNELS})
     stats = {n: [sum(d.stats.cache_hits.values()), sum(d.stats.cache_misses.values())]
              for n, d in dispatchers.items() if d.signatures}
     json.dump(stats, sys.stdout)
@@ -424,7 +426,9 @@ def test_every_kernel_loads_from_the_disk_cache():
     second = _run(WARM, args=args)
     assert second.returncode == 0, second.stderr
     stats = json.loads(second.stdout)
-    assert "kernels.impact_batch" in stats and "_generated.points_jacobians" in stats, sorted(stats)
+    # the entry kernels load from the cache; the kernels they call are inside them, never loaded
+    assert "kernels.impact_batch" in stats and "model.kernels.dynamics_batch" in stats, sorted(stats)
+    assert "_generated.points_jacobians" not in stats, sorted(stats)
     misses = {name: s for name, s in stats.items() if s[1] or not s[0]}
     assert not misses, f"compiled instead of loaded from the cache (hits, misses): {misses}"
 

@@ -181,7 +181,8 @@ def energy_drift(q0, dq0, stance, horizon=0.05):
         T, V = energies(q, dq, stance)
         E.append(T + V)
         D = MODEL.mass_matrix(q, stance)
-        dT.append(abs(T - 0.5 * dq @ D @ dq) / (0.5 * np.abs(dq) @ np.abs(D) @ np.abs(dq)))
+        scale = 0.5 * np.abs(dq) @ np.abs(D) @ np.abs(dq)  # zero at rest, where T must be exactly 0
+        dT.append(abs(T - 0.5 * dq @ D @ dq) / scale if scale > 0 else abs(T))
     E = np.array(E)
     assert E[0] > 0  # V > 0: the masses are above the stance foot in the whole box
     return np.max(np.abs(E - E[0])) / E[0], max(dT)
