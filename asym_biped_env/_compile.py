@@ -20,6 +20,7 @@ KERNEL_MODULES = ("asym_biped_env.model.kernels", "asym_biped_env.hybrid.step")
 
 def shares(kernels: list[_jit.EntryKernel], workers: int) -> list[list[_jit.EntryKernel]]:
     """The kernels of each worker: the largest costs first, each to the least loaded worker."""
+    out: list[list[_jit.EntryKernel]]
     loads, out = [0.0] * workers, [[] for _ in range(workers)]
     for kernel in sorted(kernels, key=lambda k: -k.cost):
         i = loads.index(min(loads))

@@ -41,6 +41,7 @@ from typing import Any, NamedTuple, TypeVar, cast, overload
 import numba
 import numpy as np
 from numba.extending import intrinsic
+from numpy.typing import NDArray
 
 __all__ = ["jit", "F8", "I8", "BOOL", "f8", "i8", "signature", "named_tuple", "JIT_ENABLED", "cache_directory",
            "ensure_compiled", "compile_kernels", "ENTRY_KERNELS", "EntryKernel", "run_batch", "batch_thread_count",
@@ -162,7 +163,8 @@ def jit(fn: None = None, *, inline: bool = False, signature: Any = None,
         cost: float = 1.0) -> Callable[[_Function], _Function]: ...
 
 
-def jit(fn=None, *, inline=False, signature=None, cost=1.0):
+def jit(fn: Callable[..., Any] | None = None, *, inline: bool = False, signature: Any = None,
+        cost: float = 1.0) -> Any:
     """``numba.njit`` with the project's settings (see the module docstring); ``inline``
     inlines a small helper into its callers at numba's level; ``signature`` (numba types)
     makes an entry kernel, compiled once for exactly those argument types.
@@ -171,7 +173,7 @@ def jit(fn=None, *, inline=False, signature=None, cost=1.0):
     values of its Python source, compiled (a numba ``Dispatcher``) or not (``NUMBA_DISABLE_JIT=1``)."""
     decorate = numba.njit(cache=True, nogil=True, error_model="numpy", inline="always" if inline else "never")
 
-    def register(function):
+    def register(function: Callable[..., Any]) -> Any:  # a numba Dispatcher (or the function, interpreted)
         dispatcher = decorate(function)
         if signature is not None and JIT_ENABLED:
             name = f"{function.__module__.removeprefix('asym_biped_env.')}.{function.__qualname__}"
@@ -188,7 +190,7 @@ def _load(kernel: EntryKernel) -> None:
     kernel.dispatcher.disable_compile()
 
 
-def compile_kernels(kernels: list[EntryKernel], log=None) -> None:
+def compile_kernels(kernels: list[EntryKernel], log: Callable[[str], None] | None = None) -> None:
     """Compile (or load from the cache) each kernel for its signature, with a line per kernel."""
     for kernel in kernels:
         start = time.perf_counter()
@@ -251,9 +253,10 @@ def _lock(file: Any) -> None:
     fcntl.flock(file.fileno(), fcntl.LOCK_EX)
 
 
+# numba's typing and lowering objects (its typing context, array type, LLVM builder) have no static types here
 @intrinsic
-def _borrow(typingctx, array):
-    def codegen(context, builder, signature, args):
+def _borrow(typingctx: Any, array: Any) -> tuple[Any, Callable[..., Any]]:
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
         source = context.make_array(signature.args[0])(context, builder, value=args[0])
         view = context.make_array(signature.return_type)(context, builder)
         context.populate_array(view, data=source.data, shape=source.shape, strides=source.strides,
@@ -263,7 +266,7 @@ def _borrow(typingctx, array):
     return array(array), codegen
 
 
-def _same(array):
+def _same(array: NDArray[Any]) -> NDArray[Any]:
     return array
 
 
@@ -280,14 +283,14 @@ memory alive (interpreted: ``a`` itself)."""
 
 
 @jit(inline=True)
-def cut_vector(memory, start, n):
+def cut_vector(memory: NDArray[np.float64], start: int, n: int) -> tuple[NDArray[np.float64], int]:
     """The view memory[start:start + n] of a work-memory array, borrowed; and the next start."""
     end = start + n
     return borrow(memory[start:end]), end
 
 
 @jit(inline=True)
-def cut_matrix(memory, start, rows, cols):
+def cut_matrix(memory: NDArray[np.float64], start: int, rows: int, cols: int) -> tuple[NDArray[np.float64], int]:
     """The (rows, cols) view of memory[start:], borrowed; and the next start."""
     end = start + rows * cols
     return borrow(memory[start:end].reshape(rows, cols)), end

@@ -17,7 +17,7 @@ StepConstraint fitted in numpy (the Bezier rule).
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import NamedTuple, TypeAlias
 
 import numpy as np
 from numpy.typing import NDArray
@@ -43,6 +43,9 @@ THETA0, INV_SPAN, THETA_PLUS, HC_SPAN, THETA_INI, THETA_F, BETA = range(7)
 N_ROBOT = len(ROBOT)
 HS_B = 657.0 / 80.0  # Eq. (24): the cubic's mid-point coefficient (see virtual.hs_profile)
 
+_Array: TypeAlias = NDArray[np.float64]  # the kernels' arrays, read and written in place
+_Scalars: TypeAlias = float | NDArray[np.float64]  # one value for every robot, or one per robot (n,)
+
 
 class PackedConstraint(NamedTuple):
     """A batch of step constraints as arrays (robots first where marked n)."""
@@ -58,7 +61,7 @@ class PackedConstraint(NamedTuple):
     uses_roll: bool
 
 
-def pack_roll(roll: RollProfile | None):
+def pack_roll(roll: RollProfile | None) -> tuple[_Array, _Array, _Array]:
     """(breaks, coeffs, ends) of a roll profile; a flat zero profile when there is none."""
     if roll is None:
         return np.array([0.0, 1.0]), np.zeros((6, 1)), np.array([0.0, 1.0, 0.0, 0.0, 0.0, 0.0])
@@ -72,8 +75,8 @@ def pack_roll(roll: RollProfile | None):
     return packed
 
 
-def _pack(phase: PhaseSpec, theta0, inv_span, theta_plus, hc_span, beta: NDArray, bezier: NDArray,
-          hc: NDArray) -> PackedConstraint:
+def _pack(phase: PhaseSpec, theta0: _Scalars, inv_span: _Scalars, theta_plus: _Scalars, hc_span: _Scalars,
+          beta: NDArray, bezier: NDArray, hc: NDArray) -> PackedConstraint:
     """The robot rows (:data:`ROBOT`) and the phase's shared arrays around the given tables."""
     n = beta.shape[0]
     robot = np.empty((n, N_ROBOT))
@@ -108,7 +111,8 @@ def pack_phase(phase: PhaseSpec, beta: NDArray) -> PackedConstraint:
 
 
 @jit
-def fit_hc(q_plus, dq_plus, robot, bezier, hc, N, roll_breaks, roll_coeffs, roll_ends, uses_roll, hc_fraction, phi3):
+def fit_hc(q_plus: _Array, dq_plus: _Array, robot: _Array, bezier: _Array, hc: _Array, N: _Array, roll_breaks: _Array,
+           roll_coeffs: _Array, roll_ends: _Array, uses_roll: bool, hc_fraction: float, phi3: _Array) -> None:
     """Eq. (18): h_c that puts the post-impact state on the manifold (y = dy = 0, h_s
     included) and fades out, with zero slope and curvature, over ``hc_fraction`` of the way
     from theta+ to theta_f (the quintic of ``virtual._fade``). Fills ``robot``'s theta_plus
@@ -132,7 +136,7 @@ def fit_hc(q_plus, dq_plus, robot, bezier, hc, N, roll_breaks, roll_coeffs, roll
 
 
 @jit(inline=True)
-def roll_profile(theta, breaks, coeffs, ends):
+def roll_profile(theta: float, breaks: _Array, coeffs: _Array, ends: _Array) -> tuple[float, float, float]:
     """q2*(theta) and its two theta derivatives (``RollProfile.__call__``)."""
     lo, hi = ends[0], ends[1]
     if theta < lo:
@@ -154,7 +158,7 @@ def roll_profile(theta, breaks, coeffs, ends):
 
 
 @jit(inline=True)
-def _add_power_table(table, u, out):
+def _add_power_table(table: _Array, u: float, out: _Array) -> None:
     """out (3, 6) += value, d/dtheta, d^2/dtheta^2 of a power-basis table (K, 18) at u."""
     power = 1.0
     for k in range(table.shape[0]):
@@ -165,7 +169,7 @@ def _add_power_table(table, u, out):
 
 
 @jit(inline=True)
-def _add_hs(theta, robot, out):
+def _add_hs(theta: float, robot: _Array, out: _Array) -> None:
     """out += h_s(theta, beta) and its theta derivatives, Eq. (24)."""
     span = HS_ZERO_FRACTION * (robot[THETA_F] - robot[THETA_INI])
     tau = (theta - robot[THETA_INI]) / span
@@ -183,7 +187,8 @@ def _add_hs(theta, robot, out):
 
 
 @jit
-def phi_rows(theta, robot, bezier, hc, N, roll_breaks, roll_coeffs, roll_ends, uses_roll, out):
+def phi_rows(theta: float, robot: _Array, bezier: _Array, hc: _Array, N: _Array, roll_breaks: _Array,
+             roll_coeffs: _Array, roll_ends: _Array, uses_roll: bool, out: _Array) -> None:
     """phi(theta), phi'(theta), phi''(theta) of one robot into out (3, 6)."""
     out[:, :] = 0.0
     _add_power_table(bezier, (theta - robot[THETA0]) * robot[INV_SPAN], out)

@@ -13,9 +13,11 @@ On the orbit every selection produces the same motion; they differ only in how a
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import replace
 
 import numpy as np
+from numpy.typing import NDArray
 
 from asym_biped_env.constraints.gait import Gait
 from asym_biped_env.constraints.outputs import (
@@ -24,6 +26,7 @@ from asym_biped_env.constraints.outputs import (
     PAPER_C2,
     WALKING_COM,
     M13ConditionError,
+    OutputSelection,
     output_matrices,
     resolve_selection,
 )
@@ -34,7 +37,7 @@ __all__ = ["CANDIDATE_SELECTIONS", "decoupling_along_orbit", "decoupling_profile
            "rank_output_selections", "format_ranking"]
 
 
-def _swap(names, old, new):
+def _swap(names: Sequence[str], old: str, new: str) -> tuple[str, ...]:
     return tuple(new if n == old else n for n in names)
 
 
@@ -71,7 +74,7 @@ def decoupling_along_orbit(gait: Gait, options: StepOptions | None = None) -> di
     return margins
 
 
-def decoupling_profile(gait: Gait, selection, stance, record_dt: float = 5e-4) -> dict:
+def decoupling_profile(gait: Gait, selection: OutputSelection, stance: Stance | int, record_dt: float = 5e-4) -> dict:
     """The decoupling matrix ``M13 (dy/dq) D^-1 B`` of ``selection`` along the gait's nominal
     step, every ``record_dt`` s of the dense output of the actuated outputs' step (on the orbit
     every selection yields that motion): s, its smallest singular value, its determinant, and
@@ -101,7 +104,7 @@ def decoupling_profile(gait: Gait, selection, stance, record_dt: float = 5e-4) -
             "roll_rate": dq[:, 1] / dtheta}
 
 
-def decoupling_collapse(gait: Gait, selection, record_dt: float = 5e-4) -> dict:
+def decoupling_collapse(gait: Gait, selection: OutputSelection, record_dt: float = 5e-4) -> dict:
     """Per phase: where the decoupling matrix of ``selection`` is closest to singular along the
     gait's nominal step, and where its determinant and the roll rate change sign."""
     out = {}
@@ -109,7 +112,7 @@ def decoupling_collapse(gait: Gait, selection, record_dt: float = 5e-4) -> dict:
         p = decoupling_profile(gait, selection, stance, record_dt)
         s, k = p["s"], int(np.argmin(p["sigma"]))
 
-        def sign_changes(v, s=s):
+        def sign_changes(v: NDArray[np.float64], s: NDArray[np.float64] = s) -> list[float]:
             return s[1:][np.sign(v[1:]) != np.sign(v[:-1])].round(4).tolist()
 
         out[stance.name.lower()] = {"min_sigma": float(p["sigma"][k]), "at_s": float(s[k]),

@@ -31,7 +31,11 @@ unchanged), and appends the event point (or the accepted point that stopped it).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any, TypeAlias
+
 import numpy as np
+from numpy.typing import NDArray
 
 from asym_biped_env._jit import cut_matrix, cut_vector, jit
 from asym_biped_env.hybrid.dop853 import E3, E5, N_STAGES, N_STAGES_EXTENDED, ORDER, A, B, D
@@ -54,10 +58,24 @@ H_MIN = 1e-9  # s, the smallest step tried
 EVENT_ITERATIONS = 40  # Illinois iterations at most
 EVENT_TOLERANCE = 1e-13  # |g| at the located event
 
+_Array: TypeAlias = NDArray[np.float64]  # the kernels' arrays, read and written in place
+_Params: TypeAlias = tuple[Any, ...]  # a system's own parameters p (systems.PhaseParams for a walking step)
+# A system's compiled functions (see the module docstring) and the integrator's parts built on them; their
+# arguments are arrays, floats and p, as the inner functions below declare.
+_Rhs: TypeAlias = Callable[..., tuple[int, float]]
+_Event: TypeAlias = Callable[..., tuple[float, bool]]
+_Accept: TypeAlias = Callable[..., int]
+_LimitStep: TypeAlias = Callable[..., float]
+_Stages: TypeAlias = Callable[..., int]  # a step's (or the dense output's) stages; the rhs status
+_Locate: TypeAlias = Callable[..., float]
+_Attempt: TypeAlias = Callable[..., tuple[int, float, float, int, float, bool]]
+_Finish: TypeAlias = Callable[..., tuple[int, float, float]]
+_Integrate: TypeAlias = Callable[..., tuple[int, float, int, float, int]]
+
 
 # ------------------------------------------------------------------------------ arithmetic
 @jit
-def _combine(x, h, coeffs, K, n_stages, out):
+def _combine(x: _Array, h: float, coeffs: _Array, K: _Array, n_stages: int, out: _Array) -> None:
     """out = x + h sum_j coeffs[j] K[j] over the first ``n_stages`` stages."""
     for i in range(x.size):
         acc = 0.0
@@ -68,7 +86,7 @@ def _combine(x, h, coeffs, K, n_stages, out):
 
 
 @jit
-def _error_norm(K, f_new, x, x_new, h, rtol, atol):
+def _error_norm(K: _Array, f_new: _Array, x: _Array, x_new: _Array, h: float, rtol: float, atol: float) -> float:
     """SciPy's DOP853 error norm of a step (< 1 is accepted); inf when not finite."""
     n5 = 0.0
     n3 = 0.0
@@ -90,7 +108,7 @@ def _error_norm(K, f_new, x, x_new, h, rtol, atol):
 
 
 @jit
-def _dense_coefficients(x, x_new, f_new, K, h, F):
+def _dense_coefficients(x: _Array, x_new: _Array, f_new: _Array, K: _Array, h: float, F: _Array) -> None:
     """Rows of DOP853's continuous extension (SciPy's construction); K holds all 16 stages."""
     for i in range(x.size):
         delta = x_new[i] - x[i]
@@ -105,7 +123,7 @@ def _dense_coefficients(x, x_new, f_new, K, h, F):
 
 
 @jit
-def _dense_value(F, x, tau, out):
+def _dense_value(F: _Array, x: _Array, tau: float, out: _Array) -> None:
     """The continuous extension at tau in [0, 1] of the step."""
     n_rows = F.shape[0]
     for i in range(x.size):
@@ -117,7 +135,7 @@ def _dense_value(F, x, tau, out):
 
 
 @jit
-def _hermite_coefficients(x, f, x_new, f_new, h, F):
+def _hermite_coefficients(x: _Array, f: _Array, x_new: _Array, f_new: _Array, h: float, F: _Array) -> None:
     """The cubic Hermite interpolant of a fixed step, in the rows of :func:`_dense_value`:
     y(tau) = x + tau (delta + (1 - tau) (h f - delta + tau (2 delta - h (f + f_new))))."""
     for i in range(x.size):
@@ -130,7 +148,7 @@ def _hermite_coefficients(x, f, x_new, f_new, h, F):
 
 
 @jit
-def _partial_integral(q, q_new, step_integral, h, tau, fixed):
+def _partial_integral(q: _Array, q_new: float, step_integral: float, h: float, tau: float, fixed: bool) -> float:
     """The integral of the integrand over the first tau of a step, on the step's dense
     output: the integral as one more state component, whose stages are the integrand's."""
     stages = np.empty((N_STAGES_EXTENDED, 1))
@@ -148,7 +166,7 @@ def _partial_integral(q, q_new, step_integral, h, tau, fixed):
 
 
 @jit
-def _step_integral(q, h, fixed):
+def _step_integral(q: _Array, h: float, fixed: bool) -> float:
     """The integrand's integral over an accepted step by the method's own weights."""
     if fixed:
         return h * (q[0] + 2.0 * q[1] + 2.0 * q[2] + q[3]) / 6.0
@@ -159,7 +177,7 @@ def _step_integral(q, h, fixed):
 
 
 @jit
-def hermite_value(x0, f0, x1, f1, h, tau, out):
+def hermite_value(x0: _Array, f0: _Array, x1: _Array, f1: _Array, h: float, tau: float, out: _Array) -> None:
     """The cubic Hermite interpolant through (x0, f0) and (x1, f1) over a step h, at tau."""
     F = np.empty((7, x0.size))
     _hermite_coefficients(x0, f0, x1, f1, h, F)
@@ -167,7 +185,7 @@ def hermite_value(x0, f0, x1, f1, h, tau, out):
 
 
 @jit
-def _step_factor(err):
+def _step_factor(err: float) -> float:
     """SciPy's step-size factor after an error norm ``err`` (safety 0.9, within [0.2, 10])."""
     if err == 0.0:
         return 10.0
@@ -181,7 +199,7 @@ def memory_size(d: int) -> int:
 
 
 @jit(inline=True)
-def _views(memory, d):
+def _views(memory: _Array, d: int) -> tuple[_Array, _Array, _Array, _Array, _Array, _Array, _Array, _Array]:
     """The integrator's work arrays, cut from ``memory`` (borrowed, ``_jit.borrow``): K (16, d)
     stages, q (16,) their integrands, F (7, d) dense output, and x, f, x_new, f_new, tmp (d,)."""
     K, o = cut_matrix(memory, 0, N_STAGES_EXTENDED, d)
@@ -196,7 +214,8 @@ def _views(memory, d):
 
 
 @jit(inline=True)
-def _record(F, x, t, h, t_stop, record_dt, record_t, record_x, n_record, tmp):
+def _record(F: _Array, x: _Array, t: float, h: float, t_stop: float, record_dt: float, record_t: _Array,
+            record_x: _Array, n_record: int, tmp: _Array) -> int:
     """Samples of the grid k record_dt within (t, t_stop] on the dense output of the
     step (t, t + h]."""
     while h > 0.0 and n_record < record_t.size:
@@ -209,7 +228,7 @@ def _record(F, x, t, h, t_stop, record_dt, record_t, record_x, n_record, tmp):
 
 
 @jit(inline=True)
-def _append(t, x, record_t, record_x, n_record):
+def _append(t: float, x: _Array, record_t: _Array, record_x: _Array, n_record: int) -> int:
     """One more recorded sample (the initial, event or failure point), if there is room."""
     if n_record < record_t.size:
         record_t[n_record] = t
@@ -218,11 +237,12 @@ def _append(t, x, record_t, record_x, n_record):
     return n_record
 
 
-def _make_stages(rhs):
+def _make_stages(rhs: _Rhs) -> tuple[_Stages, _Stages, _Stages]:
     """The stage evaluations of a system's steps: (DOP853 step, RK4 step, dense output)."""
 
     @jit(inline=True)
-    def tableau_stages(x, h, p, K, q, first, stop, tmp):
+    def tableau_stages(x: _Array, h: float, p: _Params, K: _Array, q: _Array, first: int, stop: int,
+                       tmp: _Array) -> int:
         """Stages first..stop-1 of the DOP853 tableau into K, their integrands into q; the
         first non-zero rhs status, or 0."""
         for s in range(first, stop):
@@ -234,7 +254,8 @@ def _make_stages(rhs):
         return 0
 
     @jit(inline=True)
-    def stages_dop853(x, f, h, p, K, q, x_new, tmp):
+    def stages_dop853(x: _Array, f: _Array, h: float, p: _Params, K: _Array, q: _Array, x_new: _Array,
+                      tmp: _Array) -> int:
         """Stages 1..11 into K (stage 0 is f) and the order-8 solution; the rhs status."""
         K[0, :] = f
         status = tableau_stages(x, h, p, K, q, 1, N_STAGES, tmp)
@@ -243,7 +264,8 @@ def _make_stages(rhs):
         return status
 
     @jit(inline=True)
-    def stages_rk4(x, f, h, p, K, q, x_new, tmp):
+    def stages_rk4(x: _Array, f: _Array, h: float, p: _Params, K: _Array, q: _Array, x_new: _Array,
+                   tmp: _Array) -> int:
         """The classical RK4 step: stages k2..k4 into K[1..3], the solution into x_new."""
         K[0, :] = f
         for s in range(1, 4):
@@ -259,7 +281,8 @@ def _make_stages(rhs):
         return 0
 
     @jit(inline=True)
-    def dense_rows(x, f, x_new, f_new, h, p, K, q, fixed, F, tmp):
+    def dense_rows(x: _Array, f: _Array, x_new: _Array, f_new: _Array, h: float, p: _Params, K: _Array, q: _Array,
+                   fixed: bool, F: _Array, tmp: _Array) -> int:
         """Fill F with the step's dense output; the 3 extra DOP853 stages are evaluated here."""
         if fixed:
             _hermite_coefficients(x, f, x_new, f_new, h, F)
@@ -273,11 +296,11 @@ def _make_stages(rhs):
     return stages_dop853, stages_rk4, dense_rows
 
 
-def _make_locate(event):
+def _make_locate(event: _Event) -> _Locate:
     """The location of a system's event on a step's dense output."""
 
     @jit(inline=True)
-    def locate(F, x, g0, g1, p, out):
+    def locate(F: _Array, x: _Array, g0: float, g1: float, p: _Params, out: _Array) -> float:
         """tau in [0, 1] where g on the dense output vanishes (Illinois); out = x(tau)."""
         lo, hi, g_lo, g_hi = 0.0, 1.0, g0, g1
         side = 0
@@ -304,11 +327,12 @@ def _make_locate(event):
     return locate
 
 
-def _make_attempt(rhs, stages_dop853, stages_rk4):
+def _make_attempt(rhs: _Rhs, stages_dop853: _Stages, stages_rk4: _Stages) -> _Attempt:
     """One step of a system, retried with smaller steps until its error estimate accepts it."""
 
     @jit(inline=True)
-    def attempt(x, f, h, p, K, q, x_new, f_new, fixed, rtol, atol, tmp):
+    def attempt(x: _Array, f: _Array, h: float, p: _Params, K: _Array, q: _Array, x_new: _Array, f_new: _Array,
+                fixed: bool, rtol: float, atol: float, tmp: _Array) -> tuple[int, float, float, int, float, bool]:
         """One step from x, retried with a smaller h while the error estimate rejects it.
         Returns (status, h taken, error norm, rhs evaluations, integrand at x_new, rejected)."""
         n_rhs, rejected = 0, False
@@ -337,11 +361,13 @@ def _make_attempt(rhs, stages_dop853, stages_rk4):
     return attempt
 
 
-def _make_finish(rhs, accept, locate):
+def _make_finish(rhs: _Rhs, accept: _Accept, locate: _Locate) -> _Finish:
     """The end of a system's integration at its event inside a step."""
 
     @jit(inline=True)
-    def finish_at_event(F, x, f, t, h, g_prev, g_new, p, q, q_new, step_integral, fixed, x_event, f_event):
+    def finish_at_event(F: _Array, x: _Array, f: _Array, t: float, h: float, g_prev: float, g_new: float, p: _Params,
+                        q: _Array, q_new: float, step_integral: float, fixed: bool, x_event: _Array,
+                        f_event: _Array) -> tuple[int, float, float]:
         """Locate the event in the step, accept its point; (status, t_event, partial integral)."""
         tau = locate(F, x, g_prev, g_new, p, x_event)
         partial = _partial_integral(q, q_new, step_integral, h, tau, fixed)
@@ -353,7 +379,7 @@ def _make_finish(rhs, accept, locate):
     return finish_at_event
 
 
-def make_event_integrator(rhs, event, accept, limit_step):
+def make_event_integrator(rhs: _Rhs, event: _Event, accept: _Accept, limit_step: _LimitStep) -> _Integrate:
     """The compiled integrator of one system (see the module docstring).
 
     Returns ``integrate(x0, p, settings, memory, x_event, record_t, record_x)`` ->
@@ -368,7 +394,8 @@ def make_event_integrator(rhs, event, accept, limit_step):
     finish_at_event = _make_finish(rhs, accept, _make_locate(event))
 
     @jit(inline=True)
-    def integrate(x0, p, settings, memory, x_event, record_t, record_x):
+    def integrate(x0: _Array, p: _Params, settings: _Array, memory: _Array, x_event: _Array, record_t: _Array,
+                  record_x: _Array) -> tuple[int, float, int, float, int]:
         d = x0.size
         t_max, rtol, atol = settings[T_MAX], settings[RTOL], settings[ATOL]
         fixed_dt, record_dt = settings[FIXED_DT], settings[RECORD_DT]

@@ -20,9 +20,9 @@ theta follows from q2, so these three numbers chart ``S ∩ Z``.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Generic, NamedTuple, TypeVar
+from typing import Generic, NamedTuple, TypeAlias, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -51,6 +51,8 @@ __all__ = ["FAILURE_REASONS", "StepOptions", "StepResult", "MonitoredOutputs", "
            "simulate_steps", "section_coordinates", "MODES"]
 
 MODES = ("hzd", "full")
+
+_Array: TypeAlias = NDArray[np.float64]  # the kernels' arrays, read and written in place
 
 (NO_IMPACT, THETA_REVERSAL, NEGATIVE_NORMAL_FORCE, SLIP, SCUFFING, FALL, TORQUE_LIMIT, SINGULAR_DECOUPLING,
  SOLVER_FAILURE, IMPACT_IMPULSE, IMPACT_SLIP, NO_LIFT_OFF) = FAILURE_REASONS
@@ -82,7 +84,7 @@ class StepOptions:
     atol: float = 1e-8  # adaptive DOP853: absolute tolerance (rad, rad/s)
     max_step: float = 0.015  # s, adaptive DOP853: largest step (longer ones fool the error estimate; checks per step)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         positive = ("t_max", "friction_coefficient", "fall_height", "guard_fraction",
                     "decoupling_tolerance", "hc_fraction", "rtol", "atol", "max_step", "record_dt")
         for name in positive:
@@ -153,7 +155,7 @@ class StepResult(Generic[_Failure]):
     rhs_evaluations: NDArray | None = None  # right-hand sides the integrator evaluated
 
     @property
-    def ok(self):
+    def ok(self) -> bool | NDArray[np.bool_]:
         if isinstance(self.failure, list):
             return np.array([f is None for f in self.failure])
         return self.failure is None
@@ -194,7 +196,7 @@ WORK_SIZE = systems.N_WORK + memory_size(2 * N_Q)
 
 
 @jit
-def _row(a, r):
+def _row(a: _Array, r: int) -> _Array:
     """Row r of a per-robot array, or its only row when all robots share it."""
     return a[r % a.shape[0]]
 
@@ -206,7 +208,8 @@ KERNEL_ARGS = ("mode", "x0", "robot", "bezier", "hc", "N", "M13", "roll_breaks",
 
 
 @jit(inline=True)
-def _impact(r, q_minus, dq_minus, points_k, masses, mu, points, impact):
+def _impact(r: int, q_minus: _Array, dq_minus: _Array, points_k: _Array, masses: _Array, mu: float, points: _Array,
+            impact: ImpactArrays) -> int:
     """Eq. (5) and the relabeling at robot r's pre-impact state, into its row of ``impact``
     (q+, dq+, impulse, dq_e+, heading, step length; ``IMPACT_FIELDS``); its status."""
     q_plus, dq_plus = impact.q_plus[r], impact.dq_plus[r]
@@ -234,16 +237,19 @@ STEP_SIGNATURE = signature(
     f8(1), f8(2), f8(2), i8(1))  # record_t, record_x, witness, n_record
 
 
-def _make_step_kernel(rhs, cost: float):
-    """The step kernel of one phase system (``rhs``: systems.zero_dynamics_rhs or
-    systems.full_order_rhs), with its own event integrator: each mode compiles only its own."""
+def _make_step_kernel(rhs: Callable[..., tuple[int, float]], mode: str, cost: float) -> Callable[..., None]:
+    """The step kernel ``step_<mode>`` of one phase system (``rhs``: systems.zero_dynamics_rhs
+    or systems.full_order_rhs), with its own event integrator: each mode compiles only its own."""
     integrate = make_event_integrator(rhs, systems.guard, systems.accept_point, systems.limit_step)
 
-    @jit(signature=STEP_SIGNATURE, cost=cost)
-    def step_robots(first, last, mode, x0, robot, bezier, hc, N, M13, roll_breaks, roll_coeffs, roll_ends,
-                    uses_roll, monitor_N, monitor_M13, has_monitor, mass_k, points_k, sqrt_m, masses, limits,
-                    settings, stats, q_plus, dq_plus, hc_fraction, x_event, q_minus, dq_minus, work, status, t_end,
-                    n_rhs, effort, impact, record_t, record_x, witness, n_record):
+    def step_robots(first: int, last: int, mode: int, x0: _Array, robot: _Array, bezier: _Array, hc: _Array, N: _Array,
+                    M13: _Array, roll_breaks: _Array, roll_coeffs: _Array, roll_ends: _Array, uses_roll: bool,
+                    monitor_N: _Array, monitor_M13: _Array, has_monitor: bool, mass_k: _Array, points_k: _Array,
+                    sqrt_m: _Array, masses: _Array, limits: _Array, settings: _Array, stats: _Array, q_plus: _Array,
+                    dq_plus: _Array, hc_fraction: float, x_event: _Array, q_minus: _Array, dq_minus: _Array,
+                    work: _Array, status: NDArray[np.int64], t_end: _Array, n_rhs: NDArray[np.int64], effort: _Array,
+                    impact: ImpactArrays, record_t: _Array, record_x: _Array, witness: _Array,
+                    n_record: NDArray[np.int64]) -> None:
         """The step of each robot r in first..last-1, with its own adaptive step size, then its
         impact (a batch runs this on several threads at once, each on its own range of robots:
         ``_jit.run_batch``).
@@ -275,12 +281,13 @@ def _make_step_kernel(rhs, cost: float):
                              impact)
             status[r] = st
 
-    return step_robots
+    step_robots.__qualname__ = step_robots.__name__ = f"step_{mode}"
+    return jit(signature=STEP_SIGNATURE, cost=cost)(step_robots)
 
 
 # The step kernels by mode (MODES), with their compile costs (s, on one core; measured).
-_STEP_KERNELS = (_make_step_kernel(systems.zero_dynamics_rhs, cost=80.0),
-                 _make_step_kernel(systems.full_order_rhs, cost=80.0))
+_STEP_KERNELS = (_make_step_kernel(systems.zero_dynamics_rhs, "hzd", cost=80.0),
+                 _make_step_kernel(systems.full_order_rhs, "full", cost=80.0))
 
 
 # ------------------------------------------------------------------------ the Python side
@@ -330,7 +337,8 @@ def _failure(status: int) -> str | None:
     return FAILURE_REASONS[status - FIRST_SYSTEM_STATUS]
 
 
-def _check_inputs(q_plus, dq_plus, beta, mode, options):
+def _check_inputs(q_plus: NDArray, dq_plus: NDArray, beta: NDArray | None, mode: str,
+                  options: StepOptions) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None]:
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, found {mode!r}")
     q_plus = np.atleast_2d(np.asarray(q_plus, dtype=float))
@@ -350,7 +358,12 @@ def _check_inputs(q_plus, dq_plus, beta, mode, options):
     return q_plus, dq_plus, beta
 
 
-def _run(args: tuple, x0: NDArray, record: bool, t_max: float, record_dt: float):
+# _run's (status, t_end, n_rhs, effort, q_minus, dq_minus, impact, trajectory)
+_RunResult: TypeAlias = tuple[NDArray[np.int64], _Array, NDArray[np.int64], _Array, _Array, _Array, ImpactArrays,
+                              dict[str, _Array] | None]
+
+
+def _run(args: tuple, x0: NDArray, record: bool, t_max: float, record_dt: float) -> _RunResult:
     """Call the kernel; returns (status, t_end, n_rhs, effort, q_minus, dq_minus, impact, trajectory)."""
     n, d = x0.shape
     x_event = np.full((n, d), np.nan)

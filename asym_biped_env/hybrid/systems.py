@@ -20,7 +20,7 @@ stops the step. A failure is a status code, never an exception.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import NamedTuple, TypeAlias
 
 import numpy as np
 from numpy.typing import NDArray
@@ -47,6 +47,8 @@ HZD, FULL = 0, 1
 N_ROWS, N_COLS = 15, N_Q + 1  # mass rows: (xyz, mass) x [J | bias]
 FOOT = 5  # the swing foot among the points of points_jacobians (after the five masses)
 N_POINTS = 6
+
+_Array: TypeAlias = NDArray[np.float64]  # the kernels' arrays, read and written in place
 
 FAILURE_REASONS = ("no impact before t_max", "theta reversal", "negative normal force", "slip", "scuffing",
                    "fall", "torque limit", "singular decoupling matrix", "solver failure",
@@ -133,8 +135,10 @@ N_WORK = sum(int(np.prod(shape)) for shape in WORK_SHAPES)
 
 
 @jit
-def phase_params(mode, robot, bezier, hc, N, M13, roll_breaks, roll_coeffs, roll_ends, uses_roll, monitor_N,
-                 monitor_M13, has_monitor, mass_k, points_k, sqrt_m, limits, stats, work):
+def phase_params(mode: int, robot: _Array, bezier: _Array, hc: _Array, N: _Array, M13: _Array, roll_breaks: _Array,
+                 roll_coeffs: _Array, roll_ends: _Array, uses_roll: bool, monitor_N: _Array, monitor_M13: _Array,
+                 has_monitor: bool, mass_k: _Array, points_k: _Array, sqrt_m: _Array, limits: _Array, stats: _Array,
+                 work: _Array) -> PhaseParams:
     """PhaseParams of one robot, its work memory cut from ``work`` (N_WORK,). Every array is
     borrowed (see ``_jit.borrow``): the arguments must outlive the PhaseParams, as the rows
     of a kernel's batch arguments do."""
@@ -171,12 +175,12 @@ def initial_stats(n: int) -> NDArray:
 # The hot kernels take plain arrays: unpacking PhaseParams once per right-hand side, not in
 # every helper, halves the cost of a zero-dynamics evaluation (fewer reference counts).
 @jit(inline=True)
-def _phi(theta, p, phi3):
+def _phi(theta: float, p: PhaseParams, phi3: _Array) -> None:
     phi_rows(theta, p.robot, p.bezier, p.hc, p.N, p.roll_breaks, p.roll_coeffs, p.roll_ends, p.uses_roll, phi3)
 
 
 @jit(inline=True)
-def _manifold(xi, N, phi3, q, dq, Y):
+def _manifold(xi: _Array, N: _Array, phi3: _Array, q: _Array, dq: _Array, Y: _Array) -> None:
     """Eq. (11) on the manifold: q, dq (8,) and Y = [Lambda | kappa] (8, 3) at xi, from
     phi3 = (phi, phi', phi'') at theta = xi[0]."""
     theta, q2, dtheta, dq2 = xi[0], xi[1], xi[2], xi[3]
@@ -194,7 +198,7 @@ def _manifold(xi, N, phi3, q, dq, Y):
 
 
 @jit
-def configuration(x, p, phi3, q, dq, Y):
+def configuration(x: _Array, p: PhaseParams, phi3: _Array, q: _Array, dq: _Array, Y: _Array) -> None:
     """(q, dq) of a state of either system; phi3 at theta; Y only in the zero dynamics."""
     if p.mode == HZD:
         _phi(x[0], p, phi3)
@@ -207,7 +211,8 @@ def configuration(x, p, phi3, q, dq, Y):
 
 # ------------------------------------------------------------------------ right-hand sides
 @jit(inline=True)
-def _unactuated_rows(q, dq, Y, mass_k, R, R_flat, RY, m):
+def _unactuated_rows(q: _Array, dq: _Array, Y: _Array, mass_k: _Array, R: _Array, R_flat: _Array, RY: _Array,
+                     m: _Array) -> tuple[bool, float, float]:
     """Eq. (3)'s unactuated rows on the manifold, ``D[:2] (Lambda ddxi + kappa) + H[:2] = 0``,
     solved for ddxi = (ddtheta, ddq2); R and RY = R [Y | e_bias] are left in place."""
     kin.mass_rows(q, dq, mass_k, R_flat)
@@ -231,7 +236,7 @@ def _unactuated_rows(q, dq, Y, mass_k, R, R_flat, RY, m):
 
 
 @jit(inline=True)
-def _zero_dynamics_torques(R, RY, dd0, dd1, u, acc):
+def _zero_dynamics_torques(R: _Array, RY: _Array, dd0: float, dd1: float, u: _Array, acc: _Array) -> None:
     """u = (D ddq + H)[2:] (6,) and the rows sqrt(m) (a + g e_z) (15,) of the zero dynamics."""
     for i in range(N_ROWS):
         acc[i] = RY[i, 0] * dd0 + RY[i, 1] * dd1 + RY[i, 2]
@@ -243,7 +248,7 @@ def _zero_dynamics_torques(R, RY, dd0, dd1, u, acc):
 
 
 @jit(inline=True)
-def _squared_norm(v):
+def _squared_norm(v: _Array) -> float:
     s = 0.0
     for i in range(v.size):
         s += v[i] * v[i]
@@ -251,8 +256,10 @@ def _squared_norm(v):
 
 
 @jit(inline=True)
-def _zero_dynamics(x, f, robot, bezier, hc, N, roll_breaks, roll_coeffs, roll_ends, uses_roll, mass_k,
-                   R, R_flat, Y, RY, M, phi3, q, dq, u, acc):
+def _zero_dynamics(x: _Array, f: _Array, robot: _Array, bezier: _Array, hc: _Array, N: _Array, roll_breaks: _Array,
+                   roll_coeffs: _Array, roll_ends: _Array, uses_roll: bool, mass_k: _Array, R: _Array, R_flat: _Array,
+                   Y: _Array, RY: _Array, M: _Array, phi3: _Array, q: _Array, dq: _Array, u: _Array,
+                   acc: _Array) -> bool:
     """f = d/dt (theta, q2, dtheta, dq2), u and the acceleration rows; False if singular."""
     phi_rows(x[0], robot, bezier, hc, N, roll_breaks, roll_coeffs, roll_ends, uses_roll, phi3)
     _manifold(x, N, phi3, q, dq, Y)
@@ -263,7 +270,7 @@ def _zero_dynamics(x, f, robot, bezier, hc, N, roll_breaks, roll_coeffs, roll_en
 
 
 @jit
-def zero_dynamics_rhs(x, p, f):
+def zero_dynamics_rhs(x: _Array, p: PhaseParams, f: _Array) -> tuple[int, float]:
     """d/dt (theta, q2, dtheta, dq2); the integrand is |u|^2."""
     ok = _zero_dynamics(x, f, p.robot, p.bezier, p.hc, p.N, p.roll_breaks, p.roll_coeffs, p.roll_ends, p.uses_roll,
                         p.mass_k, p.R, p.R_flat, p.Y, p.RY, p.M, p.phi3, p.q, p.dq, p.u, p.acc)
@@ -273,8 +280,10 @@ def zero_dynamics_rhs(x, p, f):
 
 
 @jit(inline=True)
-def _full_order(x, f, robot, bezier, hc, N, roll_breaks, roll_coeffs, roll_ends, uses_roll, mass_k, kp_eps2, kd_eps,
-                R, R_flat, phi3, q, dq, X, JX, u, ddq, work):
+def _full_order(x: _Array, f: _Array, robot: _Array, bezier: _Array, hc: _Array, N: _Array, roll_breaks: _Array,
+                roll_coeffs: _Array, roll_ends: _Array, uses_roll: bool, mass_k: _Array, kp_eps2: float, kd_eps: float,
+                R: _Array, R_flat: _Array, phi3: _Array, q: _Array, dq: _Array, X: _Array, JX: _Array, u: _Array,
+                ddq: _Array, work: _Array) -> bool:
     """f = d/dt [q, dq] under Eq. (25), with u, X = D^-1 [B | H], JX; False if singular."""
     q[:] = x[:N_Q]
     dq[:] = x[N_Q:]
@@ -288,14 +297,14 @@ def _full_order(x, f, robot, bezier, hc, N, roll_breaks, roll_coeffs, roll_ends,
 
 
 @jit(inline=True)
-def _full_order_terms(x, p, f):
+def _full_order_terms(x: _Array, p: PhaseParams, f: _Array) -> bool:
     return _full_order(x, f, p.robot, p.bezier, p.hc, p.N, p.roll_breaks, p.roll_coeffs, p.roll_ends, p.uses_roll,
                        p.mass_k, p.limits[KP_EPS2], p.limits[KD_EPS], p.R, p.R_flat, p.phi3, p.q, p.dq, p.X, p.JX,
                        p.u, p.ddq, p.work)
 
 
 @jit
-def full_order_rhs(x, p, f):
+def full_order_rhs(x: _Array, p: PhaseParams, f: _Array) -> tuple[int, float]:
     """d/dt [q, dq] under the inner loop; the integrand is |u|^2."""
     if not _full_order_terms(x, p, f):
         return (SINGULAR_DECOUPLING if np.all(np.isfinite(x)) else SOLVER_FAILURE), 0.0
@@ -304,7 +313,7 @@ def full_order_rhs(x, p, f):
 
 # --------------------------------------------------------------------------------- guard
 @jit
-def _swing_foot(q, dq, points_k, out):
+def _swing_foot(q: _Array, dq: _Array, points_k: _Array, out: _Array) -> tuple[float, float, float, float]:
     """Swing-foot height, its rate, its lateral position, and the stance hip height."""
     kin.points_jacobians(q, points_k, out)
     pos = out[:3 * N_POINTS].reshape(N_POINTS, 3)
@@ -317,14 +326,15 @@ def _swing_foot(q, dq, points_k, out):
 
 
 @jit
-def _progress(q, robot):
+def _progress(q: _Array, robot: _Array) -> float:
     theta = phase_variable(q)
     return (theta - robot[THETA_INI]) / (robot[THETA_F] - robot[THETA_INI])
 
 
 @jit
-def _guard(x, mode, robot, bezier, hc, N, roll_breaks, roll_coeffs, roll_ends, uses_roll, points_k, guard_fraction,
-           phi3, q, dq, Y, points):
+def _guard(x: _Array, mode: int, robot: _Array, bezier: _Array, hc: _Array, N: _Array, roll_breaks: _Array,
+           roll_coeffs: _Array, roll_ends: _Array, uses_roll: bool, points_k: _Array, guard_fraction: float,
+           phi3: _Array, q: _Array, dq: _Array, Y: _Array, points: _Array) -> tuple[float, bool]:
     if mode == HZD:
         phi_rows(x[0], robot, bezier, hc, N, roll_breaks, roll_coeffs, roll_ends, uses_roll, phi3)
         _manifold(x, N, phi3, q, dq, Y)
@@ -336,7 +346,7 @@ def _guard(x, mode, robot, bezier, hc, N, roll_breaks, roll_coeffs, roll_ends, u
 
 
 @jit(inline=True)
-def guard(x, p):
+def guard(x: _Array, p: PhaseParams) -> tuple[float, bool]:
     """(swing-foot height, armed): armed once s >= guard_fraction with the foot descending."""
     return _guard(x, p.mode, p.robot, p.bezier, p.hc, p.N, p.roll_breaks, p.roll_coeffs, p.roll_ends, p.uses_roll,
                   p.points_k, p.limits[GUARD_FRACTION], p.phi3, p.q, p.dq, p.Y, p.points)
@@ -348,7 +358,7 @@ def guard(x, p):
 # evaluating it, so nothing is computed twice. The small helpers are inlined into
 # accept_point (measured: 7.0 -> 5.2 us per accepted point with the reuse and the inlining).
 @jit(inline=True)
-def _grf(sqrt_m, acc, w):
+def _grf(sqrt_m: _Array, acc: _Array, w: _Array) -> None:
     """Ground reaction sum_i m_i (a_i + g e_z) from the rows sqrt(m_i) (a_i + g e_z)."""
     for k in range(3):
         s = 0.0
@@ -358,7 +368,8 @@ def _grf(sqrt_m, acc, w):
 
 
 @jit
-def _monitor_sigma(X, JX, dphi, dq, N, monitor_N, monitor_M13, dphi_m, square):
+def _monitor_sigma(X: _Array, JX: _Array, dphi: _Array, dq: _Array, N: _Array, monitor_N: _Array, monitor_M13: _Array,
+                   dphi_m: _Array, square: _Array) -> float:
     """Decoupling margin of the monitored selection: its N times q2*' = dq2 / dtheta."""
     dtheta = phase_variable(dq)
     slope = dq[1] / dtheta
@@ -369,14 +380,14 @@ def _monitor_sigma(X, JX, dphi, dq, N, monitor_N, monitor_M13, dphi_m, square):
 
 
 @jit(inline=True)
-def _monitor(p, w):
+def _monitor(p: PhaseParams, w: _Array) -> None:
     w[W_MONITOR] = np.nan
     if p.has_monitor:
         w[W_MONITOR] = _monitor_sigma(p.X, p.JX, p.phi3[1], p.dq, p.N, p.monitor_N, p.monitor_M13, p.dphi, p.square)
 
 
 @jit(inline=True)
-def _decoupling_witness(p):
+def _decoupling_witness(p: PhaseParams) -> float:
     """The decoupling check's witness: sigma_min of the decoupling matrix, or, with
     measure_decoupling off, the exact test sigma_min > tolerance alone (+inf: passed, 0:
     failed), so that the step's min_decoupling_sigma reads NaN, not measured."""
@@ -387,7 +398,7 @@ def _decoupling_witness(p):
 
 
 @jit(inline=True)
-def _zero_dynamics_witnesses(f, p, w):
+def _zero_dynamics_witnesses(f: _Array, p: PhaseParams, w: _Array) -> bool:
     """From the zero dynamics' last evaluation (f at the point): ddq = Y [ddxi; 1], D^-1 [B | H]
     only when a decoupling matrix is watched."""
     Y = p.Y
@@ -407,7 +418,7 @@ def _zero_dynamics_witnesses(f, p, w):
 
 
 @jit(inline=True)
-def _full_order_witnesses(p, w):
+def _full_order_witnesses(p: PhaseParams, w: _Array) -> bool:
     """From the full order's last evaluation: the inner loop left u, ddq, X and JX."""
     R, ddq, acc = p.R, p.ddq, p.acc
     w[W_U:W_U + N_U] = p.u
@@ -424,7 +435,7 @@ def _full_order_witnesses(p, w):
 
 
 @jit
-def evaluated_witnesses(f, p, w):
+def evaluated_witnesses(f: _Array, p: PhaseParams, w: _Array) -> bool:
     """All witnesses of the point whose right-hand side f was evaluated last; False if its
     decoupling system is singular."""
     ok = _zero_dynamics_witnesses(f, p, w) if p.mode == HZD else _full_order_witnesses(p, w)
@@ -439,7 +450,7 @@ def evaluated_witnesses(f, p, w):
 
 # ------------------------------------------------------------------------ accepted points
 @jit
-def _cubic_minimum(z0, dz0, z1, dz1, h, lo, hi):
+def _cubic_minimum(z0: float, dz0: float, z1: float, dz1: float, h: float, lo: float, hi: float) -> float:
     """Minimum over tau in [lo, hi] of the cubic Hermite through (z0, dz0), (z1, dz1) on [0, h]."""
     c = h * dz0
     b = 3 * (z1 - z0) - h * (2 * dz0 + dz1)
@@ -453,7 +464,7 @@ def _cubic_minimum(z0, dz0, z1, dz1, h, lo, hi):
 
 
 @jit(inline=True)
-def _between_samples(x_prev, f_prev, x, f, h, p, w):
+def _between_samples(x_prev: _Array, f_prev: _Array, x: _Array, f: _Array, h: float, p: PhaseParams, w: _Array) -> None:
     """Mid-step clearance at s = 0.5 and the lowest swing foot between two accepted points,
     on cubic interpolants (the accepted points are sparse)."""
     st = p.stats
@@ -473,7 +484,7 @@ def _between_samples(x_prev, f_prev, x, f, h, p, w):
 
 
 @jit(inline=True)
-def _max_abs(a):
+def _max_abs(a: _Array) -> float:
     m = 0.0
     for v in a:
         m = max(m, abs(v))
@@ -481,7 +492,7 @@ def _max_abs(a):
 
 
 @jit(inline=True)
-def _all_finite(a):
+def _all_finite(a: _Array) -> bool:
     for v in a:  # noqa: SIM110 - a compiled kernel's body stays as written (no all() of a generator in numba)
         if not np.isfinite(v):
             return False
@@ -489,7 +500,7 @@ def _all_finite(a):
 
 
 @jit(inline=True)
-def _update_stats(p, w, fn, ratio):
+def _update_stats(p: PhaseParams, w: _Array, fn: float, ratio: float) -> None:
     st = p.stats
     st[S_NORMAL] = min(st[S_NORMAL], fn)
     if ratio > st[S_RATIO]:  # NaN (no normal force) leaves it
@@ -508,7 +519,7 @@ def _update_stats(p, w, fn, ratio):
 
 
 @jit(inline=True)
-def _first_violation(x, p, w, fn, ratio):
+def _first_violation(x: _Array, p: PhaseParams, w: _Array, fn: float, ratio: float) -> int:
     """The first failed check of a point, in the order of FAILURE_REASONS, or 0."""
     lim = p.limits
     if not _all_finite(x):
@@ -531,7 +542,7 @@ def _first_violation(x, p, w, fn, ratio):
 
 
 @jit
-def accept_point(t, x_prev, f_prev, x, f, h, p):
+def accept_point(t: float, x_prev: _Array, f_prev: _Array, x: _Array, f: _Array, h: float, p: PhaseParams) -> int:
     """The integrator's accepted point, whose right-hand side f was evaluated last:
     witnesses, running figures, checks."""
     w = p.w
@@ -547,14 +558,14 @@ def accept_point(t, x_prev, f_prev, x, f, h, p):
 
 # ------------------------------------------------------------------------------- kinks
 @jit(inline=True)
-def _theta_rates(x, f, mode):
+def _theta_rates(x: _Array, f: _Array, mode: int) -> tuple[float, float, float]:
     if mode == HZD:
         return x[0], x[2], f[2]
     return phase_variable(x[:N_Q]), phase_variable(x[N_Q:]), phase_variable(f[N_Q:])
 
 
 @jit(inline=True)
-def limit_step(x, f, p, h):
+def limit_step(x: _Array, f: _Array, p: PhaseParams, h: float) -> float:
     """Shorten the step to end at the next kink of phi (the end of the h_c fade: its third
     derivative jumps; the 90 % point of h_s, Eq. 24: its second), predicted from theta and
     its two rates, so that no step straddles one."""

@@ -30,7 +30,8 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import NamedTuple
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple, TypeAlias
 
 import numpy as np
 from numpy.typing import NDArray
@@ -44,6 +45,8 @@ __all__ = ["AVAILABLE", "PhaseTables", "phase_tables", "CompiledKernels", "Numpy
            "points_jacobians_batch", "dynamics_terms_batch", "skeleton_batch",
            "relabel_from_rotation", "relabel_one", "relabel_batch",
            "impact_from_kinematics", "impact_one", "impact_batch", "solve_in_place"]
+
+_Array: TypeAlias = NDArray[np.float64]  # the kernels' arrays, read and written in place
 
 AVAILABLE = kinematics.GENERATED is not None  # the compiled one-robot functions are up to date
 
@@ -81,7 +84,7 @@ ROW_EXTENTS = _row_extents()  # (2, 3, 5, 7, 8) per xyz: stance shin .. swing sh
 
 
 @jit
-def _mass_matrix_from_rows(rows, D):
+def _mass_matrix_from_rows(rows: _Array, D: _Array) -> None:
     """D = R8^T R8 (Eq. 3) from the flat mass rows R (15, 9): sum_i m_i J_i^T J_i.
 
     Accumulated row by row, so every entry sums over the rows in order; the structural zeros
@@ -100,7 +103,7 @@ def _mass_matrix_from_rows(rows, D):
 
 
 @jit
-def _bias_from_rows(rows, H):
+def _bias_from_rows(rows: _Array, H: _Array) -> None:
     """H = R8^T r (Eq. 3): sum_i m_i J_i^T (Jdot_i dq + g e_z), r the last column of R."""
     H[:] = 0.0
     for r in range(N_ROWS):
@@ -111,7 +114,7 @@ def _bias_from_rows(rows, H):
 
 
 @jit
-def dynamics_one(q, dq, k, D, H):
+def dynamics_one(q: _Array, dq: _Array, k: _Array, D: _Array, H: _Array) -> None:
     """D (8, 8) and H (8,) of Eq. 3 for one robot; ``k`` the phase's mass-row constants."""
     rows = np.empty(ROWS_SIZE)
     mass_rows(q, dq, k, rows)
@@ -120,7 +123,7 @@ def dynamics_one(q, dq, k, D, H):
 
 
 @jit
-def mass_matrix_one(q, k, D):
+def mass_matrix_one(q: _Array, k: _Array, D: _Array) -> None:
     """D (8, 8) of Eq. 3 for one robot."""
     rows = np.empty(ROWS_SIZE)
     mass_jac_rows(q, k, rows)
@@ -128,14 +131,15 @@ def mass_matrix_one(q, k, D):
 
 
 @jit(signature=signature(I8, I8, f8(2), f8(2), f8(2), i8(1), f8(3), f8(2)), cost=4.0)
-def dynamics_batch(first, last, q, dq, k_table, phase, D, H):
+def dynamics_batch(first: int, last: int, q: _Array, dq: _Array, k_table: _Array, phase: NDArray[np.int64], D: _Array,
+                   H: _Array) -> None:
     """:func:`dynamics_one` for robots q, dq (N, 8); constants ``k_table[phase[n]]``."""
     for n in range(first, last):
         dynamics_one(q[n], dq[n], k_table[phase[n]], D[n], H[n])
 
 
 @jit(signature=signature(I8, I8, f8(2), f8(2), i8(1), f8(3)), cost=3.0)
-def mass_matrix_batch(first, last, q, k_table, phase, D):
+def mass_matrix_batch(first: int, last: int, q: _Array, k_table: _Array, phase: NDArray[np.int64], D: _Array) -> None:
     """:func:`mass_matrix_one` for robots q (N, 8)."""
     for n in range(first, last):
         mass_matrix_one(q[n], k_table[phase[n]], D[n])
@@ -143,7 +147,8 @@ def mass_matrix_batch(first, last, q, k_table, phase, D):
 
 # ============================================================================== kinematics
 @jit(signature=signature(I8, I8, f8(2), f8(2), i8(1), f8(2), f8(2)), cost=4.0)
-def points_jacobians_batch(first, last, q, k_table, phase, positions, jacobians):
+def points_jacobians_batch(first: int, last: int, q: _Array, k_table: _Array, phase: NDArray[np.int64],
+                           positions: _Array, jacobians: _Array) -> None:
     """Points (N, 18) and their Jacobians (N, 144) (flat (6, 3) and (6, 3, 8) per robot)."""
     for n in range(first, last):
         flat = np.empty(POINTS_SIZE)
@@ -153,7 +158,8 @@ def points_jacobians_batch(first, last, q, k_table, phase, positions, jacobians)
 
 
 @jit(signature=signature(I8, I8, f8(2), f8(2), f8(2), i8(1), f8(2), f8(2), f8(2)), cost=6.0)
-def dynamics_terms_batch(first, last, q, dq, k_table, phase, positions, jacobians, bias):
+def dynamics_terms_batch(first: int, last: int, q: _Array, dq: _Array, k_table: _Array, phase: NDArray[np.int64],
+                         positions: _Array, jacobians: _Array, bias: _Array) -> None:
     """As :func:`points_jacobians_batch`, and the velocity-product accelerations (N, 18)."""
     for n in range(first, last):
         flat = np.empty(TERMS_SIZE)
@@ -164,7 +170,7 @@ def dynamics_terms_batch(first, last, q, dq, k_table, phase, positions, jacobian
 
 
 @jit(signature=signature(I8, I8, f8(2), f8(2), i8(1), f8(2)), cost=1.5)
-def skeleton_batch(first, last, q, k_table, phase, out):
+def skeleton_batch(first: int, last: int, q: _Array, k_table: _Array, phase: NDArray[np.int64], out: _Array) -> None:
     """Knee, hip, swing hip, swing knee, swing foot, torso end: out (N, 18)."""
     for n in range(first, last):
         skeleton(q[n], k_table[phase[n]], out[n])
@@ -172,7 +178,7 @@ def skeleton_batch(first, last, q, k_table, phase, out):
 
 # ============================================================ relabeling (Sect. 2.2, Eq. 6)
 @jit
-def _zyx_angles(rot):
+def _zyx_angles(rot: _Array) -> tuple[float, float, float]:
     """R = Rz(psi) Ry(a) Rx(b) -> (psi, a, b), R flat (9,) row-major."""
     psi = math.atan2(rot[3], rot[0])
     a = math.atan2(-rot[6], math.hypot(rot[7], rot[8]))
@@ -181,7 +187,7 @@ def _zyx_angles(rot):
 
 
 @jit
-def _relabel_configuration(q, a, b, q_plus):
+def _relabel_configuration(q: _Array, a: float, b: float, q_plus: _Array) -> None:
     """q+ = (a, b, q8, q7, ..., q3): the new stance shin's pitch and roll, joints reversed."""
     q_plus[0] = a
     q_plus[1] = b
@@ -190,7 +196,7 @@ def _relabel_configuration(q, a, b, q_plus):
 
 
 @jit
-def relabel_from_rotation(q, rot, q_plus):
+def relabel_from_rotation(q: _Array, rot: _Array, q_plus: _Array) -> float:
     """Configuration relabeling (Sect. 2.2) into ``q_plus`` from the swing shin's rotation
     R5 = Rz(psi) Ry(q1+) Rx(q2+) (flat (9,)); returns the heading psi, which it drops."""
     psi, a, b = _zyx_angles(rot)
@@ -199,7 +205,7 @@ def relabel_from_rotation(q, rot, q_plus):
 
 
 @jit
-def relabel_one(q, q_plus):
+def relabel_one(q: _Array, q_plus: _Array) -> float:
     """:func:`relabel_from_rotation` of one robot from its configuration."""
     flat = np.empty(SHIN_SIZE)
     shin(q, flat)
@@ -207,7 +213,7 @@ def relabel_one(q, q_plus):
 
 
 @jit(signature=signature(I8, I8, f8(2), f8(2), f8(1)), cost=1.5)
-def relabel_batch(first, last, q, q_plus, heading):
+def relabel_batch(first: int, last: int, q: _Array, q_plus: _Array, heading: _Array) -> None:
     """:func:`relabel_one` for robots q (N, 8)."""
     for n in range(first, last):
         heading[n] = relabel_one(q[n], q_plus[n])
@@ -215,7 +221,7 @@ def relabel_batch(first, last, q, q_plus, heading):
 
 # ============================================================== Eq. 5: the linear algebra
 @jit
-def solve_in_place(A, b):
+def solve_in_place(A: _Array, b: _Array) -> None:
     """Solve A x = b by LU (Gaussian elimination with partial pivoting, ``_linalg.lu_solve``);
     A and b are overwritten, b by x. A singular A gives nan in x, never an exception."""
     if not lu_solve(A, b):
@@ -224,7 +230,7 @@ def solve_in_place(A, b):
 
 # ======================================================================= Eq. 5: the impact
 @jit
-def _extended_jacobian(position, jacobian, out):
+def _extended_jacobian(position: _Array, jacobian: _Array, out: _Array) -> None:
     """d(point)/d(q_e) (3, 12) at q0 = 0: [I3 | e_z x p | J] (base, heading, joints)."""
     out[:, :] = 0.0
     for i in range(3):
@@ -236,7 +242,7 @@ def _extended_jacobian(position, jacobian, out):
 
 
 @jit
-def _extended_mass_matrix(positions, jacobians, masses, D_e):
+def _extended_mass_matrix(positions: _Array, jacobians: _Array, masses: _Array, D_e: _Array) -> None:
     """D_e (12, 12) = sum_i m_i J_e,i^T J_e,i over the five masses (extended coordinates)."""
     jac_e = np.empty((N_MASSES, 3, N_E))
     for p in range(N_MASSES):
@@ -253,7 +259,7 @@ def _extended_mass_matrix(positions, jacobians, masses, D_e):
 
 
 @jit
-def _constraint_jacobian(foot, foot_jacobian, jac_w, psi, a, E):
+def _constraint_jacobian(foot: _Array, foot_jacobian: _Array, jac_w: _Array, psi: float, a: float, E: _Array) -> None:
     """E (4, 12) = d[x_sw, y_sw, z_sw, psi_sw]/dq_e: the striking foot's position and the
     heading psi of R5 = Rz(psi) Ry(a) Rx(b), whose rate is
     dpsi = w_z + tan(a) (w_x cos psi + w_y sin psi) (plus dq0)."""
@@ -266,7 +272,7 @@ def _constraint_jacobian(foot, foot_jacobian, jac_w, psi, a, E):
 
 
 @jit
-def _kkt_system(D_e, E, dq):
+def _kkt_system(D_e: _Array, E: _Array, dq: _Array) -> tuple[_Array, _Array]:
     """Eq. 5: [D_e, -E^T; E, 0] and [D_e dq_e-; 0], with dq_e- = [0, 0, 0, 0, dq]."""
     n_c = E.shape[0]
     kkt = np.zeros((N_E + n_c, N_E + n_c))
@@ -285,7 +291,7 @@ def _kkt_system(D_e, E, dq):
 
 
 @jit
-def _relabel_velocities(dq_e_plus, jac_w, psi, a, dq_plus):
+def _relabel_velocities(dq_e_plus: _Array, jac_w: _Array, psi: float, a: float, dq_plus: _Array) -> None:
     """dq+ (Sect. 2.2): the new stance shin's pitch and roll rates from the swing shin's
     angular velocity w = J_w dq+ + dq0 e_z, and the joint rates reversed."""
     w = np.zeros(3)
@@ -301,8 +307,9 @@ def _relabel_velocities(dq_e_plus, jac_w, psi, a, dq_plus):
 
 
 @jit
-def impact_from_kinematics(q, dq, positions, jacobians, rot, jac_w, masses,
-                           q_plus, dq_plus, impulse, dq_extended_plus):
+def impact_from_kinematics(q: _Array, dq: _Array, positions: _Array, jacobians: _Array, rot: _Array, jac_w: _Array,
+                           masses: _Array, q_plus: _Array, dq_plus: _Array, impulse: _Array,
+                           dq_extended_plus: _Array) -> float:
     """Rigid impact of the swing foot (Eq. 5) and the relabeling (Sect. 2.2, Eq. 6) from the
     kinematics of the pre-impact state: ``positions`` (6, 3), ``jacobians`` (6, 3, 8),
     ``rot`` R5 (9,), ``jac_w`` (3, 8), ``masses`` (5,).
@@ -325,7 +332,8 @@ def impact_from_kinematics(q, dq, positions, jacobians, rot, jac_w, masses,
 
 
 @jit
-def impact_one(q, dq, k_points, masses, q_plus, dq_plus, impulse, dq_extended_plus):
+def impact_one(q: _Array, dq: _Array, k_points: _Array, masses: _Array, q_plus: _Array, dq_plus: _Array,
+               impulse: _Array, dq_extended_plus: _Array) -> float:
     """:func:`impact_from_kinematics` of one robot from its state: ``k_points`` the phase's
     constants of ``points_jacobians`` (``KernelConstants.points``), ``masses`` (5,) in chain
     order. Returns the heading psi."""
@@ -341,7 +349,9 @@ def impact_one(q, dq, k_points, masses, q_plus, dq_plus, impulse, dq_extended_pl
 
 
 @jit(signature=signature(I8, I8, f8(2), f8(2), f8(2), f8(2), i8(1), f8(2), f8(2), f8(2), f8(2), f8(1)), cost=10.0)
-def impact_batch(first, last, q, dq, k_table, mass_table, phase, q_plus, dq_plus, impulse, dq_extended_plus, heading):
+def impact_batch(first: int, last: int, q: _Array, dq: _Array, k_table: _Array, mass_table: _Array,
+                 phase: NDArray[np.int64], q_plus: _Array, dq_plus: _Array, impulse: _Array, dq_extended_plus: _Array,
+                 heading: _Array) -> None:
     """:func:`impact_one` for robots q, dq (N, 8), constants and masses by phase."""
     for n in range(first, last):
         i = phase[n]
@@ -379,7 +389,7 @@ def phase_tables(lengths: tuple, masses: tuple, g: float) -> PhaseTables:
                             for ls, ms in zip(lengths, masses))
     expected = _expected_sizes()
 
-    def table(name):
+    def table(name: str) -> _Array:
         rows = [kinematics.constant_array(K[name]) for K in numpy_constants]
         if any(r.size != expected[name] for r in rows):
             raise ValueError(f"{name}: the generated code takes {expected[name]} non-zero constants, "
@@ -393,9 +403,9 @@ def phase_tables(lengths: tuple, masses: tuple, g: float) -> PhaseTables:
 # ========================================================================= the two back ends
 # Both take q, dq of shape (8,) (one robot) or (N, 8), float64, C-contiguous and writeable, and
 # ``phase`` 0 (left support) / 1 (right support), or for a batch an int64 array (N,) of them.
-def _one_robot(batch_method):
+def _one_robot(batch_method: Callable[..., Any]) -> Callable[..., Any]:  # the methods' own types, taken as given
     """A method on batches (N, 8) that also takes one robot (8,): run it with N = 1."""
-    def method(self, q, *args):
+    def method(self: CompiledKernels | NumpyKernels, q: _Array, *args: Any) -> Any:
         if q.ndim > 1:
             return batch_method(self, q, *args)
         args = tuple(a[None] if isinstance(a, np.ndarray) else a for a in args)
@@ -410,7 +420,7 @@ class CompiledKernels:
     """The model's kinematics and dynamics from the compiled kernels above: one robot (8,) is a
     batch of one, so every call runs the same batch kernel."""
 
-    def __init__(self, tables: PhaseTables):
+    def __init__(self, tables: PhaseTables) -> None:
         self.tables = tables
 
     @staticmethod
@@ -484,10 +494,12 @@ class NumpyKernels:
     """The interface of :class:`CompiledKernels` from the numpy batch code of ``kinematics``
     (the fallback while ``_generated.py`` is stale): slower, the same numbers to rounding."""
 
-    def __init__(self, tables: PhaseTables):
+    def __init__(self, tables: PhaseTables) -> None:
         self.tables = tables
 
-    def _by_phase(self, phase, fn, *arrays):
+    # fn: kinematics.batch or dynamics_batch, whose H is None without dq (Any: mypy cannot tell it is not None here)
+    def _by_phase(self, phase: int | NDArray[np.int64], fn: Callable[..., Sequence[Any]],
+                  *arrays: _Array) -> Sequence[_Array]:
         """``fn(phase, *arrays)`` -> tuple of (N, ...) arrays, split by phase when mixed."""
         if isinstance(phase, int):
             return fn(phase, *arrays)
@@ -503,38 +515,39 @@ class NumpyKernels:
                 o[idx] = r
         return out if out is not None else fn(0, *arrays)
 
-    def _batch(self, name, phase, q, dq=None):
+    def _batch(self, name: str, phase: int | NDArray[np.int64], q: _Array,
+               dq: _Array | None = None) -> Sequence[_Array]:
         constants = self.tables.numpy_constants
         if dq is None:
             return self._by_phase(phase, lambda p, q: kinematics.batch(name, q, None, constants[p][name]), q)
         return self._by_phase(phase, lambda p, q, dq: kinematics.batch(name, q, dq, constants[p][name]), q, dq)
 
     @_one_robot
-    def dynamics(self, q, dq, phase):
+    def dynamics(self, q: _Array, dq: _Array, phase: int | NDArray[np.int64]) -> Sequence[_Array]:
         constants = self.tables.numpy_constants
         return self._by_phase(phase, lambda p, q, dq: kinematics.dynamics_batch(q, dq, constants[p]["mass_rows"]),
                               q, dq)
 
     @_one_robot
-    def mass_matrix(self, q, phase):
+    def mass_matrix(self, q: _Array, phase: int | NDArray[np.int64]) -> _Array:
         constants = self.tables.numpy_constants
         D, = self._by_phase(phase, lambda p, q: kinematics.dynamics_batch(q, None, constants[p]["mass_rows"])[:1], q)
         return D
 
     @_one_robot
-    def points_jacobians(self, q, phase):
+    def points_jacobians(self, q: _Array, phase: int | NDArray[np.int64]) -> tuple[_Array, ...]:
         return tuple(self._batch("points_jacobians", phase, q))
 
     @_one_robot
-    def dynamics_terms(self, q, dq, phase):
+    def dynamics_terms(self, q: _Array, dq: _Array, phase: int | NDArray[np.int64]) -> tuple[_Array, ...]:
         return tuple(self._batch("dynamics_terms", phase, q, dq))
 
     @_one_robot
-    def skeleton(self, q, phase):
+    def skeleton(self, q: _Array, phase: int | NDArray[np.int64]) -> _Array:
         return self._batch("skeleton", phase, q)[0]
 
     @_one_robot
-    def relabel(self, q):
+    def relabel(self, q: _Array) -> tuple[_Array, _Array]:
         rot, _ = kinematics.batch("shin", q, None, {})
         q_plus, heading = np.empty_like(q), np.empty(q.shape[0])
         for n in range(q.shape[0]):
@@ -542,7 +555,7 @@ class NumpyKernels:
         return q_plus, heading
 
     @_one_robot
-    def impact(self, q, dq, phase):
+    def impact(self, q: _Array, dq: _Array, phase: int | NDArray[np.int64]) -> tuple[_Array, ...]:
         positions, jacobians = self.points_jacobians(q, phase)
         rot, jac_w = kinematics.batch("shin", q, None, {})
         masses = self.tables.masses[phase]
