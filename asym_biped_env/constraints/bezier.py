@@ -45,7 +45,7 @@ def bezier(alpha: ArrayLike, s: ArrayLike) -> tuple[NDArray, NDArray, NDArray]:
     d2 = bezier_derivative_coefficients(d1)
     degree = alpha.shape[-2] - 1
 
-    def combine(basis, coeffs):
+    def combine(basis: NDArray, coeffs: NDArray) -> NDArray:
         if coeffs.ndim == 2:
             return basis @ coeffs
         return np.einsum("...k,...kj->...j", basis, coeffs)
@@ -56,7 +56,8 @@ def bezier(alpha: ArrayLike, s: ArrayLike) -> tuple[NDArray, NDArray, NDArray]:
     return value, first, second
 
 
-def bezier_in_theta(alpha: ArrayLike, theta: ArrayLike, theta_ini, theta_f):
+def bezier_in_theta(alpha: ArrayLike, theta: ArrayLike, theta_ini: ArrayLike,
+                    theta_f: float | NDArray[np.float64]) -> tuple[NDArray, NDArray, NDArray]:
     """Value and first and second derivatives in theta (chain rule through s).
 
     ``theta_ini`` may be an array of the batch shape (one start per robot).

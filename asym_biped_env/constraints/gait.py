@@ -34,10 +34,10 @@ class Gait:
     def model(self) -> BipedModel:
         return BipedModel(self.params)
 
-    def phase(self, stance) -> PhaseSpec:
+    def phase(self, stance: Stance | int) -> PhaseSpec:
         return self.phases[Stance(stance)]
 
-    def z_star(self, stance) -> NDArray:
+    def z_star(self, stance: Stance | int) -> NDArray:
         """Nominal section coordinate (q2, dtheta, dq2) at the end of phase ``stance``."""
         q, dq = self.q_minus[Stance(stance)], self.dq_minus[Stance(stance)]
         return section_coordinates(q, dq)
@@ -59,7 +59,7 @@ class Gait:
 
 
 def gait_from_reference_orbit(path: str | pathlib.Path, params: BipedParams | None = None,
-                              selection="actuated") -> Gait:
+                              selection: OutputSelection = "actuated") -> Gait:
     """Load a gait in the layout of ``reference_orbit.json`` (actuated outputs, no q2* fits)."""
     data = json.loads(pathlib.Path(path).read_text())
     params = params or BipedParams()

@@ -18,10 +18,10 @@ from the post-impact theta to theta_f. Everything is batch-first: one step per r
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, TypeAlias
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from scipy.interpolate import make_interp_spline
 
 from asym_biped_env.constraints.bezier import bezier_in_theta
@@ -33,6 +33,9 @@ __all__ = ["RollProfile", "PhaseSpec", "StepConstraint", "theta_of", "hs_profile
 
 HS_ZERO_FRACTION = 0.9  # Eq. (24): h_s vanishes from 0.1 theta_ini + 0.9 theta_f on
 OFF_ORBIT_RULES = ("hc", "bezier")
+_Floats: TypeAlias = NDArray[np.float64]
+Derivatives: TypeAlias = tuple[_Floats, _Floats, _Floats]  # a function of theta, d/dtheta, d^2/dtheta^2
+_Maps: TypeAlias = tuple[_Floats, _Floats, _Floats, _Floats]
 
 
 @dataclass(frozen=True)
@@ -54,7 +57,7 @@ class RollProfile:
     theta: NDArray[np.float64]  # rad, increasing knots
     q2: NDArray[np.float64]  # rad, the orbit's roll at the knots
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         theta = np.asarray(self.theta, dtype=float)
         q2 = np.asarray(self.q2, dtype=float)
         if theta.ndim != 1 or theta.shape != q2.shape or theta.size < 6:
@@ -72,7 +75,7 @@ class RollProfile:
         object.__setattr__(self, "_ends", (lo, hi, float(spline(lo)), float(spline(hi)),
                                            float(spline(lo, 1)), float(spline(hi, 1))))
 
-    def __call__(self, theta):
+    def __call__(self, theta: ArrayLike) -> Derivatives:
         """(q2*, dq2*/dtheta, d^2q2*/dtheta^2) at theta."""
         theta = np.asarray(theta, dtype=float)
         lo, hi, v_lo, v_hi, s_lo, s_hi = self._ends
@@ -104,7 +107,7 @@ class PhaseSpec:
     outputs: OutputMatrices
     roll: RollProfile | None = None  # q2*(theta); needed when the outputs use q2
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         alpha = np.asarray(self.alpha, dtype=float)
         if alpha.ndim not in (2, 3) or alpha.shape[-1] != N_U or alpha.shape[-2] < 2:
             raise ValueError(f"alpha must have shape (M + 1, 6) with M >= 1, or (n, M + 1, 6) for a batch "
@@ -120,7 +123,7 @@ class PhaseSpec:
         """True when alpha, theta_ini and theta_f hold one gait per robot (gait design)."""
         return self.alpha.ndim == 3
 
-    def take(self, index) -> PhaseSpec:
+    def take(self, index: NDArray[np.intp] | NDArray[np.bool_]) -> PhaseSpec:
         if not self.batched:
             return self
         pick = lambda a: np.asarray(a)[index] if np.ndim(a) else a  # noqa: E731
@@ -139,11 +142,12 @@ class PhaseSpec:
                 object.__setattr__(self, "_power_table", table)
         return table
 
-    def nominal(self, theta):
+    def nominal(self, theta: ArrayLike) -> Derivatives:
         """phi(theta) of the nominal orbit (no h_c, no h_s) and its two theta derivatives."""
         return self._target(theta, self.alpha, self.theta_ini, np.zeros(N_U))
 
-    def _target(self, theta, alpha, theta_ini, beta):
+    def _target(self, theta: ArrayLike, alpha: NDArray[np.float64], theta_ini: ArrayLike,
+                beta: NDArray[np.float64]) -> Derivatives:
         """q_a*(theta) + h_s(theta, beta) + N q2*(theta), and its theta derivatives."""
         value, first, second = bezier_in_theta(alpha, theta, theta_ini, self.theta_f)
         hs, dhs, ddhs = hs_profile(theta, beta, self.theta_ini, self.theta_f)
@@ -158,7 +162,8 @@ class PhaseSpec:
         return value, first, second
 
 
-def hs_profile(theta, beta, theta_ini: float | NDArray[np.float64], theta_f: float | NDArray[np.float64]):
+def hs_profile(theta: ArrayLike, beta: ArrayLike, theta_ini: float | NDArray[np.float64],
+               theta_f: float | NDArray[np.float64]) -> Derivatives:
     """Eq. (24): h_s(theta, beta), the cubic with h_s(theta_ini) = beta / 2,
     h_s(theta_mid) = beta, h_s = dh_s/dtheta = 0 at 0.1 theta_ini + 0.9 theta_f; zero after.
 
@@ -196,7 +201,7 @@ def _bernstein_to_power(degree: int) -> NDArray:
     return T
 
 
-def _derivative_table(coeffs: NDArray, span) -> NDArray:
+def _derivative_table(coeffs: NDArray, span: ArrayLike) -> NDArray:
     """Power coefficients (..., K, 6) in u = (theta - theta0) / span -> (..., K, 18): the
     coefficients of the value, d/dtheta and d^2/dtheta^2, in the same powers of u."""
     K = coeffs.shape[-2]
@@ -211,7 +216,7 @@ def _derivative_table(coeffs: NDArray, span) -> NDArray:
     return np.concatenate([coeffs, first, second], axis=-1)
 
 
-def bezier_power_table(alpha: NDArray, span) -> NDArray:
+def bezier_power_table(alpha: NDArray, span: ArrayLike) -> NDArray:
     """The Bezier q_a* (Eq. 45-46) of coefficients alpha (..., M + 1, 6) in powers of
     s = (theta - theta_ini) / span: value | d/dtheta | d^2/dtheta^2, (..., M + 1, 18)."""
     degree = alpha.shape[-2] - 1
@@ -219,7 +224,7 @@ def bezier_power_table(alpha: NDArray, span) -> NDArray:
     return _derivative_table(power, span)
 
 
-def _fade(tau):
+def _fade(tau: _Floats) -> tuple[_Floats, _Floats, _Floats, _Floats, _Floats, _Floats]:
     """Quintic Hermite basis on [0, 1]: (f, f', f'') with f(0)=1 and (g, g', g'') with g'(0)=1;
     both vanish with two derivatives at tau = 1 and have zero curvature at tau = 0."""
     t2, t3 = tau * tau, tau * tau * tau
@@ -287,16 +292,16 @@ class StepConstraint:
         alpha[:, 1] = alpha[:, 0] + slope * (phase.theta_f - theta_p)[:, None] / phase.degree
         return cls(phase, beta, alpha, theta_p, theta_p, zeros, zeros, np.ones(n), rule)
 
-    def take(self, index: NDArray) -> StepConstraint:
+    def take(self, index: NDArray[np.intp] | NDArray[np.bool_]) -> StepConstraint:
         """The constraints of a subset of the robots."""
-        def pick(a, per_robot_ndim):
+        def pick(a: ArrayLike, per_robot_ndim: int) -> NDArray:
             a = np.asarray(a)
             return a[index] if a.ndim == per_robot_ndim else a
         return StepConstraint(self.phase.take(index), self.beta[index], pick(self.alpha, 3), pick(self.theta_ini, 1),
                               self.theta_plus[index], self.hc_value[index], self.hc_slope[index],
                               self.hc_span[index], self.rule)
 
-    def phi(self, theta: NDArray):
+    def phi(self, theta: NDArray) -> Derivatives:
         """phi(theta) = q_a*(theta) + h_c + h_s + N q2*, and d/dtheta, d^2/dtheta^2: (n, 6) each.
 
         The Bezier and h_c parts are evaluated from power-basis tables built once per step
@@ -355,7 +360,7 @@ class StepConstraint:
         object.__setattr__(self, "_fast", tab)
         return tab
 
-    def manifold_state(self, xi: NDArray):
+    def manifold_state(self, xi: NDArray) -> _Maps:
         """Zero-dynamics state xi = (theta, q2, dtheta, dq2), (n, 4) -> q, dq, Lambda, kappa.
 
         ``q = Psi [theta, q2, phi(theta) - N q2]``; ``dq = Lambda [dtheta, dq2]``;
@@ -381,7 +386,7 @@ class StepConstraint:
         kappa[:, 0] = -0.5 * kappa[:, 2]
         return q, dq, lam, kappa
 
-    def manifold_terms(self, xi: NDArray):
+    def manifold_terms(self, xi: NDArray) -> _Maps:
         """The zero dynamics' view of :meth:`manifold_state`, in fewer array operations:
         ``q`` (n, 8), ``dq`` (n, 8), ``Y`` (n, 8, 3) = [Lambda | kappa] and ``dphi`` (n, 6).
 
@@ -409,7 +414,7 @@ class StepConstraint:
         Y[:, :, 2] = W[:, 2]
         return q, dq, Y, first
 
-    def phi_one(self, theta: float):
+    def phi_one(self, theta: float) -> NDArray[np.float64] | None:
         """phi, phi', phi'' of one robot (a plain Bezier, no h_s, no roll) as one (18,) array,
         or None when this case does not apply (use :meth:`phi`)."""
         one = self._tables()["one"]
@@ -422,7 +427,7 @@ class StepConstraint:
             out = out + tau ** _FADE_EXPONENTS @ hc
         return out
 
-    def manifold_one(self, xi: NDArray):
+    def manifold_one(self, xi: NDArray) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]] | None:
         """:meth:`manifold_terms` for one robot (n = 1, a plain Bezier): ``q`` (8,), ``dq``
         (8,), ``Lambda | kappa`` transposed (3, 8). None when this case does not apply."""
         tab = self._tables()
@@ -430,6 +435,7 @@ class StepConstraint:
             return None
         theta, q2, dtheta, dq2 = xi.tolist()
         out = self.phi_one(theta)
+        assert out is not None  # the case applies (tab["one"] is set)
         G, _ = self._manifold_maps()
         Z = tab["Z"].copy()  # rows [theta, q2, phi], [1, 0, phi'], [0, 1, 0], [0, 0, phi'' dtheta^2]
         Z[0, 0] = theta
@@ -440,7 +446,7 @@ class StepConstraint:
         W = Z @ G  # rows: q, Lambda[:, 0], Lambda[:, 1], kappa
         return W[0], W[1] * dtheta + W[2] * dq2, W[1:]
 
-    def _manifold_maps(self):
+    def _manifold_maps(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         maps = self.__dict__.get("_maps")
         if maps is None:
             N = self.phase.outputs.N
@@ -456,7 +462,7 @@ class StepConstraint:
             object.__setattr__(self, "_maps", maps)
         return maps
 
-    def outputs(self, q: NDArray, dq: NDArray):
+    def outputs(self, q: NDArray[np.float64], dq: NDArray[np.float64]) -> _Maps:
         """Four arrays: y/M13 = q_a + N q2 - phi(theta) (n, 6), its rate (n, 6), its Jacobian
         d(y/M13)/dq (n, 6, 8), and phi''(theta) dtheta^2 (n, 6), so that
         d^2(y/M13)/dt^2 = (d(y/M13)/dq) ddq - phi'' dtheta^2."""

@@ -18,7 +18,7 @@ code of ``kinematics.py`` instead (with a warning at import).
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import NamedTuple, TypeAlias, overload
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -28,7 +28,11 @@ from asym_biped_env.model import kernels
 from asym_biped_env.model.kinematics import FOOT
 from asym_biped_env.params import BipedParams
 
-__all__ = ["Stance", "ImpactResult", "KernelConstants", "BipedModel", "N_Q", "N_U"]
+__all__ = ["Stance", "StanceLike", "ImpactResult", "KernelConstants", "BipedModel", "N_Q", "N_U"]
+
+# The support leg of a call: a Stance (or 1 / 2), or an integer array of the batch shape for mixed phases.
+StanceLike: TypeAlias = "Stance | int | np.integer | NDArray[np.integer]"
+_Phase: TypeAlias = "int | NDArray[np.int64]"  # 0 (left support) / 1 (right support), or one per robot
 
 
 class ImpactResult(NamedTuple):
@@ -52,7 +56,7 @@ class KernelConstants(NamedTuple):
     masses: NDArray[np.float64]  # (5,) kg, the same order
 
 
-_PHASE_OF_STANCE = {Stance.LEFT: 0, Stance.RIGHT: 1}  # also finds 1 and 2 (IntEnum hashes)
+_PHASE_OF_STANCE: dict[object, int] = {Stance.LEFT: 0, Stance.RIGHT: 1}  # also finds 1 and 2 (IntEnum hashes)
 
 
 def _as_state(x: ArrayLike, name: str, size: int = N_Q) -> NDArray[np.float64]:
@@ -68,7 +72,7 @@ def _as_state(x: ArrayLike, name: str, size: int = N_Q) -> NDArray[np.float64]:
 class BipedModel:
     """Stateless dynamics of the biped: ``D(q) ddq + H(q, dq) = B u`` (Eq. 3)."""
 
-    def __init__(self, params: BipedParams | None = None):
+    def __init__(self, params: BipedParams | None = None) -> None:
         if params is None:
             params = BipedParams()
         if not isinstance(params, BipedParams):
@@ -90,7 +94,7 @@ class BipedModel:
     def __repr__(self) -> str:
         return f"BipedModel({self.params!r})"
 
-    def kernel_constants(self, stance) -> KernelConstants:
+    def kernel_constants(self, stance: StanceLike) -> KernelConstants:
         """The phase's constants as the compiled kernels take them (see :class:`KernelConstants`)."""
         phase = self._phase(stance, ())
         t = self._tables
@@ -98,7 +102,7 @@ class BipedModel:
                                np.array(t.masses[phase]))
 
     # ------------------------------------------------------------------ inputs
-    def _phase(self, stance, batch_shape: tuple):
+    def _phase(self, stance: StanceLike, batch_shape: tuple[int, ...]) -> _Phase:
         """0 (left support) / 1 (right support), or the flat (N,) int64 array of them."""
         try:
             return _PHASE_OF_STANCE[stance]
@@ -117,7 +121,15 @@ class BipedModel:
         flat = s.reshape(-1).astype(np.int64) - 1
         return int(flat[0]) if flat.size == 1 else flat
 
-    def _inputs(self, q, dq, stance):
+    @overload
+    def _inputs(self, q: ArrayLike, dq: None, stance: StanceLike
+                ) -> tuple[NDArray[np.float64], None, _Phase, tuple[int, ...]]: ...
+    @overload
+    def _inputs(self, q: ArrayLike, dq: ArrayLike, stance: StanceLike
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64], _Phase, tuple[int, ...]]: ...
+
+    def _inputs(self, q: ArrayLike, dq: ArrayLike | None, stance: StanceLike
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None, _Phase, tuple[int, ...]]:
         """(qf, dqf, phase, batch shape) of a call: q and dq (if given) as (8,) (one robot) or
         (N, 8) kernel inputs, the phase (see :meth:`_phase`), the batch shape (...)."""
         q = _as_state(q, "q")
@@ -134,11 +146,12 @@ class BipedModel:
         return q, dq, phase, batch_shape
 
     @staticmethod
-    def _unflatten(x, batch_shape, tail):
+    def _unflatten(x: NDArray[np.float64], batch_shape: tuple[int, ...],
+                   tail: tuple[int, ...]) -> NDArray[np.float64]:
         return x.reshape(*batch_shape, *tail) if batch_shape else x
 
     # ------------------------------------------------------------ kinematics
-    def points_and_jacobians(self, q: ArrayLike, stance) -> tuple[NDArray, NDArray]:
+    def points_and_jacobians(self, q: ArrayLike, stance: StanceLike) -> tuple[NDArray, NDArray]:
         """Positions and Jacobians of the five masses and the swing foot, in one call.
 
         Parameters
@@ -156,49 +169,49 @@ class BipedModel:
         positions, jacobians = self._kernels.points_jacobians(qf, phase)
         return self._unflatten(positions, bs, (6, 3)), self._unflatten(jacobians, bs, (6, 3, N_Q))
 
-    def mass_positions(self, q: ArrayLike, stance) -> NDArray[np.float64]:
+    def mass_positions(self, q: ArrayLike, stance: StanceLike) -> NDArray[np.float64]:
         """(..., 5, 3) m: stance shin, stance thigh, torso, swing thigh, swing shin."""
         return self.points_and_jacobians(q, stance)[0][..., :5, :]
 
-    def mass_jacobians(self, q: ArrayLike, stance) -> NDArray[np.float64]:
+    def mass_jacobians(self, q: ArrayLike, stance: StanceLike) -> NDArray[np.float64]:
         """(..., 5, 3, 8): d(mass positions)/dq."""
         return self.points_and_jacobians(q, stance)[1][..., :5, :, :]
 
-    def swing_foot_position(self, q: ArrayLike, stance) -> NDArray[np.float64]:
+    def swing_foot_position(self, q: ArrayLike, stance: StanceLike) -> NDArray[np.float64]:
         """(..., 3) m, the swing foot relative to the stance foot."""
         return self.points_and_jacobians(q, stance)[0][..., FOOT, :]
 
-    def swing_foot_jacobian(self, q: ArrayLike, stance) -> NDArray[np.float64]:
+    def swing_foot_jacobian(self, q: ArrayLike, stance: StanceLike) -> NDArray[np.float64]:
         """(..., 3, 8): d(swing foot position)/dq."""
         return self.points_and_jacobians(q, stance)[1][..., FOOT, :, :]
 
-    def swing_foot_velocity(self, q: ArrayLike, dq: ArrayLike, stance) -> NDArray[np.float64]:
+    def swing_foot_velocity(self, q: ArrayLike, dq: ArrayLike, stance: StanceLike) -> NDArray[np.float64]:
         """(..., 3) m/s."""
         qf, dqf, phase, bs = self._inputs(q, dq, stance)
         _, jac = self._kernels.points_jacobians(qf, phase)
         return self._unflatten(np.einsum("...ij,...j->...i", jac[..., FOOT, :, :], dqf), bs, (3,))
 
-    def swing_foot_acceleration_bias(self, q: ArrayLike, dq: ArrayLike, stance) -> NDArray[np.float64]:
+    def swing_foot_acceleration_bias(self, q: ArrayLike, dq: ArrayLike, stance: StanceLike) -> NDArray[np.float64]:
         """(..., 3) m/s^2: (d/dt J_foot) dq, so that foot acceleration = J_foot ddq + this."""
         qf, dqf, phase, bs = self._inputs(q, dq, stance)
         _, _, bias = self._kernels.dynamics_terms(qf, dqf, phase)
         return self._unflatten(bias[..., FOOT, :], bs, (3,))
 
-    def com_position(self, q: ArrayLike, stance) -> NDArray[np.float64]:
+    def com_position(self, q: ArrayLike, stance: StanceLike) -> NDArray[np.float64]:
         """(..., 3) m, centre of mass relative to the stance foot."""
         qf, _, phase, bs = self._inputs(q, None, stance)
         points, _ = self._kernels.points_jacobians(qf, phase)
         com = np.einsum("...i,...ij->...j", self._masses[phase], points[..., :5, :]) / self.params.total_mass
         return self._unflatten(com, bs, (3,))
 
-    def com_jacobian(self, q: ArrayLike, stance) -> NDArray[np.float64]:
+    def com_jacobian(self, q: ArrayLike, stance: StanceLike) -> NDArray[np.float64]:
         """(..., 3, 8): d(centre of mass)/dq."""
         qf, _, phase, bs = self._inputs(q, None, stance)
         _, jac = self._kernels.points_jacobians(qf, phase)
         jc = np.einsum("...i,...ijk->...jk", self._masses[phase], jac[..., :5, :, :]) / self.params.total_mass
         return self._unflatten(jc, bs, (3, N_Q))
 
-    def skeleton(self, q: ArrayLike, stance) -> NDArray[np.float64]:
+    def skeleton(self, q: ArrayLike, stance: StanceLike) -> NDArray[np.float64]:
         """(..., 7, 3) m: stance foot, knee, hip, swing hip, swing knee, swing foot, torso end."""
         qf, _, phase, bs = self._inputs(q, None, stance)
         pts = self._kernels.skeleton(qf, phase)
@@ -211,7 +224,7 @@ class BipedModel:
         """(8, 6) B of Eq. 2: the torques act on q3..q8."""
         return self._B
 
-    def dynamics(self, q: ArrayLike, dq: ArrayLike, stance) -> tuple[NDArray, NDArray]:
+    def dynamics(self, q: ArrayLike, dq: ArrayLike, stance: StanceLike) -> tuple[NDArray, NDArray]:
         """``(D, H)`` of Eq. 3 from one kinematics evaluation: (..., 8, 8) and (..., 8).
 
         For point masses, ``D = sum_i m_i J_i^T J_i`` and ``H = sum_i m_i J_i^T (Jdot_i dq + g e_z)``.
@@ -222,28 +235,28 @@ class BipedModel:
             return D, H
         return D.reshape(*bs, N_Q, N_Q), H.reshape(*bs, N_Q)
 
-    def mass_matrix(self, q: ArrayLike, stance) -> NDArray[np.float64]:
+    def mass_matrix(self, q: ArrayLike, stance: StanceLike) -> NDArray[np.float64]:
         """(..., 8, 8) D(q) of Eq. 3, symmetric positive definite."""
         qf, _, phase, bs = self._inputs(q, None, stance)
         return self._unflatten(self._kernels.mass_matrix(qf, phase), bs, (N_Q, N_Q))
 
-    def bias_forces(self, q: ArrayLike, dq: ArrayLike, stance) -> NDArray[np.float64]:
+    def bias_forces(self, q: ArrayLike, dq: ArrayLike, stance: StanceLike) -> NDArray[np.float64]:
         """(..., 8) H(q, dq) = C(q, dq) dq + G(q) of Eq. 3."""
         return self.dynamics(q, dq, stance)[1]
 
-    def gravity_forces(self, q: ArrayLike, stance) -> NDArray[np.float64]:
+    def gravity_forces(self, q: ArrayLike, stance: StanceLike) -> NDArray[np.float64]:
         """(..., 8) G(q), the gravity part of H."""
         q = _as_state(q, "q")
         return self.bias_forces(q, np.zeros_like(q), stance)
 
-    def accelerations(self, q: ArrayLike, dq: ArrayLike, u: ArrayLike, stance) -> NDArray[np.float64]:
+    def accelerations(self, q: ArrayLike, dq: ArrayLike, u: ArrayLike, stance: StanceLike) -> NDArray[np.float64]:
         """(..., 8) ddq from Eq. 3 (a linear solve, never an inverse)."""
         D, H = self.dynamics(q, dq, stance)
         u = _as_state(u, "u", N_U)
         rhs = np.einsum("ij,...j->...i", self._B, u) - H
         return np.linalg.solve(D, rhs[..., None])[..., 0]
 
-    def energy(self, q: ArrayLike, dq: ArrayLike, stance) -> tuple[NDArray, NDArray]:
+    def energy(self, q: ArrayLike, dq: ArrayLike, stance: StanceLike) -> tuple[NDArray, NDArray]:
         """(kinetic, potential) in J, each of the batch shape. Potential is zero at foot height."""
         qf, dqf, phase, bs = self._inputs(q, dq, stance)
         points, jac = self._kernels.points_jacobians(qf, phase)
@@ -253,7 +266,7 @@ class BipedModel:
         potential = self.params.g * np.einsum("...p,...p->...", masses, points[..., :5, 2])
         return self._unflatten(kinetic, bs, ()), self._unflatten(potential, bs, ())
 
-    def ground_reaction_force(self, q: ArrayLike, dq: ArrayLike, ddq: ArrayLike, stance) -> NDArray:
+    def ground_reaction_force(self, q: ArrayLike, dq: ArrayLike, ddq: ArrayLike, stance: StanceLike) -> NDArray:
         """(..., 3) N, the force of the ground on the stance foot: ``sum_i m_i (a_i + g e_z)``."""
         qf, dqf, phase, bs = self._inputs(q, dq, stance)
         ddqf = _as_state(ddq, "ddq").reshape(qf.shape)
@@ -263,7 +276,7 @@ class BipedModel:
         return self._unflatten(np.einsum("...p,...pk->...k", self._masses[phase], acc), bs, (3,))
 
     # ------------------------------------------------------ relabel and impact
-    def relabel(self, q: ArrayLike, stance) -> tuple[NDArray, NDArray]:
+    def relabel(self, q: ArrayLike, stance: StanceLike) -> tuple[NDArray, NDArray]:
         """Configuration relabeling of Sect. 2.2: returns ``(q_plus, heading)``.
 
         The new stance shin frame is the old swing shin frame ``R5 = Rz(psi) Ry(q1+) Rx(q2+)``;
@@ -273,7 +286,7 @@ class BipedModel:
         q_plus, heading = self._kernels.relabel(qf)
         return self._unflatten(q_plus, bs, (N_Q,)), self._unflatten(heading, bs, ())
 
-    def impact(self, q: ArrayLike, dq: ArrayLike, stance) -> ImpactResult:
+    def impact(self, q: ArrayLike, dq: ArrayLike, stance: StanceLike) -> ImpactResult:
         """Rigid impact of the swing foot (Eq. 5) followed by the relabeling (Eq. 6).
 
         Extended coordinates ``q_e = [x, y, z, q0, q1..q8]`` of the stance foot, its heading
