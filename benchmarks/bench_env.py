@@ -31,9 +31,13 @@ BASIN_NOISE = tuple(float(v) for v in 0.1 * PAPER_PERTURBATION)
 
 
 def walker2d(seconds: float = 3.0) -> float:
+    from gymnasium.envs.mujoco import MujocoEnv
+
     env = gym.make("Walker2d-v5")
     env.reset(seed=0)
-    dt = env.unwrapped.dt
+    mujoco_env = env.unwrapped
+    assert isinstance(mujoco_env, MujocoEnv)
+    dt = mujoco_env.dt
     steps, t0 = 0, time.perf_counter()
     while time.perf_counter() - t0 < seconds:
         _, _, term, trunc, _ = env.step(env.action_space.sample())

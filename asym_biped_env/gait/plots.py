@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pathlib
+from typing import Any
 
 import numpy as np
 
@@ -60,39 +61,51 @@ def plot_gait(gait: Gait, out_dir: str | pathlib.Path, options: StepOptions | No
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     tr = two_step_trajectory(gait, options)
-    t = tr["t"]
     paths = []
+    for name, draw in (("fig3_joints.png", _draw_joints), ("fig4_torques.png", _draw_torques),
+                       ("fig5_forces.png", _draw_forces)):
+        fig = draw(plt, tr)
+        fig.tight_layout()
+        paths.append(out_dir / name)
+        fig.savefig(paths[-1], dpi=110)
+        plt.close(fig)
+    return paths
 
-    def mark(ax):
-        for b in tr["boundaries"][1:-1]:
-            ax.axvline(b, color="k", lw=0.6, ls=":")
 
+def _mark_steps(ax: Any, tr: dict) -> None:
+    """Dotted lines at the impacts between the recorded steps."""
+    for b in tr["boundaries"][1:-1]:
+        ax.axvline(b, color="k", lw=0.6, ls=":")
+
+
+def _draw_joints(plt: Any, tr: dict) -> Any:
+    t = tr["t"]
     fig, axes = plt.subplots(3, 3, figsize=(11, 7), sharex=True)
     theta = theta_of(tr["q"])
     series = [("theta", theta)] + [(f"q{i + 1}", tr["q"][:, i]) for i in range(8)]
     for ax, (name, y) in zip(axes.flat, series):
         ax.plot(t, y)
         ax.set_title(name + " (rad)")
-        mark(ax)
+        _mark_steps(ax, tr)
     for ax in axes[-1]:
         ax.set_xlabel("t (s)")
     fig.suptitle("Fig. 3 analogue: nominal joint profiles over two steps (left, then right support)")
-    fig.tight_layout()
-    paths.append(out_dir / "fig3_joints.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    return fig
 
+
+def _draw_torques(plt: Any, tr: dict) -> Any:
+    t = tr["t"]
     fig, axes = plt.subplots(2, 3, figsize=(11, 5), sharex=True)
     for i, ax in enumerate(axes.flat):
         ax.plot(t, tr["u"][:, i])
         ax.set_title(f"u{i + 1} on q{i + 3} (N m)")
-        mark(ax)
+        _mark_steps(ax, tr)
     fig.suptitle("Fig. 4 analogue: torques of the periodic motion")
-    fig.tight_layout()
-    paths.append(out_dir / "fig4_torques.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    return fig
 
+
+def _draw_forces(plt: Any, tr: dict) -> Any:
+    t = tr["t"]
     fig, axes = plt.subplots(2, 2, figsize=(11, 6))
     grf = tr["grf"]
     axes[0, 0].plot(t, grf[:, 0], label="F_x")
@@ -100,13 +113,13 @@ def plot_gait(gait: Gait, out_dir: str | pathlib.Path, options: StepOptions | No
     axes[0, 0].plot(t, grf[:, 2], label="F_z (normal)")
     axes[0, 0].set_title("ground reaction force on the stance foot (N)")
     axes[0, 0].legend()
-    mark(axes[0, 0])
+    _mark_steps(axes[0, 0], tr)
     ratio = np.hypot(grf[:, 0], grf[:, 1]) / grf[:, 2]
     axes[0, 1].plot(t, ratio)
     axes[0, 1].axhline(0.6, color="r", ls="--", label="mu = 0.6")
     axes[0, 1].set_title("friction ratio |F_t| / F_n")
     axes[0, 1].legend()
-    mark(axes[0, 1])
+    _mark_steps(axes[0, 1], tr)
     foot = tr["foot"]
     for stance, ls in ((1, "-"), (2, "--")):
         k = tr["stance"] == stance
@@ -118,10 +131,6 @@ def plot_gait(gait: Gait, out_dir: str | pathlib.Path, options: StepOptions | No
     axes[1, 0].legend()
     axes[1, 1].set_title("swing tip height (cm)")
     axes[1, 1].set_xlabel("t (s)")
-    mark(axes[1, 1])
+    _mark_steps(axes[1, 1], tr)
     fig.suptitle("Fig. 5 analogue: ground reaction forces and the swing-leg tip")
-    fig.tight_layout()
-    paths.append(out_dir / "fig5_forces.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
-    return paths
+    return fig
