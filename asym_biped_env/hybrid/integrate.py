@@ -217,20 +217,21 @@ def _views(memory: _Array, d: int) -> tuple[_Array, _Array, _Array, _Array, _Arr
 def _record(F: _Array, x: _Array, t: float, h: float, t_stop: float, record_dt: float, record_t: _Array,
             record_x: _Array, n_record: int, tmp: _Array) -> int:
     """Samples of the grid k record_dt within (t, t_stop] on the dense output of the
-    step (t, t + h]."""
-    while h > 0.0 and n_record < record_t.size:
+    step (t, t + h] (none unless record_dt > 0)."""
+    while h > 0.0 and record_dt > 0.0 and n_record < record_t.size:
         t_k = n_record * record_dt
         if t_k > t_stop:
             break
         _dense_value(F, x, (t_k - t) / h, tmp)
-        n_record = _append(t_k, tmp, record_t, record_x, n_record)
+        n_record = _append(t_k, tmp, record_dt, record_t, record_x, n_record)
     return n_record
 
 
 @jit(inline=True)
-def _append(t: float, x: _Array, record_t: _Array, record_x: _Array, n_record: int) -> int:
-    """One more recorded sample (the initial, event or failure point), if there is room."""
-    if n_record < record_t.size:
+def _append(t: float, x: _Array, record_dt: float, record_t: _Array, record_x: _Array, n_record: int) -> int:
+    """One more recorded sample (the initial, event or failure point), if recording
+    (record_dt > 0) and there is room."""
+    if record_dt > 0.0 and n_record < record_t.size:
         record_t[n_record] = t
         record_x[n_record, :] = x
         n_record += 1
@@ -361,6 +362,30 @@ def _make_attempt(rhs: _Rhs, stages_dop853: _Stages, stages_rk4: _Stages) -> _At
     return attempt
 
 
+def _make_start(rhs: _Rhs, event: _Event, accept: _Accept) -> Callable[..., tuple[int, int, float]]:
+    """The first point of a system's integration."""
+
+    @jit(inline=True)
+    def start(x0: _Array, p: _Params, memory: _Array, record_dt: float, record_t: _Array,
+              record_x: _Array) -> tuple[int, int, float]:
+        """The work memory cleared, x0 evaluated, recorded and accepted; (status, samples
+        recorded, the event function at x0)."""
+        K, q, F, x, f, _, _, _ = _views(memory, x0.size)
+        K[:, :] = 0.0
+        q[:] = 0.0
+        F[:, :] = 0.0
+        x[:] = x0
+        status, integrand = rhs(x, p, f)
+        q[0] = integrand
+        n_record = _append(0.0, x, record_dt, record_t, record_x, 0)
+        if status == 0:
+            status = accept(0.0, x, f, x, f, 0.0, p)
+        g = event(x, p)[0] if status == 0 else 0.0
+        return status, n_record, g
+
+    return start
+
+
 def _make_finish(rhs: _Rhs, accept: _Accept, locate: _Locate) -> _Finish:
     """The end of a system's integration at its event inside a step."""
 
@@ -389,6 +414,7 @@ def make_event_integrator(rhs: _Rhs, event: _Event, accept: _Accept, limit_step:
     ``record_t`` / ``record_x`` (their length bounds the recording). ``memory`` holds
     :func:`memory_size` floats of work memory and must outlive the call.
     """
+    start = _make_start(rhs, event, accept)
     stages_dop853, stages_rk4, dense_rows = _make_stages(rhs)
     attempt = _make_attempt(rhs, stages_dop853, stages_rk4)
     finish_at_event = _make_finish(rhs, accept, _make_locate(event))
@@ -396,25 +422,14 @@ def make_event_integrator(rhs: _Rhs, event: _Event, accept: _Accept, limit_step:
     @jit(inline=True)
     def integrate(x0: _Array, p: _Params, settings: _Array, memory: _Array, x_event: _Array, record_t: _Array,
                   record_x: _Array) -> tuple[int, float, int, float, int]:
-        d = x0.size
         t_max, rtol, atol = settings[T_MAX], settings[RTOL], settings[ATOL]
         fixed_dt, record_dt = settings[FIXED_DT], settings[RECORD_DT]
         fixed = fixed_dt > 0.0
-        K, q, F, x, f, x_new, f_new, tmp = _views(memory, d)
-        K[:, :] = 0.0
-        q[:] = 0.0
-        F[:, :] = 0.0
-        x[:] = x0
-        status, integrand = rhs(x, p, f)
-        q[0] = integrand
-        n_rhs, n_record, integral, t = 1, 0, 0.0, 0.0
-        if record_dt > 0.0:
-            n_record = _append(0.0, x, record_t, record_x, 0)
-        if status == 0:
-            status = accept(0.0, x, f, x, f, 0.0, p)
+        K, q, F, x, f, x_new, f_new, tmp = _views(memory, x0.size)
+        status, n_record, g_prev = start(x0, p, memory, record_dt, record_t, record_x)
+        n_rhs, integral, t = 1, 0.0, 0.0
         if status != 0:
             return status, 0.0, n_rhs, 0.0, n_record
-        g_prev, _ = event(x, p)
         h = fixed_dt if fixed else min(settings[INITIAL_STEP], settings[MAX_STEP])
         while True:
             if (t + h > t_max + 1e-12) if fixed else (t >= t_max - 1e-12):
@@ -436,9 +451,8 @@ def make_event_integrator(rhs: _Rhs, event: _Event, accept: _Accept, limit_step:
             if crossed:
                 status, t_event, partial = finish_at_event(F, x, f, t, h, g_prev, g_new, p, q, q_new, step_integral,
                                                            fixed, x_event, f_new)
-                if record_dt > 0.0:
-                    n_record = _record(F, x, t, h, t_event, record_dt, record_t, record_x, n_record, tmp)
-                    n_record = _append(t_event, x_event, record_t, record_x, n_record)
+                n_record = _record(F, x, t, h, t_event, record_dt, record_t, record_x, n_record, tmp)
+                n_record = _append(t_event, x_event, record_dt, record_t, record_x, n_record)
                 return status, t_event, n_rhs + 1, integral + partial, n_record
             if record_dt > 0.0:
                 n_record = _record(F, x, t, h, t + h, record_dt, record_t, record_x, n_record, tmp)
@@ -447,10 +461,8 @@ def make_event_integrator(rhs: _Rhs, event: _Event, accept: _Accept, limit_step:
                     n_rhs += 1
             integral += step_integral
             status = accept(t + h, x, f, x_new, f_new, h, p)
-            if status != 0:
-                if record_dt > 0.0:  # the point that failed closes the record
-                    n_record = _append(t + h, x_new, record_t, record_x, n_record)
-                return status, t + h, n_rhs, integral, n_record
+            if status != 0:  # the point that failed closes the record
+                return status, t + h, n_rhs, integral, _append(t + h, x_new, record_dt, record_t, record_x, n_record)
             t += h
             x[:] = x_new
             f[:] = f_new
