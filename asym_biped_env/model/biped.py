@@ -9,10 +9,10 @@ heading q0 is dropped (it is fixed in single support). Frames and signs are docu
 Every method is batch-first: ``q`` of shape (8,) or (..., 8). ``stance`` is a
 :class:`Stance` (or 1 / 2), or an integer array of the batch shape for mixed phases.
 
-The numbers come from compiled kernels (``kernels.py``): one robot calls the one-robot
-kernel directly (validation costs a few array checks), a batch, of one phase or mixed, is one
-parallel loop of the same kernel. A robot's results are therefore bitwise the same alone and
-in any batch. While ``_generated.py`` is out of date, the same methods run the numpy batch
+The numbers come from compiled kernels (``kernels.py``): a batch, of one phase or mixed, is
+one call of a batch kernel (spread over threads from 64 robots on), and one robot is a batch of
+one (validation costs a few array checks). A robot's results are therefore bitwise the same
+alone and in any batch. While ``_generated.py`` is out of date, the same methods run the numpy batch
 code of ``kinematics.py`` instead (with a warning at import).
 """
 

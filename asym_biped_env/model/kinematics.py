@@ -7,7 +7,7 @@ the robot's geometry. One algorithm (:class:`_Chain`) evaluates it; it runs in t
   records the methods of :class:`_Chain` by running them with n = 1 on numpy object arrays of
   tracer variables, and writes them to ``_generated.py`` as straight-line scalar code, one
   numba kernel per function (``mass_rows(q, dq, k, out)`` and so on, see :data:`SHAPES`).
-  ``kernels.py`` calls them for one robot and in parallel loops over robots, so a robot gives
+  ``kernels.py`` calls them once per robot in its batch kernels, so a robot gives
   bitwise the same results alone and inside any batch, in any phase mix.
 * **the numpy batch code** (:func:`batch`, :func:`dynamics_batch`): the methods of
   :class:`_Chain` on float arrays, component-major (arrays of shape (..., n), robots last), in
