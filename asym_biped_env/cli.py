@@ -105,7 +105,7 @@ def _add_gait(subparsers: argparse._SubParsersAction) -> None:
                                            "(default: the default gait)")
     r.set_defaults(func=_cmd_gait_rank)
 
-    def _no_sub(args):
+    def _no_sub(args: argparse.Namespace) -> int:
         p.print_usage(sys.stderr)
         print("asym-biped gait: error: choose design, plot or rank", file=sys.stderr)
         return 2

@@ -13,7 +13,9 @@ the post-impact state, run phase v with parameter beta_v to its guard, return z_
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -27,7 +29,7 @@ __all__ = ["pre_impact_state", "phase_map", "return_map", "fixed_point_residual"
            "PhaseJacobians", "phase_jacobians", "poincare_jacobian", "spectral_radius"]
 
 
-def phase_map(gait: Gait, stance, z_prev: NDArray, beta: NDArray | None = None, mode: str = "hzd",
+def phase_map(gait: Gait, stance: Stance | int, z_prev: NDArray, beta: NDArray | None = None, mode: str = "hzd",
               options: StepOptions | None = None) -> StepResult[list[str | None]]:
     """``P_v(z_{v-1}, beta_v)`` for phase ``stance``, batched over z_prev (n, 3).
 
@@ -83,7 +85,7 @@ class PhaseJacobians:
     step_halving_change: float  # max |J(h) - J(h/2)|: the central differences' convergence
 
 
-def _central_jacobian(fun, x0: NDArray, h: NDArray) -> NDArray:
+def _central_jacobian(fun: Callable[[NDArray], NDArray], x0: NDArray, h: NDArray) -> NDArray:
     """Central differences of a batched function R^k -> R^3, all 2k evaluations in one batch."""
     k = x0.size
     pts = np.concatenate([x0 + np.diag(h), x0 - np.diag(h)])
@@ -91,7 +93,7 @@ def _central_jacobian(fun, x0: NDArray, h: NDArray) -> NDArray:
     return ((vals[:k] - vals[k:]) / (2 * h[:, None])).T
 
 
-def phase_jacobians(gait: Gait, stance, step_z: float = 1e-4, step_beta: float = 1e-4,
+def phase_jacobians(gait: Gait, stance: Stance | int, step_z: float = 1e-4, step_beta: float = 1e-4,
                     options: StepOptions | None = None) -> PhaseJacobians:
     """A_v and F_v by central differences, with a step-halving convergence figure.
 
@@ -125,7 +127,7 @@ def phase_jacobians(gait: Gait, stance, step_z: float = 1e-4, step_beta: float =
     return PhaseJacobians(stance, A2, F2, change)
 
 
-def poincare_jacobian(gait: Gait, **kwargs) -> tuple[NDArray, PhaseJacobians, PhaseJacobians]:
+def poincare_jacobian(gait: Gait, **kwargs: Any) -> tuple[NDArray, PhaseJacobians, PhaseJacobians]:
     """``A = A_2 A_1`` (Eq. 22) and the phase Jacobians."""
     j1 = phase_jacobians(gait, Stance.LEFT, **kwargs)
     j2 = phase_jacobians(gait, Stance.RIGHT, **kwargs)

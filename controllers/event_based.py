@@ -28,14 +28,16 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from asym_biped_env.constraints.gait import Gait
-from asym_biped_env.envs.config import action_of_beta
+from asym_biped_env.envs.config import EnvConfig, action_of_beta
 from asym_biped_env.envs.observation import ObservationLayout
 from asym_biped_env.event_design import lqr_weights, periodic_lqr
+from asym_biped_env.hybrid.step import StepOptions
 from asym_biped_env.model.biped import N_U, Stance
 from asym_biped_env.poincare import PhaseJacobians, phase_jacobians, spectral_radius
 
@@ -88,7 +90,8 @@ class EventBasedController:
     def __init__(self, gait: Gait, m: Sequence[float] = (4.0, 4.0), target_rho: float | None = None,
                  design: str = "lqr", regularization: float | str = "auto", max_beta: float | None = 0.3,
                  beta_scale: float = 0.3, jacobians: tuple[PhaseJacobians, PhaseJacobians] | None = None,
-                 observation_scale: ArrayLike | None = None, options=None, lqr_beta_weight: float = 0.01):
+                 observation_scale: ArrayLike | None = None, options: StepOptions | None = None,
+                 lqr_beta_weight: float = 0.01) -> None:
         if design not in DESIGNS:
             raise ValueError(f"design must be one of {DESIGNS}, found {design!r}")
         if not (np.isfinite(beta_scale) and beta_scale > 0):
@@ -134,7 +137,7 @@ class EventBasedController:
         self.z_star = {s: gait.z_star(s) for s in (Stance.LEFT, Stance.RIGHT)}
 
     @classmethod
-    def from_env(cls, env, **kwargs) -> EventBasedController:
+    def from_env(cls, env: object, **kwargs: Any) -> EventBasedController:
         """Design the controller for an AsymBiped-v0 env, wrapped or not, or a vector env.
 
         Accepts ``gym.make(...)`` (any wrappers), :class:`AsymBipedEnv`, ``gym.make_vec(...)``
@@ -160,7 +163,8 @@ class EventBasedController:
         stable = [lam for lam in grid if self._design(j1, j2, lam)[2] <= self.AUTO_TARGET_RHO]
         return float(max(stable)) if stable else 0.0
 
-    def _design(self, j1: PhaseJacobians, j2: PhaseJacobians, regularization: float):
+    def _design(self, j1: PhaseJacobians, j2: PhaseJacobians,
+                regularization: float) -> tuple[dict[Stance, _PhaseGain], NDArray, float]:
         if self.design == "lqr":
             K1, K2 = periodic_lqr((j1.A, j2.A), (j1.F, j2.F), *lqr_weights(self.lqr_beta_weight))
             gains = {j.stance: _PhaseGain(j.stance, K, j.A, j.F, 1.0) for j, K in zip((j1, j2), (K1, K2))}
@@ -181,7 +185,7 @@ class EventBasedController:
         return _PhaseGain(jac.stance, K, A, F, m)
 
     # ------------------------------------------------------------------ law
-    def beta(self, stance, z_prev: NDArray) -> NDArray:
+    def beta(self, stance: Stance | int, z_prev: NDArray) -> NDArray:
         """Eq. (30): beta for the phase ``stance`` that starts now, from z of the phase that ended."""
         stance = Stance(stance)
         z_prev = np.asarray(z_prev, dtype=float)
@@ -191,7 +195,8 @@ class EventBasedController:
             beta = np.clip(beta, -self.max_beta, self.max_beta)
         return beta
 
-    def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
+    def predict(self, observation: ArrayLike, state: tuple[NDArray, ...] | None = None,
+                episode_start: NDArray | None = None, deterministic: bool = True) -> tuple[NDArray[np.float32], None]:
         """SB3-style: observations (obs_dim,) or (n, obs_dim) of AsymBiped-v0 -> (actions, None).
 
         The observation holds the scaled section deviation ``(z - z*) / observation_scale``
@@ -225,10 +230,8 @@ class EventBasedController:
                                       for s, g in self.gains.items()}}
 
 
-def _env_config(env):
+def _env_config(env: object) -> EnvConfig:
     """The EnvConfig of an AsymBiped-v0 env, vector env or SB3 adapter (through any wrappers)."""
-    from asym_biped_env.envs.config import EnvConfig
-
     seen = env
     for _ in range(32):  # wrappers: gym.Wrapper.env, VectorWrapper.env, SB3 VecEnvWrapper.venv, adapter.native
         config = getattr(seen, "__dict__", {}).get("config")
@@ -249,19 +252,20 @@ def _env_config(env):
 class ZeroAction:
     """The open-loop baseline: beta = 0 at every step."""
 
-    def __init__(self, action_dim: int = N_U):
+    def __init__(self, action_dim: int = N_U) -> None:
         self.action_dim = action_dim
 
     @classmethod
-    def from_env(cls, env) -> ZeroAction:
+    def from_env(cls, env: object) -> ZeroAction:
         """The baseline for an AsymBiped-v0 env or vector env (any wrappers)."""
         _env_config(env)
         return cls()
 
-    def beta(self, stance, z_prev):
+    def beta(self, stance: Stance | int, z_prev: NDArray) -> NDArray[np.float64]:
         return np.zeros(N_U)
 
-    def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
+    def predict(self, observation: ArrayLike, state: tuple[NDArray, ...] | None = None,
+                episode_start: NDArray | None = None, deterministic: bool = True) -> tuple[NDArray[np.float32], None]:
         obs = np.asarray(observation)
         shape = (self.action_dim,) if obs.ndim == 1 else (obs.shape[0], self.action_dim)
         return np.zeros(shape, dtype=np.float32), None

@@ -16,11 +16,12 @@ wraps the native vector env (``gym.make_vec``), and through ``make_vec_env(wrapp
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
-from gymnasium.vector import VectorWrapper
+from gymnasium.vector import VectorEnv, VectorWrapper
+from numpy.typing import ArrayLike, NDArray
 
 from controllers.event_based import EventBasedController, _env_config
 
@@ -41,7 +42,7 @@ DEFAULT_RESIDUAL_SCALE = 0.02
 class _Residual:
     """The correction shared by both wrappers: the env action of a residual action."""
 
-    def _init_residual(self, env, residual_scale: float, reference) -> None:
+    def _init_residual(self, env: object, residual_scale: float, reference: EventBasedController | None) -> None:
         config = _env_config(env)
         try:
             scale = float(residual_scale)
@@ -55,7 +56,7 @@ class _Residual:
         self._per_unit = float(config.action(scale))  # env action units per residual action unit
         self._obs: np.ndarray | None = None
 
-    def _env_action(self, action) -> np.ndarray:
+    def _env_action(self, action: ArrayLike) -> np.ndarray:
         """beta_ref(z) / beta_scale + (residual_scale / beta_scale) a: the env clips it to [-1, 1]."""
         if self._obs is None:
             raise RuntimeError("reset the residual env before stepping it")
@@ -67,16 +68,16 @@ class ResidualWrapper(_Residual, gym.Wrapper):
     """AsymBiped-v0 whose action corrects the reference policy's beta (see the module)."""
 
     def __init__(self, env: gym.Env, residual_scale: float = DEFAULT_RESIDUAL_SCALE,
-                 reference: EventBasedController | None = None):
+                 reference: EventBasedController | None = None) -> None:
         gym.Wrapper.__init__(self, env)
         self._init_residual(env, residual_scale, reference)
 
-    def reset(self, **kwargs):
+    def reset(self, **kwargs: Any) -> tuple[NDArray[np.float32], dict[str, Any]]:
         obs, info = self.env.reset(**kwargs)
         self._obs = obs
         return obs, info
 
-    def step(self, action):
+    def step(self, action: ArrayLike) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(self._env_action(action))
         self._obs = obs
         return obs, reward, terminated, truncated, {**info, "residual_action": np.asarray(action, dtype=float)}
@@ -87,22 +88,23 @@ class ResidualVectorWrapper(_Residual, VectorWrapper):
 
     env: AsymBipedVectorEnv  # the native env (its reset_envs), not any VectorEnv
 
-    def __init__(self, env, residual_scale: float = DEFAULT_RESIDUAL_SCALE,
-                 reference: EventBasedController | None = None):
+    def __init__(self, env: VectorEnv, residual_scale: float = DEFAULT_RESIDUAL_SCALE,
+                 reference: EventBasedController | None = None) -> None:
         VectorWrapper.__init__(self, env)
         self._init_residual(env, residual_scale, reference)
 
-    def reset(self, **kwargs):
+    def reset(self, **kwargs: Any) -> tuple[NDArray[np.float32], dict[str, Any]]:
         obs, info = self.env.reset(**kwargs)
         self._obs = obs.copy()
         return obs, info
 
-    def step(self, actions):
+    def step(self, actions: ArrayLike
+             ) -> tuple[NDArray[np.float32], NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:
         obs, rewards, terminated, truncated, info = self.env.step(self._env_action(actions))
         self._obs = obs.copy()
         return obs, rewards, terminated, truncated, info
 
-    def reset_envs(self, idx) -> np.ndarray:
+    def reset_envs(self, idx: ArrayLike) -> np.ndarray:
         """As the native env's (same-step autoreset for the SB3 adapter)."""
         obs = self.env.reset_envs(idx)
         assert self._obs is not None  # set by reset(), which comes first

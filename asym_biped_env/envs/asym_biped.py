@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 from dataclasses import replace
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from numpy.typing import ArrayLike, NDArray
 
+from asym_biped_env.constraints.gait import Gait
 from asym_biped_env.envs.config import EnvConfig
 from asym_biped_env.envs.core import Walkers, reward_terms, validate_actions
 from asym_biped_env.envs.observation import ObservationLayout
@@ -145,7 +148,7 @@ class AsymBipedEnv(gym.Env):
     # gymnasium's Env declares metadata an attribute (dict[str, Any]) that instances may rebind, not a ClassVar
     metadata = {"render_modes": ["rgb_array", "rgb_array_list"], "render_fps": 30}  # noqa: RUF012
 
-    def __init__(self, render_mode: str | None = None, **kwargs):
+    def __init__(self, render_mode: str | None = None, **kwargs: Any) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, "
                              f"found {render_mode!r}")
@@ -162,7 +165,7 @@ class AsymBipedEnv(gym.Env):
         self._needs_reset = True
 
     @property
-    def gait(self):
+    def gait(self) -> Gait:
         return self.config.loaded_gait
 
     @property
@@ -170,7 +173,8 @@ class AsymBipedEnv(gym.Env):
         """Where each part of an observation lies (deviation, stance, history, impact rates)."""
         return self._walkers.layout
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
+    def reset(self, *, seed: int | None = None,
+              options: dict[str, Any] | None = None) -> tuple[NDArray[np.float32], dict[str, Any]]:
         super().reset(seed=seed)
         options = options or {}
         unknown = sorted(set(options) - {"perturbation", "state"})
@@ -181,11 +185,11 @@ class AsymBipedEnv(gym.Env):
         self._pose = self._track.reset(self._walkers.q_minus[0], Stance(int(self._walkers.stance_prev[0])))
         return self._walkers.observation()[0].copy(), self._info_reset()
 
-    def _info_reset(self) -> dict:
+    def _info_reset(self) -> dict[str, Any]:
         w = self._walkers
         return {"z": w.z_prev[0].copy(), "stance": int(w.stance_prev[0])}
 
-    def step(self, action):
+    def step(self, action: ArrayLike) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
         if self._needs_reset:
             raise RuntimeError("call reset() before step()")
         clipped, was_clipped = validate_actions(action, (N_U,))
@@ -213,7 +217,7 @@ class AsymBipedEnv(gym.Env):
             self._track_step(res, failed)
         return w.observation()[0].copy(), reward, bool(failed), False, info
 
-    def _track_step(self, res: dict, failed: bool) -> None:
+    def _track_step(self, res: dict[str, Any], failed: bool) -> None:
         """The step's samples for render(); the current pose is the new pre-impact state."""
         stance = Stance(int(res["stance"][0]))
         w = self._walkers
@@ -223,7 +227,8 @@ class AsymBipedEnv(gym.Env):
         if not failed:
             self._pose = Pose(w.q_minus[0].copy(), stance, origin)
 
-    def render(self):
+    # gymnasium's Env.render returns list[RenderFrame], a list of any frame type (lists are invariant)
+    def render(self) -> NDArray[np.uint8] | list[NDArray[np.uint8]] | None:  # type: ignore[override]
         """``"rgb_array"``: the robot at its last impact (or reset), in the side, front and oblique
         views. ``"rgb_array_list"``: every frame since the last call, sampled at ``render_fps``
         inside the steps (real time), and the reset pose first after a reset."""

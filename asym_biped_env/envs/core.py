@@ -10,10 +10,10 @@ impact once, and it serves both the coming step and the observation's impact rat
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import Any
+from typing import Any, TypeAlias
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from asym_biped_env.envs.config import EnvConfig
 from asym_biped_env.envs.observation import HISTORY_STEP_SIZE, IMPACT_SIZE, ObservationLayout
@@ -25,9 +25,11 @@ from asym_biped_env.params import BipedParams
 __all__ = ["Walkers", "reward_terms", "validate_actions"]
 
 _RANDOMISED = ("L1", "L2", "L3", "L4", "L5", "W", "m1", "m2", "m3", "m4", "m5")
+# One generator for all the robots reset, or one per robot
+_Generators: TypeAlias = "np.random.Generator | list[np.random.Generator] | tuple[np.random.Generator, ...]"
 
 
-def validate_actions(actions, shape: tuple) -> tuple[NDArray, NDArray]:
+def validate_actions(actions: ArrayLike, shape: tuple[int, ...]) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
     """Refuse NaN/inf/wrong shapes; clip to [-1, 1]. Returns (clipped, was_clipped per row)."""
     a = np.asarray(actions, dtype=np.float64)
     if a.shape != shape:
@@ -38,7 +40,7 @@ def validate_actions(actions, shape: tuple) -> tuple[NDArray, NDArray]:
     return clipped, np.any(clipped != a, axis=-1)
 
 
-def reward_terms(config: EnvConfig, dz_scaled: NDArray, beta: NDArray, failed: NDArray) -> dict:
+def reward_terms(config: EnvConfig, dz_scaled: NDArray, beta: NDArray, failed: NDArray) -> dict[str, NDArray]:
     """The reward's terms (n,) each: they sum to the reward."""
     alive = np.where(failed, 0.0, config.alive_bonus)
     deviation = -config.deviation_weight * np.sum(dz_scaled**2, axis=-1)
@@ -58,7 +60,7 @@ class Walkers:
 
     ROBOT_STATE = ("stance_prev", "q_minus", "dq_minus", "z_prev", "history", "q_plus", "dq_plus")
 
-    def __init__(self, config: EnvConfig, n: int):
+    def __init__(self, config: EnvConfig, n: int) -> None:
         config.check_outputs_along_orbit()
         self.config = config
         self.gait = config.loaded_gait
@@ -100,7 +102,8 @@ class Walkers:
         values = {f: getattr(p, f) * (1.0 + rng.uniform(-spread, spread)) for f in _RANDOMISED}
         return replace(p, **values)
 
-    def reset(self, idx, rng, perturbation: NDArray | None = None, state: tuple | None = None) -> None:
+    def reset(self, idx: ArrayLike, rng: _Generators, perturbation: NDArray | None = None,
+              state: tuple[ArrayLike, ArrayLike] | None = None) -> None:
         """Start robots ``idx`` at the end of right support, ``z_2* + perturbation``.
 
         ``rng``: one Generator for all, or one per robot of ``idx`` (each robot then draws
@@ -153,7 +156,7 @@ class Walkers:
         low, high = self.config.reset_scale_range
         return float(np.exp(rng.uniform(np.log(low), np.log(high))))
 
-    def _groups(self, idx, by_stance=True):
+    def _groups(self, idx: ArrayLike, by_stance: bool = True) -> list[NDArray]:
         """Robots that share a phase (the same coming stance), or, for the resets, robots that
         share a model (with param_noise each robot brings its own)."""
         idx = np.asarray(idx)
@@ -161,7 +164,7 @@ class Walkers:
             return self._by_model(idx)
         return [idx[self.stance_prev[idx] == s] for s in (1, 2) if np.any(self.stance_prev[idx] == s)]
 
-    def _by_model(self, idx) -> list[NDArray]:
+    def _by_model(self, idx: NDArray) -> list[NDArray]:
         """Robots of ``idx`` grouped by the model they simulate, in order of first appearance."""
         by_model: dict[int, list] = {}
         for i in idx:
@@ -169,7 +172,7 @@ class Walkers:
         return [np.array(group) for group in by_model.values()]
 
     # ---------------------------------------------------------- observation
-    def scaled_deviation(self, idx=None) -> NDArray:
+    def scaled_deviation(self, idx: NDArray | None = None) -> NDArray:
         idx = np.arange(self.n) if idx is None else idx
         z_star = np.where((self.stance_prev[idx] == 1)[:, None], self.z_star[Stance.LEFT], self.z_star[Stance.RIGHT])
         return (self.z_prev[idx] - z_star) / self.scale
@@ -210,7 +213,7 @@ class Walkers:
         self.history[idx, 0, 3:] = np.clip(self.config.action(beta), -clip, clip)
 
     # ----------------------------------------------------------------- step
-    def step(self, beta: NDArray, idx=None) -> dict:
+    def step(self, beta: NDArray, idx: ArrayLike | None = None) -> dict[str, Any]:
         """One walking step of robots ``idx`` (default all) with beta (len(idx), 6)."""
         idx = np.arange(self.n) if idx is None else np.asarray(idx)
         n = len(idx)

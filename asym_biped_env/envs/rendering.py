@@ -13,12 +13,19 @@ from __future__ import annotations
 import pathlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
 from asym_biped_env.coordinates import Stance
 from asym_biped_env.model.biped import BipedModel
+
+if TYPE_CHECKING:  # matplotlib is imported when a frame is drawn
+    from matplotlib.axes import Axes
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from mpl_toolkits.mplot3d.axes3d import Axes3D
 
 __all__ = ["Pose", "WalkTrack", "render_frame", "write_animation", "VIEWS"]
 
@@ -61,7 +68,7 @@ class WalkTrack:
         return poses
 
 
-def _figure(size: tuple[int, int]):
+def _figure(size: tuple[int, int]) -> tuple[Figure, FigureCanvasAgg]:
     try:
         # Figure + the Agg canvas directly: no pyplot, and the user's backend is left alone.
         from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -75,7 +82,7 @@ def _figure(size: tuple[int, int]):
     return fig, FigureCanvasAgg(fig)
 
 
-def _draw_planar(ax, pts: NDArray, masses: NDArray, axis: int, centre: float) -> None:
+def _draw_planar(ax: Axes, pts: NDArray, masses: NDArray, axis: int, centre: float) -> None:
     """One view onto the plane (axis, z); the side view is mirrored so that the robot walks right."""
     sign = -1.0 if axis == 0 else 1.0
     for chain, colour in zip(_CHAINS, _COLOURS):
@@ -90,7 +97,7 @@ def _draw_planar(ax, pts: NDArray, masses: NDArray, axis: int, centre: float) ->
     ax.tick_params(labelsize=6)
 
 
-def _draw_oblique(ax, pts: NDArray, masses: NDArray, centre: NDArray) -> None:
+def _draw_oblique(ax: Axes3D, pts: NDArray, masses: NDArray, centre: NDArray) -> None:
     for chain, colour in zip(_CHAINS, _COLOURS):
         c = list(chain)
         ax.plot(pts[c, 0], pts[c, 1], pts[c, 2], "-o", color=colour, lw=2, ms=3)
@@ -109,7 +116,7 @@ def _draw_oblique(ax, pts: NDArray, masses: NDArray, centre: NDArray) -> None:
     ax.tick_params(labelsize=5)
 
 
-def render_frame(model: BipedModel, pose: Pose, size=(900, 300), views: Sequence[str] = VIEWS,
+def render_frame(model: BipedModel, pose: Pose, size: tuple[int, int] = (900, 300), views: Sequence[str] = VIEWS,
                  title: str | None = None) -> NDArray[np.uint8]:
     """(H, W, 3) uint8: the pose in each of ``views`` (side, front, oblique), world frame."""
     unknown = [v for v in views if v not in VIEWS]

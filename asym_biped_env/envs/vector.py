@@ -19,12 +19,15 @@ robots outside the episodes: :meth:`~AsymBipedVectorEnv.step_robots`,
 
 from __future__ import annotations
 
+from typing import Any, overload
+
 import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
+from asym_biped_env.constraints.gait import Gait
 from asym_biped_env.envs.config import EnvConfig
 from asym_biped_env.envs.core import Walkers, reward_terms, validate_actions
 from asym_biped_env.envs.observation import ObservationLayout
@@ -38,7 +41,7 @@ class AsymBipedVectorEnv(VectorEnv):
     # gymnasium's VectorEnv declares metadata an attribute (dict[str, Any]), not a ClassVar
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}  # noqa: RUF012
 
-    def __init__(self, num_envs: int = 1, max_episode_steps: int | None = PAPER_WALK_STEPS, **kwargs):
+    def __init__(self, num_envs: int = 1, max_episode_steps: int | None = PAPER_WALK_STEPS, **kwargs: Any) -> None:
         if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, found {num_envs!r}")
         if max_episode_steps is not None and (not isinstance(max_episode_steps, (int, np.integer))
@@ -60,7 +63,7 @@ class AsymBipedVectorEnv(VectorEnv):
         self._rngs: list[np.random.Generator] = []
 
     @property
-    def gait(self):
+    def gait(self) -> Gait:
         return self.config.loaded_gait
 
     @property
@@ -68,7 +71,8 @@ class AsymBipedVectorEnv(VectorEnv):
         """Where each part of an observation lies (deviation, stance, history, impact rates)."""
         return self._walkers.layout
 
-    def reset(self, *, seed: int | list | None = None, options: dict | None = None):
+    def reset(self, *, seed: int | list[int] | None = None,
+              options: dict[str, Any] | None = None) -> tuple[NDArray[np.float32], dict[str, Any]]:
         super().reset(seed=seed if isinstance(seed, int) or seed is None else None)
         if seed is None:
             seeds: list[int | None] = [None] * self.num_envs
@@ -100,7 +104,12 @@ class AsymBipedVectorEnv(VectorEnv):
         obs = self._walkers.observation()
         return obs, {"z": self._walkers.z_prev.copy(), "stance": self._walkers.stance_prev.copy()}
 
-    def _per_env(self, value, size: int, name: str):
+    @overload
+    def _per_env(self, value: None, size: int, name: str) -> None: ...
+    @overload
+    def _per_env(self, value: ArrayLike, size: int, name: str) -> NDArray[np.float64]: ...
+
+    def _per_env(self, value: ArrayLike | None, size: int, name: str) -> NDArray[np.float64] | None:
         """A reset option for every env: one (size,) value for all, or (num_envs, size)."""
         if value is None:
             return None
@@ -111,7 +120,8 @@ class AsymBipedVectorEnv(VectorEnv):
             return v
         raise ValueError(f"options[{name!r}] must have shape ({size},) or ({self.num_envs}, {size}), found {v.shape}")
 
-    def step(self, actions):
+    def step(self, actions: ArrayLike
+             ) -> tuple[NDArray[np.float32], NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:
         clipped, was_clipped = validate_actions(actions, (self.num_envs, N_U))
         beta = self.config.beta(clipped)
         n = self.num_envs
@@ -156,7 +166,7 @@ class AsymBipedVectorEnv(VectorEnv):
             infos.pop("peak_torque")
         return w.observation(), rewards, terminated, truncated, infos
 
-    def reset_envs(self, idx) -> np.ndarray:
+    def reset_envs(self, idx: ArrayLike) -> np.ndarray:
         """Reset envs ``idx`` now (same-step autoreset, for the SB3 adapter); their observations."""
         idx = np.atleast_1d(idx)
         self._walkers.reset(idx, [self._rngs[i] for i in idx])
@@ -191,7 +201,7 @@ class AsymBipedVectorEnv(VectorEnv):
         ``observation_scale``, ``(z - z*) / scale``: the observation's first entries, unclipped."""
         return self._walkers.scaled_deviation(None if idx is None else np.atleast_1d(idx))
 
-    def _mask(self, idx):
+    def _mask(self, idx: NDArray[np.intp]) -> NDArray[np.bool_]:
         m = np.zeros(self.num_envs, dtype=bool)
         m[idx] = True
         return m

@@ -18,7 +18,8 @@ from asym_biped_env.model.biped import BipedModel
 __all__ = ["pre_impact_state"]
 
 
-def pre_impact_state(model: BipedModel, phase: PhaseSpec, z: NDArray, iterations: int = 30):
+def pre_impact_state(model: BipedModel, phase: PhaseSpec, z: NDArray,
+                     iterations: int = 30) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """x^- on the nominal constraint surface of ``phase`` with section coordinate z (n, 3).
 
     Solves ``z_sw(q(theta, q2)) = 0`` for theta by Newton from theta_f. Returns (q, dq),
