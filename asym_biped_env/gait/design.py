@@ -29,7 +29,9 @@ its decoupling matrix and, optionally, its spectral radius.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -41,6 +43,9 @@ from asym_biped_env.coordinates import N_Q, N_U, Stance, section_coordinates, th
 from asym_biped_env.hybrid.step import MonitoredOutputs, StepOptions, StepResult, simulate_steps
 from asym_biped_env.model.biped import BipedModel
 from asym_biped_env.params import BipedParams
+
+if TYPE_CHECKING:
+    from asym_biped_env.constraints.gait import Gait
 
 __all__ = ["DesignLimits", "GaitDesignProblem", "DesignResult", "design_gait", "gait_from_vector", "project_to_ground"]
 
@@ -86,7 +91,7 @@ class GaitDesignProblem:
         friction_coefficient=1e9, min_normal_force=-1e9, fall_height=1e-3, decoupling_tolerance=1e-12,
         scuff_tolerance=0.05))
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         self.model = BipedModel(self.params)
         self.x1_minus = np.asarray(self.x1_minus, dtype=float)
         for d in self.degrees:
@@ -107,7 +112,7 @@ class GaitDesignProblem:
             parts.append(np.asarray(self.x1_minus if x1_minus is None else x1_minus, float).ravel())
         return np.concatenate(parts)
 
-    def unpack(self, V: NDArray):
+    def unpack(self, V: NDArray) -> tuple[NDArray, NDArray, list[NDArray]]:
         V = np.atleast_2d(V)
         n = V.shape[0]
         x2m = V[:, :16]
@@ -120,7 +125,7 @@ class GaitDesignProblem:
         return x1m, x2m, middle
 
     # ------------------------------------------------------------- decoding
-    def _phase(self, stance: Stance, degree: int, x_plus, x_minus, middle) -> PhaseSpec:
+    def _phase(self, stance: Stance, degree: int, x_plus: NDArray, x_minus: NDArray, middle: NDArray) -> PhaseSpec:
         """Batched PhaseSpec whose Bezier joins x+ to x- (boundary coefficients)."""
         qp, dqp = x_plus[:, :N_Q], x_plus[:, N_Q:]
         qm, dqm = x_minus[:, :N_Q], x_minus[:, N_Q:]
@@ -247,7 +252,7 @@ class _Cache:
         self.objective_scale = objective_scale
         self._key: bytes | None = None
 
-    def _compute(self, u: NDArray):
+    def _compute(self, u: NDArray) -> dict[str, tuple[NDArray, NDArray]]:
         key = u.tobytes()
         if key == self._key:
             return self._values
@@ -267,10 +272,10 @@ class _Cache:
         self._key, self._values = key, out
         return out
 
-    def value(self, name):
+    def value(self, name: str) -> Callable[[NDArray], NDArray]:
         return lambda u: self._compute(u)[name][0].squeeze() if name == "objective" else self._compute(u)[name][0]
 
-    def jac(self, name):
+    def jac(self, name: str) -> Callable[[NDArray], NDArray]:
         return lambda u: self._compute(u)[name][1].squeeze(0) if name == "objective" else self._compute(u)[name][1]
 
 
@@ -314,7 +319,7 @@ def design_gait(problem: GaitDesignProblem, x0: NDArray, max_iterations: int = 6
                         dict(zip(names, ev["inequality"][0].tolist())), time.perf_counter() - t0, log, free)
 
 
-def gait_from_vector(problem: GaitDesignProblem, vector: NDArray):
+def gait_from_vector(problem: GaitDesignProblem, vector: NDArray) -> Gait:
     """The :class:`~asym_biped_env.constraints.gait.Gait` (actuated outputs) of one decision vector."""
     from asym_biped_env.constraints.gait import Gait
 

@@ -14,7 +14,7 @@ from importlib import resources
 import numpy as np
 
 from asym_biped_env.constraints.gait import Gait
-from asym_biped_env.constraints.outputs import output_matrices, resolve_selection
+from asym_biped_env.constraints.outputs import OutputSelection, output_matrices, resolve_selection
 from asym_biped_env.constraints.virtual import PhaseSpec, RollProfile
 from asym_biped_env.model.biped import BipedModel, Stance
 from asym_biped_env.params import BipedParams
@@ -83,7 +83,7 @@ def save_gait(path: str | pathlib.Path, data: dict) -> None:
 
 
 def load_gait(path: str | pathlib.Path | None = None, params: BipedParams | None = None,
-              outputs="heuristic") -> Gait:
+              outputs: OutputSelection = "heuristic") -> Gait:
     """Load a gait: a shipped gait's name (:data:`GAITS`), a gait file's path, or None (the
     default gait), with an output selection.
 
@@ -99,7 +99,7 @@ def load_gait(path: str | pathlib.Path | None = None, params: BipedParams | None
     return gait_from_dict(data, params, outputs, source=path)
 
 
-def gait_from_dict(data: dict, params: BipedParams | None = None, outputs="heuristic",
+def gait_from_dict(data: dict, params: BipedParams | None = None, outputs: OutputSelection = "heuristic",
                    source: str | pathlib.Path = "gait data") -> Gait:
     """The Gait of a gait file's content (:func:`load_gait` without the file); ``source`` names
     it in errors and in ``Gait.source``."""

@@ -19,7 +19,7 @@ __all__ = ["ROLL_KNOT_SPACING", "orbit_roll_profiles"]
 ROLL_KNOT_SPACING = 0.002  # rad of theta between the knots of q2*(theta) (~170 per step)
 
 
-def orbit_roll_profiles(gait: Gait, options=None) -> dict:
+def orbit_roll_profiles(gait: Gait, options: StepOptions | None = None) -> dict:
     """q2*(theta) of each phase from the gait's own nominal steps (exact to the integrator).
 
     Each phase is run from the impact of the previous phase's nominal pre-impact state with

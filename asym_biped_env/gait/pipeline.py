@@ -32,8 +32,9 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -46,6 +47,9 @@ from asym_biped_env.hybrid.step import StepOptions
 from asym_biped_env.model.biped import BipedModel, Stance
 from asym_biped_env.params import BipedParams
 from asym_biped_env.published import ALPHA_LEFT_MIDDLE, PRE_IMPACT
+
+if TYPE_CHECKING:
+    from asym_biped_env.constraints.gait import Gait
 
 __all__ = ["PUBLISHED_X1_MINUS", "PUBLISHED_GUESS", "SEED", "MARGINS_SEED", "TIGHT", "FAST", "ROBUST_STAGES",
            "design_default_gait", "design_paper_x1_gait", "design_paper_outputs_gait", "PIPELINES", "NoGaitFound"]
@@ -132,8 +136,8 @@ def _start_vector(problem: GaitDesignProblem, data: dict) -> NDArray:
     return problem.pack(np.r_[right["q"], right["dq"]], (middle,), np.r_[left["q"], left["dq"]])
 
 
-def design_paper_x1_gait(params: BipedParams | None = None, rounds=ROUNDS, start: dict | None = None,
-                         verbose: bool = False) -> dict:
+def design_paper_x1_gait(params: BipedParams | None = None, rounds: Sequence[tuple[int, DesignLimits]] = ROUNDS,
+                         start: dict | None = None, verbose: bool = False) -> dict:
     """The pipeline of the gait ``"paper-x1"`` (x1^- fixed at the published value); returns the
     gait file's content (see :mod:`asym_biped_env.gait.io`).
 
@@ -186,8 +190,9 @@ def _close(params: BipedParams, vector: NDArray, limits: DesignLimits, verbose: 
     return closed.vector, closed.stages
 
 
-def design_default_gait(params: BipedParams | None = None, stages=ROBUST_STAGES, start: dict | None = None,
-                        verbose: bool = False, checkpoint=None) -> dict:
+def design_default_gait(params: BipedParams | None = None, stages: Sequence[tuple[float, int]] = ROBUST_STAGES,
+                        start: dict | None = None, verbose: bool = False,
+                        checkpoint: Callable[[dict], None] | None = None) -> dict:
     """The pipeline of the default gait; returns the gait file's content.
 
     1. Start from :data:`MARGINS_SEED`, x1^- free, and close it under the tight integrator.
@@ -285,8 +290,9 @@ PAPER_OUTPUTS_CHECK_STEP = 0.003  # s
 PAPER_OUTPUTS_ROUNDS = (100, 100, 100, 100)  # SLSQP iterations per round; a checkpoint after each
 
 
-def design_paper_outputs_gait(params: BipedParams | None = None, rounds=PAPER_OUTPUTS_ROUNDS,
-                              start: dict | None = None, verbose: bool = False, checkpoint=None) -> dict:
+def design_paper_outputs_gait(params: BipedParams | None = None, rounds: Sequence[int] = PAPER_OUTPUTS_ROUNDS,
+                              start: dict | None = None, verbose: bool = False,
+                              checkpoint: Callable[[dict], None] | None = None) -> dict:
     """The pipeline of the gait ``"paper-outputs"``; returns the gait file's content.
 
     1. Start from the shipped default gait, x1^- free.
@@ -420,7 +426,7 @@ def _finish(tight: GaitDesignProblem, vector: NDArray, record: dict, runtime: fl
     return data
 
 
-def _closed_loop_success(gait, ranked: dict, rolls: dict) -> float:
+def _closed_loop_success(gait: Gait, ranked: dict, rolls: dict) -> float:
     """Success of the periodic LQR closed loop with one output selection: 100 seeded walks of
     50 steps from the paper's box (:func:`~asym_biped_env.gait.robust.closed_loop_success`)."""
     from asym_biped_env.gait.robust import RobustLimits, closed_loop_gains, closed_loop_success
@@ -433,7 +439,7 @@ def _closed_loop_success(gait, ranked: dict, rolls: dict) -> float:
     return closed_loop_success(selected, gains, scale=1.0)
 
 
-def _residuals(data: dict, fixed_point_residual) -> dict:
+def _residuals(data: dict, fixed_point_residual: Callable[[Gait, StepOptions], dict]) -> dict:
     """||P(z*) - z*|| of the saved gait under the tight and the fast integrators."""
     from asym_biped_env.gait.io import gait_from_dict
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pathlib
+from types import ModuleType
 from typing import Any
 
 import numpy as np
@@ -14,7 +15,7 @@ from asym_biped_env.hybrid.step import StepOptions, simulate_step
 __all__ = ["two_step_trajectory", "plot_gait", "require_matplotlib"]
 
 
-def require_matplotlib():
+def require_matplotlib() -> ModuleType:
     """Import matplotlib with the Agg backend, or fail with the install command."""
     try:
         import matplotlib

@@ -29,7 +29,7 @@ from asym_biped_env.constraints.gait import Gait
 from asym_biped_env.event_design import lqr_weights, periodic_lqr
 from asym_biped_env.gait.design import _INEQUALITY_SCALE, _RESIDUAL_SCALE, GaitDesignProblem, gait_from_vector
 from asym_biped_env.hybrid.section import pre_impact_state
-from asym_biped_env.hybrid.step import StepOptions, simulate_steps
+from asym_biped_env.hybrid.step import StepOptions, StepResult, simulate_steps
 from asym_biped_env.model.biped import Stance
 from asym_biped_env.poincare import phase_jacobians
 from asym_biped_env.published import PAPER_PERTURBATION, PAPER_WALK_STEPS
@@ -73,7 +73,7 @@ def closed_loop_gains(gait: Gait, beta_weight: float, options: StepOptions = REL
     return periodic_lqr((j1.A, j2.A), (j1.F, j2.F), *lqr_weights(beta_weight))
 
 
-def _step_margins(result, limits: RobustLimits) -> NDArray:
+def _step_margins(result: StepResult[list[str | None]], limits: RobustLimits) -> NDArray:
     """(n, len(MARGINS)) normalised margins of a batched step."""
     n = len(result.failure)
     if result.impact is None:
@@ -147,7 +147,7 @@ class _Epigraph:
         self._gains: tuple[NDArray, NDArray] | None = None
         self._gains_at: NDArray | None = None
 
-    def gains(self, V: NDArray):
+    def gains(self, V: NDArray) -> tuple[NDArray, NDArray]:
         if self._gains_at is None or not np.array_equal(self._gains_at, V):
             try:
                 self._gains = closed_loop_gains(gait_from_vector(self.problem, V), self.limits.beta_weight)
@@ -155,6 +155,7 @@ class _Epigraph:
             except (RuntimeError, ValueError):  # no Jacobians here (a step fails): keep the last gains
                 if self._gains is None:
                     raise
+        assert self._gains is not None  # computed now, or kept from before
         return self._gains
 
     def __call__(self, u: NDArray) -> dict:
@@ -186,7 +187,7 @@ def maximise_robust_margin(problem: GaitDesignProblem, V0: NDArray, limits: Robu
     n_rob = f(u0)["robust"][0].size
     log, t0 = [], time.perf_counter()
 
-    def record(u):
+    def record(u: NDArray) -> None:
         v = f(u)
         log.append({"t": float(u[-1]), "smallest_margin": float(np.min(v["robust"][0])),
                     "residual": float(np.linalg.norm(v["residual"][0])),
