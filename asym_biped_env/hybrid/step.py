@@ -20,9 +20,10 @@ theta follows from q2, so these three numbers chart ``S ∩ Z``.
 
 from __future__ import annotations
 
+import types
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Generic, NamedTuple, TypeAlias, TypeVar
+from typing import Any, Generic, NamedTuple, TypeAlias, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -237,52 +238,69 @@ STEP_SIGNATURE = signature(
     f8(1), f8(2), f8(2), i8(1))  # record_t, record_x, witness, n_record
 
 
+def _unbound(*args: Any) -> Any:
+    raise RuntimeError("_step_robots runs only as a mode's step kernel (_make_step_kernel)")
+
+
+# The system of a step kernel, bound per mode by _make_step_kernel.
+_integrate: Callable[..., tuple[int, float, int, float, int]] = _unbound
+_rhs: Callable[..., tuple[int, float]] = _unbound
+
+
+def _step_robots(first: int, last: int, mode: int, x0: _Array, robot: _Array, bezier: _Array, hc: _Array, N: _Array,
+                M13: _Array, roll_breaks: _Array, roll_coeffs: _Array, roll_ends: _Array, uses_roll: bool,
+                monitor_N: _Array, monitor_M13: _Array, has_monitor: bool, mass_k: _Array, points_k: _Array,
+                sqrt_m: _Array, masses: _Array, limits: _Array, settings: _Array, stats: _Array, q_plus: _Array,
+                dq_plus: _Array, hc_fraction: float, x_event: _Array, q_minus: _Array, dq_minus: _Array,
+                work: _Array, status: NDArray[np.int64], t_end: _Array, n_rhs: NDArray[np.int64], effort: _Array,
+                impact: ImpactArrays, record_t: _Array, record_x: _Array, witness: _Array,
+                n_record: NDArray[np.int64]) -> None:
+    """The step of each robot r in first..last-1, with its own adaptive step size, then its
+    impact (a batch runs this on several threads at once, each on its own range of robots:
+    ``_jit.run_batch``). The source of the step kernels: ``_integrate`` and ``_rhs`` are the
+    globals that :func:`_make_step_kernel` gives each mode's copy.
+
+    Arrays with one row (bezier, monitor, model constants) are shared by all robots; row r
+    of ``work`` (n, WORK_SIZE) is the robot's work memory, which its borrowed PhaseParams
+    view. A robot alone in its batch may record its trajectory and witnesses into record_t
+    / record_x / witness (their length bounds the recording; length 0 records nothing):
+    n_record[0] samples."""
+    for r in range(first, last):
+        p = systems.phase_params(mode, robot[r], _row(bezier, r), hc[r], N, M13, roll_breaks, roll_coeffs,
+                                 roll_ends, uses_roll, _row(monitor_N, r), _row(monitor_M13, r), has_monitor,
+                                 _row(mass_k, r), _row(points_k, r), _row(sqrt_m, r), limits, stats[r],
+                                 work[r, :systems.N_WORK])
+        if hc_fraction > 0.0:
+            fit_hc(q_plus[r], dq_plus[r], p.robot, p.bezier, p.hc, N, roll_breaks, roll_coeffs, roll_ends,
+                   uses_roll, hc_fraction, p.phi3)
+        st, t, count, integral, recorded = _integrate(x0[r], p, settings, work[r, systems.N_WORK:], x_event[r],
+                                                       record_t, record_x)
+        t_end[r], n_rhs[r], effort[r] = t, count, integral
+        for k in range(recorded):  # the witnesses of each sample, from its own evaluation
+            f = p.x[:x0.shape[1]]
+            if _rhs(record_x[k], p, f)[0] == 0:
+                systems.evaluated_witnesses(f, p, witness[k])
+        n_record[0] += recorded
+        if st == REACHED_EVENT:
+            systems.configuration(x_event[r], p, p.phi3, q_minus[r], dq_minus[r], p.Y)
+            st = _impact(r, q_minus[r], dq_minus[r], p.points_k, _row(masses, r), limits[systems.MU], p.points,
+                         impact)
+        status[r] = st
+
+
 def _make_step_kernel(rhs: Callable[..., tuple[int, float]], mode: str, cost: float) -> Callable[..., None]:
     """The step kernel ``step_<mode>`` of one phase system (``rhs``: systems.zero_dynamics_rhs
-    or systems.full_order_rhs), with its own event integrator: each mode compiles only its own."""
-    integrate = make_event_integrator(rhs, systems.guard, systems.accept_point, systems.limit_step)
+    or systems.full_order_rhs), with its own event integrator: each mode compiles only its own.
 
-    def step_robots(first: int, last: int, mode: int, x0: _Array, robot: _Array, bezier: _Array, hc: _Array, N: _Array,
-                    M13: _Array, roll_breaks: _Array, roll_coeffs: _Array, roll_ends: _Array, uses_roll: bool,
-                    monitor_N: _Array, monitor_M13: _Array, has_monitor: bool, mass_k: _Array, points_k: _Array,
-                    sqrt_m: _Array, masses: _Array, limits: _Array, settings: _Array, stats: _Array, q_plus: _Array,
-                    dq_plus: _Array, hc_fraction: float, x_event: _Array, q_minus: _Array, dq_minus: _Array,
-                    work: _Array, status: NDArray[np.int64], t_end: _Array, n_rhs: NDArray[np.int64], effort: _Array,
-                    impact: ImpactArrays, record_t: _Array, record_x: _Array, witness: _Array,
-                    n_record: NDArray[np.int64]) -> None:
-        """The step of each robot r in first..last-1, with its own adaptive step size, then its
-        impact (a batch runs this on several threads at once, each on its own range of robots:
-        ``_jit.run_batch``).
-
-        Arrays with one row (bezier, monitor, model constants) are shared by all robots; row r
-        of ``work`` (n, WORK_SIZE) is the robot's work memory, which its borrowed PhaseParams
-        view. A robot alone in its batch may record its trajectory and witnesses into record_t
-        / record_x / witness (their length bounds the recording; length 0 records nothing):
-        n_record[0] samples."""
-        for r in range(first, last):
-            p = systems.phase_params(mode, robot[r], _row(bezier, r), hc[r], N, M13, roll_breaks, roll_coeffs,
-                                     roll_ends, uses_roll, _row(monitor_N, r), _row(monitor_M13, r), has_monitor,
-                                     _row(mass_k, r), _row(points_k, r), _row(sqrt_m, r), limits, stats[r],
-                                     work[r, :systems.N_WORK])
-            if hc_fraction > 0.0:
-                fit_hc(q_plus[r], dq_plus[r], p.robot, p.bezier, p.hc, N, roll_breaks, roll_coeffs, roll_ends,
-                       uses_roll, hc_fraction, p.phi3)
-            st, t, count, integral, recorded = integrate(x0[r], p, settings, work[r, systems.N_WORK:], x_event[r],
-                                                          record_t, record_x)
-            t_end[r], n_rhs[r], effort[r] = t, count, integral
-            for k in range(recorded):  # the witnesses of each sample, from its own evaluation
-                f = p.x[:x0.shape[1]]
-                if rhs(record_x[k], p, f)[0] == 0:
-                    systems.evaluated_witnesses(f, p, witness[k])
-            n_record[0] += recorded
-            if st == REACHED_EVENT:
-                systems.configuration(x_event[r], p, p.phi3, q_minus[r], dq_minus[r], p.Y)
-                st = _impact(r, q_minus[r], dq_minus[r], p.points_k, _row(masses, r), limits[systems.MU], p.points,
-                             impact)
-            status[r] = st
-
-    step_robots.__qualname__ = step_robots.__name__ = f"step_{mode}"
-    return jit(signature=STEP_SIGNATURE, cost=cost)(step_robots)
+    It is :func:`_step_robots` with ``integrate`` and ``rhs`` bound as globals, not as closure
+    cells: numba's cache keys a closure by the pickle of its cells, and a pickled dispatcher
+    carries an id that differs in every process, so a closure kernel would never load from the
+    cache."""
+    namespace = dict(globals(), _rhs=rhs,
+                     _integrate=make_event_integrator(rhs, systems.guard, systems.accept_point, systems.limit_step))
+    kernel = types.FunctionType(_step_robots.__code__, namespace, f"step_{mode}")
+    kernel.__qualname__, kernel.__doc__ = f"step_{mode}", _step_robots.__doc__
+    return jit(signature=STEP_SIGNATURE, cost=cost)(kernel)
 
 
 # The step kernels by mode (MODES), with their compile costs (s, on one core; measured).
