@@ -43,9 +43,9 @@ import numpy as np
 from numba.extending import intrinsic
 from numpy.typing import NDArray
 
-__all__ = ["jit", "F8", "I8", "BOOL", "f8", "i8", "signature", "named_tuple", "JIT_ENABLED", "cache_directory",
-           "ensure_compiled", "compile_kernels", "ENTRY_KERNELS", "EntryKernel", "run_batch", "batch_thread_count",
-           "SERIAL_BATCH", "borrow", "cut_vector", "cut_matrix"]
+__all__ = ["jit", "F8", "I8", "BOOL", "f8", "i8", "kernel_array", "signature", "named_tuple", "JIT_ENABLED",
+           "cache_directory", "ensure_compiled", "compile_kernels", "ENTRY_KERNELS", "EntryKernel", "run_batch",
+           "batch_thread_count", "SERIAL_BATCH", "borrow", "cut_vector", "cut_matrix"]
 
 # numba sets its options at runtime (into the module's globals), out of a type checker's sight
 _CONFIG: Any = numba.config
@@ -110,11 +110,10 @@ def run_batch(kernel: Callable[..., Any], n: int, *args: Any) -> None:
     if n < SERIAL_BATCH or threads == 1:
         kernel(0, n, *args)
         return
-    bounds = np.linspace(0, n, 4 * threads + 1).astype(np.int64)  # 4 ranges per thread: uneven steps balance
-    pool = _thread_pool(threads - 1)
-    futures = [pool.submit(kernel, bounds[i], bounds[i + 1], *args) for i in range(1, bounds.size - 1)]
-    kernel(bounds[0], bounds[1], *args)
-    for future in futures:
+    # 4 ranges per thread, taken by whichever thread is free: robots whose steps end early balance
+    bounds = np.linspace(0, n, 4 * threads + 1).astype(np.int64)
+    pool = _thread_pool(threads)
+    for future in [pool.submit(kernel, bounds[i], bounds[i + 1], *args) for i in range(bounds.size - 1)]:
         future.result()
 
 
@@ -131,6 +130,12 @@ def f8(ndim: int) -> Any:
 
 def i8(ndim: int) -> Any:
     return numba.types.Array(numba.types.int64, ndim, "C")
+
+
+def kernel_array(a: Any, dtype: type = np.float64) -> NDArray[Any]:
+    """``a`` as an entry kernel's signature takes it: ``dtype``, C-contiguous and writeable (a
+    read-only view, such as a broadcast, is copied; an array that already fits is ``a``)."""
+    return np.require(a, dtype=dtype, requirements=("C_CONTIGUOUS", "WRITEABLE"))
 
 
 def signature(*args: Any, returns: Any = None) -> Any:

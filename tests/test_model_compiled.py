@@ -447,6 +447,7 @@ def test_run_batch_covers_every_robot_once_and_small_batches_stay_on_the_calling
     SERIAL_BATCH robots it runs one range on the calling thread, above it several threads
     take ranges; and the numbers of a small and a large batch agree bitwise."""
     import threading
+    import time
 
     from asym_biped_env._jit import JIT_ENABLED, SERIAL_BATCH, batch_thread_count, run_batch
 
@@ -455,6 +456,7 @@ def test_run_batch_covers_every_robot_once_and_small_batches_stay_on_the_calling
     def record(first, last, out):
         calls.append((int(first), int(last), threading.get_ident()))
         out[first:last] += 1
+        time.sleep(0.01)  # a range takes a while, as a kernel's does: every thread gets some
 
     for n in (1, SERIAL_BATCH - 1, SERIAL_BATCH, 5 * SERIAL_BATCH + 3):
         calls.clear()

@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.interpolate import PPoly
 
-from asym_biped_env._jit import jit
+from asym_biped_env._jit import jit, kernel_array
 from asym_biped_env.constraints.virtual import (
     FADE_SLOPE,
     FADE_VALUE,
@@ -85,9 +85,8 @@ def _pack(phase: PhaseSpec, theta0: _Scalars, inv_span: _Scalars, theta_plus: _S
     robot[:, THETA_INI], robot[:, THETA_F] = phase.theta_ini, phase.theta_f
     robot[:, BETA:] = beta
     breaks, coeffs, ends = pack_roll(phase.roll if phase.outputs.uses_roll else None)
-    return PackedConstraint(robot, np.ascontiguousarray(bezier), np.ascontiguousarray(hc),
-                            np.ascontiguousarray(phase.outputs.N), np.ascontiguousarray(phase.outputs.M13), breaks,
-                            coeffs, ends, bool(phase.outputs.uses_roll))
+    return PackedConstraint(robot, kernel_array(bezier), kernel_array(hc), kernel_array(phase.outputs.N),
+                            kernel_array(phase.outputs.M13), breaks, coeffs, ends, bool(phase.outputs.uses_roll))
 
 
 def pack_constraint(constraint: StepConstraint) -> PackedConstraint:

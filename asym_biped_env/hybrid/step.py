@@ -28,7 +28,7 @@ from typing import Any, Generic, NamedTuple, TypeAlias, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
-from asym_biped_env._jit import BOOL, F8, I8, f8, i8, jit, named_tuple, run_batch, signature
+from asym_biped_env._jit import BOOL, F8, I8, f8, i8, jit, kernel_array, named_tuple, run_batch, signature
 from asym_biped_env.constraints.compiled import fit_hc, pack_constraint, pack_phase
 from asym_biped_env.constraints.virtual import OFF_ORBIT_RULES, PhaseSpec, StepConstraint
 from asym_biped_env.coordinates import N_Q, N_U, Stance, section_coordinates, theta_of
@@ -335,14 +335,14 @@ def _kernel_args(model: BipedModel | Sequence[BipedModel], phase: PhaseSpec, q_p
     if monitor is None:
         mon_N, mon_M13, has_monitor = np.zeros((1, N_U)), np.zeros((1, N_U, N_U)), False
     else:
-        mon_N = np.ascontiguousarray(np.reshape(monitor.N, (-1, N_U)), dtype=float)
-        mon_M13 = np.ascontiguousarray(np.reshape(monitor.M13, (-1, N_U, N_U)), dtype=float)
+        mon_N = kernel_array(np.reshape(monitor.N, (-1, N_U)))
+        mon_M13 = kernel_array(np.reshape(monitor.M13, (-1, N_U, N_U)))
         has_monitor = True
-    mass_k, points_k, sqrt_m, masses = (np.ascontiguousarray(np.atleast_2d(a), dtype=float) for a in consts)
+    mass_k, points_k, sqrt_m, masses = (kernel_array(np.atleast_2d(a)) for a in consts)
     return (MODES.index(mode), packed.robot, packed.bezier, packed.hc, packed.N, packed.M13, packed.roll_breaks,
             packed.roll_coeffs, packed.roll_ends, packed.uses_roll, mon_N, mon_M13, has_monitor, mass_k, points_k,
             sqrt_m, masses, options.limits(phase.stance), options.settings(mode), systems.initial_stats(n),
-            np.ascontiguousarray(q_plus), np.ascontiguousarray(dq_plus), float(hc_fraction))
+            kernel_array(q_plus), kernel_array(dq_plus), float(hc_fraction))
 
 
 def _failure(status: int) -> str | None:
