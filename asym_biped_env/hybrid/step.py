@@ -292,7 +292,7 @@ def _make_step_kernel(rhs: Callable[..., tuple[int, float]], mode: str, cost: fl
     """The step kernel ``step_<mode>`` of one phase system (``rhs``: systems.zero_dynamics_rhs
     or systems.full_order_rhs), with its own event integrator: each mode compiles only its own.
 
-    It is :func:`_step_robots` with ``integrate`` and ``rhs`` bound as globals, not as closure
+    It is :func:`_step_robots` with ``_integrate`` and ``_rhs`` bound as globals, not as closure
     cells: numba's cache keys a closure by the pickle of its cells, and a pickled dispatcher
     carries an id that differs in every process, so a closure kernel would never load from the
     cache."""
