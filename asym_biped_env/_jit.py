@@ -43,9 +43,10 @@ import numpy as np
 from numba.extending import intrinsic
 from numpy.typing import NDArray
 
-__all__ = ["jit", "F8", "I8", "BOOL", "f8", "i8", "kernel_array", "signature", "named_tuple", "JIT_ENABLED",
+__all__ = ["jit", "F8", "I8", "BOOL", "f8", "i8", "kernel_array", "signature", "tuple_of", "named_tuple", "JIT_ENABLED",
            "cache_directory", "ensure_compiled", "compile_kernels", "ENTRY_KERNELS", "EntryKernel", "run_batch",
-           "batch_thread_count", "SERIAL_BATCH", "borrow", "cut_vector", "cut_matrix"]
+           "batch_thread_count", "SERIAL_BATCH", "borrow", "view", "cut_vector", "cut_matrix", "copy_into",
+           "by_reference", "dereference", "reference", "native_address", "native_caller"]
 
 # numba sets its options at runtime (into the module's globals), out of a type checker's sight
 _CONFIG: Any = numba.config
@@ -143,6 +144,11 @@ def signature(*args: Any, returns: Any = None) -> Any:
     return (numba.types.void if returns is None else returns)(*args)
 
 
+def tuple_of(*members: Any) -> Any:
+    """The type of a tuple of the given member types (a kernel's several return values)."""
+    return numba.types.Tuple(members)
+
+
 def named_tuple(cls: type, *members: Any) -> Any:
     """The type of a NamedTuple ``cls`` of the given member types."""
     return numba.types.NamedTuple(members, cls)
@@ -162,21 +168,25 @@ ENTRY_KERNELS: list[EntryKernel] = []
 
 
 @overload
-def jit(fn: _Function, *, inline: bool = False, signature: Any = None, cost: float = 1.0) -> _Function: ...
+def jit(fn: _Function, *, inline: bool = False, signature: Any = None, cost: float = 1.0,
+        native: bool = False) -> _Function: ...
 @overload
-def jit(fn: None = None, *, inline: bool = False, signature: Any = None,
-        cost: float = 1.0) -> Callable[[_Function], _Function]: ...
+def jit(fn: None = None, *, inline: bool = False, signature: Any = None, cost: float = 1.0,
+        native: bool = False) -> Callable[[_Function], _Function]: ...
 
 
 def jit(fn: Callable[..., Any] | None = None, *, inline: bool = False, signature: Any = None,
-        cost: float = 1.0) -> Any:
+        cost: float = 1.0, native: bool = False) -> Any:
     """``numba.njit`` with the project's settings (see the module docstring); ``inline``
     inlines a small helper into its callers at numba's level; ``signature`` (numba types)
-    makes an entry kernel, compiled once for exactly those argument types.
+    makes an entry kernel, compiled once for exactly those argument types; ``native`` makes
+    it one that only other kernels call, through its address (:func:`native_address`,
+    :func:`native_caller`): it has no Python wrapper.
 
     Typed as returning the function itself: a kernel takes the arguments and returns the
     values of its Python source, compiled (a numba ``Dispatcher``) or not (``NUMBA_DISABLE_JIT=1``)."""
-    decorate = numba.njit(cache=True, nogil=True, error_model="numpy", inline="always" if inline else "never")
+    decorate = numba.njit(cache=True, nogil=True, error_model="numpy", inline="always" if inline else "never",
+                          no_cpython_wrapper=native, no_cfunc_wrapper=native)
 
     def register(function: Callable[..., Any]) -> Any:  # a numba Dispatcher (or the function, interpreted)
         dispatcher = decorate(function)
@@ -262,17 +272,22 @@ def _lock(file: Any) -> None:
 @intrinsic
 def _borrow(typingctx: Any, array: Any) -> tuple[Any, Callable[..., Any]]:
     def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
-        source = context.make_array(signature.args[0])(context, builder, value=args[0])
-        view = context.make_array(signature.return_type)(context, builder)
-        context.populate_array(view, data=source.data, shape=source.shape, strides=source.strides,
-                               itemsize=source.itemsize, meminfo=None, parent=None)
-        return view._getvalue()
+        return _unowned_array(context, builder, signature.args[0], args[0])
 
     return array(array), codegen
 
 
-def _same(array: NDArray[Any]) -> NDArray[Any]:
-    return array
+def _unowned_array(context: Any, builder: Any, array_type: Any, value: Any) -> Any:
+    """The array ``value`` with no owner (meminfo and parent null): numba skips its reference counts."""
+    source = context.make_array(array_type)(context, builder, value=value)
+    view = context.make_array(array_type)(context, builder)
+    context.populate_array(view, data=source.data, shape=source.shape, strides=source.strides,
+                           itemsize=source.itemsize, meminfo=None, parent=None)
+    return view._getvalue()
+
+
+def _same(value: Any) -> Any:
+    return value
 
 
 # numba reference-counts every array it hands on: an atomic increment and decrement of the
@@ -287,15 +302,158 @@ borrow = cast(Callable[[Any], Any], _borrow if JIT_ENABLED else _same)
 memory alive (interpreted: ``a`` itself)."""
 
 
+@intrinsic
+def _view(typingctx: Any, memory: Any, start: Any, shape: Any) -> tuple[Any, Callable[..., Any]]:
+    """A C-contiguous float64 view of ``shape`` at memory[start:] (memory: a C-contiguous
+    float64 array), made directly: no reshape, so no error path to compile."""
+    contiguous = isinstance(memory, numba.types.Array) and memory.layout == "C" and memory.dtype == F8
+    if not (contiguous and isinstance(start, numba.types.Integer) and isinstance(shape, numba.types.UniTuple)):
+        raise numba.core.errors.TypingError(f"view(memory, start, shape) takes a C-contiguous float64 array, an "
+                                            f"integer and a tuple of integers, found {memory}, {start}, {shape}")
+    result = numba.types.Array(F8, shape.count, "C")
+
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        source = context.make_array(memory)(context, builder, value=args[0])
+        dims = [builder.extract_value(args[2], i) for i in range(shape.count)]
+        itemsize = context.get_constant(numba.types.intp, 8)
+        strides = [itemsize]
+        for dim in reversed(dims[1:]):
+            strides.insert(0, builder.mul(strides[0], dim))
+        view = context.make_array(result)(context, builder)
+        context.nrt.incref(builder, memory, args[0])  # the view keeps the memory alive
+        context.populate_array(view, data=builder.gep(source.data, [args[1]]), shape=dims, strides=strides,
+                               itemsize=itemsize, meminfo=source.meminfo, parent=None)
+        return view._getvalue()
+
+    return result(memory, start, shape), codegen
+
+
+def _view_interpreted(memory: NDArray[np.float64], start: int, shape: tuple[int, ...]) -> NDArray[np.float64]:
+    return memory[start:start + int(np.prod(shape))].reshape(shape)
+
+
+view = cast(Callable[..., NDArray[np.float64]], _view if JIT_ENABLED else _view_interpreted)
+"""``view(memory, start, shape)``: the C-contiguous view of ``shape`` at ``memory[start:]`` of a
+C-contiguous float64 array, which keeps the memory alive (interpreted: the reshaped slice)."""
+
+
 @jit(inline=True)
 def cut_vector(memory: NDArray[np.float64], start: int, n: int) -> tuple[NDArray[np.float64], int]:
     """The view memory[start:start + n] of a work-memory array, borrowed; and the next start."""
-    end = start + n
-    return borrow(memory[start:end]), end
+    return borrow(view(memory, start, (n,))), start + n
 
 
 @jit(inline=True)
 def cut_matrix(memory: NDArray[np.float64], start: int, rows: int, cols: int) -> tuple[NDArray[np.float64], int]:
     """The (rows, cols) view of memory[start:], borrowed; and the next start."""
-    end = start + rows * cols
-    return borrow(memory[start:end].reshape(rows, cols)), end
+    return borrow(view(memory, start, (rows, cols))), start + rows * cols
+
+
+@jit(inline=True)
+def copy_into(target: NDArray[np.float64], source: NDArray[np.float64]) -> None:
+    """target[:] = source for vectors of the same length, as a loop (numba's slice assignment
+    compiles a shape-mismatch error, with its message formatting, at every use)."""
+    for i in range(target.size):
+        target[i] = source[i]
+
+
+# ------------------------------------------------------------------ calls by reference and by address
+# A kernel called from other kernels is compiled once, on its own, and called through its
+# address (``native_address``), never linked into its callers: numba links a callee's whole
+# code into every caller's module and optimises and generates it again there, so each level of
+# a call tree cost as much as everything under it. A tuple of arrays passes by reference
+# (``by_reference``): one pointer, not its hundreds of flattened fields.
+@intrinsic
+def _by_reference(typingctx: Any, value: Any) -> tuple[Any, Callable[..., Any]]:
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        model = context.data_model_manager[value]
+        pointer = numba.core.cgutils.alloca_once(builder, model.get_data_type())
+        builder.store(model.as_data(builder, args[0]), pointer)
+        return pointer
+
+    return numba.types.CPointer(value)(value), codegen
+
+
+@intrinsic
+def _dereference(typingctx: Any, pointer: Any) -> tuple[Any, Callable[..., Any]]:
+    if not isinstance(pointer, numba.types.CPointer):
+        raise numba.core.errors.TypingError(f"dereference takes a by_reference pointer, found {pointer}")
+    value = pointer.dtype
+
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        loaded = context.data_model_manager[value].from_data(builder, builder.load(args[0]))
+        for i, member in enumerate(getattr(value, "types", ())):
+            if isinstance(member, numba.types.Array):
+                array = _unowned_array(context, builder, member, builder.extract_value(loaded, i))
+                loaded = builder.insert_value(loaded, array, i)
+        return loaded
+
+    return value(pointer), codegen
+
+
+by_reference = cast(Callable[[Any], Any], _by_reference if JIT_ENABLED else _same)
+"""``by_reference(t)``: a pointer to a tuple ``t`` (of arrays and scalars), valid for as long as
+the function that made it runs (interpreted: ``t`` itself)."""
+dereference = cast(Callable[[Any], Any], _dereference if JIT_ENABLED else _same)
+"""``dereference(p)``: the tuple that ``p`` points to, its arrays borrowed (interpreted: ``p``)."""
+
+
+def reference(value_type: Any) -> Any:
+    """The type of :func:`by_reference` of a value of ``value_type``."""
+    return numba.types.CPointer(value_type)
+
+
+_INTERPRETED_NATIVE: list[Callable[..., Any]] = []  # NUMBA_DISABLE_JIT: the "addresses" index this
+
+
+def native_address(kernel: Callable[..., Any]) -> int:
+    """The address of a native entry kernel (``@jit(signature=..., native=True)``) for
+    :func:`native_caller` (interpreted: its index in a table of the Python functions)."""
+    if not JIT_ENABLED:
+        if kernel not in _INTERPRETED_NATIVE:
+            _INTERPRETED_NATIVE.append(kernel)
+        return _INTERPRETED_NATIVE.index(kernel)
+    ensure_compiled()
+    dispatcher: Any = kernel
+    (result,) = dispatcher.overloads.values()
+    return int(result.library.get_pointer_to_function(result.fndesc.llvm_func_name))
+
+
+def native_caller(name: str, kernel_signature: Any) -> Callable[..., Any]:
+    """``call(address, *args)``: a call of the native kernel at ``address`` (an int64 from
+    :func:`native_address`), whose signature is ``kernel_signature``; the arguments' types
+    must be exactly the signature's. ``name`` (an identifier) names the caller in numba's typing."""
+    if not JIT_ENABLED:
+        return lambda address, *args: _INTERPRETED_NATIVE[address](*args)
+    arity = len(kernel_signature.args)
+
+    def typer(typingctx: Any, address: Any, *args: Any) -> tuple[Any, Callable[..., Any]]:
+        if address != I8 or tuple(args) != tuple(kernel_signature.args):
+            raise numba.core.errors.TypingError(f"a native call of {kernel_signature} takes (int64, "
+                                                f"{', '.join(map(str, kernel_signature.args))}), found "
+                                                f"({address}, {', '.join(map(str, args))})")
+        return kernel_signature.return_type(I8, *args), _native_call_codegen(kernel_signature)
+
+    names = ", ".join(f"a{i}" for i in range(arity))
+    namespace: dict[str, Any] = {"typer": typer}
+    exec(f"def call_{name}(typingctx, address, {names}):\n    return typer(typingctx, address, {names})", namespace)
+    return cast(Callable[..., Any], intrinsic(namespace[f"call_{name}"]))
+
+
+def _native_call_codegen(kernel_signature: Any) -> Callable[..., Any]:
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        convention, cgutils = context.call_conv, numba.core.cgutils
+        function_type = convention.get_function_type(kernel_signature.return_type, kernel_signature.args)
+        function = builder.inttoptr(args[0], function_type.as_pointer())
+        return_type = convention.get_return_type(kernel_signature.return_type).pointee
+        returned = cgutils.alloca_once(builder, return_type)
+        builder.store(cgutils.get_null_value(return_type), returned)
+        exception = cgutils.alloca_once(builder, numba.core.callconv.excinfo_ptr_t, name="excinfo")
+        packed = list(convention._get_arg_packer(kernel_signature.args).as_arguments(builder, args[1:]))
+        code = builder.call(function, [returned, exception, *packed])
+        status = convention._get_return_status(builder, code, builder.load(exception))
+        with cgutils.if_unlikely(builder, status.is_error):
+            convention.return_status_propagate(builder, status)
+        return context.get_returned_value(builder, kernel_signature.return_type, builder.load(returned))
+
+    return codegen

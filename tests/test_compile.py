@@ -9,6 +9,9 @@ import sys
 import textwrap
 from pathlib import Path
 
+from typing import NamedTuple
+
+import numba
 import numpy as np
 import pytest
 
@@ -39,8 +42,11 @@ def test_every_entry_kernel_declares_its_one_signature():
         __import__(module)
     names = [k.name for k in _jit.ENTRY_KERNELS]
     assert len(set(names)) == len(names), names
-    assert {"model.kernels.impact_batch", "model.kernels.dynamics_batch", "hybrid.step.step_hzd",
-            "hybrid.step.step_full"} <= set(names)  # one step kernel per mode
+    # one step kernel for both modes; each system's kernels compile on their own (native)
+    assert {"model.kernels.impact_batch", "model.kernels.dynamics_batch", "hybrid.step.step_robots",
+            "hybrid.systems.zero_dynamics_rhs", "hybrid.systems.full_order_rhs", "hybrid.systems.accept_point",
+            "hybrid.systems.guard", "hybrid.systems.evaluated_witnesses",
+            "hybrid.systems.configuration"} <= set(names)
     assert all(k.signature is not None and k.cost > 0 for k in _jit.ENTRY_KERNELS)
 
 
@@ -56,6 +62,50 @@ def test_an_entry_kernel_refuses_other_argument_types_instead_of_compiling_again
         kernels.dynamics_batch(0, 2, q, q, model._tables.mass_rows, np.ones(2, dtype=np.int64),
                                np.empty((2, 8, 8)), np.empty((2, 8)))
     assert kernels.dynamics_batch.signatures == before
+
+
+class _Pair(NamedTuple):
+    a: np.ndarray
+    k: float
+
+
+_PAIR = _jit.named_tuple(_Pair, _jit.f8(1), _jit.F8)
+_SCALE_SIGNATURE = _jit.signature(_jit.f8(1), _jit.reference(_PAIR), returns=_jit.F8)
+
+
+@numba.njit(_SCALE_SIGNATURE, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+def _scale(out, pair):
+    """out = k a; returns sum(a) (a native kernel: no Python wrapper)."""
+    p = _jit.dereference(pair)
+    for i in range(out.size):
+        out[i] = p.k * p.a[i]
+    return p.a.sum()
+
+
+_call_scale = _jit.native_caller("test_scale", _SCALE_SIGNATURE)
+
+
+@numba.njit
+def _through_address(address, a, out):
+    return _call_scale(address, out, _jit.by_reference(_Pair(a, 3.0)))
+
+
+@numba.njit
+def _with_wrong_types(address, a, out):
+    return _call_scale(address, out[:2, 0], _jit.by_reference(_Pair(a, 3.0)))
+
+
+@NEEDS_JIT
+def test_a_native_call_runs_the_kernel_at_its_address_with_the_tuple_by_reference():
+    a, out = np.arange(4.0), np.zeros(4)
+    assert _through_address(_jit.native_address(_scale), a, out) == 6.0
+    np.testing.assert_array_equal(out, 3.0 * a)
+
+
+@NEEDS_JIT
+def test_a_native_call_with_other_argument_types_is_a_typing_error_that_names_them():
+    with pytest.raises(numba.core.errors.TypingError, match=r"takes \(int64, array\(float64, 1d, C\)"):
+        _with_wrong_types(_jit.native_address(_scale), np.arange(4.0), np.zeros((4, 4)))
 
 
 # A later process: one walking step in each mode, a vector env, and the model's calls; it

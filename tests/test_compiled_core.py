@@ -159,7 +159,8 @@ def test_each_robots_work_memory_is_tiled_by_its_views():
     work = np.arange(systems.N_WORK, dtype=float)
     z = np.zeros(3)
     p = systems.phase_params(0, z, np.zeros((2, 18)), np.zeros((6, 18)), z, np.zeros((6, 6)), z, np.zeros((6, 1)),
-                             z, False, z, np.zeros((6, 6)), False, z, z, z, z, z, work)
+                             z, False, z, np.zeros((6, 6)), False, z, z, z, z, z,
+                             np.zeros(len(systems.FUNCTIONS), dtype=np.int64), work)
     views = [name for name in systems.PhaseParams._fields[systems.PhaseParams._fields.index("R"):] if name != "R_flat"]
     starts = [int(getattr(p, name).flat[0]) for name in views]
     ends = [int(getattr(p, name).flat[-1]) + 1 for name in views]

@@ -37,7 +37,7 @@ from typing import Any, TypeAlias
 import numpy as np
 from numpy.typing import NDArray
 
-from asym_biped_env._jit import cut_matrix, cut_vector, jit
+from asym_biped_env._jit import copy_into, cut_matrix, cut_vector, jit
 from asym_biped_env.hybrid.dop853 import E3, E5, N_STAGES, N_STAGES_EXTENDED, ORDER, A, B, D
 
 __all__ = ["make_event_integrator", "memory_size", "hermite_value", "SETTINGS", "N_SETTINGS", "REACHED_EVENT",
@@ -233,7 +233,7 @@ def _append(t: float, x: _Array, record_dt: float, record_t: _Array, record_x: _
     (record_dt > 0) and there is room."""
     if record_dt > 0.0 and n_record < record_t.size:
         record_t[n_record] = t
-        record_x[n_record, :] = x
+        copy_into(record_x[n_record], x)
         n_record += 1
     return n_record
 
@@ -258,7 +258,7 @@ def _make_stages(rhs: _Rhs) -> tuple[_Stages, _Stages, _Stages]:
     def stages_dop853(x: _Array, f: _Array, h: float, p: _Params, K: _Array, q: _Array, x_new: _Array,
                       tmp: _Array) -> int:
         """Stages 1..11 into K (stage 0 is f) and the order-8 solution; the rhs status."""
-        K[0, :] = f
+        copy_into(K[0], f)
         status = tableau_stages(x, h, p, K, q, 1, N_STAGES, tmp)
         if status == 0:
             _combine(x, h, B, K, N_STAGES, x_new)
@@ -268,7 +268,7 @@ def _make_stages(rhs: _Rhs) -> tuple[_Stages, _Stages, _Stages]:
     def stages_rk4(x: _Array, f: _Array, h: float, p: _Params, K: _Array, q: _Array, x_new: _Array,
                    tmp: _Array) -> int:
         """The classical RK4 step: stages k2..k4 into K[1..3], the solution into x_new."""
-        K[0, :] = f
+        copy_into(K[0], f)
         for s in range(1, 4):
             frac = 1.0 if s == 3 else 0.5
             for i in range(x.size):
@@ -288,7 +288,7 @@ def _make_stages(rhs: _Rhs) -> tuple[_Stages, _Stages, _Stages]:
         if fixed:
             _hermite_coefficients(x, f, x_new, f_new, h, F)
             return 0
-        K[N_STAGES, :] = f_new
+        copy_into(K[N_STAGES], f_new)
         status = tableau_stages(x, h, p, K, q, N_STAGES + 1, N_STAGES_EXTENDED, tmp)
         if status == 0:
             _dense_coefficients(x, x_new, f_new, K, h, F)
@@ -370,11 +370,9 @@ def _make_start(rhs: _Rhs, event: _Event, accept: _Accept) -> Callable[..., tupl
               record_x: _Array) -> tuple[int, int, float]:
         """The work memory cleared, x0 evaluated, recorded and accepted; (status, samples
         recorded, the event function at x0)."""
-        K, q, F, x, f, _, _, _ = _views(memory, x0.size)
-        K[:, :] = 0.0
-        q[:] = 0.0
-        F[:, :] = 0.0
-        x[:] = x0
+        _, q, _, x, f, _, _, _ = _views(memory, x0.size)
+        memory[:] = 0.0
+        copy_into(x, x0)
         status, integrand = rhs(x, p, f)
         q[0] = integrand
         n_record = _append(0.0, x, record_dt, record_t, record_x, 0)
@@ -464,8 +462,8 @@ def make_event_integrator(rhs: _Rhs, event: _Event, accept: _Accept, limit_step:
             if status != 0:  # the point that failed closes the record
                 return status, t + h, n_rhs, integral, _append(t + h, x_new, record_dt, record_t, record_x, n_record)
             t += h
-            x[:] = x_new
-            f[:] = f_new
+            copy_into(x, x_new)
+            copy_into(f, f_new)
             q[0], g_prev = q_new, g_new
             if not fixed:  # no growth right after a rejection (SciPy's rule)
                 h *= min(1.0, _step_factor(err)) if rejected else _step_factor(err)

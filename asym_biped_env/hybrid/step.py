@@ -20,15 +20,29 @@ theta follows from q2, so these three numbers chart ``S ∩ Z``.
 
 from __future__ import annotations
 
-import types
-from collections.abc import Callable, Sequence
+import functools
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Generic, NamedTuple, TypeAlias, TypeVar
+from typing import Generic, NamedTuple, TypeAlias, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
-from asym_biped_env._jit import BOOL, F8, I8, f8, i8, jit, kernel_array, named_tuple, run_batch, signature
+from asym_biped_env._jit import (
+    BOOL,
+    F8,
+    I8,
+    by_reference,
+    dereference,
+    f8,
+    i8,
+    jit,
+    kernel_array,
+    named_tuple,
+    run_batch,
+    signature,
+    view,
+)
 from asym_biped_env.constraints.compiled import fit_hc, pack_constraint, pack_phase
 from asym_biped_env.constraints.virtual import OFF_ORBIT_RULES, PhaseSpec, StepConstraint
 from asym_biped_env.coordinates import N_Q, N_U, Stance, section_coordinates, theta_of
@@ -202,10 +216,10 @@ def _row(a: _Array, r: int) -> _Array:
     return a[r % a.shape[0]]
 
 
-# The step kernels' arguments, in this order.
-KERNEL_ARGS = ("mode", "x0", "robot", "bezier", "hc", "N", "M13", "roll_breaks", "roll_coeffs", "roll_ends",
-               "uses_roll", "monitor_N", "monitor_M13", "has_monitor", "mass_k", "points_k", "sqrt_m", "masses",
-               "limits", "settings", "stats", "q_plus", "dq_plus", "hc_fraction")
+# The step kernel's arguments, in this order.
+KERNEL_ARGS = ("mode", "functions", "x0", "robot", "bezier", "hc", "N", "M13", "roll_breaks", "roll_coeffs",
+               "roll_ends", "uses_roll", "monitor_N", "monitor_M13", "has_monitor", "mass_k", "points_k", "sqrt_m",
+               "masses", "limits", "settings", "stats", "q_plus", "dq_plus", "hc_fraction")
 
 
 @jit(inline=True)
@@ -231,81 +245,59 @@ def _impact(r: int, q_minus: _Array, dq_minus: _Array, points_k: _Array, masses:
 IMPACT_TYPE = named_tuple(ImpactArrays, f8(2), f8(2), f8(2), f8(2), f8(1), f8(1))
 STEP_SIGNATURE = signature(
     I8, I8,  # first, last: the robots of this call
-    I8, f8(2), f8(2), f8(3), f8(3), f8(1), f8(2), f8(1), f8(2), f8(1), BOOL,  # mode .. uses_roll
+    I8, i8(1), f8(2), f8(2), f8(3), f8(3), f8(1), f8(2), f8(1), f8(2), f8(1), BOOL,  # mode .. uses_roll
     f8(2), f8(3), BOOL, f8(2), f8(2), f8(2), f8(2),  # monitor_N .. masses
     f8(1), f8(1), f8(2), f8(2), f8(2), F8,  # limits .. hc_fraction
     f8(2), f8(2), f8(2), f8(2), i8(1), f8(1), i8(1), f8(1), IMPACT_TYPE,  # x_event .. impact
     f8(1), f8(2), f8(2), i8(1))  # record_t, record_x, witness, n_record
 
-
-def _unbound(*args: Any) -> Any:
-    raise RuntimeError("_step_robots runs only as a mode's step kernel (_make_step_kernel)")
-
-
-# The system of a step kernel, bound per mode by _make_step_kernel.
-_integrate: Callable[..., tuple[int, float, int, float, int]] = _unbound
-_rhs: Callable[..., tuple[int, float]] = _unbound
+# The event integrator of a walking step: one for both systems, which it calls through the
+# addresses in each robot's PhaseParams.functions.
+_integrate = make_event_integrator(systems.rhs, systems.event, systems.accept, systems.limit_step)
 
 
-def _step_robots(first: int, last: int, mode: int, x0: _Array, robot: _Array, bezier: _Array, hc: _Array, N: _Array,
-                M13: _Array, roll_breaks: _Array, roll_coeffs: _Array, roll_ends: _Array, uses_roll: bool,
-                monitor_N: _Array, monitor_M13: _Array, has_monitor: bool, mass_k: _Array, points_k: _Array,
-                sqrt_m: _Array, masses: _Array, limits: _Array, settings: _Array, stats: _Array, q_plus: _Array,
-                dq_plus: _Array, hc_fraction: float, x_event: _Array, q_minus: _Array, dq_minus: _Array,
-                work: _Array, status: NDArray[np.int64], t_end: _Array, n_rhs: NDArray[np.int64], effort: _Array,
-                impact: ImpactArrays, record_t: _Array, record_x: _Array, witness: _Array,
-                n_record: NDArray[np.int64]) -> None:
+@jit(signature=STEP_SIGNATURE, cost=20.0)
+def step_robots(first: int, last: int, mode: int, functions: NDArray[np.int64], x0: _Array, robot: _Array,
+                bezier: _Array, hc: _Array, N: _Array, M13: _Array, roll_breaks: _Array, roll_coeffs: _Array,
+                roll_ends: _Array, uses_roll: bool, monitor_N: _Array, monitor_M13: _Array, has_monitor: bool,
+                mass_k: _Array, points_k: _Array, sqrt_m: _Array, masses: _Array, limits: _Array, settings: _Array,
+                stats: _Array, q_plus: _Array, dq_plus: _Array, hc_fraction: float, x_event: _Array,
+                q_minus: _Array, dq_minus: _Array, work: _Array, status: NDArray[np.int64], t_end: _Array,
+                n_rhs: NDArray[np.int64], effort: _Array, impact: ImpactArrays, record_t: _Array, record_x: _Array,
+                witness: _Array, n_record: NDArray[np.int64]) -> None:
     """The step of each robot r in first..last-1, with its own adaptive step size, then its
     impact (a batch runs this on several threads at once, each on its own range of robots:
-    ``_jit.run_batch``). The source of the step kernels: ``_integrate`` and ``_rhs`` are the
-    globals that :func:`_make_step_kernel` gives each mode's copy.
+    ``_jit.run_batch``). ``functions`` (systems.native_functions) selects the system.
 
     Arrays with one row (bezier, monitor, model constants) are shared by all robots; row r
     of ``work`` (n, WORK_SIZE) is the robot's work memory, which its borrowed PhaseParams
     view. A robot alone in its batch may record its trajectory and witnesses into record_t
     / record_x / witness (their length bounds the recording; length 0 records nothing):
     n_record[0] samples."""
+    d = x0.shape[1]
     for r in range(first, last):
-        p = systems.phase_params(mode, robot[r], _row(bezier, r), hc[r], N, M13, roll_breaks, roll_coeffs,
-                                 roll_ends, uses_roll, _row(monitor_N, r), _row(monitor_M13, r), has_monitor,
-                                 _row(mass_k, r), _row(points_k, r), _row(sqrt_m, r), limits, stats[r],
-                                 work[r, :systems.N_WORK])
+        params = by_reference(systems.phase_params(
+            mode, robot[r], _row(bezier, r), hc[r], N, M13, roll_breaks, roll_coeffs, roll_ends, uses_roll,
+            _row(monitor_N, r), _row(monitor_M13, r), has_monitor, _row(mass_k, r), _row(points_k, r),
+            _row(sqrt_m, r), limits, stats[r], functions, work[r]))
+        p = dereference(params)
         if hc_fraction > 0.0:
-            fit_hc(q_plus[r], dq_plus[r], p.robot, p.bezier, p.hc, N, roll_breaks, roll_coeffs, roll_ends,
-                   uses_roll, hc_fraction, p.phi3)
-        st, t, count, integral, recorded = _integrate(x0[r], p, settings, work[r, systems.N_WORK:], x_event[r],
-                                                       record_t, record_x)
+            fit_hc(q_plus[r], dq_plus[r], p.robot, p.bezier, p.hc, p.N, p.roll_breaks, p.roll_coeffs, p.roll_ends,
+                   p.uses_roll, hc_fraction, p.phi3)
+        memory = view(work[r], systems.N_WORK, (WORK_SIZE - systems.N_WORK,))
+        st, t, count, integral, recorded = _integrate(x0[r], params, settings, memory, x_event[r], record_t,
+                                                       record_x)
         t_end[r], n_rhs[r], effort[r] = t, count, integral
+        f = view(p.x, 0, (d,))
         for k in range(recorded):  # the witnesses of each sample, from its own evaluation
-            f = p.x[:x0.shape[1]]
-            if _rhs(record_x[k], p, f)[0] == 0:
-                systems.evaluated_witnesses(f, p, witness[k])
+            if systems.rhs(record_x[k], params, f)[0] == 0:
+                systems.witnesses_at(f, params, witness[k])
         n_record[0] += recorded
         if st == REACHED_EVENT:
-            systems.configuration(x_event[r], p, p.phi3, q_minus[r], dq_minus[r], p.Y)
+            systems.configuration_at(x_event[r], params, p.phi3, q_minus[r], dq_minus[r], p.Y)
             st = _impact(r, q_minus[r], dq_minus[r], p.points_k, _row(masses, r), limits[systems.MU], p.points,
                          impact)
         status[r] = st
-
-
-def _make_step_kernel(rhs: Callable[..., tuple[int, float]], mode: str, cost: float) -> Callable[..., None]:
-    """The step kernel ``step_<mode>`` of one phase system (``rhs``: systems.zero_dynamics_rhs
-    or systems.full_order_rhs), with its own event integrator: each mode compiles only its own.
-
-    It is :func:`_step_robots` with ``_integrate`` and ``_rhs`` bound as globals, not as closure
-    cells: numba's cache keys a closure by the pickle of its cells, and a pickled dispatcher
-    carries an id that differs in every process, so a closure kernel would never load from the
-    cache."""
-    namespace = dict(globals(), _rhs=rhs,
-                     _integrate=make_event_integrator(rhs, systems.guard, systems.accept_point, systems.limit_step))
-    kernel = types.FunctionType(_step_robots.__code__, namespace, f"step_{mode}")
-    kernel.__qualname__, kernel.__doc__ = f"step_{mode}", _step_robots.__doc__
-    return jit(signature=STEP_SIGNATURE, cost=cost)(kernel)
-
-
-# The step kernels by mode (MODES), with their compile costs (s, on one core; measured).
-_STEP_KERNELS = (_make_step_kernel(systems.zero_dynamics_rhs, "hzd", cost=80.0),
-                 _make_step_kernel(systems.full_order_rhs, "full", cost=80.0))
 
 
 # ------------------------------------------------------------------------ the Python side
@@ -339,10 +331,17 @@ def _kernel_args(model: BipedModel | Sequence[BipedModel], phase: PhaseSpec, q_p
         mon_M13 = kernel_array(np.reshape(monitor.M13, (-1, N_U, N_U)))
         has_monitor = True
     mass_k, points_k, sqrt_m, masses = (kernel_array(np.atleast_2d(a)) for a in consts)
-    return (MODES.index(mode), packed.robot, packed.bezier, packed.hc, packed.N, packed.M13, packed.roll_breaks,
+    return (MODES.index(mode), _native_functions(MODES.index(mode)), packed.robot, packed.bezier, packed.hc,
+            packed.N, packed.M13, packed.roll_breaks,
             packed.roll_coeffs, packed.roll_ends, packed.uses_roll, mon_N, mon_M13, has_monitor, mass_k, points_k,
             sqrt_m, masses, options.limits(phase.stance), options.settings(mode), systems.initial_stats(n),
             kernel_array(q_plus), kernel_array(dq_plus), float(hc_fraction))
+
+
+@functools.cache
+def _native_functions(mode: int) -> NDArray[np.int64]:
+    """The kernels of a mode's system (systems.native_functions), looked up once per process."""
+    return systems.native_functions(mode)
 
 
 def _failure(status: int) -> str | None:
@@ -393,7 +392,7 @@ def _run(args: tuple, x0: NDArray, record: bool, t_max: float, record_dt: float)
     size = int(t_max / record_dt) + 3 if record else 0
     record_t, record_x = np.zeros(size), np.zeros((size, d))
     witness, n_record = np.zeros((size, len(systems.WITNESS))), np.zeros(1, dtype=np.int64)
-    run_batch(_STEP_KERNELS[args[0]], n, *args, x_event, q_minus, dq_minus, work, status, t_end, n_rhs, effort, impact,
+    run_batch(step_robots, n, *args, x_event, q_minus, dq_minus, work, status, t_end, n_rhs, effort, impact,
               record_t, record_x, witness, n_record)
     trajectory = None
     if record:
@@ -447,7 +446,7 @@ def simulate_steps(model: BipedModel | Sequence[BipedModel], phase: PhaseSpec, q
         raise ValueError(f"StepOptions.hc_fraction must be in (0, 1], found {options.hc_fraction}")
     args = _kernel_args(model, phase, q_plus, dq_plus, beta, mode, options, monitor)
     x0 = np.ascontiguousarray(_initial_state(mode, q_plus, dq_plus))
-    args = (*args[:1], x0, *args[1:])
+    args = (*args[:2], x0, *args[2:])
     status, t_end, n_rhs, effort, q_minus, dq_minus, impact, trajectory = _run(
         args, x0, options.record, options.t_max, options.record_dt)
     failure = [_failure(int(s)) for s in status]

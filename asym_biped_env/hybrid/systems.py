@@ -20,12 +20,28 @@ stops the step. A failure is a status code, never an exception.
 
 from __future__ import annotations
 
-from typing import NamedTuple, TypeAlias
+from typing import Any, NamedTuple, TypeAlias
 
 import numpy as np
 from numpy.typing import NDArray
 
-from asym_biped_env._jit import borrow, cut_matrix, cut_vector, jit
+from asym_biped_env._jit import (
+    BOOL,
+    F8,
+    I8,
+    borrow,
+    dereference,
+    f8,
+    i8,
+    jit,
+    named_tuple,
+    native_address,
+    native_caller,
+    reference,
+    signature,
+    tuple_of,
+    view,
+)
 from asym_biped_env.constraints.compiled import BETA, HC_SPAN, THETA_F, THETA_INI, THETA_PLUS, phi_rows
 from asym_biped_env.constraints.virtual import HS_ZERO_FRACTION
 from asym_biped_env.coordinates import N_Q, N_U, phase_variable
@@ -39,9 +55,10 @@ from asym_biped_env.motion import (
     output_jacobian_times,
 )
 
-__all__ = ["HZD", "FULL", "PhaseParams", "FAILURE_REASONS", "LIMITS", "STATS", "WITNESS",
-           "zero_dynamics_rhs", "full_order_rhs", "guard", "accept_point", "limit_step", "evaluated_witnesses",
-           "configuration", "initial_stats", "phase_params", "N_WORK"]
+__all__ = ["HZD", "FULL", "PhaseParams", "FAILURE_REASONS", "LIMITS", "STATS", "WITNESS", "FUNCTIONS",
+           "zero_dynamics_rhs", "full_order_rhs", "guard", "accept_point", "evaluated_witnesses", "configuration",
+           "rhs", "event", "accept", "limit_step", "witnesses_at", "configuration_at",
+           "initial_stats", "phase_params", "native_functions", "N_WORK", "PARAMS"]
 
 HZD, FULL = 0, 1
 N_ROWS, N_COLS = 15, N_Q + 1  # mass rows: (xyz, mass) x [J | bias]
@@ -83,8 +100,9 @@ W_Z, W_DZ, W_FOOT_Y, W_HIP_Z, W_SIGMA, W_MONITOR, W_DTHETA, W_S = range(33, 41)
 
 
 class PhaseParams(NamedTuple):
-    """What the kernels of one robot's step read (``p`` of the integrator), and their work
-    memory (flat in this tuple: every nested tuple taken apart costs reference counts)."""
+    """What the kernels of one robot's step read, and their work memory (flat in this tuple:
+    every nested tuple taken apart costs reference counts). The kernels take it by reference
+    (``_jit.by_reference``, the type :data:`PARAMS`): ``p`` of the integrator is that pointer."""
 
     mode: int  # HZD or FULL
     robot: NDArray  # (N_ROBOT,) constraints.compiled.ROBOT
@@ -104,6 +122,7 @@ class PhaseParams(NamedTuple):
     sqrt_m: NDArray  # (5,)
     limits: NDArray  # (len(LIMITS),)
     stats: NDArray  # (len(STATS),) written
+    functions: NDArray  # (len(FUNCTIONS),) int64: the addresses of the system's native kernels
     # work memory (contents do not outlive a call), so that the kernels allocate nothing:
     R: NDArray  # (15, 9) mass rows [sqrt(m) J | sqrt(m) (Jdot dq + g e_z)]
     R_flat: NDArray  # (135,) the same memory, as the generated kernels write it
@@ -133,38 +152,51 @@ WORK_SHAPES = ((N_ROWS, N_COLS), (N_Q, 3), (N_ROWS, 3), (2, 3), (3, N_U), (N_Q,)
                (2 * N_Q,), (N_Q, N_Q), (N_U, N_U))
 N_WORK = sum(int(np.prod(shape)) for shape in WORK_SHAPES)
 
+# The numba type of a PhaseParams, and of the pointer the kernels take (``p``).
+PHASE_PARAMS = named_tuple(PhaseParams, I8, f8(1), f8(2), f8(2), f8(1), f8(2), f8(1), f8(2), f8(1), BOOL, f8(1),
+                           f8(2), BOOL, f8(1), f8(1), f8(1), f8(1), f8(1), i8(1),
+                           *(f8(len(shape)) for shape in WORK_SHAPES[:1]), f8(1),
+                           *(f8(len(shape)) for shape in WORK_SHAPES[1:]))
+PARAMS = reference(PHASE_PARAMS)
+
+# The system's native kernels (compiled once each, called through PhaseParams.functions).
+FUNCTIONS = ("rhs", "guard", "accept", "witnesses", "configuration")
+F_RHS, F_GUARD, F_ACCEPT, F_WITNESSES, F_CONFIGURATION = range(len(FUNCTIONS))
+RHS_SIGNATURE = signature(f8(1), PARAMS, f8(1), returns=tuple_of(I8, F8))  # (x, p, f) -> (status, integrand)
+GUARD_SIGNATURE = signature(f8(1), PARAMS, returns=tuple_of(F8, BOOL))  # (x, p) -> (height, armed)
+ACCEPT_SIGNATURE = signature(F8, f8(1), f8(1), f8(1), f8(1), F8, PARAMS, returns=I8)  # (t, x_prev, ..., p)
+WITNESSES_SIGNATURE = signature(f8(1), PARAMS, f8(1), returns=BOOL)  # (f, p, w) -> ok
+CONFIGURATION_SIGNATURE = signature(f8(1), PARAMS, f8(2), f8(1), f8(1), f8(2))  # (x, p, phi3, q, dq, Y)
+_call_rhs = native_caller("rhs", RHS_SIGNATURE)
+_call_guard = native_caller("guard", GUARD_SIGNATURE)
+_call_accept = native_caller("accept", ACCEPT_SIGNATURE)
+_call_witnesses = native_caller("witnesses", WITNESSES_SIGNATURE)
+_call_configuration = native_caller("configuration", CONFIGURATION_SIGNATURE)
+
+
+_OFFSETS = tuple(int(o) for o in np.cumsum([0] + [int(np.prod(shape)) for shape in WORK_SHAPES])[:-1])
+
 
 @jit
 def phase_params(mode: int, robot: _Array, bezier: _Array, hc: _Array, N: _Array, M13: _Array, roll_breaks: _Array,
                  roll_coeffs: _Array, roll_ends: _Array, uses_roll: bool, monitor_N: _Array, monitor_M13: _Array,
                  has_monitor: bool, mass_k: _Array, points_k: _Array, sqrt_m: _Array, limits: _Array, stats: _Array,
-                 work: _Array) -> PhaseParams:
-    """PhaseParams of one robot, its work memory cut from ``work`` (N_WORK,). Every array is
-    borrowed (see ``_jit.borrow``): the arguments must outlive the PhaseParams, as the rows
-    of a kernel's batch arguments do."""
-    R, o = cut_matrix(work, 0, N_ROWS, N_COLS)
-    R_flat = borrow(work[:N_ROWS * N_COLS])
-    Y, o = cut_matrix(work, o, N_Q, 3)
-    RY, o = cut_matrix(work, o, N_ROWS, 3)
-    M, o = cut_matrix(work, o, 2, 3)
-    phi3, o = cut_matrix(work, o, 3, N_U)
-    q, o = cut_vector(work, o, N_Q)
-    dq, o = cut_vector(work, o, N_Q)
-    X, o = cut_matrix(work, o, N_Q, N_U + 1)
-    JX, o = cut_matrix(work, o, N_U, N_U + 1)
-    u, o = cut_vector(work, o, N_U)
-    ddq, o = cut_vector(work, o, N_Q)
-    acc, o = cut_vector(work, o, N_ROWS)
-    points, o = cut_vector(work, o, 3 * N_POINTS * (1 + N_Q))
-    dphi, o = cut_vector(work, o, N_U)
-    w, o = cut_vector(work, o, len(WITNESS))
-    x, o = cut_vector(work, o, 2 * N_Q)
-    scratch, o = cut_matrix(work, o, N_Q, N_Q)
-    square, o = cut_matrix(work, o, N_U, N_U)
+                 functions: NDArray[np.int64], work: _Array) -> PhaseParams:
+    """PhaseParams of one robot, its work memory cut from ``work`` (at least N_WORK, C-contiguous)
+    in the order of WORK_SHAPES. The arguments are borrowed (see ``_jit.borrow``): they must
+    outlive the PhaseParams, as the rows of a kernel's batch arguments do; the kernels take it
+    by reference, which borrows every array."""
+    o, shape = _OFFSETS, WORK_SHAPES
     return PhaseParams(mode, borrow(robot), borrow(bezier), borrow(hc), borrow(N), borrow(M13), borrow(roll_breaks),
                        borrow(roll_coeffs), borrow(roll_ends), uses_roll, borrow(monitor_N), borrow(monitor_M13),
                        has_monitor, borrow(mass_k), borrow(points_k), borrow(sqrt_m), borrow(limits), borrow(stats),
-                       R, R_flat, Y, RY, M, phi3, q, dq, X, JX, u, ddq, acc, points, dphi, w, x, scratch, square)
+                       borrow(functions), view(work, o[0], shape[0]), view(work, 0, (N_ROWS * N_COLS,)),
+                       view(work, o[1], shape[1]), view(work, o[2], shape[2]), view(work, o[3], shape[3]),
+                       view(work, o[4], shape[4]), view(work, o[5], shape[5]), view(work, o[6], shape[6]),
+                       view(work, o[7], shape[7]), view(work, o[8], shape[8]), view(work, o[9], shape[9]),
+                       view(work, o[10], shape[10]), view(work, o[11], shape[11]), view(work, o[12], shape[12]),
+                       view(work, o[13], shape[13]), view(work, o[14], shape[14]), view(work, o[15], shape[15]),
+                       view(work, o[16], shape[16]), view(work, o[17], shape[17]))
 
 
 def initial_stats(n: int) -> NDArray:
@@ -177,6 +209,14 @@ def initial_stats(n: int) -> NDArray:
 @jit(inline=True)
 def _phi(theta: float, p: PhaseParams, phi3: _Array) -> None:
     phi_rows(theta, p.robot, p.bezier, p.hc, p.N, p.roll_breaks, p.roll_coeffs, p.roll_ends, p.uses_roll, phi3)
+
+
+@jit(inline=True)
+def _split_state(x: _Array, q: _Array, dq: _Array) -> None:
+    """q, dq (8,) of a full-order state x = [q, dq] (16,)."""
+    for i in range(N_Q):
+        q[i] = x[i]
+        dq[i] = x[N_Q + i]
 
 
 @jit(inline=True)
@@ -197,15 +237,15 @@ def _manifold(xi: _Array, N: _Array, phi3: _Array, q: _Array, dq: _Array, Y: _Ar
         dq[i] = Y[i, 0] * dtheta + Y[i, 1] * dq2
 
 
-@jit
-def configuration(x: _Array, p: PhaseParams, phi3: _Array, q: _Array, dq: _Array, Y: _Array) -> None:
+@jit(signature=CONFIGURATION_SIGNATURE, native=True, cost=2.0)
+def configuration(x: _Array, params: Any, phi3: _Array, q: _Array, dq: _Array, Y: _Array) -> None:
     """(q, dq) of a state of either system; phi3 at theta; Y only in the zero dynamics."""
+    p = dereference(params)
     if p.mode == HZD:
         _phi(x[0], p, phi3)
         _manifold(x, p.N, phi3, q, dq, Y)
     else:
-        q[:] = x[:N_Q]
-        dq[:] = x[N_Q:]
+        _split_state(x, q, dq)
         _phi(phase_variable(q), p, phi3)
 
 
@@ -269,9 +309,10 @@ def _zero_dynamics(x: _Array, f: _Array, robot: _Array, bezier: _Array, hc: _Arr
     return ok
 
 
-@jit
-def zero_dynamics_rhs(x: _Array, p: PhaseParams, f: _Array) -> tuple[int, float]:
+@jit(signature=RHS_SIGNATURE, native=True, cost=4.0)
+def zero_dynamics_rhs(x: _Array, params: Any, f: _Array) -> tuple[int, float]:
     """d/dt (theta, q2, dtheta, dq2); the integrand is |u|^2."""
+    p = dereference(params)
     ok = _zero_dynamics(x, f, p.robot, p.bezier, p.hc, p.N, p.roll_breaks, p.roll_coeffs, p.roll_ends, p.uses_roll,
                         p.mass_k, p.R, p.R_flat, p.Y, p.RY, p.M, p.phi3, p.q, p.dq, p.u, p.acc)
     if not ok:
@@ -285,14 +326,14 @@ def _full_order(x: _Array, f: _Array, robot: _Array, bezier: _Array, hc: _Array,
                 R: _Array, R_flat: _Array, phi3: _Array, q: _Array, dq: _Array, X: _Array, JX: _Array, u: _Array,
                 ddq: _Array, work: _Array) -> bool:
     """f = d/dt [q, dq] under Eq. (25), with u, X = D^-1 [B | H], JX; False if singular."""
-    q[:] = x[:N_Q]
-    dq[:] = x[N_Q:]
+    _split_state(x, q, dq)
     phi_rows(phase_variable(q), robot, bezier, hc, N, roll_breaks, roll_coeffs, roll_ends, uses_roll, phi3)
     kin.mass_rows(q, dq, mass_k, R_flat)
     if not control_law(R, q, dq, phi3, N, kp_eps2, kd_eps, X, JX, u, ddq, work):
         return False
-    f[:N_Q] = dq
-    f[N_Q:] = ddq
+    for i in range(N_Q):
+        f[i] = dq[i]
+        f[N_Q + i] = ddq[i]
     return True
 
 
@@ -303,9 +344,10 @@ def _full_order_terms(x: _Array, p: PhaseParams, f: _Array) -> bool:
                        p.u, p.ddq, p.work)
 
 
-@jit
-def full_order_rhs(x: _Array, p: PhaseParams, f: _Array) -> tuple[int, float]:
+@jit(signature=RHS_SIGNATURE, native=True, cost=6.0)
+def full_order_rhs(x: _Array, params: Any, f: _Array) -> tuple[int, float]:
     """d/dt [q, dq] under the inner loop; the integrand is |u|^2."""
+    p = dereference(params)
     if not _full_order_terms(x, p, f):
         return (SINGULAR_DECOUPLING if np.all(np.isfinite(x)) else SOLVER_FAILURE), 0.0
     return 0, _squared_norm(p.u)
@@ -314,15 +356,15 @@ def full_order_rhs(x: _Array, p: PhaseParams, f: _Array) -> tuple[int, float]:
 # --------------------------------------------------------------------------------- guard
 @jit
 def _swing_foot(q: _Array, dq: _Array, points_k: _Array, out: _Array) -> tuple[float, float, float, float]:
-    """Swing-foot height, its rate, its lateral position, and the stance hip height."""
+    """Swing-foot height, its rate, its lateral position, and the stance hip height, from
+    points_jacobians' output: positions (6, 3), then Jacobians (6, 3, 8), flat."""
     kin.points_jacobians(q, points_k, out)
-    pos = out[:3 * N_POINTS].reshape(N_POINTS, 3)
-    jac = out[3 * N_POINTS:].reshape(N_POINTS, 3, N_Q)
     dz = 0.0
+    rate_row = 3 * N_POINTS + (3 * FOOT + 2) * N_Q  # d z_foot / dq
     for j in range(N_Q):
-        dz += jac[FOOT, 2, j] * dq[j]
+        dz += out[rate_row + j] * dq[j]
     # The stance hip from the masses at the link midpoints: hip = 2 m_thigh - 2 m_shin.
-    return pos[FOOT, 2], dz, pos[FOOT, 1], 2.0 * (pos[1, 2] - pos[0, 2])
+    return out[3 * FOOT + 2], dz, out[3 * FOOT + 1], 2.0 * (out[3 + 2] - out[2])
 
 
 @jit
@@ -331,25 +373,18 @@ def _progress(q: _Array, robot: _Array) -> float:
     return (theta - robot[THETA_INI]) / (robot[THETA_F] - robot[THETA_INI])
 
 
-@jit
-def _guard(x: _Array, mode: int, robot: _Array, bezier: _Array, hc: _Array, N: _Array, roll_breaks: _Array,
-           roll_coeffs: _Array, roll_ends: _Array, uses_roll: bool, points_k: _Array, guard_fraction: float,
-           phi3: _Array, q: _Array, dq: _Array, Y: _Array, points: _Array) -> tuple[float, bool]:
-    if mode == HZD:
-        phi_rows(x[0], robot, bezier, hc, N, roll_breaks, roll_coeffs, roll_ends, uses_roll, phi3)
-        _manifold(x, N, phi3, q, dq, Y)
-    else:
-        q[:] = x[:N_Q]
-        dq[:] = x[N_Q:]
-    z, dz, _, _ = _swing_foot(q, dq, points_k, points)
-    return z, (_progress(q, robot) >= guard_fraction) and dz < 0.0
-
-
-@jit(inline=True)
-def guard(x: _Array, p: PhaseParams) -> tuple[float, bool]:
+@jit(signature=GUARD_SIGNATURE, native=True, cost=2.0)
+def guard(x: _Array, params: Any) -> tuple[float, bool]:
     """(swing-foot height, armed): armed once s >= guard_fraction with the foot descending."""
-    return _guard(x, p.mode, p.robot, p.bezier, p.hc, p.N, p.roll_breaks, p.roll_coeffs, p.roll_ends, p.uses_roll,
-                  p.points_k, p.limits[GUARD_FRACTION], p.phi3, p.q, p.dq, p.Y, p.points)
+    p = dereference(params)
+    q, dq = p.q, p.dq
+    if p.mode == HZD:
+        _phi(x[0], p, p.phi3)
+        _manifold(x, p.N, p.phi3, q, dq, p.Y)
+    else:
+        _split_state(x, q, dq)
+    z, dz, _, _ = _swing_foot(q, dq, p.points_k, p.points)
+    return z, (_progress(q, p.robot) >= p.limits[GUARD_FRACTION]) and dz < 0.0
 
 
 # ----------------------------------------------------------------------------- witnesses
@@ -357,6 +392,13 @@ def guard(x: _Array, p: PhaseParams) -> tuple[float, bool]:
 # memory (u, the acceleration rows, R, X, JX, q, dq): the integrator accepts a point right after
 # evaluating it, so nothing is computed twice. The small helpers are inlined into
 # accept_point (measured: 7.0 -> 5.2 us per accepted point with the reuse and the inlining).
+@jit(inline=True)
+def _put(w: _Array, start: int, values: _Array) -> None:
+    """w[start:start + len(values)] = values, as a loop (see ``_jit.copy_into``)."""
+    for i in range(values.size):
+        w[start + i] = values[i]
+
+
 @jit(inline=True)
 def _grf(sqrt_m: _Array, acc: _Array, w: _Array) -> None:
     """Ground reaction sum_i m_i (a_i + g e_z) from the rows sqrt(m_i) (a_i + g e_z)."""
@@ -402,7 +444,7 @@ def _zero_dynamics_witnesses(f: _Array, p: PhaseParams, w: _Array) -> bool:
     """From the zero dynamics' last evaluation (f at the point): ddq = Y [ddxi; 1], D^-1 [B | H]
     only when a decoupling matrix is watched."""
     Y = p.Y
-    w[W_U:W_U + N_U] = p.u
+    _put(w, W_U, p.u)
     for i in range(N_Q):
         w[W_DDQ + i] = Y[i, 0] * f[2] + Y[i, 1] * f[3] + Y[i, 2]
     _grf(p.sqrt_m, p.acc, w)
@@ -421,8 +463,8 @@ def _zero_dynamics_witnesses(f: _Array, p: PhaseParams, w: _Array) -> bool:
 def _full_order_witnesses(p: PhaseParams, w: _Array) -> bool:
     """From the full order's last evaluation: the inner loop left u, ddq, X and JX."""
     R, ddq, acc = p.R, p.ddq, p.acc
-    w[W_U:W_U + N_U] = p.u
-    w[W_DDQ:W_DDQ + N_Q] = ddq
+    _put(w, W_U, p.u)
+    _put(w, W_DDQ, ddq)
     for i in range(N_ROWS):
         a = R[i, N_Q]
         for j in range(N_Q):
@@ -434,14 +476,15 @@ def _full_order_witnesses(p: PhaseParams, w: _Array) -> bool:
     return True
 
 
-@jit
-def evaluated_witnesses(f: _Array, p: PhaseParams, w: _Array) -> bool:
+@jit(signature=WITNESSES_SIGNATURE, native=True, cost=8.0)
+def evaluated_witnesses(f: _Array, params: Any, w: _Array) -> bool:
     """All witnesses of the point whose right-hand side f was evaluated last; False if its
     decoupling system is singular."""
+    p = dereference(params)
     ok = _zero_dynamics_witnesses(f, p, w) if p.mode == HZD else _full_order_witnesses(p, w)
     q, dq = p.q, p.dq
-    w[W_Q:W_Q + N_Q] = q
-    w[W_DQ:W_DQ + N_Q] = dq
+    _put(w, W_Q, q)
+    _put(w, W_DQ, dq)
     w[W_Z], w[W_DZ], w[W_FOOT_Y], w[W_HIP_Z] = _swing_foot(q, dq, p.points_k, p.points)
     w[W_DTHETA] = phase_variable(dq)
     w[W_S] = _progress(q, p.robot)
@@ -464,17 +507,17 @@ def _cubic_minimum(z0: float, dz0: float, z1: float, dz1: float, h: float, lo: f
 
 
 @jit(inline=True)
-def _between_samples(x_prev: _Array, f_prev: _Array, x: _Array, f: _Array, h: float, p: PhaseParams, w: _Array) -> None:
+def _between_samples(x_prev: _Array, f_prev: _Array, x: _Array, f: _Array, h: float, params: Any, p: PhaseParams,
+                     w: _Array) -> None:
     """Mid-step clearance at s = 0.5 and the lowest swing foot between two accepted points,
     on cubic interpolants (the accepted points are sparse)."""
     st = p.stats
     s0, s1 = st[S_PREV_S], w[W_S]
     if s0 < 0.5 <= s1 and np.isnan(st[S_MID]):
-        sc = p
-        xs = sc.x[:x.size]
+        xs = view(p.x, 0, (x.size,))
         hermite_value(x_prev, f_prev, x, f, h, (0.5 - s0) / (s1 - s0), xs)
-        configuration(xs, p, sc.phi3, sc.q, sc.dq, sc.Y)
-        st[S_MID] = _swing_foot(sc.q, sc.dq, p.points_k, p.points)[0]
+        _call_configuration(p.functions[F_CONFIGURATION], xs, params, p.phi3, p.q, p.dq, p.Y)
+        st[S_MID] = _swing_foot(p.q, p.dq, p.points_k, p.points)[0]
     if s0 < 0.9 and s1 > 0.1:
         ds = s1 - s0 if s1 > s0 else np.inf  # theta did not advance: the sample itself
         lo = min(max((0.1 - s0) / ds, 0.0), 1.0)
@@ -541,15 +584,16 @@ def _first_violation(x: _Array, p: PhaseParams, w: _Array, fn: float, ratio: flo
     return 0
 
 
-@jit
-def accept_point(t: float, x_prev: _Array, f_prev: _Array, x: _Array, f: _Array, h: float, p: PhaseParams) -> int:
+@jit(signature=ACCEPT_SIGNATURE, native=True, cost=4.0)
+def accept_point(t: float, x_prev: _Array, f_prev: _Array, x: _Array, f: _Array, h: float, params: Any) -> int:
     """The integrator's accepted point, whose right-hand side f was evaluated last:
     witnesses, running figures, checks."""
+    p = dereference(params)
     w = p.w
-    if not evaluated_witnesses(f, p, w):
+    if not _call_witnesses(p.functions[F_WITNESSES], f, params, w):
         return SOLVER_FAILURE
     if h > 0.0:
-        _between_samples(x_prev, f_prev, x, f, h, p, w)
+        _between_samples(x_prev, f_prev, x, f, h, params, p, w)
     fn = w[W_GRF + 2]
     ratio = np.hypot(w[W_GRF], w[W_GRF + 1]) / fn if fn > 0.0 else np.nan
     _update_stats(p, w, fn, ratio)
@@ -565,10 +609,11 @@ def _theta_rates(x: _Array, f: _Array, mode: int) -> tuple[float, float, float]:
 
 
 @jit(inline=True)
-def limit_step(x: _Array, f: _Array, p: PhaseParams, h: float) -> float:
+def limit_step(x: _Array, f: _Array, params: Any, h: float) -> float:
     """Shorten the step to end at the next kink of phi (the end of the h_c fade: its third
     derivative jumps; the 90 % point of h_s, Eq. 24: its second), predicted from theta and
     its two rates, so that no step straddles one."""
+    p = dereference(params)
     theta, dtheta, ddtheta = _theta_rates(x, f, p.mode)
     robot = p.robot
     has_hc = False
@@ -594,3 +639,39 @@ def limit_step(x: _Array, f: _Array, p: PhaseParams, h: float) -> float:
         if 10 * H_MIN < tau < h:
             h = tau
     return h
+
+
+# ------------------------------------------------------------------- the integrator's system
+# The event integrator's four functions (``integrate.make_event_integrator``), and the step
+# kernel's two calls, through the addresses in PhaseParams.functions: one integrator serves both
+# systems, and each system's kernels compile once, on their own.
+@jit(inline=True)
+def rhs(x: _Array, params: Any, f: _Array) -> tuple[int, float]:
+    return _call_rhs(dereference(params).functions[F_RHS], x, params, f)
+
+
+@jit(inline=True)
+def event(x: _Array, params: Any) -> tuple[float, bool]:
+    return _call_guard(dereference(params).functions[F_GUARD], x, params)
+
+
+@jit(inline=True)
+def accept(t: float, x_prev: _Array, f_prev: _Array, x: _Array, f: _Array, h: float, params: Any) -> int:
+    return _call_accept(dereference(params).functions[F_ACCEPT], t, x_prev, f_prev, x, f, h, params)
+
+
+@jit(inline=True)
+def witnesses_at(f: _Array, params: Any, w: _Array) -> bool:
+    return _call_witnesses(dereference(params).functions[F_WITNESSES], f, params, w)
+
+
+@jit(inline=True)
+def configuration_at(x: _Array, params: Any, phi3: _Array, q: _Array, dq: _Array, Y: _Array) -> None:
+    _call_configuration(dereference(params).functions[F_CONFIGURATION], x, params, phi3, q, dq, Y)
+
+
+def native_functions(mode: int) -> NDArray[np.int64]:
+    """PhaseParams.functions of a mode (HZD or FULL): its kernels' addresses, in FUNCTIONS' order."""
+    kernels = {"rhs": zero_dynamics_rhs if mode == HZD else full_order_rhs, "guard": guard, "accept": accept_point,
+               "witnesses": evaluated_witnesses, "configuration": configuration}
+    return np.array([native_address(kernels[name]) for name in FUNCTIONS], dtype=np.int64)

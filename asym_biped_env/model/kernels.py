@@ -36,7 +36,7 @@ from typing import Any, NamedTuple, TypeAlias
 import numpy as np
 from numpy.typing import NDArray
 
-from asym_biped_env._jit import I8, f8, i8, jit, run_batch, signature
+from asym_biped_env._jit import I8, copy_into, f8, i8, jit, run_batch, signature, view
 from asym_biped_env._linalg import lu_solve
 from asym_biped_env.model import kinematics
 
@@ -153,8 +153,8 @@ def points_jacobians_batch(first: int, last: int, q: _Array, k_table: _Array, ph
     for n in range(first, last):
         flat = np.empty(POINTS_SIZE)
         points_jacobians(q[n], k_table[phase[n]], flat)
-        positions[n, :] = flat[:POSITIONS_SIZE]
-        jacobians[n, :] = flat[POSITIONS_SIZE:]
+        copy_into(positions[n], flat)
+        copy_into(jacobians[n], flat[POSITIONS_SIZE:])
 
 
 @jit(signature=signature(I8, I8, f8(2), f8(2), f8(2), i8(1), f8(2), f8(2), f8(2)), cost=6.0)
@@ -164,9 +164,9 @@ def dynamics_terms_batch(first: int, last: int, q: _Array, dq: _Array, k_table: 
     for n in range(first, last):
         flat = np.empty(TERMS_SIZE)
         dynamics_terms(q[n], dq[n], k_table[phase[n]], flat)
-        positions[n, :] = flat[:POSITIONS_SIZE]
-        jacobians[n, :] = flat[POSITIONS_SIZE:POINTS_SIZE]
-        bias[n, :] = flat[POINTS_SIZE:]
+        copy_into(positions[n], flat)
+        copy_into(jacobians[n], flat[POSITIONS_SIZE:])
+        copy_into(bias[n], flat[POINTS_SIZE:])
 
 
 @jit(signature=signature(I8, I8, f8(2), f8(2), i8(1), f8(2)), cost=1.5)
@@ -324,8 +324,8 @@ def impact_from_kinematics(q: _Array, dq: _Array, positions: _Array, jacobians: 
     _constraint_jacobian(positions[FOOT], jacobians[FOOT], jac_w, psi, a, E)
     kkt, sol = _kkt_system(D_e, E, dq)
     solve_in_place(kkt, sol)
-    dq_extended_plus[:] = sol[:N_E]
-    impulse[:] = sol[N_E:]
+    copy_into(dq_extended_plus, sol)
+    copy_into(impulse, sol[N_E:])
     _relabel_configuration(q, a, b, q_plus)
     _relabel_velocities(dq_extended_plus, jac_w, psi, a, dq_plus)
     return psi
@@ -341,9 +341,9 @@ def impact_one(q: _Array, dq: _Array, k_points: _Array, masses: _Array, q_plus: 
     points_jacobians(q, k_points, flat)
     shin_flat = np.empty(SHIN_SIZE)
     shin(q, shin_flat)
-    positions = flat[:POSITIONS_SIZE].reshape((N_POINTS, 3))
-    jacobians = flat[POSITIONS_SIZE:].reshape((N_POINTS, 3, N_Q))
-    jac_w = shin_flat[9:].reshape((3, N_Q))
+    positions = view(flat, 0, (N_POINTS, 3))
+    jacobians = view(flat, POSITIONS_SIZE, (N_POINTS, 3, N_Q))
+    jac_w = view(shin_flat, 9, (3, N_Q))
     return impact_from_kinematics(q, dq, positions, jacobians, shin_flat[:9], jac_w, masses,
                                   q_plus, dq_plus, impulse, dq_extended_plus)
 
