@@ -20,6 +20,18 @@ is an error, never a second compile. The first use on a machine compiles all of 
 (``python -m asym_biped_env._compile``), with a line per kernel and the time elapsed; every
 command after that loads them from the cache.
 
+numba links the whole code of every jitted function a kernel calls into that kernel, and
+optimises and generates it again there, so each level of a call tree costs as much as
+everything below it, and a callee shared by two kernels compiles in both. The large kernels
+of a walking step therefore call one another through their addresses instead
+(:func:`native_address`, :func:`native_caller`): each compiles once, on its own, and the first
+compile spreads them over the cores. A tuple of arrays passes by reference (:func:`by_reference`,
+:func:`dereference`): one pointer instead of its hundreds of flattened fields. A *native*
+kernel (``@jit(signature=..., native=True)``) is one that only compiled code calls: it has no
+Python wrapper. Views are made directly (:func:`view`) and arrays copied by loops
+(:func:`copy_into`): a reshape or a slice assignment compiles an error path with message
+formatting at every use.
+
 ``NUMBA_DISABLE_JIT=1`` runs the same source as plain Python: slow, but every line can be
 stepped through, and the tests compare both. Small helpers on the hot path are
 ``@jit(inline=True)``: inlined at numba's level. A robot's many arrays (its parameters and
@@ -195,9 +207,22 @@ def jit(fn: Callable[..., Any] | None = None, *, inline: bool = False, signature
             ENTRY_KERNELS.append(EntryKernel(name, dispatcher, signature, cost))
             if _ProcessState.compiled:  # the cache is complete: load it now, and allow no other signature
                 _load(ENTRY_KERNELS[-1])
-        return dispatcher
+        return _NativeKernel(dispatcher) if native and JIT_ENABLED else dispatcher
 
     return register if fn is None else register(fn)
+
+
+class _NativeKernel:
+    """A native kernel as Python sees it: compiled code calls it by its address
+    (:func:`native_address`); Python cannot (it has no Python wrapper)."""
+
+    def __init__(self, dispatcher: Any) -> None:
+        self.dispatcher = dispatcher
+        self.__doc__ = dispatcher.py_func.__doc__
+
+    def __call__(self, *args: Any) -> Any:
+        raise TypeError(f"{self.dispatcher.py_func.__qualname__} is a native kernel: compiled code calls it through "
+                        "its address (_jit.native_address, _jit.native_caller), Python cannot")
 
 
 def _load(kernel: EntryKernel) -> None:
@@ -407,14 +432,14 @@ _INTERPRETED_NATIVE: list[Callable[..., Any]] = []  # NUMBA_DISABLE_JIT: the "ad
 
 
 def native_address(kernel: Callable[..., Any]) -> int:
-    """The address of a native entry kernel (``@jit(signature=..., native=True)``) for
+    """The address of an entry kernel (``@jit(signature=...)``, native or not) for
     :func:`native_caller` (interpreted: its index in a table of the Python functions)."""
     if not JIT_ENABLED:
         if kernel not in _INTERPRETED_NATIVE:
             _INTERPRETED_NATIVE.append(kernel)
         return _INTERPRETED_NATIVE.index(kernel)
     ensure_compiled()
-    dispatcher: Any = kernel
+    dispatcher: Any = kernel.dispatcher if isinstance(kernel, _NativeKernel) else kernel
     (result,) = dispatcher.overloads.values()
     return int(result.library.get_pointer_to_function(result.fndesc.llvm_func_name))
 

@@ -71,9 +71,10 @@ def limit_to_quarter(x, f, p, h):
     return min(h, 0.25 * p[4])
 
 
-oscillator = make_event_integrator(oscillator_rhs, position_event, accept_all, no_limit)
-falling = make_event_integrator(falling_rhs, position_event, accept_all, no_limit)
-oscillator_short_steps = make_event_integrator(oscillator_rhs, position_event, accept_all, limit_to_quarter)
+oscillator = make_event_integrator(oscillator_rhs, position_event, accept_all, no_limit, "oscillator")
+falling = make_event_integrator(falling_rhs, position_event, accept_all, no_limit, "falling")
+oscillator_short_steps = make_event_integrator(oscillator_rhs, position_event, accept_all, limit_to_quarter,
+                                               "oscillator_short_steps")
 
 
 def settings(t_max=10.0, rtol=1e-10, atol=1e-12, initial_step=0.1, max_step=1.0, fixed_dt=0.0, record_dt=0.0):

@@ -1,7 +1,8 @@
 """One event integrator for autonomous ODEs: DOP853 with dense output and terminal-event location.
 
 A *system* is four compiled functions of the state ``x`` (d,) and its parameters ``p`` (any
-tuple of arrays the system defines), bound into an integrator by :func:`make_event_integrator`:
+value the system defines: a walking step's is a pointer to its ``PhaseParams``), bound into an
+integrator by :func:`make_event_integrator`:
 
 ``rhs(x, p, f) -> (status, integrand)``
     writes ``f = dx/dt``; ``status`` is 0, or a failure code > 0 of the system (say a
@@ -31,8 +32,9 @@ unchanged), and appends the event point (or the accepted point that stopped it).
 
 from __future__ import annotations
 
+import types
 from collections.abc import Callable
-from typing import Any, TypeAlias
+from typing import Any, TypeAlias, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -66,10 +68,6 @@ _Rhs: TypeAlias = Callable[..., tuple[int, float]]
 _Event: TypeAlias = Callable[..., tuple[float, bool]]
 _Accept: TypeAlias = Callable[..., int]
 _LimitStep: TypeAlias = Callable[..., float]
-_Stages: TypeAlias = Callable[..., int]  # a step's (or the dense output's) stages; the rhs status
-_Locate: TypeAlias = Callable[..., float]
-_Attempt: TypeAlias = Callable[..., tuple[int, float, float, int, float, bool]]
-_Finish: TypeAlias = Callable[..., tuple[int, float, float]]
 _Integrate: TypeAlias = Callable[..., tuple[int, float, int, float, int]]
 
 
@@ -152,7 +150,8 @@ def _partial_integral(q: _Array, q_new: float, step_integral: float, h: float, t
     """The integral of the integrand over the first tau of a step, on the step's dense
     output: the integral as one more state component, whose stages are the integrand's."""
     stages = np.empty((N_STAGES_EXTENDED, 1))
-    stages[:, 0] = q
+    for s in range(N_STAGES_EXTENDED):
+        stages[s, 0] = q[s]
     stages[N_STAGES, 0] = q_new
     start, end, rate_end = np.zeros(1), np.array([step_integral]), np.array([q_new])
     F = np.empty((7, 1))
@@ -238,172 +237,216 @@ def _append(t: float, x: _Array, record_dt: float, record_t: _Array, record_x: _
     return n_record
 
 
-def _make_stages(rhs: _Rhs) -> tuple[_Stages, _Stages, _Stages]:
-    """The stage evaluations of a system's steps: (DOP853 step, RK4 step, dense output)."""
+# ------------------------------------------------------------ the system's integrator
+# The parts below are templates: make_event_integrator gives each system its own copies, whose
+# globals _rhs, _event, _accept and _limit_step are that system's functions and whose calls of
+# one another go to the same copies. They are module-level functions with globals, not
+# closures: numba's cache keys a closure by the pickle of its cells, which would differ in
+# every process (a pickled dispatcher carries a per-process id).
+def _unbound(*args: Any) -> Any:
+    raise RuntimeError("the integrator's parts run only as a system's copies (make_event_integrator)")
 
-    @jit(inline=True)
-    def tableau_stages(x: _Array, h: float, p: _Params, K: _Array, q: _Array, first: int, stop: int,
-                       tmp: _Array) -> int:
-        """Stages first..stop-1 of the DOP853 tableau into K, their integrands into q; the
-        first non-zero rhs status, or 0."""
-        for s in range(first, stop):
-            _combine(x, h, A[s], K, s, tmp)
-            status, integrand = rhs(tmp, p, K[s])
-            q[s] = integrand
-            if status != 0:
-                return status
-        return 0
 
-    @jit(inline=True)
-    def stages_dop853(x: _Array, f: _Array, h: float, p: _Params, K: _Array, q: _Array, x_new: _Array,
-                      tmp: _Array) -> int:
-        """Stages 1..11 into K (stage 0 is f) and the order-8 solution; the rhs status."""
-        copy_into(K[0], f)
-        status = tableau_stages(x, h, p, K, q, 1, N_STAGES, tmp)
-        if status == 0:
-            _combine(x, h, B, K, N_STAGES, x_new)
-        return status
+_rhs: _Rhs = _unbound
+_event: _Event = _unbound
+_accept: _Accept = _unbound
+_limit_step: _LimitStep = _unbound
 
-    @jit(inline=True)
-    def stages_rk4(x: _Array, f: _Array, h: float, p: _Params, K: _Array, q: _Array, x_new: _Array,
+
+def _tableau_stages(x: _Array, h: float, p: _Params, K: _Array, q: _Array, first: int, stop: int,
+                    tmp: _Array) -> int:
+    """Stages first..stop-1 of the DOP853 tableau into K, their integrands into q; the first
+    non-zero rhs status, or 0."""
+    for s in range(first, stop):
+        _combine(x, h, A[s], K, s, tmp)
+        status, integrand = _rhs(tmp, p, K[s])
+        q[s] = integrand
+        if status != 0:
+            return status
+    return 0
+
+
+def _stages_dop853(x: _Array, f: _Array, h: float, p: _Params, K: _Array, q: _Array, x_new: _Array,
                    tmp: _Array) -> int:
-        """The classical RK4 step: stages k2..k4 into K[1..3], the solution into x_new."""
-        copy_into(K[0], f)
-        for s in range(1, 4):
-            frac = 1.0 if s == 3 else 0.5
-            for i in range(x.size):
-                tmp[i] = x[i] + frac * h * K[s - 1, i]
-            status, integrand = rhs(tmp, p, K[s])
-            q[s] = integrand
-            if status != 0:
-                return status
+    """Stages 1..11 into K (stage 0 is f) and the order-8 solution; the rhs status."""
+    copy_into(K[0], f)
+    status = _tableau_stages(x, h, p, K, q, 1, N_STAGES, tmp)
+    if status == 0:
+        _combine(x, h, B, K, N_STAGES, x_new)
+    return status
+
+
+def _stages_rk4(x: _Array, f: _Array, h: float, p: _Params, K: _Array, q: _Array, x_new: _Array,
+                tmp: _Array) -> int:
+    """The classical RK4 step: stages k2..k4 into K[1..3], the solution into x_new."""
+    copy_into(K[0], f)
+    for s in range(1, 4):
+        frac = 1.0 if s == 3 else 0.5
         for i in range(x.size):
-            x_new[i] = x[i] + (h / 6.0) * (K[0, i] + 2.0 * K[1, i] + 2.0 * K[2, i] + K[3, i])
+            tmp[i] = x[i] + frac * h * K[s - 1, i]
+        status, integrand = _rhs(tmp, p, K[s])
+        q[s] = integrand
+        if status != 0:
+            return status
+    for i in range(x.size):
+        x_new[i] = x[i] + (h / 6.0) * (K[0, i] + 2.0 * K[1, i] + 2.0 * K[2, i] + K[3, i])
+    return 0
+
+
+def _dense_rows(x: _Array, f: _Array, x_new: _Array, f_new: _Array, h: float, p: _Params, K: _Array, q: _Array,
+                fixed: bool, F: _Array, tmp: _Array) -> int:
+    """Fill F with the step's dense output; the 3 extra DOP853 stages are evaluated here."""
+    if fixed:
+        _hermite_coefficients(x, f, x_new, f_new, h, F)
         return 0
-
-    @jit(inline=True)
-    def dense_rows(x: _Array, f: _Array, x_new: _Array, f_new: _Array, h: float, p: _Params, K: _Array, q: _Array,
-                   fixed: bool, F: _Array, tmp: _Array) -> int:
-        """Fill F with the step's dense output; the 3 extra DOP853 stages are evaluated here."""
-        if fixed:
-            _hermite_coefficients(x, f, x_new, f_new, h, F)
-            return 0
-        copy_into(K[N_STAGES], f_new)
-        status = tableau_stages(x, h, p, K, q, N_STAGES + 1, N_STAGES_EXTENDED, tmp)
-        if status == 0:
-            _dense_coefficients(x, x_new, f_new, K, h, F)
-        return status
-
-    return stages_dop853, stages_rk4, dense_rows
+    copy_into(K[N_STAGES], f_new)
+    status = _tableau_stages(x, h, p, K, q, N_STAGES + 1, N_STAGES_EXTENDED, tmp)
+    if status == 0:
+        _dense_coefficients(x, x_new, f_new, K, h, F)
+    return status
 
 
-def _make_locate(event: _Event) -> _Locate:
-    """The location of a system's event on a step's dense output."""
-
-    @jit(inline=True)
-    def locate(F: _Array, x: _Array, g0: float, g1: float, p: _Params, out: _Array) -> float:
-        """tau in [0, 1] where g on the dense output vanishes (Illinois); out = x(tau)."""
-        lo, hi, g_lo, g_hi = 0.0, 1.0, g0, g1
-        side = 0
-        tau = 1.0
-        for _ in range(EVENT_ITERATIONS):
-            tau = min(max((lo * g_hi - hi * g_lo) / (g_hi - g_lo), lo), hi)
-            _dense_value(F, x, tau, out)
-            g, _ = event(out, p)
-            if abs(g) < EVENT_TOLERANCE:
-                break
-            if g > 0.0:  # the event lies later
-                lo, g_lo = tau, g
-                if side > 0:  # the same end twice: halve the stale end's value
-                    g_hi *= 0.5
-                side = 1
-            else:
-                hi, g_hi = tau, g
-                if side < 0:
-                    g_lo *= 0.5
-                side = -1
+def _locate(F: _Array, x: _Array, g0: float, g1: float, p: _Params, out: _Array) -> float:
+    """tau in [0, 1] where the event function on the dense output vanishes (Illinois); out = x(tau)."""
+    lo, hi, g_lo, g_hi = 0.0, 1.0, g0, g1
+    side = 0
+    tau = 1.0
+    for _ in range(EVENT_ITERATIONS):
+        tau = min(max((lo * g_hi - hi * g_lo) / (g_hi - g_lo), lo), hi)
         _dense_value(F, x, tau, out)
-        return tau
+        g, _ = _event(out, p)
+        if abs(g) < EVENT_TOLERANCE:
+            break
+        if g > 0.0:  # the event lies later
+            lo, g_lo = tau, g
+            if side > 0:  # the same end twice: halve the stale end's value
+                g_hi *= 0.5
+            side = 1
+        else:
+            hi, g_hi = tau, g
+            if side < 0:
+                g_lo *= 0.5
+            side = -1
+    _dense_value(F, x, tau, out)
+    return tau
 
-    return locate
+
+def _attempt(x: _Array, f: _Array, h: float, p: _Params, K: _Array, q: _Array, x_new: _Array, f_new: _Array,
+             fixed: bool, rtol: float, atol: float, tmp: _Array) -> tuple[int, float, float, int, float, bool]:
+    """One step from x, retried with a smaller h while the error estimate rejects it.
+    Returns (status, h taken, error norm, rhs evaluations, integrand at x_new, rejected)."""
+    n_rhs, rejected = 0, False
+    while True:
+        if fixed:
+            status = _stages_rk4(x, f, h, p, K, q, x_new, tmp)
+            n_rhs += 3
+        else:
+            status = _stages_dop853(x, f, h, p, K, q, x_new, tmp)
+            n_rhs += N_STAGES - 1
+        q_new = 0.0
+        if status == 0:
+            status, q_new = _rhs(x_new, p, f_new)
+            n_rhs += 1
+        if fixed:
+            err = 0.0 if status == 0 else np.inf
+        else:
+            err = _error_norm(K, f_new, x, x_new, h, rtol, atol) if status == 0 else np.inf
+        if err < 1.0:
+            return 0, h, err, n_rhs, q_new, rejected
+        if fixed or h <= H_MIN:
+            return (status if status != 0 else STEP_SIZE_UNDERFLOW), h, err, n_rhs, q_new, rejected
+        h = max(h * max(0.2, 0.9 * err ** (-1.0 / ORDER)), H_MIN)
+        rejected = True
 
 
-def _make_attempt(rhs: _Rhs, stages_dop853: _Stages, stages_rk4: _Stages) -> _Attempt:
-    """One step of a system, retried with smaller steps until its error estimate accepts it."""
+def _start(x0: _Array, p: _Params, memory: _Array, record_dt: float, record_t: _Array,
+           record_x: _Array) -> tuple[int, int, float]:
+    """The work memory cleared, x0 evaluated, recorded and accepted; (status, samples
+    recorded, the event function at x0)."""
+    _, q, _, x, f, _, _, _ = _views(memory, x0.size)
+    memory[:] = 0.0
+    copy_into(x, x0)
+    status, integrand = _rhs(x, p, f)
+    q[0] = integrand
+    n_record = _append(0.0, x, record_dt, record_t, record_x, 0)
+    if status == 0:
+        status = _accept(0.0, x, f, x, f, 0.0, p)
+    g = _event(x, p)[0] if status == 0 else 0.0
+    return status, n_record, g
 
-    @jit(inline=True)
-    def attempt(x: _Array, f: _Array, h: float, p: _Params, K: _Array, q: _Array, x_new: _Array, f_new: _Array,
-                fixed: bool, rtol: float, atol: float, tmp: _Array) -> tuple[int, float, float, int, float, bool]:
-        """One step from x, retried with a smaller h while the error estimate rejects it.
-        Returns (status, h taken, error norm, rhs evaluations, integrand at x_new, rejected)."""
-        n_rhs, rejected = 0, False
-        while True:
-            if fixed:
-                status = stages_rk4(x, f, h, p, K, q, x_new, tmp)
-                n_rhs += 3
-            else:
-                status = stages_dop853(x, f, h, p, K, q, x_new, tmp)
-                n_rhs += N_STAGES - 1
-            q_new = 0.0
-            if status == 0:
-                status, q_new = rhs(x_new, p, f_new)
+
+def _finish_at_event(F: _Array, x: _Array, f: _Array, t: float, h: float, g_prev: float, g_new: float, p: _Params,
+                     q: _Array, q_new: float, step_integral: float, fixed: bool, x_event: _Array,
+                     f_event: _Array) -> tuple[int, float, float]:
+    """Locate the event in the step, accept its point; (status, t_event, partial integral)."""
+    tau = _locate(F, x, g_prev, g_new, p, x_event)
+    partial = _partial_integral(q, q_new, step_integral, h, tau, fixed)
+    status, _ = _rhs(x_event, p, f_event)  # the event point is accepted like the others
+    if status == 0:
+        status = _accept(t + tau * h, x, f, x_event, f_event, tau * h, p)
+    return (status if status != 0 else REACHED_EVENT), t + tau * h, partial
+
+
+def _integrate(x0: _Array, p: _Params, settings: _Array, memory: _Array, x_event: _Array, record_t: _Array,
+               record_x: _Array) -> tuple[int, float, int, float, int]:
+    """The integration of one system from x0 (see make_event_integrator)."""
+    t_max, rtol, atol = settings[T_MAX], settings[RTOL], settings[ATOL]
+    fixed_dt, record_dt = settings[FIXED_DT], settings[RECORD_DT]
+    fixed = fixed_dt > 0.0
+    K, q, F, x, f, x_new, f_new, tmp = _views(memory, x0.size)
+    status, n_record, g_prev = _start(x0, p, memory, record_dt, record_t, record_x)
+    n_rhs, integral, t = 1, 0.0, 0.0
+    if status != 0:
+        return status, 0.0, n_rhs, 0.0, n_record
+    h = fixed_dt if fixed else min(settings[INITIAL_STEP], settings[MAX_STEP])
+    while True:
+        if (t + h > t_max + 1e-12) if fixed else (t >= t_max - 1e-12):
+            return NO_EVENT, t, n_rhs, integral, n_record
+        if not fixed:
+            h = _limit_step(x, f, p, min(h, settings[MAX_STEP], t_max - t))
+        status, h, err, count, q_new, rejected = _attempt(x, f, h, p, K, q, x_new, f_new, fixed, rtol, atol, tmp)
+        n_rhs += count
+        if status != 0:
+            return status, t, n_rhs, integral, n_record
+        step_integral = _step_integral(q, h, fixed)
+        g_new, armed = _event(x_new, p)
+        crossed = armed and g_prev > 0.0 and g_new <= 0.0
+        if crossed or record_dt > 0.0:
+            status = _dense_rows(x, f, x_new, f_new, h, p, K, q, fixed, F, tmp)
+            n_rhs += 0 if fixed else N_STAGES_EXTENDED - N_STAGES - 1
+            if status != 0:
+                return status, t, n_rhs, integral, n_record
+        if crossed:
+            status, t_event, partial = _finish_at_event(F, x, f, t, h, g_prev, g_new, p, q, q_new, step_integral,
+                                                        fixed, x_event, f_new)
+            n_record = _record(F, x, t, h, t_event, record_dt, record_t, record_x, n_record, tmp)
+            n_record = _append(t_event, x_event, record_dt, record_t, record_x, n_record)
+            return status, t_event, n_rhs + 1, integral + partial, n_record
+        if record_dt > 0.0:
+            n_record = _record(F, x, t, h, t + h, record_dt, record_t, record_x, n_record, tmp)
+            if not fixed:  # the dense output's stages came after x_new's evaluation
+                _rhs(x_new, p, f_new)
                 n_rhs += 1
-            if fixed:
-                err = 0.0 if status == 0 else np.inf
-            else:
-                err = _error_norm(K, f_new, x, x_new, h, rtol, atol) if status == 0 else np.inf
-            if err < 1.0:
-                return 0, h, err, n_rhs, q_new, rejected
-            if fixed or h <= H_MIN:
-                return (status if status != 0 else STEP_SIZE_UNDERFLOW), h, err, n_rhs, q_new, rejected
-            h = max(h * max(0.2, 0.9 * err ** (-1.0 / ORDER)), H_MIN)
-            rejected = True
-
-    return attempt
+        integral += step_integral
+        status = _accept(t + h, x, f, x_new, f_new, h, p)
+        if status != 0:  # the point that failed closes the record
+            return status, t + h, n_rhs, integral, _append(t + h, x_new, record_dt, record_t, record_x, n_record)
+        t += h
+        copy_into(x, x_new)
+        copy_into(f, f_new)
+        q[0], g_prev = q_new, g_new
+        if not fixed:  # no growth right after a rejection (SciPy's rule)
+            h *= min(1.0, _step_factor(err)) if rejected else _step_factor(err)
 
 
-def _make_start(rhs: _Rhs, event: _Event, accept: _Accept) -> Callable[..., tuple[int, int, float]]:
-    """The first point of a system's integration."""
-
-    @jit(inline=True)
-    def start(x0: _Array, p: _Params, memory: _Array, record_dt: float, record_t: _Array,
-              record_x: _Array) -> tuple[int, int, float]:
-        """The work memory cleared, x0 evaluated, recorded and accepted; (status, samples
-        recorded, the event function at x0)."""
-        _, q, _, x, f, _, _, _ = _views(memory, x0.size)
-        memory[:] = 0.0
-        copy_into(x, x0)
-        status, integrand = rhs(x, p, f)
-        q[0] = integrand
-        n_record = _append(0.0, x, record_dt, record_t, record_x, 0)
-        if status == 0:
-            status = accept(0.0, x, f, x, f, 0.0, p)
-        g = event(x, p)[0] if status == 0 else 0.0
-        return status, n_record, g
-
-    return start
+_PARTS = (_tableau_stages, _stages_dop853, _stages_rk4, _dense_rows, _locate, _attempt, _start, _finish_at_event)
 
 
-def _make_finish(rhs: _Rhs, accept: _Accept, locate: _Locate) -> _Finish:
-    """The end of a system's integration at its event inside a step."""
-
-    @jit(inline=True)
-    def finish_at_event(F: _Array, x: _Array, f: _Array, t: float, h: float, g_prev: float, g_new: float, p: _Params,
-                        q: _Array, q_new: float, step_integral: float, fixed: bool, x_event: _Array,
-                        f_event: _Array) -> tuple[int, float, float]:
-        """Locate the event in the step, accept its point; (status, t_event, partial integral)."""
-        tau = locate(F, x, g_prev, g_new, p, x_event)
-        partial = _partial_integral(q, q_new, step_integral, h, tau, fixed)
-        status, _ = rhs(x_event, p, f_event)  # the event point is accepted like the others
-        if status == 0:
-            status = accept(t + tau * h, x, f, x_event, f_event, tau * h, p)
-        return (status if status != 0 else REACHED_EVENT), t + tau * h, partial
-
-    return finish_at_event
-
-
-def make_event_integrator(rhs: _Rhs, event: _Event, accept: _Accept, limit_step: _LimitStep) -> _Integrate:
-    """The compiled integrator of one system (see the module docstring).
+def make_event_integrator(rhs: _Rhs, event: _Event, accept: _Accept, limit_step: _LimitStep, name: str,
+                          signature: Any = None, native: bool = False, cost: float = 1.0) -> _Integrate:
+    """The compiled integrator of one system (see the module docstring), a kernel named
+    ``name`` (unique among the integrators: it names its cache entry). ``signature``,
+    ``native`` and ``cost`` make it an entry kernel (``_jit.jit``); its parts are inlined into it.
 
     Returns ``integrate(x0, p, settings, memory, x_event, record_t, record_x)`` ->
     ``(status, t_end, n_rhs, integral, n_record)``: ``status`` REACHED_EVENT with the event
@@ -412,60 +455,13 @@ def make_event_integrator(rhs: _Rhs, event: _Event, accept: _Accept, limit_step:
     ``record_t`` / ``record_x`` (their length bounds the recording). ``memory`` holds
     :func:`memory_size` floats of work memory and must outlive the call.
     """
-    start = _make_start(rhs, event, accept)
-    stages_dop853, stages_rk4, dense_rows = _make_stages(rhs)
-    attempt = _make_attempt(rhs, stages_dop853, stages_rk4)
-    finish_at_event = _make_finish(rhs, accept, _make_locate(event))
+    namespace = dict(globals(), _rhs=rhs, _event=event, _accept=accept, _limit_step=limit_step)
 
-    @jit(inline=True)
-    def integrate(x0: _Array, p: _Params, settings: _Array, memory: _Array, x_event: _Array, record_t: _Array,
-                  record_x: _Array) -> tuple[int, float, int, float, int]:
-        t_max, rtol, atol = settings[T_MAX], settings[RTOL], settings[ATOL]
-        fixed_dt, record_dt = settings[FIXED_DT], settings[RECORD_DT]
-        fixed = fixed_dt > 0.0
-        K, q, F, x, f, x_new, f_new, tmp = _views(memory, x0.size)
-        status, n_record, g_prev = start(x0, p, memory, record_dt, record_t, record_x)
-        n_rhs, integral, t = 1, 0.0, 0.0
-        if status != 0:
-            return status, 0.0, n_rhs, 0.0, n_record
-        h = fixed_dt if fixed else min(settings[INITIAL_STEP], settings[MAX_STEP])
-        while True:
-            if (t + h > t_max + 1e-12) if fixed else (t >= t_max - 1e-12):
-                return NO_EVENT, t, n_rhs, integral, n_record
-            if not fixed:
-                h = limit_step(x, f, p, min(h, settings[MAX_STEP], t_max - t))
-            status, h, err, count, q_new, rejected = attempt(x, f, h, p, K, q, x_new, f_new, fixed, rtol, atol, tmp)
-            n_rhs += count
-            if status != 0:
-                return status, t, n_rhs, integral, n_record
-            step_integral = _step_integral(q, h, fixed)
-            g_new, armed = event(x_new, p)
-            crossed = armed and g_prev > 0.0 and g_new <= 0.0
-            if crossed or record_dt > 0.0:
-                status = dense_rows(x, f, x_new, f_new, h, p, K, q, fixed, F, tmp)
-                n_rhs += 0 if fixed else N_STAGES_EXTENDED - N_STAGES - 1
-                if status != 0:
-                    return status, t, n_rhs, integral, n_record
-            if crossed:
-                status, t_event, partial = finish_at_event(F, x, f, t, h, g_prev, g_new, p, q, q_new, step_integral,
-                                                           fixed, x_event, f_new)
-                n_record = _record(F, x, t, h, t_event, record_dt, record_t, record_x, n_record, tmp)
-                n_record = _append(t_event, x_event, record_dt, record_t, record_x, n_record)
-                return status, t_event, n_rhs + 1, integral + partial, n_record
-            if record_dt > 0.0:
-                n_record = _record(F, x, t, h, t + h, record_dt, record_t, record_x, n_record, tmp)
-                if not fixed:  # the dense output's stages came after x_new's evaluation
-                    rhs(x_new, p, f_new)
-                    n_rhs += 1
-            integral += step_integral
-            status = accept(t + h, x, f, x_new, f_new, h, p)
-            if status != 0:  # the point that failed closes the record
-                return status, t + h, n_rhs, integral, _append(t + h, x_new, record_dt, record_t, record_x, n_record)
-            t += h
-            copy_into(x, x_new)
-            copy_into(f, f_new)
-            q[0], g_prev = q_new, g_new
-            if not fixed:  # no growth right after a rejection (SciPy's rule)
-                h *= min(1.0, _step_factor(err)) if rejected else _step_factor(err)
+    def copy(template: Callable[..., Any], qualname: str) -> Callable[..., Any]:
+        function = types.FunctionType(template.__code__, namespace, qualname)
+        function.__qualname__, function.__doc__ = qualname, template.__doc__
+        return function
 
-    return integrate
+    for part in _PARTS:
+        namespace[part.__name__] = jit(inline=True)(copy(part, f"{name}.{part.__name__}"))
+    return cast(_Integrate, jit(signature=signature, native=native, cost=cost)(copy(_integrate, name)))

@@ -5,8 +5,10 @@ A step starts from the post-impact state ``x+`` of phase v, with ``h_c`` fitted 
 2-DOF zero dynamics (exact on the manifold), and ``"full"``, the 16-dim closed loop under the
 inner loop of Eq. 25.
 
-The step is one compiled kernel per mode (``systems.py`` + ``integrate.py``), a loop over a
-range of robots, each with DOP853 at its own adaptive step size, the guard located on its
+The step is one compiled kernel for both modes (:func:`step_robots`), a loop over a range of
+robots that calls the mode's system (``systems.py``) and its event integrator
+(``integrate.py``) through their addresses: each robot with DOP853 at its own adaptive step
+size, the guard located on its
 dense output, the validity figures taken at every accepted point (at most ``max_step``
 apart). A large batch runs the kernel on several threads at once, each on its own range of
 robots (``_jit.run_batch``), so robots never share a step size and a failure stays with its
@@ -52,14 +54,13 @@ from asym_biped_env.hybrid.integrate import (
     NO_EVENT,
     REACHED_EVENT,
     STEP_SIZE_UNDERFLOW,
-    make_event_integrator,
     memory_size,
 )
 from asym_biped_env.hybrid.integrate import SETTINGS as INTEGRATOR_SETTINGS
 from asym_biped_env.hybrid.systems import FAILURE_REASONS
 from asym_biped_env.model import _generated as kin
 from asym_biped_env.model.biped import BipedModel, ImpactResult
-from asym_biped_env.model.kernels import impact_one
+from asym_biped_env.model.kernels import call_impact
 from asym_biped_env.motion import MotionGains
 
 __all__ = ["FAILURE_REASONS", "StepOptions", "StepResult", "MonitoredOutputs", "simulate_step",
@@ -223,13 +224,14 @@ KERNEL_ARGS = ("mode", "functions", "x0", "robot", "bezier", "hc", "N", "M13", "
 
 
 @jit(inline=True)
-def _impact(r: int, q_minus: _Array, dq_minus: _Array, points_k: _Array, masses: _Array, mu: float, points: _Array,
-            impact: ImpactArrays) -> int:
-    """Eq. (5) and the relabeling at robot r's pre-impact state, into its row of ``impact``
-    (q+, dq+, impulse, dq_e+, heading, step length; ``IMPACT_FIELDS``); its status."""
+def _impact(r: int, address: int, q_minus: _Array, dq_minus: _Array, points_k: _Array, masses: _Array, mu: float,
+            points: _Array, impact: ImpactArrays) -> int:
+    """Eq. (5) and the relabeling at robot r's pre-impact state (``kernels.impact_one`` at
+    ``address``), into its row of ``impact`` (q+, dq+, impulse, dq_e+, heading, step length;
+    ``IMPACT_FIELDS``); its status."""
     q_plus, dq_plus = impact.q_plus[r], impact.dq_plus[r]
     impulse, dq_e = impact.impulse[r], impact.dq_extended_plus[r]
-    impact.heading[r] = impact_one(q_minus, dq_minus, points_k, masses, q_plus, dq_plus, impulse, dq_e)
+    impact.heading[r] = call_impact(address, q_minus, dq_minus, points_k, masses, q_plus, dq_plus, impulse, dq_e)
     kin.points_jacobians(q_minus, points_k, points)
     impact.step_length[r] = -points[3 * systems.FOOT]  # the robot walks toward -x
     if not impulse[2] > 0.0:
@@ -251,12 +253,7 @@ STEP_SIGNATURE = signature(
     f8(2), f8(2), f8(2), f8(2), i8(1), f8(1), i8(1), f8(1), IMPACT_TYPE,  # x_event .. impact
     f8(1), f8(2), f8(2), i8(1))  # record_t, record_x, witness, n_record
 
-# The event integrator of a walking step: one for both systems, which it calls through the
-# addresses in each robot's PhaseParams.functions.
-_integrate = make_event_integrator(systems.rhs, systems.event, systems.accept, systems.limit_step)
-
-
-@jit(signature=STEP_SIGNATURE, cost=20.0)
+@jit(signature=STEP_SIGNATURE, cost=6.6)
 def step_robots(first: int, last: int, mode: int, functions: NDArray[np.int64], x0: _Array, robot: _Array,
                 bezier: _Array, hc: _Array, N: _Array, M13: _Array, roll_breaks: _Array, roll_coeffs: _Array,
                 roll_ends: _Array, uses_roll: bool, monitor_N: _Array, monitor_M13: _Array, has_monitor: bool,
@@ -285,8 +282,8 @@ def step_robots(first: int, last: int, mode: int, functions: NDArray[np.int64], 
             fit_hc(q_plus[r], dq_plus[r], p.robot, p.bezier, p.hc, p.N, p.roll_breaks, p.roll_coeffs, p.roll_ends,
                    p.uses_roll, hc_fraction, p.phi3)
         memory = view(work[r], systems.N_WORK, (WORK_SIZE - systems.N_WORK,))
-        st, t, count, integral, recorded = _integrate(x0[r], params, settings, memory, x_event[r], record_t,
-                                                       record_x)
+        st, t, count, integral, recorded = systems.integrate_at(x0[r], params, settings, memory, x_event[r],
+                                                                 record_t, record_x)
         t_end[r], n_rhs[r], effort[r] = t, count, integral
         f = view(p.x, 0, (d,))
         for k in range(recorded):  # the witnesses of each sample, from its own evaluation
@@ -295,8 +292,8 @@ def step_robots(first: int, last: int, mode: int, functions: NDArray[np.int64], 
         n_record[0] += recorded
         if st == REACHED_EVENT:
             systems.configuration_at(x_event[r], params, p.phi3, q_minus[r], dq_minus[r], p.Y)
-            st = _impact(r, q_minus[r], dq_minus[r], p.points_k, _row(masses, r), limits[systems.MU], p.points,
-                         impact)
+            st = _impact(r, functions[systems.F_IMPACT], q_minus[r], dq_minus[r], p.points_k, _row(masses, r),
+                         limits[systems.MU], p.points, impact)
         status[r] = st
 
 

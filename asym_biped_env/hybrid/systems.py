@@ -16,6 +16,12 @@ At every accepted point the witnesses of the step's validity are evaluated (torq
 reaction, decoupling margin, swing-foot geometry, theta rate) and the running figures of
 :data:`STATS` are updated; the first violated check, in the order of ``FAILURE_REASONS``,
 stops the step. A failure is a status code, never an exception.
+
+Each of these kernels (either right-hand side, the guard, the accepted-point checks, the
+witnesses, the configuration, and the integrator built on them) is a native entry kernel,
+compiled once on its own; they take a robot's :class:`PhaseParams` by reference and call one
+another through the addresses in ``PhaseParams.functions`` (:func:`native_functions`), so one
+integrator and one step kernel serve both systems.
 """
 
 from __future__ import annotations
@@ -45,8 +51,9 @@ from asym_biped_env._jit import (
 from asym_biped_env.constraints.compiled import BETA, HC_SPAN, THETA_F, THETA_INI, THETA_PLUS, phi_rows
 from asym_biped_env.constraints.virtual import HS_ZERO_FRACTION
 from asym_biped_env.coordinates import N_Q, N_U, phase_variable
-from asym_biped_env.hybrid.integrate import FIRST_SYSTEM_STATUS, H_MIN, hermite_value
+from asym_biped_env.hybrid.integrate import FIRST_SYSTEM_STATUS, H_MIN, hermite_value, make_event_integrator
 from asym_biped_env.model import _generated as kin
+from asym_biped_env.model.kernels import impact_one
 from asym_biped_env.motion import (
     control_law,
     decoupling_exceeds,
@@ -57,7 +64,7 @@ from asym_biped_env.motion import (
 
 __all__ = ["HZD", "FULL", "PhaseParams", "FAILURE_REASONS", "LIMITS", "STATS", "WITNESS", "FUNCTIONS",
            "zero_dynamics_rhs", "full_order_rhs", "guard", "accept_point", "evaluated_witnesses", "configuration",
-           "rhs", "event", "accept", "limit_step", "witnesses_at", "configuration_at",
+           "rhs", "event", "accept", "limit_step", "witnesses_at", "configuration_at", "integrate_at", "integrate_step",
            "initial_stats", "phase_params", "native_functions", "N_WORK", "PARAMS"]
 
 HZD, FULL = 0, 1
@@ -160,8 +167,8 @@ PHASE_PARAMS = named_tuple(PhaseParams, I8, f8(1), f8(2), f8(2), f8(1), f8(2), f
 PARAMS = reference(PHASE_PARAMS)
 
 # The system's native kernels (compiled once each, called through PhaseParams.functions).
-FUNCTIONS = ("rhs", "guard", "accept", "witnesses", "configuration")
-F_RHS, F_GUARD, F_ACCEPT, F_WITNESSES, F_CONFIGURATION = range(len(FUNCTIONS))
+FUNCTIONS = ("rhs", "guard", "accept", "witnesses", "configuration", "integrate", "impact")
+F_RHS, F_GUARD, F_ACCEPT, F_WITNESSES, F_CONFIGURATION, F_INTEGRATE, F_IMPACT = range(len(FUNCTIONS))
 RHS_SIGNATURE = signature(f8(1), PARAMS, f8(1), returns=tuple_of(I8, F8))  # (x, p, f) -> (status, integrand)
 GUARD_SIGNATURE = signature(f8(1), PARAMS, returns=tuple_of(F8, BOOL))  # (x, p) -> (height, armed)
 ACCEPT_SIGNATURE = signature(F8, f8(1), f8(1), f8(1), f8(1), F8, PARAMS, returns=I8)  # (t, x_prev, ..., p)
@@ -172,6 +179,9 @@ _call_guard = native_caller("guard", GUARD_SIGNATURE)
 _call_accept = native_caller("accept", ACCEPT_SIGNATURE)
 _call_witnesses = native_caller("witnesses", WITNESSES_SIGNATURE)
 _call_configuration = native_caller("configuration", CONFIGURATION_SIGNATURE)
+# (x0, p, settings, memory, x_event, record_t, record_x) -> (status, t_end, n_rhs, integral, n_record)
+INTEGRATE_SIGNATURE = signature(f8(1), PARAMS, f8(1), f8(1), f8(1), f8(1), f8(2), returns=tuple_of(I8, F8, I8, F8, I8))
+_call_integrate = native_caller("integrate", INTEGRATE_SIGNATURE)
 
 
 _OFFSETS = tuple(int(o) for o in np.cumsum([0] + [int(np.prod(shape)) for shape in WORK_SHAPES])[:-1])
@@ -237,7 +247,7 @@ def _manifold(xi: _Array, N: _Array, phi3: _Array, q: _Array, dq: _Array, Y: _Ar
         dq[i] = Y[i, 0] * dtheta + Y[i, 1] * dq2
 
 
-@jit(signature=CONFIGURATION_SIGNATURE, native=True, cost=2.0)
+@jit(signature=CONFIGURATION_SIGNATURE, native=True, cost=0.9)
 def configuration(x: _Array, params: Any, phi3: _Array, q: _Array, dq: _Array, Y: _Array) -> None:
     """(q, dq) of a state of either system; phi3 at theta; Y only in the zero dynamics."""
     p = dereference(params)
@@ -309,7 +319,7 @@ def _zero_dynamics(x: _Array, f: _Array, robot: _Array, bezier: _Array, hc: _Arr
     return ok
 
 
-@jit(signature=RHS_SIGNATURE, native=True, cost=4.0)
+@jit(signature=RHS_SIGNATURE, native=True, cost=2.0)
 def zero_dynamics_rhs(x: _Array, params: Any, f: _Array) -> tuple[int, float]:
     """d/dt (theta, q2, dtheta, dq2); the integrand is |u|^2."""
     p = dereference(params)
@@ -344,7 +354,7 @@ def _full_order_terms(x: _Array, p: PhaseParams, f: _Array) -> bool:
                        p.u, p.ddq, p.work)
 
 
-@jit(signature=RHS_SIGNATURE, native=True, cost=6.0)
+@jit(signature=RHS_SIGNATURE, native=True, cost=3.9)
 def full_order_rhs(x: _Array, params: Any, f: _Array) -> tuple[int, float]:
     """d/dt [q, dq] under the inner loop; the integrand is |u|^2."""
     p = dereference(params)
@@ -373,7 +383,7 @@ def _progress(q: _Array, robot: _Array) -> float:
     return (theta - robot[THETA_INI]) / (robot[THETA_F] - robot[THETA_INI])
 
 
-@jit(signature=GUARD_SIGNATURE, native=True, cost=2.0)
+@jit(signature=GUARD_SIGNATURE, native=True, cost=0.8)
 def guard(x: _Array, params: Any) -> tuple[float, bool]:
     """(swing-foot height, armed): armed once s >= guard_fraction with the foot descending."""
     p = dereference(params)
@@ -476,7 +486,7 @@ def _full_order_witnesses(p: PhaseParams, w: _Array) -> bool:
     return True
 
 
-@jit(signature=WITNESSES_SIGNATURE, native=True, cost=8.0)
+@jit(signature=WITNESSES_SIGNATURE, native=True, cost=6.5)
 def evaluated_witnesses(f: _Array, params: Any, w: _Array) -> bool:
     """All witnesses of the point whose right-hand side f was evaluated last; False if its
     decoupling system is singular."""
@@ -584,7 +594,7 @@ def _first_violation(x: _Array, p: PhaseParams, w: _Array, fn: float, ratio: flo
     return 0
 
 
-@jit(signature=ACCEPT_SIGNATURE, native=True, cost=4.0)
+@jit(signature=ACCEPT_SIGNATURE, native=True, cost=2.8)
 def accept_point(t: float, x_prev: _Array, f_prev: _Array, x: _Array, f: _Array, h: float, params: Any) -> int:
     """The integrator's accepted point, whose right-hand side f was evaluated last:
     witnesses, running figures, checks."""
@@ -643,8 +653,8 @@ def limit_step(x: _Array, f: _Array, params: Any, h: float) -> float:
 
 # ------------------------------------------------------------------- the integrator's system
 # The event integrator's four functions (``integrate.make_event_integrator``), and the step
-# kernel's two calls, through the addresses in PhaseParams.functions: one integrator serves both
-# systems, and each system's kernels compile once, on their own.
+# kernel's calls, through the addresses in PhaseParams.functions: one integrator serves both
+# systems, and each kernel compiles once, on its own.
 @jit(inline=True)
 def rhs(x: _Array, params: Any, f: _Array) -> tuple[int, float]:
     return _call_rhs(dereference(params).functions[F_RHS], x, params, f)
@@ -670,8 +680,21 @@ def configuration_at(x: _Array, params: Any, phi3: _Array, q: _Array, dq: _Array
     _call_configuration(dereference(params).functions[F_CONFIGURATION], x, params, phi3, q, dq, Y)
 
 
+@jit(inline=True)
+def integrate_at(x0: _Array, params: Any, settings: _Array, memory: _Array, x_event: _Array, record_t: _Array,
+                 record_x: _Array) -> tuple[int, float, int, float, int]:
+    return _call_integrate(dereference(params).functions[F_INTEGRATE], x0, params, settings, memory, x_event,
+                           record_t, record_x)
+
+
+# The event integrator of a walking step, for both systems (integrate.make_event_integrator).
+integrate_step = make_event_integrator(rhs, event, accept, limit_step, "walking_step", signature=INTEGRATE_SIGNATURE,
+                                       native=True, cost=12.9)
+
+
 def native_functions(mode: int) -> NDArray[np.int64]:
     """PhaseParams.functions of a mode (HZD or FULL): its kernels' addresses, in FUNCTIONS' order."""
     kernels = {"rhs": zero_dynamics_rhs if mode == HZD else full_order_rhs, "guard": guard, "accept": accept_point,
-               "witnesses": evaluated_witnesses, "configuration": configuration}
+               "witnesses": evaluated_witnesses, "configuration": configuration, "integrate": integrate_step,
+               "impact": impact_one}
     return np.array([native_address(kernels[name]) for name in FUNCTIONS], dtype=np.int64)

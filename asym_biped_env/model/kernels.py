@@ -36,7 +36,19 @@ from typing import Any, NamedTuple, TypeAlias
 import numpy as np
 from numpy.typing import NDArray
 
-from asym_biped_env._jit import I8, copy_into, f8, i8, jit, run_batch, signature, view
+from asym_biped_env._jit import (
+    F8,
+    I8,
+    copy_into,
+    f8,
+    i8,
+    jit,
+    native_address,
+    native_caller,
+    run_batch,
+    signature,
+    view,
+)
 from asym_biped_env._linalg import lu_solve
 from asym_biped_env.model import kinematics
 
@@ -44,7 +56,7 @@ __all__ = ["AVAILABLE", "PhaseTables", "phase_tables", "CompiledKernels", "Numpy
            "dynamics_one", "mass_matrix_one", "dynamics_batch", "mass_matrix_batch",
            "points_jacobians_batch", "dynamics_terms_batch", "skeleton_batch",
            "relabel_from_rotation", "relabel_one", "relabel_batch",
-           "impact_from_kinematics", "impact_one", "impact_batch", "solve_in_place"]
+           "impact_from_kinematics", "impact_one", "impact_batch", "call_impact", "IMPACT_SIGNATURE", "solve_in_place"]
 
 _Array: TypeAlias = NDArray[np.float64]  # the kernels' arrays, read and written in place
 
@@ -130,7 +142,7 @@ def mass_matrix_one(q: _Array, k: _Array, D: _Array) -> None:
     _mass_matrix_from_rows(rows, D)
 
 
-@jit(signature=signature(I8, I8, f8(2), f8(2), f8(2), i8(1), f8(3), f8(2)), cost=4.0)
+@jit(signature=signature(I8, I8, f8(2), f8(2), f8(2), i8(1), f8(3), f8(2)), cost=3.6)
 def dynamics_batch(first: int, last: int, q: _Array, dq: _Array, k_table: _Array, phase: NDArray[np.int64], D: _Array,
                    H: _Array) -> None:
     """:func:`dynamics_one` for robots q, dq (N, 8); constants ``k_table[phase[n]]``."""
@@ -138,7 +150,7 @@ def dynamics_batch(first: int, last: int, q: _Array, dq: _Array, k_table: _Array
         dynamics_one(q[n], dq[n], k_table[phase[n]], D[n], H[n])
 
 
-@jit(signature=signature(I8, I8, f8(2), f8(2), i8(1), f8(3)), cost=3.0)
+@jit(signature=signature(I8, I8, f8(2), f8(2), i8(1), f8(3)), cost=1.9)
 def mass_matrix_batch(first: int, last: int, q: _Array, k_table: _Array, phase: NDArray[np.int64], D: _Array) -> None:
     """:func:`mass_matrix_one` for robots q (N, 8)."""
     for n in range(first, last):
@@ -146,7 +158,7 @@ def mass_matrix_batch(first: int, last: int, q: _Array, k_table: _Array, phase: 
 
 
 # ============================================================================== kinematics
-@jit(signature=signature(I8, I8, f8(2), f8(2), i8(1), f8(2), f8(2)), cost=4.0)
+@jit(signature=signature(I8, I8, f8(2), f8(2), i8(1), f8(2), f8(2)), cost=0.5)
 def points_jacobians_batch(first: int, last: int, q: _Array, k_table: _Array, phase: NDArray[np.int64],
                            positions: _Array, jacobians: _Array) -> None:
     """Points (N, 18) and their Jacobians (N, 144) (flat (6, 3) and (6, 3, 8) per robot)."""
@@ -157,7 +169,7 @@ def points_jacobians_batch(first: int, last: int, q: _Array, k_table: _Array, ph
         copy_into(jacobians[n], flat[POSITIONS_SIZE:])
 
 
-@jit(signature=signature(I8, I8, f8(2), f8(2), f8(2), i8(1), f8(2), f8(2), f8(2)), cost=6.0)
+@jit(signature=signature(I8, I8, f8(2), f8(2), f8(2), i8(1), f8(2), f8(2), f8(2)), cost=4.6)
 def dynamics_terms_batch(first: int, last: int, q: _Array, dq: _Array, k_table: _Array, phase: NDArray[np.int64],
                          positions: _Array, jacobians: _Array, bias: _Array) -> None:
     """As :func:`points_jacobians_batch`, and the velocity-product accelerations (N, 18)."""
@@ -169,7 +181,7 @@ def dynamics_terms_batch(first: int, last: int, q: _Array, dq: _Array, k_table: 
         copy_into(bias[n], flat[POINTS_SIZE:])
 
 
-@jit(signature=signature(I8, I8, f8(2), f8(2), i8(1), f8(2)), cost=1.5)
+@jit(signature=signature(I8, I8, f8(2), f8(2), i8(1), f8(2)), cost=0.7)
 def skeleton_batch(first: int, last: int, q: _Array, k_table: _Array, phase: NDArray[np.int64], out: _Array) -> None:
     """Knee, hip, swing hip, swing knee, swing foot, torso end: out (N, 18)."""
     for n in range(first, last):
@@ -212,7 +224,7 @@ def relabel_one(q: _Array, q_plus: _Array) -> float:
     return relabel_from_rotation(q, flat[:9], q_plus)
 
 
-@jit(signature=signature(I8, I8, f8(2), f8(2), f8(1)), cost=1.5)
+@jit(signature=signature(I8, I8, f8(2), f8(2), f8(1)), cost=0.7)
 def relabel_batch(first: int, last: int, q: _Array, q_plus: _Array, heading: _Array) -> None:
     """:func:`relabel_one` for robots q (N, 8)."""
     for n in range(first, last):
@@ -277,7 +289,9 @@ def _kkt_system(D_e: _Array, E: _Array, dq: _Array) -> tuple[_Array, _Array]:
     n_c = E.shape[0]
     kkt = np.zeros((N_E + n_c, N_E + n_c))
     rhs = np.zeros(N_E + n_c)
-    kkt[:N_E, :N_E] = D_e
+    for i in range(N_E):
+        for j in range(N_E):
+            kkt[i, j] = D_e[i, j]
     for i in range(n_c):
         for j in range(N_E):
             kkt[j, N_E + i] = -E[i, j]
@@ -331,12 +345,16 @@ def impact_from_kinematics(q: _Array, dq: _Array, positions: _Array, jacobians: 
     return psi
 
 
-@jit
+# (q, dq, k_points, masses, q_plus, dq_plus, impulse, dq_extended_plus) -> heading
+IMPACT_SIGNATURE = signature(f8(1), f8(1), f8(1), f8(1), f8(1), f8(1), f8(1), f8(1), returns=F8)
+
+
+@jit(signature=IMPACT_SIGNATURE, cost=13.0)
 def impact_one(q: _Array, dq: _Array, k_points: _Array, masses: _Array, q_plus: _Array, dq_plus: _Array,
                impulse: _Array, dq_extended_plus: _Array) -> float:
     """:func:`impact_from_kinematics` of one robot from its state: ``k_points`` the phase's
     constants of ``points_jacobians`` (``KernelConstants.points``), ``masses`` (5,) in chain
-    order. Returns the heading psi."""
+    order. Returns the heading psi. Other kernels call it through its address (``call_impact``)."""
     flat = np.empty(POINTS_SIZE)
     points_jacobians(q, k_points, flat)
     shin_flat = np.empty(SHIN_SIZE)
@@ -348,15 +366,20 @@ def impact_one(q: _Array, dq: _Array, k_points: _Array, masses: _Array, q_plus: 
                                   q_plus, dq_plus, impulse, dq_extended_plus)
 
 
-@jit(signature=signature(I8, I8, f8(2), f8(2), f8(2), f8(2), i8(1), f8(2), f8(2), f8(2), f8(2), f8(1)), cost=10.0)
-def impact_batch(first: int, last: int, q: _Array, dq: _Array, k_table: _Array, mass_table: _Array,
+call_impact = native_caller("impact", IMPACT_SIGNATURE)
+
+
+@jit(signature=signature(I8, I8, I8, f8(2), f8(2), f8(2), f8(2), i8(1), f8(2), f8(2), f8(2), f8(2), f8(1)),
+     cost=0.3)
+def impact_batch(first: int, last: int, impact: int, q: _Array, dq: _Array, k_table: _Array, mass_table: _Array,
                  phase: NDArray[np.int64], q_plus: _Array, dq_plus: _Array, impulse: _Array, dq_extended_plus: _Array,
                  heading: _Array) -> None:
-    """:func:`impact_one` for robots q, dq (N, 8), constants and masses by phase."""
+    """:func:`impact_one` (at the address ``impact``) for robots q, dq (N, 8), constants and
+    masses by phase."""
     for n in range(first, last):
         i = phase[n]
-        heading[n] = impact_one(q[n], dq[n], k_table[i], mass_table[i],
-                                q_plus[n], dq_plus[n], impulse[n], dq_extended_plus[n])
+        heading[n] = call_impact(impact, q[n], dq[n], k_table[i], mass_table[i],
+                                 q_plus[n], dq_plus[n], impulse[n], dq_extended_plus[n])
 
 
 # ===================================================================== constants of a model
@@ -485,8 +508,8 @@ class CompiledKernels:
         n = q.shape[0]
         q_plus, dq_plus = np.empty_like(q), np.empty_like(q)
         impulse, dq_e, heading = np.empty((n, 4)), np.empty((n, N_E)), np.empty(n)
-        run_batch(impact_batch, n, q, dq, self.tables.points, self.tables.masses, self._phases(phase, n),
-                  q_plus, dq_plus, impulse, dq_e, heading)
+        run_batch(impact_batch, n, native_address(impact_one), q, dq, self.tables.points, self.tables.masses,
+                  self._phases(phase, n), q_plus, dq_plus, impulse, dq_e, heading)
         return q_plus, dq_plus, impulse, dq_e, heading
 
 
