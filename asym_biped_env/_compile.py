@@ -19,14 +19,19 @@ KERNEL_MODULES = ("asym_biped_env.model.kernels", "asym_biped_env.hybrid.step")
 
 
 def shares(kernels: list[_jit.EntryKernel], workers: int) -> list[list[_jit.EntryKernel]]:
-    """The kernels of each worker: the largest costs first, each to the least loaded worker."""
+    """The kernels of each worker: the kernels of a group together (a kernel without one is
+    its own), the largest groups first, each to the least loaded worker; within a worker the
+    largest kernels first."""
+    groups: dict[str, list[_jit.EntryKernel]] = {}
+    for kernel in kernels:
+        groups.setdefault(kernel.group or kernel.name, []).append(kernel)
     out: list[list[_jit.EntryKernel]]
     loads, out = [0.0] * workers, [[] for _ in range(workers)]
-    for kernel in sorted(kernels, key=lambda k: -k.cost):
+    for group in sorted(groups.values(), key=lambda g: -sum(k.cost for k in g)):
         i = loads.index(min(loads))
-        loads[i] += kernel.cost
-        out[i].append(kernel)
-    return out
+        loads[i] += sum(k.cost for k in group)
+        out[i].extend(group)
+    return [sorted(share, key=lambda k: -k.cost) for share in out]
 
 
 def main(argv: list[str]) -> int:

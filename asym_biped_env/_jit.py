@@ -167,13 +167,16 @@ def named_tuple(cls: type, *members: Any) -> Any:
 
 
 class EntryKernel(NamedTuple):
-    """A kernel that Python calls, with its one signature and its rough compile cost (s, on
-    one core), by which the first compile spreads the kernels over worker processes."""
+    """A kernel that Python (or, native, other kernels) calls, with its one signature and its
+    rough compile cost (s, on one core), by which the first compile spreads the kernels over
+    worker processes; the kernels of one ``group`` (those that share a large callee, which a
+    worker compiles once for all of them) go to the same worker."""
 
     name: str
     dispatcher: Any
     signature: Any
     cost: float
+    group: str = ""
 
 
 ENTRY_KERNELS: list[EntryKernel] = []
@@ -181,19 +184,20 @@ ENTRY_KERNELS: list[EntryKernel] = []
 
 @overload
 def jit(fn: _Function, *, inline: bool = False, signature: Any = None, cost: float = 1.0,
-        native: bool = False) -> _Function: ...
+        native: bool = False, group: str = "") -> _Function: ...
 @overload
 def jit(fn: None = None, *, inline: bool = False, signature: Any = None, cost: float = 1.0,
-        native: bool = False) -> Callable[[_Function], _Function]: ...
+        native: bool = False, group: str = "") -> Callable[[_Function], _Function]: ...
 
 
 def jit(fn: Callable[..., Any] | None = None, *, inline: bool = False, signature: Any = None,
-        cost: float = 1.0, native: bool = False) -> Any:
+        cost: float = 1.0, native: bool = False, group: str = "") -> Any:
     """``numba.njit`` with the project's settings (see the module docstring); ``inline``
     inlines a small helper into its callers at numba's level; ``signature`` (numba types)
     makes an entry kernel, compiled once for exactly those argument types; ``native`` makes
     it one that only other kernels call, through its address (:func:`native_address`,
-    :func:`native_caller`): it has no Python wrapper.
+    :func:`native_caller`): it has no Python wrapper; ``cost`` and ``group`` place it in the
+    first compile (:class:`EntryKernel`).
 
     Typed as returning the function itself: a kernel takes the arguments and returns the
     values of its Python source, compiled (a numba ``Dispatcher``) or not (``NUMBA_DISABLE_JIT=1``)."""
@@ -204,7 +208,7 @@ def jit(fn: Callable[..., Any] | None = None, *, inline: bool = False, signature
         dispatcher = decorate(function)
         if signature is not None and JIT_ENABLED:
             name = f"{function.__module__.removeprefix('asym_biped_env.')}.{function.__qualname__}"
-            ENTRY_KERNELS.append(EntryKernel(name, dispatcher, signature, cost))
+            ENTRY_KERNELS.append(EntryKernel(name, dispatcher, signature, cost, group))
             if _ProcessState.compiled:  # the cache is complete: load it now, and allow no other signature
                 _load(ENTRY_KERNELS[-1])
         return _NativeKernel(dispatcher) if native and JIT_ENABLED else dispatcher

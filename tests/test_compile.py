@@ -35,6 +35,17 @@ def test_shares_give_every_kernel_to_one_worker_the_largest_first():
     assert _compile.shares(kernels, 1) == [sorted(kernels, key=lambda k: -k.cost)]
 
 
+def test_the_kernels_of_a_group_compile_in_one_worker():
+    """A group's kernels share a large callee, which one worker then compiles once for all."""
+    kernels = [_jit.EntryKernel("a", None, None, 5.0, "kinematics"),
+               _jit.EntryKernel("b", None, None, 4.0, "kinematics"), _kernel("c", 6.0), _kernel("d", 3.0)]
+    shares = _compile.shares(kernels, 2)
+    together = next(share for share in shares if any(k.name == "a" for k in share))
+    assert {"a", "b"} <= {k.name for k in together}
+    assert sorted(sum(k.cost for k in share) for share in shares) == [9.0, 9.0]
+    assert all(share == sorted(share, key=lambda k: -k.cost) for share in shares)
+
+
 @NEEDS_JIT
 def test_every_entry_kernel_declares_its_one_signature():
     for module in _compile.KERNEL_MODULES:

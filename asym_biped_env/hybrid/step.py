@@ -58,7 +58,6 @@ from asym_biped_env.hybrid.integrate import (
 )
 from asym_biped_env.hybrid.integrate import SETTINGS as INTEGRATOR_SETTINGS
 from asym_biped_env.hybrid.systems import FAILURE_REASONS
-from asym_biped_env.model import _generated as kin
 from asym_biped_env.model.biped import BipedModel, ImpactResult
 from asym_biped_env.model.kernels import call_impact
 from asym_biped_env.motion import MotionGains
@@ -228,11 +227,10 @@ def _impact(r: int, address: int, q_minus: _Array, dq_minus: _Array, points_k: _
             points: _Array, impact: ImpactArrays) -> int:
     """Eq. (5) and the relabeling at robot r's pre-impact state (``kernels.impact_one`` at
     ``address``), into its row of ``impact`` (q+, dq+, impulse, dq_e+, heading, step length;
-    ``IMPACT_FIELDS``); its status."""
+    ``IMPACT_FIELDS``), ``points`` the kinematics of q^- (``points_jacobians``); its status."""
     q_plus, dq_plus = impact.q_plus[r], impact.dq_plus[r]
     impulse, dq_e = impact.impulse[r], impact.dq_extended_plus[r]
     impact.heading[r] = call_impact(address, q_minus, dq_minus, points_k, masses, q_plus, dq_plus, impulse, dq_e)
-    kin.points_jacobians(q_minus, points_k, points)
     impact.step_length[r] = -points[3 * systems.FOOT]  # the robot walks toward -x
     if not impulse[2] > 0.0:
         return systems.IMPACT_IMPULSE
@@ -292,6 +290,7 @@ def step_robots(first: int, last: int, mode: int, functions: NDArray[np.int64], 
         n_record[0] += recorded
         if st == REACHED_EVENT:
             systems.configuration_at(x_event[r], params, p.phi3, q_minus[r], dq_minus[r], p.Y)
+            systems.event(x_event[r], params)  # the guard at x^- leaves the kinematics of q^- in p.points
             st = _impact(r, functions[systems.F_IMPACT], q_minus[r], dq_minus[r], p.points_k, _row(masses, r),
                          limits[systems.MU], p.points, impact)
         status[r] = st

@@ -319,7 +319,7 @@ def _zero_dynamics(x: _Array, f: _Array, robot: _Array, bezier: _Array, hc: _Arr
     return ok
 
 
-@jit(signature=RHS_SIGNATURE, native=True, cost=2.0)
+@jit(signature=RHS_SIGNATURE, native=True, cost=2.0, group="mass_rows")
 def zero_dynamics_rhs(x: _Array, params: Any, f: _Array) -> tuple[int, float]:
     """d/dt (theta, q2, dtheta, dq2); the integrand is |u|^2."""
     p = dereference(params)
@@ -354,7 +354,7 @@ def _full_order_terms(x: _Array, p: PhaseParams, f: _Array) -> bool:
                        p.u, p.ddq, p.work)
 
 
-@jit(signature=RHS_SIGNATURE, native=True, cost=3.9)
+@jit(signature=RHS_SIGNATURE, native=True, cost=3.9, group="mass_rows")
 def full_order_rhs(x: _Array, params: Any, f: _Array) -> tuple[int, float]:
     """d/dt [q, dq] under the inner loop; the integrand is |u|^2."""
     p = dereference(params)
@@ -383,7 +383,7 @@ def _progress(q: _Array, robot: _Array) -> float:
     return (theta - robot[THETA_INI]) / (robot[THETA_F] - robot[THETA_INI])
 
 
-@jit(signature=GUARD_SIGNATURE, native=True, cost=0.8)
+@jit(signature=GUARD_SIGNATURE, native=True, cost=0.8, group="points_jacobians")
 def guard(x: _Array, params: Any) -> tuple[float, bool]:
     """(swing-foot height, armed): armed once s >= guard_fraction with the foot descending."""
     p = dereference(params)
@@ -486,7 +486,7 @@ def _full_order_witnesses(p: PhaseParams, w: _Array) -> bool:
     return True
 
 
-@jit(signature=WITNESSES_SIGNATURE, native=True, cost=6.5)
+@jit(signature=WITNESSES_SIGNATURE, native=True, cost=6.5, group="points_jacobians")
 def evaluated_witnesses(f: _Array, params: Any, w: _Array) -> bool:
     """All witnesses of the point whose right-hand side f was evaluated last; False if its
     decoupling system is singular."""
@@ -594,7 +594,7 @@ def _first_violation(x: _Array, p: PhaseParams, w: _Array, fn: float, ratio: flo
     return 0
 
 
-@jit(signature=ACCEPT_SIGNATURE, native=True, cost=2.8)
+@jit(signature=ACCEPT_SIGNATURE, native=True, cost=2.8, group="points_jacobians")
 def accept_point(t: float, x_prev: _Array, f_prev: _Array, x: _Array, f: _Array, h: float, params: Any) -> int:
     """The integrator's accepted point, whose right-hand side f was evaluated last:
     witnesses, running figures, checks."""

@@ -142,7 +142,7 @@ def mass_matrix_one(q: _Array, k: _Array, D: _Array) -> None:
     _mass_matrix_from_rows(rows, D)
 
 
-@jit(signature=signature(I8, I8, f8(2), f8(2), f8(2), i8(1), f8(3), f8(2)), cost=3.6)
+@jit(signature=signature(I8, I8, f8(2), f8(2), f8(2), i8(1), f8(3), f8(2)), cost=3.6, group="mass_rows")
 def dynamics_batch(first: int, last: int, q: _Array, dq: _Array, k_table: _Array, phase: NDArray[np.int64], D: _Array,
                    H: _Array) -> None:
     """:func:`dynamics_one` for robots q, dq (N, 8); constants ``k_table[phase[n]]``."""
@@ -158,7 +158,7 @@ def mass_matrix_batch(first: int, last: int, q: _Array, k_table: _Array, phase: 
 
 
 # ============================================================================== kinematics
-@jit(signature=signature(I8, I8, f8(2), f8(2), i8(1), f8(2), f8(2)), cost=0.5)
+@jit(signature=signature(I8, I8, f8(2), f8(2), i8(1), f8(2), f8(2)), cost=0.5, group="points_jacobians")
 def points_jacobians_batch(first: int, last: int, q: _Array, k_table: _Array, phase: NDArray[np.int64],
                            positions: _Array, jacobians: _Array) -> None:
     """Points (N, 18) and their Jacobians (N, 144) (flat (6, 3) and (6, 3, 8) per robot)."""
@@ -349,7 +349,7 @@ def impact_from_kinematics(q: _Array, dq: _Array, positions: _Array, jacobians: 
 IMPACT_SIGNATURE = signature(f8(1), f8(1), f8(1), f8(1), f8(1), f8(1), f8(1), f8(1), returns=F8)
 
 
-@jit(signature=IMPACT_SIGNATURE, cost=13.0)
+@jit(signature=IMPACT_SIGNATURE, cost=8.7, group="points_jacobians")
 def impact_one(q: _Array, dq: _Array, k_points: _Array, masses: _Array, q_plus: _Array, dq_plus: _Array,
                impulse: _Array, dq_extended_plus: _Array) -> float:
     """:func:`impact_from_kinematics` of one robot from its state: ``k_points`` the phase's
