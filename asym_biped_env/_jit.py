@@ -201,8 +201,9 @@ def jit(fn: Callable[..., Any] | None = None, *, inline: bool = False, signature
 
     Typed as returning the function itself: a kernel takes the arguments and returns the
     values of its Python source, compiled (a numba ``Dispatcher``) or not (``NUMBA_DISABLE_JIT=1``)."""
-    decorate = numba.njit(cache=True, nogil=True, error_model="numpy", inline="always" if inline else "never",
-                          no_cpython_wrapper=native, no_cfunc_wrapper=native)
+    njit: Any = numba.njit  # its stubs omit the wrapper options
+    decorate = njit(cache=True, nogil=True, error_model="numpy", inline="always" if inline else "never",
+                    no_cpython_wrapper=native, no_cfunc_wrapper=native)
 
     def register(function: Callable[..., Any]) -> Any:  # a numba Dispatcher (or the function, interpreted)
         dispatcher = decorate(function)

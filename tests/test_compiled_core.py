@@ -155,15 +155,18 @@ def test_the_decoupling_test_decides_as_the_measured_sigma(gait, mode):
 
 def test_each_robots_work_memory_is_tiled_by_its_views():
     """PhaseParams' work arrays are borrowed views of one row of the kernels' ``work``: in
-    order, without gaps or overlaps, ending at N_WORK (R_flat is R's memory, flat)."""
+    order, without gaps or overlaps, ending at N_WORK (R_flat is R's memory, flat, and
+    R_controller_flat R_controller's)."""
     work = np.arange(systems.N_WORK, dtype=float)
     z = np.zeros(3)
     p = systems.phase_params(0, z, np.zeros((2, 18)), np.zeros((6, 18)), z, np.zeros((6, 6)), z, np.zeros((6, 1)),
                              z, False, z, np.zeros((6, 6)), False, z, z, z, z, z,
-                             np.zeros(len(systems.FUNCTIONS), dtype=np.int64), work)
-    views = [name for name in systems.PhaseParams._fields[systems.PhaseParams._fields.index("R"):] if name != "R_flat"]
+                             np.zeros(len(systems.FUNCTIONS), dtype=np.int64), z, True, work)
+    flat = ("R_flat", "R_controller_flat")  # the memory of R and of R_controller, flat
+    views = [name for name in systems.PhaseParams._fields[systems.PhaseParams._fields.index("R"):] if name not in flat]
     starts = [int(getattr(p, name).flat[0]) for name in views]
     ends = [int(getattr(p, name).flat[-1]) + 1 for name in views]
     assert starts[0] == 0 and ends[-1] == systems.N_WORK
     assert starts[1:] == ends[:-1]
     np.testing.assert_array_equal(p.R_flat, p.R.ravel())
+    np.testing.assert_array_equal(p.R_controller_flat, p.R_controller.ravel())

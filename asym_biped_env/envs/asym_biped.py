@@ -12,7 +12,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from asym_biped_env.constraints.gait import Gait
 from asym_biped_env.envs.config import EnvConfig
-from asym_biped_env.envs.core import Walkers, reward_terms, validate_actions
+from asym_biped_env.envs.core import FULL_ORDER_FIGURES, Walkers, reward_terms, validate_actions
 from asym_biped_env.envs.observation import ObservationLayout
 from asym_biped_env.envs.rendering import Pose, WalkTrack, render_frame
 from asym_biped_env.model.biped import N_U, Stance
@@ -112,6 +112,13 @@ class AsymBipedEnv(gym.Env):
     episode's robot around it (or around the gait's robot): each link length, the hip width
     and each mass, uniform within ±spread.
 
+    In ``mode="full"`` the inner loop (Eq. 16) computes its torques from the controller's own
+    model: the gait's robot, or ``controller_params`` (as plant_params), whatever the plant is;
+    the plant integrates its own dynamics. Under a mismatch the outputs then stay off zero:
+    ``info["peak_output_error"]`` and ``info["peak_output_rate_error"]`` give the step's largest
+    |y| and |dy/dt| (rad, rad/s). ``epsilon``, ``kp`` and ``kd`` set the gains of Eq. 16 (None:
+    0.05 s, 1, 2) and ``torque_limit`` (N m) fails a step whose torque exceeds it.
+
     ## Episode End
 
     ``terminated`` when a step fails (``info["failure"]``: fall, slip, negative normal force,
@@ -135,7 +142,7 @@ class AsymBipedEnv(gym.Env):
     ``gym.make("AsymBiped-v0", mode="hzd"|"full", params=BipedParams(...), gait=path or Gait,
     beta_scale=0.3, reset_noise=(0.01, 0.05, 0.05), outputs="heuristic"|"paper"|"actuated"|
     (left names, right names), param_noise=0.0, plant_params=None, reset_scale_range=None,
-    friction_coefficient=0.6, torque_limit=None,
+    friction_coefficient=0.6, torque_limit=None, controller_params=None, epsilon=None, kp=None, kd=None,
     alive_bonus=1.0, deviation_weight=0.1, beta_weight=0.1, fall_penalty=10.0,
     observation_scale=(0.05, 0.25, 0.25), observation_clip=10.0, history_steps=0, observe_impact=False,
     dt=None, render_mode=None)``.
@@ -210,7 +217,7 @@ class AsymBipedEnv(gym.Env):
         if np.all(np.isfinite(z)):  # a step that failed before its impact has no z
             info["z"] = z.copy()
         if self.config.mode == "full":
-            info["peak_torque"] = float(res["peak_torque"][0])
+            info.update({key: float(res[key][0]) for key in FULL_ORDER_FIGURES})
         if failed:
             self._needs_reset = True
         if self.render_mode is not None:

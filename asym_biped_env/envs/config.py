@@ -23,6 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 from asym_biped_env.constraints.gait import Gait
 from asym_biped_env.constraints.outputs import OutputSelection
 from asym_biped_env.hybrid.step import MODES, StepOptions
+from asym_biped_env.motion import MotionGains
 from asym_biped_env.params import BipedParams
 from asym_biped_env.published import PAPER_PERTURBATION
 
@@ -42,7 +43,10 @@ EXAMPLES: dict[str, Any] = {
     "friction_coefficient": 0.6, "torque_limit": 50.0, "alive_bonus": 1.0, "deviation_weight": 0.1,
     "beta_weight": 0.1, "fall_penalty": 10.0, "observation_scale": DEFAULT_OBSERVATION_SCALE,
     "observation_clip": 10.0, "history_steps": 2, "observe_impact": True, "dt": 0.001,
+    "controller_params": {"m3": 4.4}, "epsilon": 0.05, "kp": 1.0, "kd": 2.0,
 }
+# The arguments of the inner loop of mode "full" (Eq. 16), meaningless in the zero dynamics.
+FULL_ORDER_ONLY = ("torque_limit", "controller_params", "epsilon", "kp", "kd")
 
 
 def beta_of_action(action: ArrayLike, beta_scale: float) -> NDArray:
@@ -165,6 +169,14 @@ def _plant_params(value: Any) -> Any:
     return value
 
 
+def _controller_params(value: Any) -> Any:
+    """controller_params' structure (its fields are checked against the gait's robot later)."""
+    if value is not None and not isinstance(value, (BipedParams, dict)):
+        raise EnvArgumentError("controller_params", "None (the gait's robot), a BipedParams, or a dict of the "
+                               "BipedParams fields that differ from the gait's robot", value)
+    return value
+
+
 def _reset_scale_range(value: Any) -> tuple[float, float] | None:
     if value is None:
         return None
@@ -214,6 +226,10 @@ _CHECKS: dict[str, Any] = {
     "history_steps": _history_steps,
     "observe_impact": _observe_impact,
     "dt": lambda v: _positive("dt", v, " (s, a fixed RK4 step; None: adaptive)", allow_none=True),
+    "controller_params": _controller_params,
+    "epsilon": lambda v: _positive("epsilon", v, " (s, Eq. 16's time scale; None: 0.05)", allow_none=True),
+    "kp": lambda v: _positive("kp", v, " (Eq. 16's K_P; None: 1.0)", allow_none=True),
+    "kd": lambda v: _positive("kd", v, " (Eq. 16's K_D; None: 2.0)", allow_none=True),
 }
 
 
@@ -264,6 +280,12 @@ class EnvConfig:
     history_steps: int = 0  # earlier steps appended to the observation: (deviation, action) each
     observe_impact: bool = False  # append the joint rates after the impact that starts the coming step
     dt: float | None = None
+    # mode "full": the inner loop's model (None: the gait's robot; a dict: the fields that differ
+    # from it), and the gains of Eq. 16 (None: MotionGains' defaults)
+    controller_params: BipedParams | dict[str, float] | None = None
+    epsilon: float | None = None
+    kp: float | None = None
+    kd: float | None = None
     loaded_gait: Gait = field(init=False, repr=False, compare=False)  # set by __post_init__
 
     @classmethod
@@ -274,9 +296,11 @@ class EnvConfig:
     def __post_init__(self) -> None:
         for name, check in _CHECKS.items():  # each argument on its own, normalised
             object.__setattr__(self, name, check(getattr(self, name)))
-        if self.torque_limit is not None and self.mode != "full":
-            raise ValueError(f"torque_limit needs mode='full' (the zero dynamics has no torque saturation), found "
-                             f"mode={self.mode!r}; for example mode='full', torque_limit={EXAMPLES['torque_limit']}")
+        for name in FULL_ORDER_ONLY:
+            if getattr(self, name) is not None and self.mode != "full":
+                raise ValueError(f"{name} needs mode='full' (the zero dynamics has no inner loop: its outputs are "
+                                 f"exact), found mode={self.mode!r}; for example mode='full', "
+                                 f"{name}={EXAMPLES[name]!r}")
         loaded = self._load_gait()
         if self.params is not None and loaded.params != self.params:
             raise ValueError("params differ from the gait's design parameters; design a gait for them with "
@@ -285,6 +309,13 @@ class EnvConfig:
         object.__setattr__(self, "loaded_gait", loaded)
         if self.plant_params is not None:
             object.__setattr__(self, "plant_params", self._resolved_plants(loaded.params))
+        if self.controller_params is not None:
+            try:
+                controller = _robot(loaded.params, self.controller_params)
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"controller_params: {exc}; for example "
+                                 f"controller_params={EXAMPLES['controller_params']!r}") from None
+            object.__setattr__(self, "controller_params", controller)
 
     def _load_gait(self) -> Gait:
         """The gait, with the output selection (its errors name the argument at fault)."""
@@ -344,6 +375,14 @@ class EnvConfig:
         """The action of a beta_v (rad): ``beta / beta_scale``, not clipped (:func:`action_of_beta`)."""
         return action_of_beta(beta, self.beta_scale)
 
+    @property
+    def controller(self) -> BipedParams:
+        """The inner loop's model in mode "full": controller_params, or the gait's robot."""
+        given = self.controller_params
+        return self.loaded_gait.params if given is None else cast(BipedParams, given)
+
     def step_options(self) -> StepOptions:
+        given = {name: getattr(self, name) for name in ("kp", "kd", "epsilon") if getattr(self, name) is not None}
+        gains = MotionGains(**given)
         return StepOptions(dt=self.dt, friction_coefficient=self.friction_coefficient, torque_limit=self.torque_limit,
-                           measure_decoupling=False)  # the env tests the decoupling, it reports no sigma_min
+                           gains=gains, measure_decoupling=False)  # the env tests the decoupling, reports no sigma

@@ -22,7 +22,13 @@ from asym_biped_env.hybrid.step import section_coordinates, simulate_steps
 from asym_biped_env.model.biped import N_Q, BipedModel, Stance
 from asym_biped_env.params import BipedParams
 
-__all__ = ["Walkers", "reward_terms", "validate_actions"]
+__all__ = ["Walkers", "reward_terms", "validate_actions", "STEP_FIGURES", "FULL_ORDER_FIGURES"]
+
+# The figures of a walking step that the envs report (StepResult's), and those of full order
+# alone (the inner loop's torque and tracking error; the zero dynamics tracks exactly).
+STEP_FIGURES = ("step_time", "max_friction_ratio", "min_normal_force", "peak_torque", "z", "peak_output_error",
+                "peak_output_rate_error")
+FULL_ORDER_FIGURES = ("peak_torque", "peak_output_error", "peak_output_rate_error")
 
 _RANDOMISED = ("L1", "L2", "L3", "L4", "L5", "W", "m1", "m2", "m3", "m4", "m5")
 # One generator for all the robots reset, or one per robot
@@ -71,6 +77,9 @@ class Walkers:
         # param_noise draws each episode's robot around the drawn one.
         self.plants = [self.gait.model if p == self.gait.params else BipedModel(p) for p in config.plants]
         self.models = [self.plants[0]] * n
+        # mode "full": the inner loop's model (Eq. 16), the gait's robot unless controller_params
+        controller = config.controller
+        self.controller = self.gait.model if controller == self.gait.params else BipedModel(controller)
         self.stance_prev = np.full(n, int(Stance.RIGHT))
         self.q_minus = np.zeros((n, N_Q))
         self.dq_minus = np.zeros((n, N_Q))
@@ -220,7 +229,7 @@ class Walkers:
         self._remember(idx, beta)
         out: dict[str, Any] = {"failure": [None] * n, "step_time": np.zeros(n), "max_friction_ratio": np.zeros(n),
                "min_normal_force": np.zeros(n), "peak_torque": np.zeros(n), "stance": np.zeros(n, dtype=int),
-               "z": np.full((n, 3), np.nan)}
+               "z": np.full((n, 3), np.nan), "peak_output_error": np.zeros(n), "peak_output_rate_error": np.zeros(n)}
         pos = {int(i): k for k, i in enumerate(idx)}
         for group in self._groups(idx):
             prev = Stance(int(self.stance_prev[group[0]]))
@@ -230,12 +239,12 @@ class Walkers:
             rows = np.array([pos[int(i)] for i in group])
             # One kernel call for the group: every robot has its own adaptive step size.
             r = simulate_steps(models, self.gait.phase(stance), self.q_plus[group], self.dq_plus[group], beta[rows],
-                               self.config.mode, self.options)
+                               self.config.mode, self.options, controller=self.controller)
             if r.trajectory is not None:  # StepOptions.record (one robot): the step's samples
                 out["trajectory"] = r.trajectory
             for k, j in enumerate(rows):
                 out["failure"][j] = r.failure[k]
-            for key in ("step_time", "max_friction_ratio", "min_normal_force", "peak_torque", "z"):
+            for key in STEP_FIGURES:
                 out[key][rows] = getattr(r, key)
             out["stance"][rows] = int(stance)
             ok = np.array([f is None for f in r.failure])

@@ -29,7 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from asym_biped_env.constraints.gait import Gait
 from asym_biped_env.envs.config import EnvConfig
-from asym_biped_env.envs.core import Walkers, reward_terms, validate_actions
+from asym_biped_env.envs.core import FULL_ORDER_FIGURES, STEP_FIGURES, Walkers, reward_terms, validate_actions
 from asym_biped_env.envs.observation import ObservationLayout
 from asym_biped_env.model.biped import N_U
 from asym_biped_env.published import PAPER_WALK_STEPS
@@ -133,7 +133,7 @@ class AsymBipedVectorEnv(VectorEnv):
         truncated = np.zeros(n, dtype=bool)
         failure = np.full(n, None, dtype=object)
         terms = {k: np.zeros(n) for k in ("reward_alive", "reward_deviation", "reward_beta", "reward_fall")}
-        info_arrays = {k: np.zeros(n) for k in ("step_time", "max_friction_ratio", "min_normal_force", "peak_torque")}
+        info_arrays = {k: np.zeros(n) for k in STEP_FIGURES if k != "z"}
         stance = w.stance_prev.copy()
         z = np.full((n, 3), np.nan)
         if stepping.size:
@@ -163,7 +163,8 @@ class AsymBipedVectorEnv(VectorEnv):
             "beta": beta, "_failure": terminated.copy(), "autoreset": self._mask(resetting),
         }
         if self.config.mode != "full":
-            infos.pop("peak_torque")
+            for key in FULL_ORDER_FIGURES:
+                infos.pop(key)
         return w.observation(), rewards, terminated, truncated, infos
 
     def reset_envs(self, idx: ArrayLike) -> np.ndarray:

@@ -164,6 +164,8 @@ class StepResult(Generic[_Failure]):
     effort: NDArray  # N^2 m^2 s, integral of |u|^2 dt
     min_decoupling_sigma: NDArray  # smallest singular value of (dy/dq) D^-1 B seen
     monitor_decoupling_sigma: NDArray  # the same for the monitored outputs (nan if none)
+    peak_output_error: NDArray  # largest |y| of the outputs (Eq. 12): 0 in hzd, the tracking error in full order
+    peak_output_rate_error: NDArray  # largest |dy/dt|
     step_length: NDArray  # m, distance between the feet at impact along the walking axis
     impact: ImpactResult | None  # impact map at x^- (the next step's x+), None if failed earlier
     trajectory: dict | None = None  # t, q, dq, ddq, u, grf when recorded
@@ -219,7 +221,8 @@ def _row(a: _Array, r: int) -> _Array:
 # The step kernel's arguments, in this order.
 KERNEL_ARGS = ("mode", "functions", "x0", "robot", "bezier", "hc", "N", "M13", "roll_breaks", "roll_coeffs",
                "roll_ends", "uses_roll", "monitor_N", "monitor_M13", "has_monitor", "mass_k", "points_k", "sqrt_m",
-               "masses", "limits", "settings", "stats", "q_plus", "dq_plus", "hc_fraction")
+               "masses", "controller_k", "own_model", "limits", "settings", "stats", "q_plus", "dq_plus",
+               "hc_fraction")
 
 
 @jit(inline=True)
@@ -246,7 +249,7 @@ IMPACT_TYPE = named_tuple(ImpactArrays, f8(2), f8(2), f8(2), f8(2), f8(1), f8(1)
 STEP_SIGNATURE = signature(
     I8, I8,  # first, last: the robots of this call
     I8, i8(1), f8(2), f8(2), f8(3), f8(3), f8(1), f8(2), f8(1), f8(2), f8(1), BOOL,  # mode .. uses_roll
-    f8(2), f8(3), BOOL, f8(2), f8(2), f8(2), f8(2),  # monitor_N .. masses
+    f8(2), f8(3), BOOL, f8(2), f8(2), f8(2), f8(2), f8(2), BOOL,  # monitor_N .. own_model
     f8(1), f8(1), f8(2), f8(2), f8(2), F8,  # limits .. hc_fraction
     f8(2), f8(2), f8(2), f8(2), i8(1), f8(1), i8(1), f8(1), IMPACT_TYPE,  # x_event .. impact
     f8(1), f8(2), f8(2), i8(1))  # record_t, record_x, witness, n_record
@@ -255,7 +258,8 @@ STEP_SIGNATURE = signature(
 def step_robots(first: int, last: int, mode: int, functions: NDArray[np.int64], x0: _Array, robot: _Array,
                 bezier: _Array, hc: _Array, N: _Array, M13: _Array, roll_breaks: _Array, roll_coeffs: _Array,
                 roll_ends: _Array, uses_roll: bool, monitor_N: _Array, monitor_M13: _Array, has_monitor: bool,
-                mass_k: _Array, points_k: _Array, sqrt_m: _Array, masses: _Array, limits: _Array, settings: _Array,
+                mass_k: _Array, points_k: _Array, sqrt_m: _Array, masses: _Array, controller_k: _Array,
+                own_model: bool, limits: _Array, settings: _Array,
                 stats: _Array, q_plus: _Array, dq_plus: _Array, hc_fraction: float, x_event: _Array,
                 q_minus: _Array, dq_minus: _Array, work: _Array, status: NDArray[np.int64], t_end: _Array,
                 n_rhs: NDArray[np.int64], effort: _Array, impact: ImpactArrays, record_t: _Array, record_x: _Array,
@@ -264,7 +268,8 @@ def step_robots(first: int, last: int, mode: int, functions: NDArray[np.int64], 
     impact (a batch runs this on several threads at once, each on its own range of robots:
     ``_jit.run_batch``). ``functions`` (systems.native_functions) selects the system.
 
-    Arrays with one row (bezier, monitor, model constants) are shared by all robots; row r
+    Arrays with one row (bezier, monitor, model constants) are shared by all robots; the inner
+    loop of full order runs on the model of ``controller_k`` unless ``own_model`` (the plant's); row r
     of ``work`` (n, WORK_SIZE) is the robot's work memory, which its borrowed PhaseParams
     view. A robot alone in its batch may record its trajectory and witnesses into record_t
     / record_x / witness (their length bounds the recording; length 0 records nothing):
@@ -274,7 +279,7 @@ def step_robots(first: int, last: int, mode: int, functions: NDArray[np.int64], 
         params = by_reference(systems.phase_params(
             mode, robot[r], _row(bezier, r), hc[r], N, M13, roll_breaks, roll_coeffs, roll_ends, uses_roll,
             _row(monitor_N, r), _row(monitor_M13, r), has_monitor, _row(mass_k, r), _row(points_k, r),
-            _row(sqrt_m, r), limits, stats[r], functions, work[r]))
+            _row(sqrt_m, r), limits, stats[r], functions, _row(controller_k, r), own_model, work[r]))
         p = dereference(params)
         if hc_fraction > 0.0:
             fit_hc(q_plus[r], dq_plus[r], p.robot, p.bezier, p.hc, p.N, p.roll_breaks, p.roll_coeffs, p.roll_ends,
@@ -303,8 +308,30 @@ def _initial_state(mode: str, q_plus: NDArray, dq_plus: NDArray) -> NDArray:
     return np.concatenate([q_plus, dq_plus], axis=1)
 
 
+def _model_constants(model: BipedModel | Sequence[BipedModel], stance: Stance) -> tuple[NDArray, ...]:
+    """The plant's kernel constants (mass rows, points, sqrt(m), m), one row per robot or one for all."""
+    consts: tuple[NDArray, ...]
+    if isinstance(model, BipedModel):
+        consts = model.kernel_constants(stance)
+    else:  # one model per robot: their constants row by row
+        rows = [m.kernel_constants(stance) for m in model]
+        consts = tuple(np.array([getattr(c, name) for c in rows]) for name in rows[0]._fields)
+    return tuple(kernel_array(np.atleast_2d(a)) for a in consts)
+
+
+def _controller_constants(model: BipedModel | Sequence[BipedModel], controller: BipedModel | None,
+                          stance: Stance) -> tuple[NDArray, bool]:
+    """(controller_k, own_model): the inner loop's model's mass-row constants, and whether that
+    model is every robot's own (then the kernel runs Eq. 16 on the plant's, exactly as before)."""
+    plants = [model] if isinstance(model, BipedModel) else list(model)
+    if controller is None or all(m.params == controller.params for m in plants):
+        return np.zeros((1, 1)), True
+    return kernel_array(np.atleast_2d(controller.kernel_constants(stance).mass_rows)), False
+
+
 def _kernel_args(model: BipedModel | Sequence[BipedModel], phase: PhaseSpec, q_plus: NDArray, dq_plus: NDArray,
-                 beta: NDArray | None, mode: str, options: StepOptions, monitor: MonitoredOutputs | None) -> tuple:
+                 beta: NDArray | None, mode: str, options: StepOptions, monitor: MonitoredOutputs | None,
+                 controller: BipedModel | None) -> tuple:
     """The kernels' arguments (:data:`KERNEL_ARGS`) but x0. With the paper's rule (Eq. 18)
     the kernel fits h_c to each robot's post-impact state; the Bezier rule is fitted here."""
     n = q_plus.shape[0]
@@ -314,24 +341,18 @@ def _kernel_args(model: BipedModel | Sequence[BipedModel], phase: PhaseSpec, q_p
     else:
         constraint = StepConstraint.from_post_impact(phase, q_plus, dq_plus, beta, options.rule, options.hc_fraction)
         packed, hc_fraction = pack_constraint(constraint), 0.0
-    consts: tuple[NDArray, ...]
-    if isinstance(model, BipedModel):
-        consts = model.kernel_constants(phase.stance)
-    else:  # one model per robot: their constants row by row
-        rows = [m.kernel_constants(phase.stance) for m in model]
-        consts = tuple(np.array([getattr(c, name) for c in rows]) for name in rows[0]._fields)
     if monitor is None:
         mon_N, mon_M13, has_monitor = np.zeros((1, N_U)), np.zeros((1, N_U, N_U)), False
     else:
         mon_N = kernel_array(np.reshape(monitor.N, (-1, N_U)))
         mon_M13 = kernel_array(np.reshape(monitor.M13, (-1, N_U, N_U)))
         has_monitor = True
-    mass_k, points_k, sqrt_m, masses = (kernel_array(np.atleast_2d(a)) for a in consts)
+    controller_k, own_model = _controller_constants(model, controller, phase.stance)
     return (MODES.index(mode), _native_functions(MODES.index(mode)), packed.robot, packed.bezier, packed.hc,
-            packed.N, packed.M13, packed.roll_breaks,
-            packed.roll_coeffs, packed.roll_ends, packed.uses_roll, mon_N, mon_M13, has_monitor, mass_k, points_k,
-            sqrt_m, masses, options.limits(phase.stance), options.settings(mode), systems.initial_stats(n),
-            kernel_array(q_plus), kernel_array(dq_plus), float(hc_fraction))
+            packed.N, packed.M13, packed.roll_breaks, packed.roll_coeffs, packed.roll_ends, packed.uses_roll, mon_N,
+            mon_M13, has_monitor, *_model_constants(model, phase.stance), controller_k, own_model,
+            options.limits(phase.stance), options.settings(mode), systems.initial_stats(n), kernel_array(q_plus),
+            kernel_array(dq_plus), float(hc_fraction))
 
 
 @functools.cache
@@ -396,7 +417,8 @@ def _run(args: tuple, x0: NDArray, record: bool, t_max: float, record_dt: float)
         trajectory = {"t": record_t[:n_record[0]].copy(), "q": w[:, 0:8].copy(), "dq": w[:, 8:16].copy(),
                       "ddq": w[:, 16:24].copy(), "u": w[:, 24:30].copy(), "grf": w[:, 30:33].copy(),
                       "s": w[:, systems.W_S].copy(), "decoupling_sigma": w[:, systems.W_SIGMA].copy(),
-                      "monitor_decoupling_sigma": w[:, systems.W_MONITOR].copy()}
+                      "monitor_decoupling_sigma": w[:, systems.W_MONITOR].copy(),
+                      "output_error": w[:, systems.W_Y].copy(), "output_rate_error": w[:, systems.W_DY].copy()}
     return status, t_end, n_rhs, effort, q_minus, dq_minus, impact, trajectory
 
 
@@ -410,8 +432,8 @@ def _impact_result(impact: ImpactArrays, stance: Stance) -> ImpactResult | None:
 
 def simulate_steps(model: BipedModel | Sequence[BipedModel], phase: PhaseSpec, q_plus: NDArray, dq_plus: NDArray,
                    beta: NDArray | None = None, mode: str = "hzd",
-                   options: StepOptions | None = None,
-                   monitor: MonitoredOutputs | None = None) -> StepResult[list[str | None]]:
+                   options: StepOptions | None = None, monitor: MonitoredOutputs | None = None,
+                   controller: BipedModel | None = None) -> StepResult[list[str | None]]:
     """Simulate one step for a batch of robots from post-impact states (n, 8) of ``phase``.
 
     Parameters
@@ -423,6 +445,8 @@ def simulate_steps(model: BipedModel | Sequence[BipedModel], phase: PhaseSpec, q
     mode: "hzd" (zero dynamics) or "full" (full order under the inner loop).
     options: integration settings and validity limits.
     monitor: a second output selection whose decoupling matrix is watched (gait design).
+    controller: mode "full": the model the inner loop (Eq. 16) computes its torques from; None,
+        or the robots' own: each robot's own (the plant's, exact), as in the zero dynamics.
 
     Returns
     -------
@@ -440,7 +464,9 @@ def simulate_steps(model: BipedModel | Sequence[BipedModel], phase: PhaseSpec, q
         raise ValueError(f"StepOptions.rule must be one of {OFF_ORBIT_RULES}, found {options.rule!r}")
     if not 0.0 < options.hc_fraction <= 1.0:
         raise ValueError(f"StepOptions.hc_fraction must be in (0, 1], found {options.hc_fraction}")
-    args = _kernel_args(model, phase, q_plus, dq_plus, beta, mode, options, monitor)
+    if controller is not None and not isinstance(controller, BipedModel):
+        raise ValueError(f"controller must be None or a BipedModel, found {type(controller).__name__}")
+    args = _kernel_args(model, phase, q_plus, dq_plus, beta, mode, options, monitor, controller)
     x0 = np.ascontiguousarray(_initial_state(mode, q_plus, dq_plus))
     args = (*args[:2], x0, *args[2:])
     status, t_end, n_rhs, effort, q_minus, dq_minus, impact, trajectory = _run(
@@ -448,15 +474,15 @@ def simulate_steps(model: BipedModel | Sequence[BipedModel], phase: PhaseSpec, q
     failure = [_failure(int(s)) for s in status]
     stats = args[KERNEL_ARGS.index("stats")]
     figures = {name: np.where(np.isfinite(stats[:, i]), stats[:, i], np.nan) if name.startswith(("min", "monitor"))
-               else stats[:, i].copy() for i, name in enumerate(systems.STATS[:9])}
+               else stats[:, i].copy() for i, name in enumerate(systems.REPORTED_STATS)}
     return StepResult(stance, failure, q_minus, dq_minus, section_coordinates(q_minus, dq_minus), t_end,
                       step_length=impact.step_length, impact=_impact_result(impact, stance),
                       trajectory=trajectory, effort=effort, rhs_evaluations=n_rhs, **figures)
 
 
 def simulate_step(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus: NDArray,
-                  beta: NDArray | None = None, mode: str = "hzd",
-                  options: StepOptions | None = None) -> StepResult[str | None]:
+                  beta: NDArray | None = None, mode: str = "hzd", options: StepOptions | None = None,
+                  controller: BipedModel | None = None) -> StepResult[str | None]:
     """One step of one robot from its post-impact state (8,), (8,). See :func:`simulate_steps`."""
     q_plus = np.asarray(q_plus, dtype=float)
     dq_plus = np.asarray(dq_plus, dtype=float)
@@ -465,7 +491,7 @@ def simulate_step(model: BipedModel, phase: PhaseSpec, q_plus: NDArray, dq_plus:
     if beta is not None and np.shape(beta) != (N_U,):
         raise ValueError(f"beta must have shape (6,), found {np.shape(beta)}")
     r = simulate_steps(model, phase, q_plus[None], dq_plus[None], None if beta is None else np.asarray(beta)[None],
-                       mode, options)
+                       mode, options, controller=controller)
     return _first(r)
 
 

@@ -26,6 +26,7 @@ integrator and one step kernel serve both systems.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any, NamedTuple, TypeAlias
 
 import numpy as np
@@ -91,19 +92,20 @@ LIMITS = ("mu", "min_normal_force", "fall_height", "guard_fraction", "torque_lim
 # Running figures of one robot's step (and the previous point's swing foot, for the samples
 # in between).
 STATS = ("max_friction_ratio", "min_normal_force", "min_clearance", "mid_clearance", "min_lateral_gap",
-         "min_dtheta", "peak_torque", "min_decoupling_sigma", "monitor_decoupling_sigma",
-         "prev_z_sw", "prev_dz_sw", "prev_s")
-(S_RATIO, S_NORMAL, S_CLEARANCE, S_MID, S_GAP, S_DTHETA, S_TORQUE, S_SIGMA, S_MONITOR,
+         "min_dtheta", "peak_torque", "min_decoupling_sigma", "monitor_decoupling_sigma", "peak_output_error",
+         "peak_output_rate_error", "prev_z_sw", "prev_dz_sw", "prev_s")
+(S_RATIO, S_NORMAL, S_CLEARANCE, S_MID, S_GAP, S_DTHETA, S_TORQUE, S_SIGMA, S_MONITOR, S_Y, S_DY,
  S_PREV_Z, S_PREV_DZ, S_PREV_S) = range(len(STATS))
-_STATS_START = np.array([0.0, np.inf, np.inf, np.nan, np.inf, np.inf, 0.0, np.inf, np.inf, 0.0, 0.0, 0.0])
+REPORTED_STATS = STATS[:S_PREV_Z]  # the step's figures (StepResult); the rest is the previous point's
+_STATS_START = np.array([0.0, np.inf, np.inf, np.nan, np.inf, np.inf, 0.0, np.inf, np.inf, 0.0, 0.0, 0.0, 0.0, 0.0])
 
 # The witnesses of one point.
 WITNESS = (tuple(f"q{i + 1}" for i in range(N_Q)) + tuple(f"dq{i + 1}" for i in range(N_Q))
            + tuple(f"ddq{i + 1}" for i in range(N_Q)) + tuple(f"u{i + 3}" for i in range(N_U))
            + ("grf_x", "grf_y", "grf_z", "z_sw", "dz_sw", "foot_y", "hip_z", "sigma", "monitor_sigma",
-              "dtheta", "s"))
+              "dtheta", "s", "output_error", "output_rate_error"))
 W_Q, W_DQ, W_DDQ, W_U, W_GRF = 0, 8, 16, 24, 30
-W_Z, W_DZ, W_FOOT_Y, W_HIP_Z, W_SIGMA, W_MONITOR, W_DTHETA, W_S = range(33, 41)
+W_Z, W_DZ, W_FOOT_Y, W_HIP_Z, W_SIGMA, W_MONITOR, W_DTHETA, W_S, W_Y, W_DY = range(33, 43)
 
 
 class PhaseParams(NamedTuple):
@@ -130,6 +132,8 @@ class PhaseParams(NamedTuple):
     limits: NDArray  # (len(LIMITS),)
     stats: NDArray  # (len(STATS),) written
     functions: NDArray  # (len(FUNCTIONS),) int64: the addresses of the system's native kernels
+    controller_k: NDArray  # constants of _generated.mass_rows of the inner loop's model (full order)
+    own_model: bool  # the inner loop's model is the plant's (controller_k unused): Eq. 16 exactly
     # work memory (contents do not outlive a call), so that the kernels allocate nothing:
     R: NDArray  # (15, 9) mass rows [sqrt(m) J | sqrt(m) (Jdot dq + g e_z)]
     R_flat: NDArray  # (135,) the same memory, as the generated kernels write it
@@ -150,20 +154,23 @@ class PhaseParams(NamedTuple):
     x: NDArray  # (16,) an interpolated state, or a right-hand side's value
     work: NDArray  # (8, 8) linear-algebra scratch
     square: NDArray  # (6, 6) the decoupling matrix's scratch
+    R_controller: NDArray  # (15, 9) the inner loop's model's mass rows (full order, not own_model)
+    R_controller_flat: NDArray  # (135,) the same memory, flat
+    X_plant: NDArray  # (8, 7) the plant's D^-1 [B | H] (full order, not own_model)
 
 
 # The work memory of one robot, in the order of PhaseParams: one row of a batch array, cut
 # into the views below (R and R_flat share their memory).
 WORK_SHAPES = ((N_ROWS, N_COLS), (N_Q, 3), (N_ROWS, 3), (2, 3), (3, N_U), (N_Q,), (N_Q,), (N_Q, N_U + 1),
                (N_U, N_U + 1), (N_U,), (N_Q,), (N_ROWS,), (3 * N_POINTS * (1 + N_Q),), (N_U,), (len(WITNESS),),
-               (2 * N_Q,), (N_Q, N_Q), (N_U, N_U))
+               (2 * N_Q,), (N_Q, N_Q), (N_U, N_U), (N_ROWS, N_COLS), (N_Q, N_U + 1))
 N_WORK = sum(int(np.prod(shape)) for shape in WORK_SHAPES)
 
 # The numba type of a PhaseParams, and of the pointer the kernels take (``p``).
 PHASE_PARAMS = named_tuple(PhaseParams, I8, f8(1), f8(2), f8(2), f8(1), f8(2), f8(1), f8(2), f8(1), BOOL, f8(1),
-                           f8(2), BOOL, f8(1), f8(1), f8(1), f8(1), f8(1), i8(1),
+                           f8(2), BOOL, f8(1), f8(1), f8(1), f8(1), f8(1), i8(1), f8(1), BOOL,
                            *(f8(len(shape)) for shape in WORK_SHAPES[:1]), f8(1),
-                           *(f8(len(shape)) for shape in WORK_SHAPES[1:]))
+                           *(f8(len(shape)) for shape in WORK_SHAPES[1:-2]), f8(2), f8(1), f8(2))
 PARAMS = reference(PHASE_PARAMS)
 
 # The system's native kernels (compiled once each, called through PhaseParams.functions).
@@ -191,7 +198,7 @@ _OFFSETS = tuple(int(o) for o in np.cumsum([0] + [int(np.prod(shape)) for shape 
 def phase_params(mode: int, robot: _Array, bezier: _Array, hc: _Array, N: _Array, M13: _Array, roll_breaks: _Array,
                  roll_coeffs: _Array, roll_ends: _Array, uses_roll: bool, monitor_N: _Array, monitor_M13: _Array,
                  has_monitor: bool, mass_k: _Array, points_k: _Array, sqrt_m: _Array, limits: _Array, stats: _Array,
-                 functions: NDArray[np.int64], work: _Array) -> PhaseParams:
+                 functions: NDArray[np.int64], controller_k: _Array, own_model: bool, work: _Array) -> PhaseParams:
     """PhaseParams of one robot, its work memory cut from ``work`` (at least N_WORK, C-contiguous)
     in the order of WORK_SHAPES. The arguments are borrowed (see ``_jit.borrow``): they must
     outlive the PhaseParams, as the rows of a kernel's batch arguments do; the kernels take it
@@ -200,13 +207,15 @@ def phase_params(mode: int, robot: _Array, bezier: _Array, hc: _Array, N: _Array
     return PhaseParams(mode, borrow(robot), borrow(bezier), borrow(hc), borrow(N), borrow(M13), borrow(roll_breaks),
                        borrow(roll_coeffs), borrow(roll_ends), uses_roll, borrow(monitor_N), borrow(monitor_M13),
                        has_monitor, borrow(mass_k), borrow(points_k), borrow(sqrt_m), borrow(limits), borrow(stats),
-                       borrow(functions), view(work, o[0], shape[0]), view(work, 0, (N_ROWS * N_COLS,)),
+                       borrow(functions), borrow(controller_k), own_model,
+                       view(work, o[0], shape[0]), view(work, 0, (N_ROWS * N_COLS,)),
                        view(work, o[1], shape[1]), view(work, o[2], shape[2]), view(work, o[3], shape[3]),
                        view(work, o[4], shape[4]), view(work, o[5], shape[5]), view(work, o[6], shape[6]),
                        view(work, o[7], shape[7]), view(work, o[8], shape[8]), view(work, o[9], shape[9]),
                        view(work, o[10], shape[10]), view(work, o[11], shape[11]), view(work, o[12], shape[12]),
                        view(work, o[13], shape[13]), view(work, o[14], shape[14]), view(work, o[15], shape[15]),
-                       view(work, o[16], shape[16]), view(work, o[17], shape[17]))
+                       view(work, o[16], shape[16]), view(work, o[17], shape[17]), view(work, o[18], shape[18]),
+                       view(work, o[18], (N_ROWS * N_COLS,)), view(work, o[19], shape[19]))
 
 
 def initial_stats(n: int) -> NDArray:
@@ -331,27 +340,40 @@ def zero_dynamics_rhs(x: _Array, params: Any, f: _Array) -> tuple[int, float]:
 
 
 @jit(inline=True)
-def _full_order(x: _Array, f: _Array, robot: _Array, bezier: _Array, hc: _Array, N: _Array, roll_breaks: _Array,
-                roll_coeffs: _Array, roll_ends: _Array, uses_roll: bool, mass_k: _Array, kp_eps2: float, kd_eps: float,
-                R: _Array, R_flat: _Array, phi3: _Array, q: _Array, dq: _Array, X: _Array, JX: _Array, u: _Array,
-                ddq: _Array, work: _Array) -> bool:
-    """f = d/dt [q, dq] under Eq. (25), with u, X = D^-1 [B | H], JX; False if singular."""
-    _split_state(x, q, dq)
-    phi_rows(phase_variable(q), robot, bezier, hc, N, roll_breaks, roll_coeffs, roll_ends, uses_roll, phi3)
-    kin.mass_rows(q, dq, mass_k, R_flat)
-    if not control_law(R, q, dq, phi3, N, kp_eps2, kd_eps, X, JX, u, ddq, work):
+def _plant_accelerations(R: _Array, u: _Array, X_plant: _Array, ddq: _Array, work: _Array) -> bool:
+    """ddq = D^-1 (B u - H) of Eq. (3) from the plant's mass rows R; False if D is singular."""
+    if not mass_matrix_solve(R, X_plant, work):
         return False
     for i in range(N_Q):
-        f[i] = dq[i]
-        f[N_Q + i] = ddq[i]
+        s = -X_plant[i, N_U]
+        for c in range(N_U):
+            s += X_plant[i, c] * u[c]
+        ddq[i] = s
     return True
 
 
 @jit(inline=True)
 def _full_order_terms(x: _Array, p: PhaseParams, f: _Array) -> bool:
-    return _full_order(x, f, p.robot, p.bezier, p.hc, p.N, p.roll_breaks, p.roll_coeffs, p.roll_ends, p.uses_roll,
-                       p.mass_k, p.limits[KP_EPS2], p.limits[KD_EPS], p.R, p.R_flat, p.phi3, p.q, p.dq, p.X, p.JX,
-                       p.u, p.ddq, p.work)
+    """f = d/dt [q, dq] under Eq. (25): u from the inner loop's model (X = D^-1 [B | H] and JX
+    of that model), ddq from the plant's own (Eq. 3); False if singular."""
+    q, dq, phi3 = p.q, p.dq, p.phi3
+    _split_state(x, q, dq)
+    _phi(phase_variable(q), p, phi3)
+    kin.mass_rows(q, dq, p.mass_k, p.R_flat)  # the plant's
+    kp_eps2, kd_eps = p.limits[KP_EPS2], p.limits[KD_EPS]
+    if p.own_model:  # the plant's model in the inner loop: its ddq is the plant's
+        if not control_law(p.R, q, dq, phi3, p.N, kp_eps2, kd_eps, p.X, p.JX, p.u, p.ddq, p.work):
+            return False
+    else:
+        kin.mass_rows(q, dq, p.controller_k, p.R_controller_flat)
+        if not control_law(p.R_controller, q, dq, phi3, p.N, kp_eps2, kd_eps, p.X, p.JX, p.u, p.ddq, p.work):
+            return False
+        if not _plant_accelerations(p.R, p.u, p.X_plant, p.ddq, p.work):
+            return False
+    for i in range(N_Q):
+        f[i] = dq[i]
+        f[N_Q + i] = p.ddq[i]
+    return True
 
 
 @jit(signature=RHS_SIGNATURE, native=True, cost=3.9, group="mass_rows")
@@ -454,6 +476,7 @@ def _zero_dynamics_witnesses(f: _Array, p: PhaseParams, w: _Array) -> bool:
     """From the zero dynamics' last evaluation (f at the point): ddq = Y [ddxi; 1], D^-1 [B | H]
     only when a decoupling matrix is watched."""
     Y = p.Y
+    w[W_Y], w[W_DY] = 0.0, 0.0  # on the manifold
     _put(w, W_U, p.u)
     for i in range(N_Q):
         w[W_DDQ + i] = Y[i, 0] * f[2] + Y[i, 1] * f[3] + Y[i, 2]
@@ -470,6 +493,22 @@ def _zero_dynamics_witnesses(f: _Array, p: PhaseParams, w: _Array) -> bool:
 
 
 @jit(inline=True)
+def _output_errors(p: PhaseParams, w: _Array) -> None:
+    """The largest |y| and |dy/dt| of the outputs y = M13 (q_a + N q2 - phi(theta)) (Eq. 12):
+    zero on the zero dynamics' manifold, the inner loop's tracking error in full order."""
+    q, dq, phi3, N, M13 = p.q, p.dq, p.phi3, p.N, p.M13
+    dtheta = phase_variable(dq)
+    y_peak, dy_peak = 0.0, 0.0
+    for i in range(N_U):
+        y, dy = 0.0, 0.0
+        for k in range(N_U):
+            y += M13[i, k] * (q[2 + k] + N[k] * q[1] - phi3[0, k])
+            dy += M13[i, k] * (dq[2 + k] + N[k] * dq[1] - phi3[1, k] * dtheta)
+        y_peak, dy_peak = max(y_peak, abs(y)), max(dy_peak, abs(dy))
+    w[W_Y], w[W_DY] = y_peak, dy_peak
+
+
+@jit(inline=True)
 def _full_order_witnesses(p: PhaseParams, w: _Array) -> bool:
     """From the full order's last evaluation: the inner loop left u, ddq, X and JX."""
     R, ddq, acc = p.R, p.ddq, p.acc
@@ -483,6 +522,7 @@ def _full_order_witnesses(p: PhaseParams, w: _Array) -> bool:
     _grf(p.sqrt_m, acc, w)
     w[W_SIGMA] = _decoupling_witness(p)
     _monitor(p, w)
+    _output_errors(p, w)
     return True
 
 
@@ -563,6 +603,7 @@ def _update_stats(p: PhaseParams, w: _Array, fn: float, ratio: float) -> None:
     if w[W_MONITOR] < st[S_MONITOR]:
         st[S_MONITOR] = w[W_MONITOR]
     st[S_DTHETA] = min(st[S_DTHETA], w[W_DTHETA])
+    st[S_Y], st[S_DY] = max(st[S_Y], w[W_Y]), max(st[S_DY], w[W_DY])
     st[S_GAP] = min(st[S_GAP], p.limits[SIDE] * w[W_FOOT_Y])
     if 0.1 <= w[W_S] <= 0.9:
         st[S_CLEARANCE] = min(st[S_CLEARANCE], w[W_Z])
@@ -694,7 +735,8 @@ integrate_step = make_event_integrator(rhs, event, accept, limit_step, "walking_
 
 def native_functions(mode: int) -> NDArray[np.int64]:
     """PhaseParams.functions of a mode (HZD or FULL): its kernels' addresses, in FUNCTIONS' order."""
-    kernels = {"rhs": zero_dynamics_rhs if mode == HZD else full_order_rhs, "guard": guard, "accept": accept_point,
-               "witnesses": evaluated_witnesses, "configuration": configuration, "integrate": integrate_step,
-               "impact": impact_one}
+    kernels: dict[str, Callable[..., Any]] = {
+        "rhs": zero_dynamics_rhs if mode == HZD else full_order_rhs, "guard": guard, "accept": accept_point,
+        "witnesses": evaluated_witnesses, "configuration": configuration, "integrate": integrate_step,
+        "impact": impact_one}
     return np.array([native_address(kernels[name]) for name in FUNCTIONS], dtype=np.int64)
