@@ -38,7 +38,7 @@ from asym_biped_env.hybrid.section import pre_impact_state
 from asym_biped_env.hybrid.step import simulate_steps
 from asym_biped_env.model.biped import BipedModel
 from asym_biped_env.params import BipedParams
-from training.robots import MISMATCHES
+from training.robots import MISMATCHES, SUITE_MISMATCHES
 
 
 def _candidate_betas(rng: np.random.Generator, n_states: int, branch: int, beta_max: float) -> np.ndarray:
@@ -115,7 +115,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--beam", type=int, default=64, help="states kept per stage (default 64)")
     parser.add_argument("--branch", type=int, default=64, help="betas tried per kept state (default 64)")
     parser.add_argument("--steps", type=int, default=12, help="walking steps searched (default 12)")
-    parser.add_argument("--mismatch", nargs="*", default=list(MISMATCHES), choices=list(MISMATCHES))
+    parser.add_argument("--mismatch", nargs="*", default=list(SUITE_MISMATCHES), choices=list(MISMATCHES))
     parser.add_argument("--first-step", type=int, default=0, metavar="N",
                         help="also draw N betas and count those valid for the first step of the gait's robot, "
                              "of the mismatched one, and of both (default 0: not done)")

@@ -26,7 +26,7 @@ def test_robot_fields_are_the_fields_each_mismatch_changes():
     assert robot_fields(GAIT_ROBOT) == {}
     assert robot_fields("torso_mass-20%") == {"m3": pytest.approx(0.8 * gait_robot.m3)}
     assert sorted(robot_fields("leg_lengths+5%")) == ["L1", "L2", "L4", "L5"]
-    with pytest.raises(ValueError, match=r"unknown robot 'torso'; expected 'gait' or one of \['leg_lengths"):
+    with pytest.raises(ValueError, match=r"unknown robot 'torso'; expected 'gait' or one of \[.*'leg_lengths\+5%'"):
         robot_fields("torso")
     assert set(MISMATCHES) >= {"torso_mass-20%", "leg_lengths-5%"}
 

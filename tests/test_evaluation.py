@@ -15,12 +15,15 @@ import sys
 import numpy as np
 import pytest
 
+from asym_biped_env import load_gait
+from training import robots
 from training.evaluation import (
     BASIN_SCALES,
     CONVERGENCE_THRESHOLD,
     LOW_FRICTION,
     MISMATCHES,
     Condition,
+    condition_env_kwargs,
     evaluate_main,
     format_table,
     method_groups,
@@ -39,13 +42,29 @@ def test_suites_cover_the_scales_mismatches_and_the_full_order():
     for outputs in ("heuristic", "actuated"):
         mine = [c for c in full if c.outputs == outputs]
         assert sorted(c.scale for c in mine if c.group in ("paper", "basin")) == [0.1, 0.3, 1, 2, 3, 5, 10, 20]
-        assert {c.mismatch for c in mine if c.group == "mismatch"} == set(MISMATCHES)
+        assert {c.mismatch for c in mine if c.group == "mismatch"} == set(robots.SUITE_MISMATCHES)
         assert [c.mode for c in mine if c.group == "full_order"] == ["full"]
         assert [c.friction for c in mine if c.group == "friction"] == [LOW_FRICTION]
     assert len({c.name for c in full}) == len(full)
+    model_error = suite_conditions("model_error")
+    assert {c.name for c in model_error} <= {c.name for c in full}
+    for mode in ("hzd", "full"):  # each robot and each param_noise level, in both modes, at 1x
+        mine = [c for c in model_error if c.mode == mode]
+        assert {c.mismatch for c in mine if c.mismatch} == set(robots.MODEL_ERRORS)
+        assert [c.param_noise for c in mine if c.param_noise is not None] == [0.01, 0.02, 0.05]
+        assert all(c.scale == 1.0 and c.outputs == "heuristic" for c in mine)
+    assert Condition("model_error", param_noise=0.02, mode="full").name == "heuristic/x1/param_noise0.02/full"
     assert Condition("friction", "actuated", 1.0, friction=0.4).name == "actuated/x1/mu0.4"
     with pytest.raises(ValueError, match="suite must be one of"):
         suite_conditions("huge")
+
+
+def test_a_model_error_condition_sets_the_plant_the_noise_and_the_mode():
+    kw = condition_env_kwargs(Condition("model_error", param_noise=0.02, mode="full"))
+    assert kw["param_noise"] == 0.02 and kw["mode"] == "full" and "plant_params" not in kw
+    kw = condition_env_kwargs(Condition("model_error", mismatch="L4-1%", mode="full"))
+    assert kw["mode"] == "full" and kw["plant_params"].L4 == pytest.approx(0.99 * load_gait().params.L4)
+    assert "param_noise" not in kw
 
 
 def test_mismatch_parameters_are_the_stated_ones():
@@ -59,6 +78,15 @@ def test_mismatch_parameters_are_the_stated_ones():
         assert getattr(MISMATCHES["leg_lengths-5%"](p), k) == pytest.approx(0.95 * getattr(p, k))
     s = MISMATCHES["swapped_asymmetry"](p)
     assert (s.L1, s.m1, s.L5, s.m5) == (p.L5, p.m5, p.L1, p.m1)
+    from dataclasses import asdict
+
+    small = {"torso_mass+5%": ("m3", 1.05), "torso_mass-5%": ("m3", 0.95)}
+    small.update({f"{k}{sign}1%": (k, 1.0 + 0.01 * (1 if sign == "+" else -1)) for k in ("L1", "L2", "L4", "L5")
+                  for sign in "+-"})
+    assert set(small) == set(robots.SMALL_ERRORS)
+    for name, (field, factor) in small.items():  # that one field, nothing else
+        changed = {k: v for k, v in asdict(MISMATCHES[name](p)).items() if v != asdict(p)[k]}
+        assert changed == {field: pytest.approx(factor * getattr(p, field))}, name
 
 
 def test_parse_env_kwargs():
@@ -380,4 +408,4 @@ def test_the_robots_are_named_once():
     assert distill.GAIT_ROBOT is robots.GAIT_ROBOT and distill.robot_fields is robots.robot_fields
     assert robots.LIGHTER == (robots.LIGHTER_TORSO, robots.SHORTER_LEGS)
     assert robots.HEAVIER == (robots.HEAVIER_TORSO, robots.LONGER_LEGS)
-    assert set(MISMATCHES) == {*robots.LIGHTER, *robots.HEAVIER, robots.SWAPPED_ASYMMETRY}
+    assert set(MISMATCHES) == {*robots.LIGHTER, *robots.HEAVIER, robots.SWAPPED_ASYMMETRY, *robots.SMALL_ERRORS}

@@ -323,19 +323,21 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 def add_evaluate_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Register ``asym-biped evaluate``."""
     from training.agents import SHIPPED
+    from training.conditions import SUITES
 
     p = subparsers.add_parser(
         "evaluate", help="the reference policy vs beta = 0 (and SB3 agents) on the same seeds",
         description="Run the event-based reference policy, beta = 0 and each --agent on the same seeded "
         "episodes. Without --suite: the paper's perturbation. --suite quick: the basin sweep x1..x20; "
-        "--suite full: also model mismatch, full-order mode and both output sets. Writes results.json, "
+        "--suite model_error: param_noise 0.01/0.02/0.05, each leg segment +-1 %, torso mass +-5 % and +-20 %, "
+        "in both modes; --suite full: also model mismatch, full-order mode and both output sets. Writes results.json, "
         "results.md and plots to --out.")
     p.add_argument("--agent", nargs="+", action="extend", default=[], metavar="PATH",
                    help="SB3 model.zip or run directory, optionally prefixed by the algorithm (ppo:PATH), or "
                    "a shipped agent: " + ", ".join(f"pretrained:{name}" for name in SHIPPED))
-    p.add_argument("--suite", choices=("paper", "quick", "full"), default=None,
-                   help="paper (the default): the paper's perturbation only; quick: basin sweep; full: the whole "
-                   "suite")
+    p.add_argument("--suite", choices=SUITES, default=None,
+                   help="paper (the default): the paper's perturbation only; quick: basin sweep; model_error: model "
+                   "error in both modes; full: the whole suite")
     p.add_argument("--out", default="results", help="output directory (default ./results)")
     p.add_argument("--episodes", type=_positive_int, default=None, help="seeded episodes per condition (default 20)")
     p.add_argument("--seed", type=int, default=0, help="first seed; episode i uses seed + i (default 0)")

@@ -15,7 +15,8 @@ from dataclasses import asdict, replace
 from asym_biped_env.params import BipedParams
 
 __all__ = ["GAIT_ROBOT", "HEAVIER_TORSO", "LIGHTER_TORSO", "LONGER_LEGS", "SHORTER_LEGS", "SWAPPED_ASYMMETRY",
-           "MISMATCHES", "ROBOTS", "LIGHTER", "HEAVIER", "robot_params", "robot_fields"]
+           "LEG_SEGMENTS", "MISMATCHES", "SMALL_ERRORS", "SUITE_MISMATCHES", "MODEL_ERRORS", "ROBOTS", "LIGHTER",
+           "HEAVIER", "robot_params", "robot_fields"]
 
 GAIT_ROBOT = "gait"  # the gait's own robot
 HEAVIER_TORSO = "torso_mass+20%"
@@ -23,6 +24,7 @@ LIGHTER_TORSO = "torso_mass-20%"
 LONGER_LEGS = "leg_lengths+5%"
 SHORTER_LEGS = "leg_lengths-5%"
 SWAPPED_ASYMMETRY = "swapped_asymmetry"  # the left and right legs swapped
+LEG_SEGMENTS = ("L1", "L2", "L4", "L5")  # stance shin, stance thigh, swing thigh, swing shin (L3: the torso)
 
 
 def _legs(p: BipedParams, factor: float) -> BipedParams:
@@ -30,14 +32,28 @@ def _legs(p: BipedParams, factor: float) -> BipedParams:
     return replace(p, L1=factor * p.L1, L2=factor * p.L2, L4=factor * p.L4, L5=factor * p.L5)
 
 
+def _scaled(field: str, factor: float) -> Callable[[BipedParams], BipedParams]:
+    return lambda p: replace(p, **{field: factor * getattr(p, field)})
+
+
 # name -> the mismatched robot, a function of the gait's BipedParams
 MISMATCHES: dict[str, Callable[[BipedParams], BipedParams]] = {
-    HEAVIER_TORSO: lambda p: replace(p, m3=1.2 * p.m3),
-    LIGHTER_TORSO: lambda p: replace(p, m3=0.8 * p.m3),
+    HEAVIER_TORSO: _scaled("m3", 1.2),
+    LIGHTER_TORSO: _scaled("m3", 0.8),
     LONGER_LEGS: lambda p: _legs(p, 1.05),
     SHORTER_LEGS: lambda p: _legs(p, 0.95),
     SWAPPED_ASYMMETRY: lambda p: p.mirrored(),
 }
+# Small model errors (the model-error suite): the torso mass +-5 %, each leg segment +-1 %.
+SMALL_ERRORS: dict[str, Callable[[BipedParams], BipedParams]] = {
+    "torso_mass+5%": _scaled("m3", 1.05),
+    "torso_mass-5%": _scaled("m3", 0.95),
+    **{f"{segment}{sign}1%": _scaled(segment, 1.0 + 0.01 * (1 if sign == "+" else -1))
+       for segment in LEG_SEGMENTS for sign in "+-"},
+}
+MISMATCHES.update(SMALL_ERRORS)
+SUITE_MISMATCHES = (HEAVIER_TORSO, LIGHTER_TORSO, LONGER_LEGS, SHORTER_LEGS, SWAPPED_ASYMMETRY)  # the full suite's
+MODEL_ERRORS = (*SMALL_ERRORS, HEAVIER_TORSO, LIGHTER_TORSO)  # the model-error suite's robots
 ROBOTS = (GAIT_ROBOT, *MISMATCHES)  # every robot with a name
 LIGHTER = (LIGHTER_TORSO, SHORTER_LEGS)
 HEAVIER = (HEAVIER_TORSO, LONGER_LEGS)
