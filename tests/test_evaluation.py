@@ -59,6 +59,28 @@ def test_suites_cover_the_scales_mismatches_and_the_full_order():
         suite_conditions("huge")
 
 
+def test_the_model_error_table_pools_the_leg_segments_per_mode():
+    from training.report import format_model_error_table
+
+    def cond(name, mode, mismatch=None, noise=None, wins=0):
+        steps = [50] * wins + [3] * (10 - wins)
+        result = {"steps": steps, "success_rate": wins / 10}
+        return {"name": name, "group": "model_error", "mode": mode, "mismatch": mismatch, "param_noise": noise,
+                "results": {"reference": result}}
+
+    conditions = [cond("a", "hzd", noise=0.01, wins=7), cond("b", "hzd", "torso_mass-5%", wins=5),
+                  cond("c", "hzd", "L1+1%", wins=2), cond("d", "hzd", "L4-1%", wins=4),
+                  cond("e", "full", "L2-1%", wins=0), cond("f", "paper")]
+    conditions[-1]["group"] = "paper"
+    lines = format_model_error_table({"conditions": conditions}, {"reference": ["reference"]})
+    rows = [line for line in lines if line.startswith("| ") and "---" not in line][1:]
+    assert rows[0].startswith("| param_noise 0.01 | hzd | 70 % [")
+    assert rows[1].startswith("| torso_mass-5% | hzd | 50 % [")
+    assert rows[2].startswith("| each leg segment ±1 % (2 robots pooled) | hzd | 30 % [")  # 6 of 20
+    assert rows[3].startswith("| each leg segment ±1 % (1 robots pooled) | full | 0 % [0, ")
+    assert len(rows) == 4
+
+
 def test_a_model_error_condition_sets_the_plant_the_noise_and_the_mode():
     kw = condition_env_kwargs(Condition("model_error", param_noise=0.02, mode="full"))
     assert kw["param_noise"] == 0.02 and kw["mode"] == "full" and "plant_params" not in kw

@@ -20,8 +20,8 @@ from training.conditions import Condition
 from training.rollout import jsonable, run_suite
 from training.statistics import aggregate, wilson_interval
 
-__all__ = ["method_groups", "add_aggregates", "format_table", "format_pooled_table", "short_table", "write_plots",
-           "write_results", "evaluate_main"]
+__all__ = ["method_groups", "add_aggregates", "format_table", "format_pooled_table", "format_model_error_table",
+           "short_table", "write_plots", "write_results", "evaluate_main"]
 
 
 def method_groups(results: dict) -> dict[str, list[str]]:
@@ -68,6 +68,8 @@ def format_table(results: dict) -> str:
     groups = method_groups(results)
     if any(len(members) > 1 for members in groups.values()):
         lines += ["", *format_pooled_table(results, groups)]
+    if any(c["group"] == "model_error" for c in results["conditions"]):
+        lines += ["", *format_model_error_table(results, groups)]
     if results.get("aggregates"):
         lines += ["", ("Over all conditions (rliable; score = share of the steps walked per episode; 95 % "
                        "stratified-bootstrap intervals):"), "",
@@ -78,12 +80,50 @@ def format_table(results: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _pooled_success(condition: dict, members: list[str]) -> tuple[float, float, float]:
-    """(rate, Wilson low, Wilson high) of the episodes of ``members`` pooled."""
-    runs = [condition["results"][m] for m in members]
+def _pooled_success(condition: dict | list[dict], members: list[str]) -> tuple[float, float, float]:
+    """(rate, Wilson low, Wilson high) of the episodes of ``members`` pooled (over several
+    conditions when given a list)."""
+    runs = [c["results"][m] for c in (condition if isinstance(condition, list) else [condition]) for m in members]
     n = sum(len(r["steps"]) for r in runs)
     wins = sum(round(r["success_rate"] * len(r["steps"])) for r in runs)
     return (wins / n, *wilson_interval(wins, n))
+
+
+def _percent(share: float) -> str:
+    """A share in percent: whole numbers, one decimal below 1 % (a pooled interval's bound)."""
+    return f"{100 * share:.1f}" if 0 < share < 0.01 else f"{100 * share:.0f}"
+
+
+def _model_error_rows(conditions: list[dict]) -> list[tuple[str, list[dict]]]:
+    """The model-error table's rows of one mode: each param_noise level, each named robot, and
+    the leg segments' +-1 % robots pooled into one row."""
+    rows: list[tuple[str, list[dict]]] = []
+    segments = [c for c in conditions if c["mismatch"] and c["mismatch"][:2] in ("L1", "L2", "L4", "L5")]
+    for c in conditions:
+        if c["param_noise"] is not None:
+            rows.append((f"param_noise {c['param_noise']:g}", [c]))
+        elif c not in segments:
+            rows.append((c["mismatch"], [c]))
+    if segments:
+        rows.append((f"each leg segment ±1 % ({len(segments)} robots pooled)", segments))
+    return rows
+
+
+def format_model_error_table(results: dict, groups: dict[str, list[str]]) -> list[str]:
+    """Markdown lines: success under each model error at 1x, per mode and method, with the
+    pooled episodes' 95 % Wilson interval."""
+    names = list(groups)
+    lines = [("Model error at 1x (in full order the inner loop runs on the gait's model; 95 % Wilson "
+              "interval):"), "", "| model error | mode | " + " | ".join(names) + " |", "|---" * (len(names) + 2) + "|"]
+    for mode in ("hzd", "full"):
+        mine = [c for c in results["conditions"] if c["group"] == "model_error" and c["mode"] == mode]
+        for label, conds in _model_error_rows(mine):
+            cells = []
+            for g in names:
+                rate, low, high = _pooled_success(conds, groups[g])
+                cells.append(f"{_percent(rate)} % [{_percent(low)}, {_percent(high)}]")
+            lines.append(f"| {label} | {mode} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def format_pooled_table(results: dict, groups: dict[str, list[str]]) -> list[str]:

@@ -238,7 +238,7 @@ def run_suite(suite: str = "paper", agents: tuple | list = (), episodes: int = 2
                             record if cond.group == "paper" else 0, cache)
         results["conditions"].append({"name": cond.name, "group": cond.group, "outputs": cond.outputs,
                                       "scale": cond.scale, "mismatch": cond.mismatch, "friction": cond.friction,
-                                      "mode": cond.mode, "results": res})
+                                      "param_noise": cond.param_noise, "mode": cond.mode, "results": res})
     for ref in cache.values():
         results["methods"]["reference"].setdefault("designs", []).append(jsonable(ref.summary()))
     results["wall_time"] = time.perf_counter() - t0
