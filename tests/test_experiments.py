@@ -201,3 +201,26 @@ def test_branched_walkers_step_like_the_robots_they_copy(env_kwargs, observe_imp
     np.testing.assert_allclose(child.z_prev[:2], parent.z_prev[[2, 0]], rtol=0, atol=5e-6)
     np.testing.assert_allclose(child.observation()[:2], parent.observation()[[2, 0]], rtol=0, atol=1e-4)
     assert np.abs(child.z_prev[2] - child.z_prev[1]).max() > 1e-6  # the same robot, another beta
+
+
+def test_own_orbit_finds_the_nominal_fixed_point_on_the_gaits_robot_and_a_fixed_point_of_another():
+    """The gait's robot: its own orbit is the gait's (beta = 0, z* itself). A 5 % heavier torso:
+    the point found is a fixed point of that robot's return map."""
+    from dataclasses import replace
+
+    from asym_biped_env import load_gait
+    from asym_biped_env.model import Stance
+
+    study = _experiment("own_orbit")
+    gait = load_gait()
+    orbit = study.own_orbit(gait, gait.params, stages=1)
+    assert orbit["converged"]
+    np.testing.assert_allclose(orbit["z2"], gait.z_star(Stance.RIGHT), atol=1e-9)  # no step needed
+    assert max(np.max(np.abs(orbit["beta1"])), np.max(np.abs(orbit["beta2"]))) == 0.0
+    heavier = replace(gait.params, m3=1.05 * gait.params.m3)
+    orbit = study.own_orbit(gait, heavier, stages=2)
+    assert orbit["converged"]
+    x = np.concatenate([orbit["z2"], orbit["beta1"], orbit["beta2"]])
+    residual = study._residual(replace(gait, params=heavier), x)
+    assert np.max(np.abs(residual)) < study.RESIDUAL_TOLERANCE  # boxes
+    assert 0 < max(np.max(np.abs(orbit["beta1"])), np.max(np.abs(orbit["beta2"]))) < 0.01  # rad

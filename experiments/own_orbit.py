@@ -1,0 +1,199 @@
+"""Study: would a reference that knew the robot walk it? (issue 24, a bound for part 2)
+
+A robot whose legs or torso differ a little from the gait's has its own periodic orbits under
+the gait's constraints, with a constant beta_v per phase: the fixed points of its return map
+``P(z_2) = P_2(P_1(z_2, beta_1), beta_2)`` (Eq. 20 / 27, the zero dynamics of that robot). This
+study finds, for each robot, the fixed point nearest to the nominal one (Gauss-Newton with the
+least change, in units of the paper's box and of 0.05 rad of beta), linearises the robot's own
+phase maps there, designs the periodic LQR of the reference (``event_design``) around it, and
+walks the robot from the paper's box with ``beta_v = beta_v* - K_v (z_{v-1} - z_{v-1}*)``.
+
+That controller knows the plant, which no deployed controller does: its success is what an
+identification of the robot (say from the impact's joint rates) followed by a design scheduled
+on the identified robot could reach at best.
+
+    python experiments/own_orbit.py [--robots NAME ...] [--episodes N] [--json OUT]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Sequence
+from dataclasses import asdict, replace
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import NDArray
+
+import asym_biped_env  # noqa: F401  (registers AsymBiped-v0)
+from asym_biped_env import load_gait
+from asym_biped_env.constraints.gait import Gait
+from asym_biped_env.envs.config import action_of_beta
+from asym_biped_env.event_design import lqr_weights, periodic_lqr
+from asym_biped_env.model import Stance
+from asym_biped_env.params import BipedParams
+from asym_biped_env.poincare import phase_map
+from asym_biped_env.published import PAPER_PERTURBATION
+from training.robots import MODEL_ERRORS, robot_params
+
+Z_UNIT = np.asarray(PAPER_PERTURBATION, dtype=float)  # rad, rad/s, rad/s
+BETA_UNIT = 0.05  # rad
+LQR_BETA_WEIGHT = 0.01
+# boxes: 1e-7 rad on q2, the adaptive integration's own accuracy (the gait's fixed point reads 1e-6 here)
+RESIDUAL_TOLERANCE = 1e-5
+
+
+def _return_map(gait: Gait, x: NDArray) -> tuple[NDArray, NDArray]:
+    """(z_1, z_2) after one cycle from rows x = [z_2, beta_1, beta_2] (n, 15); NaN where a step failed."""
+    r1 = phase_map(gait, Stance.LEFT, x[:, :3], x[:, 3:9])
+    z1 = np.where(np.array([f is None for f in r1.failure])[:, None], r1.z, np.nan)
+    ok = np.all(np.isfinite(z1), axis=1)
+    z2 = np.full_like(z1, np.nan)
+    if ok.any():
+        r2 = phase_map(gait, Stance.RIGHT, z1[ok], x[ok, 9:])
+        z2[ok] = np.where(np.array([f is None for f in r2.failure])[:, None], r2.z, np.nan)
+    return z1, z2
+
+
+def _residual(gait: Gait, x: NDArray) -> NDArray:
+    """(P(z_2) - z_2) in units of the paper's box; NaN where a step failed."""
+    return (_return_map(gait, x[None])[1][0] - x[:3]) / Z_UNIT
+
+
+def own_orbit(nominal: Gait, plant: BipedParams, stages: int = 10) -> dict[str, Any]:
+    """The fixed point of the robot ``plant`` nearest to the nominal one, continued from the
+    nominal robot through ``stages`` robots in between (each stage starts from the last's)."""
+    x = np.concatenate([nominal.z_star(Stance.RIGHT), np.zeros(12)])
+    a, b = asdict(nominal.params), asdict(plant)
+    result: dict[str, Any] = {"converged": False, "reason": "no stage"}
+    for k in range(1, stages + 1):
+        blend = BipedParams(**{name: a[name] + k / stages * (b[name] - a[name]) for name in a})
+        result = _fixed_point(replace(nominal, params=blend), x)
+        if not result["converged"]:
+            result["reason"] += f" (stage {k} of {stages})"
+            return result
+        x = np.concatenate([result["z2"], result["beta1"], result["beta2"]])
+    return result
+
+
+def _fixed_point(gait: Gait, x: NDArray, iterations: int = 40, h: float = 1e-5) -> dict[str, Any]:
+    """The fixed point nearest to x = [z_2, beta_1, beta_2]: damped Gauss-Newton steps of least
+    change, in units of the paper's box and of BETA_UNIT (halved until the residual falls)."""
+    scale = np.concatenate([Z_UNIT, np.full(12, BETA_UNIT)])
+    residual = _residual(gait, x)
+    for it in range(iterations):
+        if not np.all(np.isfinite(residual)):
+            return {"converged": False, "iterations": it, "reason": "the start does not walk a cycle"}
+        if np.max(np.abs(residual)) < RESIDUAL_TOLERANCE:
+            z1, _ = _return_map(gait, x[None])
+            return {"converged": True, "iterations": it, "z2": x[:3], "z1": z1[0], "beta1": x[3:9],
+                    "beta2": x[9:]}
+        pts = np.concatenate([x + np.diag(h * scale), x - np.diag(h * scale)])
+        _, z2 = _return_map(gait, pts)
+        if not np.all(np.isfinite(z2)):
+            return {"converged": False, "iterations": it, "reason": "a step of the differences failed"}
+        J = ((z2[:15] - z2[15:]) / (2 * h)).T / Z_UNIT[:, None]  # d (P / unit) / d (x / scale)
+        J[:, :3] -= np.eye(3)  # minus z_2 itself, in the same units
+        delta = scale * (np.linalg.pinv(J) @ residual)
+        for _ in range(30):
+            trial = _residual(gait, x - delta)
+            if np.all(np.isfinite(trial)) and np.linalg.norm(trial) < np.linalg.norm(residual):
+                break
+            delta *= 0.5
+        else:
+            return {"converged": False, "iterations": it, "reason": "no step lowers the residual"}
+        x, residual = x - delta, trial
+    return {"converged": False, "iterations": iterations, "reason": "no convergence"}
+
+
+def _phase_jacobians(gait: Gait, stance: Stance, z_prev: NDArray, beta: NDArray,
+                     h: float = 1e-5) -> tuple[NDArray, NDArray]:
+    """A_v, F_v of the robot's own phase map at (z_{v-1}*, beta_v*), by central differences."""
+    x = np.concatenate([z_prev, beta])
+    steps = np.concatenate([Z_UNIT, np.full(6, BETA_UNIT)]) * h
+    pts = np.concatenate([x + np.diag(steps), x - np.diag(steps)])
+    r = phase_map(gait, stance, pts[:, :3], pts[:, 3:])
+    d = ((r.z[:9] - r.z[9:]) / (2 * steps[:, None])).T
+    return d[:, :3], d[:, 3:]
+
+
+class OwnOrbitReference:
+    """beta_v = beta_v* - K_v (z_{v-1} - z_{v-1}*) around a robot's own orbit (knows the robot)."""
+
+    def __init__(self, gait: Gait, nominal: Gait, orbit: dict[str, Any], beta_scale: float) -> None:
+        A1, F1 = _phase_jacobians(gait, Stance.LEFT, orbit["z2"], orbit["beta1"])
+        A2, F2 = _phase_jacobians(gait, Stance.RIGHT, orbit["z1"], orbit["beta2"])
+        K1, K2 = periodic_lqr((A1, A2), (F1, F2), *lqr_weights(LQR_BETA_WEIGHT))
+        self.law = {Stance.LEFT: (orbit["beta1"], K1, orbit["z2"]), Stance.RIGHT: (orbit["beta2"], K2, orbit["z1"])}
+        self.nominal = {s: nominal.z_star(s) for s in (Stance.LEFT, Stance.RIGHT)}
+        self.beta_scale = beta_scale
+        self.rho_open = float(max(abs(np.linalg.eigvals(A2 @ A1))))
+        self.rho_closed = float(max(abs(np.linalg.eigvals((A2 - F2 @ K2) @ (A1 - F1 @ K1)))))
+
+    def action(self, stance: Stance, z_prev: NDArray) -> NDArray:
+        beta_star, K, z_star_prev = self.law[stance]
+        beta = beta_star - K @ (z_prev - z_star_prev)
+        return np.clip(action_of_beta(beta, self.beta_scale), -1.0, 1.0).astype(np.float32)
+
+
+def walk(robot: str, episodes: int, max_steps: int = 50) -> dict[str, Any]:
+    nominal = load_gait()
+    plant = robot_params(robot, nominal.params)
+    gait = replace(nominal, params=plant)  # the gait's constraints on this robot
+    orbit = own_orbit(nominal, plant)
+    if not orbit["converged"]:
+        return {"robot": robot, "orbit": orbit}
+    env = gym.make("AsymBiped-v0", plant_params=plant)
+    ref = OwnOrbitReference(gait, nominal, orbit, env.unwrapped.config.beta_scale)
+    steps, failures = [], {}
+    for seed in range(episodes):
+        _, info = env.reset(seed=seed)
+        stance, z_prev, k = Stance.LEFT, info["z"], 0
+        for k in range(max_steps):  # noqa: B007  (k is the steps walked)
+            _, _, term, trunc, info = env.step(ref.action(stance, z_prev))
+            if term or trunc:
+                break
+            stance, z_prev = stance.other, info["z"]
+        walked = k + 1 if not term else k
+        steps.append(walked)
+        if term:
+            failures[info["failure"]] = failures.get(info["failure"], 0) + 1
+    return {"robot": robot, "orbit": {k: np.asarray(v).tolist() if isinstance(v, np.ndarray) else v
+                                      for k, v in orbit.items()},
+            "max_abs_beta_star": float(max(np.max(np.abs(orbit["beta1"])), np.max(np.abs(orbit["beta2"])))),
+            "orbit_offset_boxes": float(np.max(np.abs(orbit["z2"] - nominal.z_star(Stance.RIGHT)) / Z_UNIT)),
+            "rho_open": ref.rho_open, "rho_closed": ref.rho_closed, "episodes": episodes,
+            "success_rate": float(np.mean(np.array(steps) >= max_steps)), "mean_steps": float(np.mean(steps)),
+            "failures": failures}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--robots", nargs="*", default=list(MODEL_ERRORS), help="robots of training.robots")
+    parser.add_argument("--episodes", type=int, default=20, help="episodes per robot from the paper's box")
+    parser.add_argument("--json", help="write the results to this JSON file")
+    args = parser.parse_args(argv)
+    print("| robot | fixed point found | its z_2* off the nominal (boxes) | max |beta*| (rad) | rho(A) / rho(A_e) | "
+          "success | mean steps | failures |")
+    print("|---|---|---|---|---|---|---|---|")
+    rows = []
+    for robot in args.robots:
+        r = walk(robot, args.episodes)
+        rows.append(r)
+        if "success_rate" not in r:
+            print(f"| {robot} | no ({r['orbit']['reason']}) | - | - | - | - | - | - |", flush=True)
+            continue
+        fails = ", ".join(f"{k}: {v}" for k, v in r["failures"].items()) or "-"
+        print(f"| {robot} | yes | {r['orbit_offset_boxes']:.1f} | {r['max_abs_beta_star']:.3f} | "
+              f"{r['rho_open']:.3g} / {r['rho_closed']:.2g} | "
+              f"{100 * r['success_rate']:.0f} % | {r['mean_steps']:.1f} | {fails} |", flush=True)
+    if args.json:
+        with open(args.json, "w") as file:
+            json.dump(rows, file, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
