@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 import asym_biped_env  # noqa: F401  (registers AsymBiped-v0)
 from asym_biped_env import load_gait
 from asym_biped_env.constraints.gait import Gait
-from asym_biped_env.envs.config import action_of_beta
+from asym_biped_env.envs.config import EnvConfig, action_of_beta
 from asym_biped_env.event_design import lqr_weights, periodic_lqr
 from asym_biped_env.model import Stance
 from asym_biped_env.params import BipedParams
@@ -146,20 +146,20 @@ def walk(robot: str, episodes: int, max_steps: int = 50) -> dict[str, Any]:
     if not orbit["converged"]:
         return {"robot": robot, "orbit": orbit}
     env = gym.make("AsymBiped-v0", plant_params=plant)
-    ref = OwnOrbitReference(gait, nominal, orbit, env.unwrapped.config.beta_scale)
-    steps, failures = [], {}
+    ref = OwnOrbitReference(gait, nominal, orbit, EnvConfig().beta_scale)
+    steps: list[int] = []
+    failures: dict[str, int] = {}
     for seed in range(episodes):
         _, info = env.reset(seed=seed)
-        stance, z_prev, k = Stance.LEFT, info["z"], 0
-        for k in range(max_steps):  # noqa: B007  (k is the steps walked)
-            _, _, term, trunc, info = env.step(ref.action(stance, z_prev))
-            if term or trunc:
+        stance, z_prev, walked = Stance.LEFT, info["z"], 0
+        while walked < max_steps:
+            _, _, term, _, info = env.step(ref.action(stance, z_prev))
+            if term:
+                failures[info["failure"]] = failures.get(info["failure"], 0) + 1
                 break
+            walked += 1
             stance, z_prev = stance.other, info["z"]
-        walked = k + 1 if not term else k
         steps.append(walked)
-        if term:
-            failures[info["failure"]] = failures.get(info["failure"], 0) + 1
     return {"robot": robot, "orbit": {k: np.asarray(v).tolist() if isinstance(v, np.ndarray) else v
                                       for k, v in orbit.items()},
             "max_abs_beta_star": float(max(np.max(np.abs(orbit["beta1"])), np.max(np.abs(orbit["beta2"])))),
