@@ -32,9 +32,10 @@ from asym_biped_env import load_gait
 from asym_biped_env.constraints.gait import Gait
 from asym_biped_env.envs.config import EnvConfig, action_of_beta
 from asym_biped_env.event_design import lqr_weights, periodic_lqr
+from asym_biped_env.hybrid.step import StepOptions
 from asym_biped_env.model import Stance
 from asym_biped_env.params import BipedParams
-from asym_biped_env.poincare import phase_map
+from asym_biped_env.poincare import phase_jacobians, phase_map
 from asym_biped_env.published import PAPER_PERTURBATION
 from training.robots import MODEL_ERRORS, robot_params
 
@@ -138,6 +139,19 @@ class OwnOrbitReference:
         return np.clip(action_of_beta(beta, self.beta_scale), -1.0, 1.0).astype(np.float32)
 
 
+def nominal_gains_rho(nominal: Gait, gait: Gait) -> float:
+    """The closed-loop spectral radius of the reference's gains (its periodic LQR on the gait's
+    robot) on the robot ``gait``, both linearised at the gait's operating point (z*, beta = 0).
+    The validity checks are off: only the map's derivatives count here."""
+    options = StepOptions(friction_coefficient=1e3, min_normal_force=-1e9)
+    jac = {name: [phase_jacobians(g, s, options=options) for s in (Stance.LEFT, Stance.RIGHT)]
+           for name, g in (("nominal", nominal), ("robot", gait))}
+    n1, n2 = jac["nominal"]
+    K1, K2 = periodic_lqr((n1.A, n2.A), (n1.F, n2.F), *lqr_weights(LQR_BETA_WEIGHT))
+    r1, r2 = jac["robot"]
+    return float(max(abs(np.linalg.eigvals((r2.A - r2.F @ K2) @ (r1.A - r1.F @ K1)))))
+
+
 def walk(robot: str, episodes: int, max_steps: int = 50) -> dict[str, Any]:
     nominal = load_gait()
     plant = robot_params(robot, nominal.params)
@@ -164,7 +178,8 @@ def walk(robot: str, episodes: int, max_steps: int = 50) -> dict[str, Any]:
                                       for k, v in orbit.items()},
             "max_abs_beta_star": float(max(np.max(np.abs(orbit["beta1"])), np.max(np.abs(orbit["beta2"])))),
             "orbit_offset_boxes": float(np.max(np.abs(orbit["z2"] - nominal.z_star(Stance.RIGHT)) / Z_UNIT)),
-            "rho_open": ref.rho_open, "rho_closed": ref.rho_closed, "episodes": episodes,
+            "rho_open": ref.rho_open, "rho_closed": ref.rho_closed,
+            "nominal_gains_rho": nominal_gains_rho(nominal, gait), "episodes": episodes,
             "success_rate": float(np.mean(np.array(steps) >= max_steps)), "mean_steps": float(np.mean(steps)),
             "failures": failures}
 
@@ -176,18 +191,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--json", help="write the results to this JSON file")
     args = parser.parse_args(argv)
     print("| robot | fixed point found | its z_2* off the nominal (boxes) | max |beta*| (rad) | rho(A) / rho(A_e) | "
-          "success | mean steps | failures |")
-    print("|---|---|---|---|---|---|---|---|")
+          "the reference's gains: rho(A_e) at z* | success | mean steps | failures |")
+    print("|---|---|---|---|---|---|---|---|---|")
     rows = []
     for robot in args.robots:
         r = walk(robot, args.episodes)
         rows.append(r)
         if "success_rate" not in r:
-            print(f"| {robot} | no ({r['orbit']['reason']}) | - | - | - | - | - | - |", flush=True)
+            print(f"| {robot} | no ({r['orbit']['reason']}) | - | - | - | - | - | - | - |", flush=True)
             continue
         fails = ", ".join(f"{k}: {v}" for k, v in r["failures"].items()) or "-"
         print(f"| {robot} | yes | {r['orbit_offset_boxes']:.1f} | {r['max_abs_beta_star']:.3f} | "
-              f"{r['rho_open']:.3g} / {r['rho_closed']:.2g} | "
+              f"{r['rho_open']:.3g} / {r['rho_closed']:.2g} | {r['nominal_gains_rho']:.2g} | "
               f"{100 * r['success_rate']:.0f} % | {r['mean_steps']:.1f} | {fails} |", flush=True)
     if args.json:
         with open(args.json, "w") as file:
