@@ -70,15 +70,16 @@ def test_the_model_error_table_pools_the_leg_segments_per_mode():
 
     conditions = [cond("a", "hzd", noise=0.01, wins=7), cond("b", "hzd", "torso_mass-5%", wins=5),
                   cond("c", "hzd", "L1+1%", wins=2), cond("d", "hzd", "L4-1%", wins=4),
-                  cond("e", "full", "L2-1%", wins=0), cond("f", "paper")]
+                  cond("e", "full", "L2-1%", wins=0), cond("g", "hzd", "L5+0.5%", wins=9), cond("f", "paper")]
     conditions[-1]["group"] = "paper"
     lines = format_model_error_table({"conditions": conditions}, {"reference": ["reference"]})
     rows = [line for line in lines if line.startswith("| ") and "---" not in line][1:]
     assert rows[0].startswith("| param_noise 0.01 | hzd | 70 % [")
     assert rows[1].startswith("| torso_mass-5% | hzd | 50 % [")
     assert rows[2].startswith("| each leg segment ±1 % (2 robots pooled) | hzd | 30 % [")  # 6 of 20
-    assert rows[3].startswith("| each leg segment ±1 % (1 robots pooled) | full | 0 % [0, ")
-    assert len(rows) == 4
+    assert rows[3].startswith("| each leg segment ±0.5 % (1 robots pooled) | hzd | 90 % [")
+    assert rows[4].startswith("| each leg segment ±1 % (1 robots pooled) | full | 0 % [0, ")
+    assert len(rows) == 5
 
 
 def test_a_model_error_condition_sets_the_plant_the_noise_and_the_mode():
@@ -103,8 +104,8 @@ def test_mismatch_parameters_are_the_stated_ones():
     from dataclasses import asdict
 
     small = {"torso_mass+5%": ("m3", 1.05), "torso_mass-5%": ("m3", 0.95)}
-    small.update({f"{k}{sign}1%": (k, 1.0 + 0.01 * (1 if sign == "+" else -1)) for k in ("L1", "L2", "L4", "L5")
-                  for sign in "+-"})
+    small.update({f"{k}{sign}{size}%": (k, 1.0 + float(size) / 100 * (1 if sign == "+" else -1))
+                  for k in ("L1", "L2", "L4", "L5") for sign in "+-" for size in ("1", "0.5")})
     assert set(small) == set(robots.SMALL_ERRORS)
     for name, (field, factor) in small.items():  # that one field, nothing else
         changed = {k: v for k, v in asdict(MISMATCHES[name](p)).items() if v != asdict(p)[k]}

@@ -329,7 +329,8 @@ def add_evaluate_parser(subparsers: argparse._SubParsersAction) -> argparse.Argu
         "evaluate", help="the reference policy vs beta = 0 (and SB3 agents) on the same seeds",
         description="Run the event-based reference policy, beta = 0 and each --agent on the same seeded "
         "episodes. Without --suite: the paper's perturbation. --suite quick: the basin sweep x1..x20; "
-        "--suite model_error: param_noise 0.01/0.02/0.05, each leg segment +-1 %, torso mass +-5 % and +-20 %, "
+        "--suite model_error: param_noise 0.01/0.02/0.05, each leg segment +-1 % and +-0.5 %, torso mass +-5 % "
+        "and +-20 %, "
         "in both modes; --suite full: also model mismatch, full-order mode and both output sets. Writes results.json, "
         "results.md and plots to --out.")
     p.add_argument("--agent", nargs="+", action="extend", default=[], metavar="PATH",

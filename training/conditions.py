@@ -8,7 +8,7 @@ nominal model), a lower friction coefficient (:data:`LOW_FRICTION`), the full-or
 for the heuristic and the actuated output sets.
 
 Model error (:data:`~training.robots.MODEL_ERRORS`: the torso mass +-5 % and +-20 %, each leg
-segment +-1 %, and ``param_noise`` :data:`PARAM_NOISE_LEVELS`), each in both modes: in
+segment +-1 % and +-0.5 %, and ``param_noise`` :data:`PARAM_NOISE_LEVELS`), each in both modes: in
 ``"full"`` the inner loop runs on the gait's robot's model, the plant on its own.
 
 Suites: ``"paper"`` (the default of ``asym-biped evaluate``: x1, heuristic outputs),

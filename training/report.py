@@ -96,16 +96,18 @@ def _percent(share: float) -> str:
 
 def _model_error_rows(conditions: list[dict]) -> list[tuple[str, list[dict]]]:
     """The model-error table's rows of one mode: each param_noise level, each named robot, and
-    the leg segments' +-1 % robots pooled into one row."""
+    the leg segments' robots pooled into one row per size of error."""
     rows: list[tuple[str, list[dict]]] = []
-    segments = [c for c in conditions if c["mismatch"] and c["mismatch"][:2] in ("L1", "L2", "L4", "L5")]
+    by_size: dict[str, list[dict]] = {}  # the leg segments' errors, by size ("1", "0.5")
     for c in conditions:
         if c["param_noise"] is not None:
             rows.append((f"param_noise {c['param_noise']:g}", [c]))
-        elif c not in segments:
+        elif c["mismatch"][:2] in ("L1", "L2", "L4", "L5"):
+            by_size.setdefault(c["mismatch"][3:-1], []).append(c)
+        else:
             rows.append((c["mismatch"], [c]))
-    if segments:
-        rows.append((f"each leg segment ±1 % ({len(segments)} robots pooled)", segments))
+    for size, segments in by_size.items():
+        rows.append((f"each leg segment ±{size} % ({len(segments)} robots pooled)", segments))
     return rows
 
 

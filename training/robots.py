@@ -15,8 +15,8 @@ from dataclasses import asdict, replace
 from asym_biped_env.params import BipedParams
 
 __all__ = ["GAIT_ROBOT", "HEAVIER_TORSO", "LIGHTER_TORSO", "LONGER_LEGS", "SHORTER_LEGS", "SWAPPED_ASYMMETRY",
-           "LEG_SEGMENTS", "MISMATCHES", "SMALL_ERRORS", "SUITE_MISMATCHES", "MODEL_ERRORS", "ROBOTS", "LIGHTER",
-           "HEAVIER", "robot_params", "robot_fields"]
+           "LEG_SEGMENTS", "SEGMENT_ERRORS", "MISMATCHES", "SMALL_ERRORS", "SUITE_MISMATCHES", "MODEL_ERRORS",
+           "ROBOTS", "LIGHTER", "HEAVIER", "robot_params", "robot_fields"]
 
 GAIT_ROBOT = "gait"  # the gait's own robot
 HEAVIER_TORSO = "torso_mass+20%"
@@ -44,12 +44,13 @@ MISMATCHES: dict[str, Callable[[BipedParams], BipedParams]] = {
     SHORTER_LEGS: lambda p: _legs(p, 0.95),
     SWAPPED_ASYMMETRY: lambda p: p.mirrored(),
 }
-# Small model errors (the model-error suite): the torso mass +-5 %, each leg segment +-1 %.
+# Small model errors (the model-error suite): the torso mass +-5 %, each leg segment +-1 % and +-0.5 %.
+SEGMENT_ERRORS = (1.0, 0.5)  # %
 SMALL_ERRORS: dict[str, Callable[[BipedParams], BipedParams]] = {
     "torso_mass+5%": _scaled("m3", 1.05),
     "torso_mass-5%": _scaled("m3", 0.95),
-    **{f"{segment}{sign}1%": _scaled(segment, 1.0 + 0.01 * (1 if sign == "+" else -1))
-       for segment in LEG_SEGMENTS for sign in "+-"},
+    **{f"{segment}{sign}{size:g}%": _scaled(segment, 1.0 + 0.01 * size * (1 if sign == "+" else -1))
+       for size in SEGMENT_ERRORS for segment in LEG_SEGMENTS for sign in "+-"},
 }
 MISMATCHES.update(SMALL_ERRORS)
 SUITE_MISMATCHES = (HEAVIER_TORSO, LIGHTER_TORSO, LONGER_LEGS, SHORTER_LEGS, SWAPPED_ASYMMETRY)  # the full suite's
