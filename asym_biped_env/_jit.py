@@ -167,10 +167,10 @@ def named_tuple(cls: type, *members: Any) -> Any:
 
 
 class EntryKernel(NamedTuple):
-    """A kernel that Python (or, native, other kernels) calls, with its one signature and its
-    rough compile cost (s, on one core), by which the first compile spreads the kernels over
-    worker processes; the kernels of one ``group`` (those that share a large callee, which a
-    worker compiles once for all of them) go to the same worker."""
+    """A kernel called from Python (or, if native, from other kernels), with its one signature
+    and its rough compile cost (s, on one core), by which the first compile spreads the kernels
+    over worker processes; the kernels of one ``group`` (those that share a large callee, which
+    a worker compiles once for all of them) go to the same worker."""
 
     name: str
     dispatcher: Any

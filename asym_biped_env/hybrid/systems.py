@@ -223,8 +223,8 @@ def initial_stats(n: int) -> NDArray:
 
 
 # ------------------------------------------------------------------------ configuration
-# The hot kernels take plain arrays: unpacking PhaseParams once per right-hand side, not in
-# every helper, halves the cost of a zero-dynamics evaluation (fewer reference counts).
+# The kernels read a robot's arrays from its dereferenced PhaseParams, whose arrays are all
+# borrowed: a field read costs no reference count (see _jit.dereference).
 @jit(inline=True)
 def _phi(theta: float, p: PhaseParams, phi3: _Array) -> None:
     phi_rows(theta, p.robot, p.bezier, p.hc, p.N, p.roll_breaks, p.roll_coeffs, p.roll_ends, p.uses_roll, phi3)
