@@ -224,3 +224,27 @@ def test_own_orbit_finds_the_nominal_fixed_point_on_the_gaits_robot_and_a_fixed_
     residual = study._residual(replace(gait, params=heavier), x)
     assert np.max(np.abs(residual)) < study.RESIDUAL_TOLERANCE  # boxes
     assert 0 < max(np.max(np.abs(orbit["beta1"])), np.max(np.abs(orbit["beta2"]))) < 0.01  # rad
+
+
+@pytest.mark.slow
+def test_identified_target_recovers_a_mass_error_from_the_impact():
+    """The impact residual of a robot 5 % heavier in the torso identifies most of that error's
+    shift of the robot's own orbit (measured 60-70 % of it from one impact at z*)."""
+    from dataclasses import replace
+
+    from asym_biped_env import load_gait
+    from asym_biped_env.model import Stance
+
+    study = _experiment("identified_target")
+    gait = load_gait()
+    sens = study.sensitivities(gait)
+    assert sens["S"].shape == (18, 11) and sens["G_left"].shape == sens["G_right"].shape == (8, 11)
+    dp = np.zeros(11)
+    dp[study.FIELDS.index("m3")] = 0.05
+    plant = study._scaled(gait.params, dp)
+    z = gait.z_star(Stance.RIGHT)
+    residual = (study.predicted_rates(type(gait.model)(plant), replace(gait, params=plant), Stance.RIGHT, z)[0]
+                - study.predicted_rates(gait.model, gait, Stance.RIGHT, z)[0])
+    assert np.max(np.abs(residual)) > 1e-3  # rad/s: the impact shows the heavier torso
+    shift, identified = sens["S"] @ dp, sens["S"] @ study.identify(sens["G_right"], residual)
+    assert np.dot(identified, shift) / np.dot(shift, shift) > 0.4
