@@ -226,7 +226,6 @@ def test_own_orbit_finds_the_nominal_fixed_point_on_the_gaits_robot_and_a_fixed_
     assert 0 < max(np.max(np.abs(orbit["beta1"])), np.max(np.abs(orbit["beta2"]))) < 0.01  # rad
 
 
-@pytest.mark.slow
 def test_identified_target_recovers_a_mass_error_from_the_impact():
     """The impact residual of a robot 5 % heavier in the torso identifies most of that error's
     shift of the robot's own orbit (measured 60-70 % of it from one impact at z*)."""
