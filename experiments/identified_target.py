@@ -113,7 +113,7 @@ def identify(G: NDArray, residual: NDArray) -> NDArray:
 class IdentifiedReference:
     """The reference's gains around the orbit identified from each impact's residual."""
 
-    def __init__(self, nominal: Gait, sens: dict[str, NDArray], beta_scale: float) -> None:
+    def __init__(self, nominal: Gait, sens: dict[str, NDArray], beta_scale: float, average: bool = True) -> None:
         options = StepOptions()
         j1, j2 = (phase_jacobians(nominal, s, options=options) for s in (Stance.LEFT, Stance.RIGHT))
         K1, K2 = periodic_lqr((j1.A, j2.A), (j1.F, j2.F), *lqr_weights(LQR_BETA_WEIGHT))
@@ -121,7 +121,7 @@ class IdentifiedReference:
         self.nominal, self.model = nominal, nominal.model
         self.orbit = np.concatenate([nominal.z_star(Stance.LEFT), nominal.z_star(Stance.RIGHT), np.zeros(12)])
         self.S, self.G = sens["S"], {Stance.LEFT: sens["G_left"], Stance.RIGHT: sens["G_right"]}
-        self.beta_scale = beta_scale
+        self.beta_scale, self.average = beta_scale, average
         self.reset()
 
     def reset(self) -> None:
@@ -133,6 +133,8 @@ class IdentifiedReference:
         the parameter error is the mean of this episode's impacts' estimates."""
         prev = stance.other
         residual = rates - predicted_rates(self.model, self.nominal, prev, z_prev)[0]
+        if not self.average:  # this impact's estimate alone
+            self.estimates = []
         self.estimates.append(identify(self.G[prev], residual))
         target = self.orbit + self.S @ np.mean(self.estimates, axis=0)
         z_star_prev = target[:3] if prev == Stance.LEFT else target[3:6]
@@ -195,6 +197,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--robots", nargs="*", default=[PARAM_NOISE, *MODEL_ERRORS],
                         help=f"robots of training.robots, or {PARAM_NOISE} (a robot drawn per episode)")
     parser.add_argument("--episodes", type=int, default=20, help="episodes per robot from the paper's box")
+    parser.add_argument("--single-impact", action="store_true",
+                        help="estimate from each impact alone (no average over the episode)")
     parser.add_argument("--json", help="write the results to this JSON file")
     args = parser.parse_args(argv)
     nominal = load_gait()
@@ -202,7 +206,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     obs = observability(nominal, sens, robots=50)
     print(f"orbit shift recovered from one impact (param_noise 0.01 robots): median "
           f"{100 * obs['median_recovered']:.0f} %, worst {100 * obs['worst_recovered']:.0f} %", flush=True)
-    ref = IdentifiedReference(nominal, sens, EnvConfig().beta_scale)
+    ref = IdentifiedReference(nominal, sens, EnvConfig().beta_scale, average=not args.single_impact)
     print("| robot | success | mean steps | failures |\n|---|---|---|---|", flush=True)
     rows = []
     for robot in args.robots:
