@@ -89,6 +89,12 @@ def _pooled_success(condition: dict | list[dict], members: list[str]) -> tuple[f
     return (wins / n, *wilson_interval(wins, n))
 
 
+def _success_cell(condition: dict | list[dict], members: list[str]) -> str:
+    """``rate % [low, high]``: the pooled success of ``members`` and its 95 % Wilson interval."""
+    rate, low, high = _pooled_success(condition, members)
+    return f"{_percent(rate)} % [{_percent(low)}, {_percent(high)}]"
+
+
 def _percent(share: float) -> str:
     """A share in percent: whole numbers, one decimal below 1 % (a pooled interval's bound)."""
     return f"{100 * share:.1f}" if 0 < share < 0.01 else f"{100 * share:.0f}"
@@ -120,11 +126,7 @@ def format_model_error_table(results: dict, groups: dict[str, list[str]]) -> lis
     for mode in ("hzd", "full"):
         mine = [c for c in results["conditions"] if c["group"] == "model_error" and c["mode"] == mode]
         for label, conds in _model_error_rows(mine):
-            cells = []
-            for g in names:
-                rate, low, high = _pooled_success(conds, groups[g])
-                cells.append(f"{_percent(rate)} % [{_percent(low)}, {_percent(high)}]")
-            lines.append(f"| {label} | {mode} | " + " | ".join(cells) + " |")
+            lines.append(f"| {label} | {mode} | " + " | ".join(_success_cell(conds, groups[g]) for g in names) + " |")
     return lines
 
 
@@ -136,11 +138,7 @@ def format_pooled_table(results: dict, groups: dict[str, list[str]]) -> list[str
     lines = ["Success per method, its seeds' episodes pooled (95 % Wilson interval):", "",
              "| condition | " + " | ".join(heads) + " |", "|---" * (len(names) + 1) + "|"]
     for c in results["conditions"]:
-        cells = []
-        for g in names:
-            rate, low, high = _pooled_success(c, groups[g])
-            cells.append(f"{100 * rate:.0f} % [{100 * low:.0f}, {100 * high:.0f}]")
-        lines.append(f"| {c['name']} | " + " | ".join(cells) + " |")
+        lines.append(f"| {c['name']} | " + " | ".join(_success_cell(c, groups[g]) for g in names) + " |")
     return lines
 
 
