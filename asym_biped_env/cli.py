@@ -80,9 +80,29 @@ def _cmd_gait_rank(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_gait_sensitivity(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from asym_biped_env.gait.io import load_gait
+    from asym_biped_env.poincare import parameter_sensitivity
+    from asym_biped_env.published import PAPER_PERTURBATION
+
+    sens = parameter_sensitivity(load_gait(args.gait))
+    box = np.asarray(PAPER_PERTURBATION, dtype=float)
+    print("The first step from the gait's start (beta = 0) and the robot's own fixed point z_2*, moved by a "
+          "1 % larger field, in boxes of the paper's perturbation (0.01 rad, 0.05 rad/s, 0.05 rad/s):\n")
+    print("| field | first step: q2, dtheta, dq2 | fixed point: q2, dtheta, dq2 |\n|---|---|---|")
+    for k, field in enumerate(sens.fields):
+        first, fixed = (0.01 * m[:, k] / box for m in (sens.first_step, sens.fixed_point))
+        print(f"| {field} | " + ", ".join(f"{v:+.2f}" for v in first) + " | " + ", ".join(f"{v:+.2f}" for v in fixed)
+              + " |")
+    return 0
+
+
 def _add_gait(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("gait", help="design, plot or rank output selections on a gait",
-                              description="Design a periodic gait, plot it, or rank output selections on it.")
+    p = subparsers.add_parser("gait", help="design, plot, rank output selections on, or differentiate a gait",
+                              description="Design a periodic gait, plot it, rank output selections on it, or "
+                                          "report how its steps move with the robot's parameters.")
     sub = p.add_subparsers(dest="gait_command", metavar="GAIT_COMMAND")
     d = sub.add_parser("design", help="design a periodic asymmetric gait (deterministic)")
     d.add_argument("--out", required=True, help="gait JSON file to write")
@@ -104,10 +124,14 @@ def _add_gait(subparsers: argparse._SubParsersAction) -> None:
     r.add_argument("--gait", help="a shipped gait's name (default, paper-x1) or a gait JSON file "
                                            "(default: the default gait)")
     r.set_defaults(func=_cmd_gait_rank)
+    se = sub.add_parser("sensitivity", help="how the first step and the fixed point move with each parameter")
+    se.add_argument("--gait", help="a shipped gait's name (default, paper-x1) or a gait JSON file "
+                                   "(default: the default gait)")
+    se.set_defaults(func=_cmd_gait_sensitivity)
 
     def _no_sub(args: argparse.Namespace) -> int:
         p.print_usage(sys.stderr)
-        print("asym-biped gait: error: choose design, plot or rank", file=sys.stderr)
+        print("asym-biped gait: error: choose design, plot, rank or sensitivity", file=sys.stderr)
         return 2
 
     p.set_defaults(func=_no_sub)

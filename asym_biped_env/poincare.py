@@ -13,6 +13,7 @@ the post-impact state, run phase v with parameter beta_v to its guard, return z_
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -26,7 +27,8 @@ from asym_biped_env.hybrid.step import StepOptions, StepResult, simulate_steps
 from asym_biped_env.model.biped import N_U, Stance
 
 __all__ = ["pre_impact_state", "phase_map", "return_map", "fixed_point_residual",
-           "PhaseJacobians", "phase_jacobians", "poincare_jacobian", "spectral_radius"]
+           "PhaseJacobians", "phase_jacobians", "poincare_jacobian", "spectral_radius", "SENSITIVITY_FIELDS",
+           "ParameterSensitivity", "parameter_sensitivity"]
 
 
 def phase_map(gait: Gait, stance: Stance | int, z_prev: NDArray, beta: NDArray | None = None, mode: str = "hzd",
@@ -136,3 +138,45 @@ def poincare_jacobian(gait: Gait, **kwargs: Any) -> tuple[NDArray, PhaseJacobian
 
 def spectral_radius(matrix: NDArray) -> float:
     return float(np.max(np.abs(np.linalg.eigvals(matrix))))
+
+
+# ------------------------------------------------------------------ parameter sensitivity
+# The robot's parameters whose error the sensitivities report (BipedParams fields; not g).
+SENSITIVITY_FIELDS = ("L1", "L2", "L3", "L4", "L5", "W", "m1", "m2", "m3", "m4", "m5")
+
+
+@dataclass(frozen=True)
+class ParameterSensitivity:
+    """How the gait's steps move with the robot's parameters, per relative change of each field
+    (d/d(p/p0)), with beta = 0: the first step from the gait's start and the fixed point."""
+
+    fields: tuple[str, ...]
+    first_step: NDArray  # (3, k): d P_1(z_2*) / dp, the end of the first step (left support)
+    fixed_point: NDArray  # (3, k): d z_2* / dp = (I - A)^-1 dP/dp, the robot's own fixed point
+
+
+def _changed(gait: Gait, field: str, factor: float) -> Gait:
+    """The gait's constraints on its robot with ``field`` times ``factor``."""
+    params = gait.params
+    return dataclasses.replace(gait, params=dataclasses.replace(params, **{field: factor * getattr(params, field)}))
+
+
+def parameter_sensitivity(gait: Gait, fields: tuple[str, ...] = SENSITIVITY_FIELDS, relative_step: float = 1e-4,
+                          options: StepOptions | None = None) -> ParameterSensitivity:
+    """Central differences in each field of the robot that walks the gait's constraints: of the
+    first step's end, and of the return map, whose fixed point moves by (I - A)^-1 dP/dp
+    (the implicit function theorem on P(z) = z, A = dP/dz). The step is small because the map is
+    strongly unstable: with 1e-3 a leg length's column of dP/dp is off by 85 % (the cycle's second
+    step amplifies the first's deviation by about 5); 1e-4 and 1e-5 agree to 0.5 %."""
+    z2 = gait.z_star(Stance.RIGHT)[None]
+    first, cycle = [], []
+    for field in fields:
+        ends = {}
+        for sign in (1, -1):
+            changed = _changed(gait, field, 1.0 + sign * relative_step)
+            z1 = _successful(phase_map(changed, Stance.LEFT, z2, options=options), f"P_1 with {field}")
+            ends[sign] = (z1[0], _successful(phase_map(changed, Stance.RIGHT, z1, options=options), "P_2")[0])
+        first.append((ends[1][0] - ends[-1][0]) / (2 * relative_step))
+        cycle.append((ends[1][1] - ends[-1][1]) / (2 * relative_step))
+    A = poincare_jacobian(gait, options=options)[0]
+    return ParameterSensitivity(tuple(fields), np.array(first).T, np.linalg.solve(np.eye(3) - A, np.array(cycle).T))

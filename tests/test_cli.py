@@ -65,3 +65,15 @@ def test_animate_writes_a_gif_of_the_walk(tmp_path, capsys):
         assert gif.n_frames == frames and gif.info["duration"] == 100
     assert main(["animate", "--out", str(tmp_path / "walk.avi"), "--steps", "1"]) == 2
     assert ".gif or .mp4" in capsys.readouterr().err
+
+
+def test_gait_sensitivity_prints_each_fields_row(capsys):
+    """`asym-biped gait sensitivity`: a row per parameter, the first step's q2 moving by about 10
+    boxes for a leg segment 1 % longer and by less than 1 for a mass."""
+    assert main(["gait", "sensitivity"]) == 0
+    rows = {line.split("|")[1].strip(): line for line in capsys.readouterr().out.splitlines()
+            if line.startswith("| ") and "---" not in line and "field" not in line}
+    assert set(rows) == {"L1", "L2", "L3", "L4", "L5", "W", "m1", "m2", "m3", "m4", "m5"}
+    first_q2 = {name: float(row.split("|")[2].split(",")[0]) for name, row in rows.items()}
+    assert all(7.0 < abs(first_q2[f]) < 14.0 for f in ("L1", "L2", "L4", "L5")), first_q2
+    assert all(abs(first_q2[f]) < 1.0 for f in ("m1", "m2", "m3", "m4", "m5")), first_q2

@@ -257,3 +257,41 @@ def test_return_map_failure_raises_runtime_error_naming_it(gait):
 def test_bad_z_raises(gait, z):
     with pytest.raises(ValueError, match="z_prev"):
         phase_map(gait, LEFT, z)
+
+
+# ------------------------------------------------------------------ parameter sensitivity
+@pytest.fixture(scope="module")
+def shipped_sensitivity():
+    from asym_biped_env import load_gait
+    from asym_biped_env.poincare import parameter_sensitivity
+
+    gait = load_gait()
+    return gait, parameter_sensitivity(gait)
+
+
+def test_the_first_steps_sensitivity_is_the_independently_measured_one(shipped_sensitivity):
+    """One step with beta = 0 from the default gait's start, one field 1 % off: the section
+    deviation in boxes of the paper's perturbation, as the independent study measured it
+    (shared design notes, model error after one step: L1, L2, L4, L5 7.7-13.6 boxes of q2, W 1.55,
+    L3 0.35, any mass 0.05-0.5)."""
+    _, sens = shipped_sensitivity
+    box = np.array([0.01, 0.05, 0.05])
+    q2 = {f: abs(0.01 * sens.first_step[0, k] / box[0]) for k, f in enumerate(sens.fields)}
+    assert all(7.7 <= q2[f] <= 13.6 for f in ("L1", "L2", "L4", "L5")), q2
+    assert q2["W"] == pytest.approx(1.55, abs=0.05) and q2["L3"] == pytest.approx(0.35, abs=0.03)
+    assert all(q2[f] <= 0.5 for f in ("m1", "m2", "m3", "m4", "m5")), q2
+
+
+def test_the_fixed_point_sensitivity_predicts_a_changed_robots_fixed_point(shipped_sensitivity):
+    """The changed robot's own fixed point (beta = 0), by Newton steps on P(z) = z, moves as
+    (I - A)^-1 dP/dp predicts (measured: within 0.3 % for L4 x 1.0001)."""
+    from asym_biped_env.poincare import poincare_jacobian, return_map
+
+    gait, sens = shipped_sensitivity
+    k = sens.fields.index("L4")
+    changed = replace(gait, params=replace(gait.params, L4=1.0001 * gait.params.L4))
+    A = poincare_jacobian(gait)[0]
+    z = gait.z_star(Stance.RIGHT)
+    for _ in range(6):
+        z = z + np.linalg.solve(np.eye(3) - A, return_map(changed, z[None])[0] - z)
+    np.testing.assert_allclose(z - gait.z_star(Stance.RIGHT), 1e-4 * sens.fixed_point[:, k], rtol=0.02, atol=1e-8)
