@@ -25,8 +25,8 @@ from asym_biped_env._jit import jit
 from asym_biped_env._linalg import cholesky_solve, lu_solve, singular_values_exceed, smallest_singular_value
 from asym_biped_env.coordinates import N_Q, N_U, phase_variable
 
-__all__ = ["MotionGains", "mass_matrix_solve", "output_jacobian_times", "control_law", "decoupling_sigma",
-           "decoupling_exceeds"]
+__all__ = ["MotionGains", "mass_matrix_solve", "output_jacobian_times", "control_law", "accelerations",
+           "decoupling_sigma", "decoupling_exceeds"]
 
 _Array: TypeAlias = NDArray[np.float64]  # the kernels' arrays, read and written in place
 
@@ -97,12 +97,18 @@ def control_law(R: _Array, q: _Array, dq: _Array, phi3: _Array, N: _Array, kp_ep
             decoupling[i, c] = JX[i, c]
     if not lu_solve(decoupling, u):
         return False
+    accelerations(X, u, ddq)
+    return True
+
+
+@jit(inline=True)
+def accelerations(X: _Array, u: _Array, ddq: _Array) -> None:
+    """ddq (8,) = D^-1 (B u - H) of Eq. (3), from X (8, 7) = D^-1 [B | H] and the torques u (6,)."""
     for i in range(N_Q):
         s = -X[i, N_U]
         for c in range(N_U):
             s += X[i, c] * u[c]
         ddq[i] = s
-    return True
 
 
 @jit(inline=True)

@@ -174,22 +174,12 @@ def walk(robot: str, ref: IdentifiedReference, episodes: int, max_steps: int = 5
     rate_scale = EnvConfig().observation_scale[1]
     fixed_rates = {s: predicted_rates(ref.model, ref.nominal, s, ref.nominal.z_star(s))[0]
                    for s in (Stance.LEFT, Stance.RIGHT)}
-    steps: list[int] = []
-    failures: dict[str, int] = {}
-    for seed in range(episodes):
-        obs, info = env.reset(seed=seed)
-        ref.reset()
-        stance, walked = Stance.LEFT, 0
-        while walked < max_steps:
-            rates = obs[layout.impact_rates] * rate_scale + fixed_rates[stance.other]
-            obs, _, term, _, info_next = env.step(ref.action(stance, info["z"], rates))
-            if term:
-                failures[info_next["failure"]] = failures.get(info_next["failure"], 0) + 1
-                break
-            walked, stance, info = walked + 1, stance.other, info_next
-        steps.append(walked)
-    return {"robot": robot, "success_rate": float(np.mean(np.array(steps) >= max_steps)),
-            "mean_steps": float(np.mean(steps)), "failures": failures}
+
+    def act(stance: Stance, z_prev: NDArray, obs: NDArray) -> NDArray:
+        rates = obs[layout.impact_rates] * rate_scale + fixed_rates[stance.other]
+        return ref.action(stance, z_prev, rates)
+
+    return {"robot": robot, **OWN_ORBIT.walk_episodes(env, act, episodes, max_steps, reset=ref.reset)}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, replace
 from typing import Any
 
@@ -152,6 +152,30 @@ def nominal_gains_rho(nominal: Gait, gait: Gait) -> float:
     return float(max(abs(np.linalg.eigvals((r2.A - r2.F @ K2) @ (r1.A - r1.F @ K1)))))
 
 
+def walk_episodes(env: gym.Env, act: Callable[[Stance, NDArray, NDArray], NDArray], episodes: int,
+                  max_steps: int = 50, reset: Callable[[], None] | None = None) -> dict[str, Any]:
+    """Episodes seeded 0..episodes-1 of ``env``, each starting in left support, with
+    ``act(stance, z_prev, observation)`` (``reset()`` first, if given): the share that walks
+    ``max_steps`` steps, the mean steps walked, and the failures by reason."""
+    steps: list[int] = []
+    failures: dict[str, int] = {}
+    for seed in range(episodes):
+        obs, info = env.reset(seed=seed)
+        if reset is not None:
+            reset()
+        stance, z_prev, walked = Stance.LEFT, info["z"], 0
+        while walked < max_steps:
+            obs, _, term, _, info = env.step(act(stance, z_prev, obs))
+            if term:
+                failures[info["failure"]] = failures.get(info["failure"], 0) + 1
+                break
+            walked += 1
+            stance, z_prev = stance.other, info["z"]
+        steps.append(walked)
+    return {"success_rate": float(np.mean(np.array(steps) >= max_steps)), "mean_steps": float(np.mean(steps)),
+            "failures": failures}
+
+
 def walk(robot: str, episodes: int, max_steps: int = 50) -> dict[str, Any]:
     nominal = load_gait()
     plant = robot_params(robot, nominal.params)
@@ -161,27 +185,13 @@ def walk(robot: str, episodes: int, max_steps: int = 50) -> dict[str, Any]:
         return {"robot": robot, "orbit": orbit}
     env = gym.make("AsymBiped-v0", plant_params=plant)
     ref = OwnOrbitReference(gait, nominal, orbit, EnvConfig().beta_scale)
-    steps: list[int] = []
-    failures: dict[str, int] = {}
-    for seed in range(episodes):
-        _, info = env.reset(seed=seed)
-        stance, z_prev, walked = Stance.LEFT, info["z"], 0
-        while walked < max_steps:
-            _, _, term, _, info = env.step(ref.action(stance, z_prev))
-            if term:
-                failures[info["failure"]] = failures.get(info["failure"], 0) + 1
-                break
-            walked += 1
-            stance, z_prev = stance.other, info["z"]
-        steps.append(walked)
+    walked = walk_episodes(env, lambda stance, z_prev, _: ref.action(stance, z_prev), episodes, max_steps)
     return {"robot": robot, "orbit": {k: np.asarray(v).tolist() if isinstance(v, np.ndarray) else v
                                       for k, v in orbit.items()},
             "max_abs_beta_star": float(max(np.max(np.abs(orbit["beta1"])), np.max(np.abs(orbit["beta2"])))),
             "orbit_offset_boxes": float(np.max(np.abs(orbit["z2"] - nominal.z_star(Stance.RIGHT)) / Z_UNIT)),
             "rho_open": ref.rho_open, "rho_closed": ref.rho_closed,
-            "nominal_gains_rho": nominal_gains_rho(nominal, gait), "episodes": episodes,
-            "success_rate": float(np.mean(np.array(steps) >= max_steps)), "mean_steps": float(np.mean(steps)),
-            "failures": failures}
+            "nominal_gains_rho": nominal_gains_rho(nominal, gait), "episodes": episodes, **walked}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -78,8 +78,7 @@ class Walkers:
         self.plants = [self.gait.model if p == self.gait.params else BipedModel(p) for p in config.plants]
         self.models = [self.plants[0]] * n
         # mode "full": the inner loop's model (Eq. 16), the gait's robot unless controller_params
-        controller = config.controller
-        self.controller = self.gait.model if controller == self.gait.params else BipedModel(controller)
+        self.controller = BipedModel(config.controller)
         self.stance_prev = np.full(n, int(Stance.RIGHT))
         self.q_minus = np.zeros((n, N_Q))
         self.dq_minus = np.zeros((n, N_Q))
@@ -227,9 +226,8 @@ class Walkers:
         idx = np.arange(self.n) if idx is None else np.asarray(idx)
         n = len(idx)
         self._remember(idx, beta)
-        out: dict[str, Any] = {"failure": [None] * n, "step_time": np.zeros(n), "max_friction_ratio": np.zeros(n),
-               "min_normal_force": np.zeros(n), "peak_torque": np.zeros(n), "stance": np.zeros(n, dtype=int),
-               "z": np.full((n, 3), np.nan), "peak_output_error": np.zeros(n), "peak_output_rate_error": np.zeros(n)}
+        out: dict[str, Any] = {key: np.zeros(n) for key in STEP_FIGURES}
+        out.update(failure=[None] * n, stance=np.zeros(n, dtype=int), z=np.full((n, 3), np.nan))
         pos = {int(i): k for k, i in enumerate(idx)}
         for group in self._groups(idx):
             prev = Stance(int(self.stance_prev[group[0]]))

@@ -37,6 +37,7 @@ from asym_biped_env._jit import (
     F8,
     I8,
     borrow,
+    copy_into,
     dereference,
     f8,
     i8,
@@ -56,6 +57,7 @@ from asym_biped_env.hybrid.integrate import FIRST_SYSTEM_STATUS, H_MIN, hermite_
 from asym_biped_env.model import _generated as kin
 from asym_biped_env.model.kernels import impact_one
 from asym_biped_env.motion import (
+    accelerations,
     control_law,
     decoupling_exceeds,
     decoupling_sigma,
@@ -344,11 +346,7 @@ def _plant_accelerations(R: _Array, u: _Array, X_plant: _Array, ddq: _Array, wor
     """ddq = D^-1 (B u - H) of Eq. (3) from the plant's mass rows R; False if D is singular."""
     if not mass_matrix_solve(R, X_plant, work):
         return False
-    for i in range(N_Q):
-        s = -X_plant[i, N_U]
-        for c in range(N_U):
-            s += X_plant[i, c] * u[c]
-        ddq[i] = s
+    accelerations(X_plant, u, ddq)
     return True
 
 
@@ -425,13 +423,6 @@ def guard(x: _Array, params: Any) -> tuple[float, bool]:
 # evaluating it, so nothing is computed twice. The small helpers are inlined into
 # accept_point (measured: 7.0 -> 5.2 us per accepted point with the reuse and the inlining).
 @jit(inline=True)
-def _put(w: _Array, start: int, values: _Array) -> None:
-    """w[start:start + len(values)] = values, as a loop (see ``_jit.copy_into``)."""
-    for i in range(values.size):
-        w[start + i] = values[i]
-
-
-@jit(inline=True)
 def _grf(sqrt_m: _Array, acc: _Array, w: _Array) -> None:
     """Ground reaction sum_i m_i (a_i + g e_z) from the rows sqrt(m_i) (a_i + g e_z)."""
     for k in range(3):
@@ -477,7 +468,7 @@ def _zero_dynamics_witnesses(f: _Array, p: PhaseParams, w: _Array) -> bool:
     only when a decoupling matrix is watched."""
     Y = p.Y
     w[W_Y], w[W_DY] = 0.0, 0.0  # on the manifold
-    _put(w, W_U, p.u)
+    copy_into(w[W_U:W_U + N_U], p.u)
     for i in range(N_Q):
         w[W_DDQ + i] = Y[i, 0] * f[2] + Y[i, 1] * f[3] + Y[i, 2]
     _grf(p.sqrt_m, p.acc, w)
@@ -512,8 +503,8 @@ def _output_errors(p: PhaseParams, w: _Array) -> None:
 def _full_order_witnesses(p: PhaseParams, w: _Array) -> bool:
     """From the full order's last evaluation: the inner loop left u, ddq, X and JX."""
     R, ddq, acc = p.R, p.ddq, p.acc
-    _put(w, W_U, p.u)
-    _put(w, W_DDQ, ddq)
+    copy_into(w[W_U:W_U + N_U], p.u)
+    copy_into(w[W_DDQ:W_DDQ + N_Q], ddq)
     for i in range(N_ROWS):
         a = R[i, N_Q]
         for j in range(N_Q):
@@ -533,8 +524,8 @@ def evaluated_witnesses(f: _Array, params: Any, w: _Array) -> bool:
     p = dereference(params)
     ok = _zero_dynamics_witnesses(f, p, w) if p.mode == HZD else _full_order_witnesses(p, w)
     q, dq = p.q, p.dq
-    _put(w, W_Q, q)
-    _put(w, W_DQ, dq)
+    copy_into(w[W_Q:W_Q + N_Q], q)
+    copy_into(w[W_DQ:W_DQ + N_Q], dq)
     w[W_Z], w[W_DZ], w[W_FOOT_Y], w[W_HIP_Z] = _swing_foot(q, dq, p.points_k, p.points)
     w[W_DTHETA] = phase_variable(dq)
     w[W_S] = _progress(q, p.robot)
