@@ -153,6 +153,13 @@ class ParameterSensitivity:
     fields: tuple[str, ...]
     first_step: NDArray  # (3, k): d P_1(z_2*) / dp, the end of the first step (left support)
     fixed_point: NDArray  # (3, k): d z_2* / dp = (I - A)^-1 dP/dp, the robot's own fixed point
+    left_fixed_point: NDArray  # (3, k): d z_1* / dp = A_1 dz_2*/dp + dP_1/dp, its end of left support
+
+    def orbit_shift(self, relative_error: NDArray) -> dict[Stance, NDArray]:
+        """Linearised, the robot's own fixed point (beta = 0) minus the gait's, at the end of each
+        phase, for relative errors (..., k) of the fields."""
+        dp = np.asarray(relative_error, dtype=float)
+        return {Stance.LEFT: dp @ self.left_fixed_point.T, Stance.RIGHT: dp @ self.fixed_point.T}
 
 
 def _changed(gait: Gait, field: str, factor: float) -> Gait:
@@ -178,5 +185,7 @@ def parameter_sensitivity(gait: Gait, fields: tuple[str, ...] = SENSITIVITY_FIEL
             ends[sign] = (z1[0], _successful(phase_map(changed, Stance.RIGHT, z1, options=options), "P_2")[0])
         first.append((ends[1][0] - ends[-1][0]) / (2 * relative_step))
         cycle.append((ends[1][1] - ends[-1][1]) / (2 * relative_step))
-    A = poincare_jacobian(gait, options=options)[0]
-    return ParameterSensitivity(tuple(fields), np.array(first).T, np.linalg.solve(np.eye(3) - A, np.array(cycle).T))
+    A, left, _ = poincare_jacobian(gait, options=options)
+    fixed_point = np.linalg.solve(np.eye(3) - A, np.array(cycle).T)
+    first_step = np.array(first).T
+    return ParameterSensitivity(tuple(fields), first_step, fixed_point, left.A @ fixed_point + first_step)

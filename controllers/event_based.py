@@ -22,10 +22,15 @@ closed-loop Jacobian is ``A_e = (A_2 - F_2 K_2)(A_1 - F_1 K_1)`` (Eq. 40). Two g
   and beta per 0.01 rad at the price ``lqr_beta_weight``. Unlike Eq. 42 it neither inverts a
   weak direction of F_v (the paper's design) nor drops it (the robust one), and it bounds
   the deviation in between the two phases, which the product ``A_e`` alone does not.
+* ``design="identified"``: the same LQR with integral action, around the orbit of the robot it
+  identifies from the joint rates after the episode's first impact (:mod:`controllers.identified`).
+  It reads the ``observe_impact`` part of the observation and keeps a memory per robot: the
+  SB3-style ``state`` of :meth:`EventBasedController.predict`.
 """
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -40,10 +45,11 @@ from asym_biped_env.event_design import lqr_weights, periodic_lqr
 from asym_biped_env.hybrid.step import StepOptions
 from asym_biped_env.model.biped import N_U, Stance
 from asym_biped_env.poincare import PhaseJacobians, phase_jacobians, spectral_radius
+from controllers.identified import STATE_SIZE, IdentifyingLaw
 
 __all__ = ["EventBasedController", "ZeroAction", "DESIGNS", "RankDeficientError"]
 
-DESIGNS = ("paper", "robust", "lqr")
+DESIGNS = ("paper", "robust", "lqr", "identified")
 # The observation's first parts, which every AsymBiped-v0 observation starts with.
 _LAYOUT = ObservationLayout()
 
@@ -91,13 +97,14 @@ class EventBasedController:
                  design: str = "lqr", regularization: float | str = "auto", max_beta: float | None = 0.3,
                  beta_scale: float = 0.3, jacobians: tuple[PhaseJacobians, PhaseJacobians] | None = None,
                  observation_scale: ArrayLike | None = None, options: StepOptions | None = None,
-                 lqr_beta_weight: float = 0.01) -> None:
+                 lqr_beta_weight: float = 0.01, integral_weight: float = 1.0) -> None:
         if design not in DESIGNS:
             raise ValueError(f"design must be one of {DESIGNS}, found {design!r}")
         if not (np.isfinite(beta_scale) and beta_scale > 0):
             raise ValueError(f"beta_scale must be positive, found {beta_scale}")
-        if not (np.isfinite(lqr_beta_weight) and lqr_beta_weight > 0):
-            raise ValueError(f"lqr_beta_weight must be positive, found {lqr_beta_weight}")
+        for name, value in (("lqr_beta_weight", lqr_beta_weight), ("integral_weight", integral_weight)):
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be positive, found {value}")
         if max_beta is not None and not (np.isfinite(max_beta) and max_beta > 0):
             raise ValueError(f"max_beta must be None or positive, found {max_beta}")
         if not (regularization == "auto" or (isinstance(regularization, (int, float))
@@ -126,7 +133,7 @@ class EventBasedController:
         if len(m) != 2 or not all(np.isfinite(v) and v > 0 for v in m):
             raise ValueError(f"m must be two positive numbers (m_1, m_2), found {m}")
         self.m = m
-        if design != "lqr":  # Eq. 42-43 need F_v of full row rank; the LQR needs stabilisability only
+        if design in ("paper", "robust"):  # Eq. 42-43 need F_v of full row rank; the LQR stabilisability only
             for j in (j1, j2):
                 _check_rank(j)
         if self._regularization == "auto":
@@ -135,6 +142,29 @@ class EventBasedController:
             self.regularization = float(self._regularization)
         self.gains, self.A_closed, self.rho_closed = self._design(j1, j2, self.regularization)
         self.z_star = {s: gait.z_star(s) for s in (Stance.LEFT, Stance.RIGHT)}
+        self.integral_weight = float(integral_weight)
+        self.identifying: IdentifyingLaw | None = None
+        if design == "identified":
+            self.identifying = IdentifyingLaw(gait, self.jacobians, self.lqr_beta_weight, self.integral_weight,
+                                              options)
+            self.A_closed, self.rho_closed = self.identifying.A_closed, self.identifying.rho_closed
+        self.layout, self.observation_clip = _LAYOUT, np.inf  # the env's: bind()
+
+    @property
+    def observe_impact(self) -> bool:
+        """Whether this design reads the impact's joint rates (the env's ``observe_impact``)."""
+        return self.identifying is not None
+
+    def bind(self, config: EnvConfig) -> EventBasedController:
+        """A copy (sharing the design) that reads observations of the env ``config``: its layout
+        and clip. ``from_env`` and the evaluation do this. The identifying design needs
+        ``observe_impact=True``."""
+        if self.observe_impact and not config.observe_impact:
+            raise ValueError("design='identified' reads the joint rates after each impact: make the env with "
+                             "observe_impact=True")
+        bound = copy.copy(self)
+        bound.layout, bound.observation_clip = ObservationLayout.of(config), float(config.observation_clip)
+        return bound
 
     @classmethod
     def from_env(cls, env: object, **kwargs: Any) -> EventBasedController:
@@ -151,8 +181,9 @@ class EventBasedController:
         for key in ("beta_scale", "observation_scale", "options"):
             if key in kwargs:
                 raise ValueError(f"{key} is taken from the env; do not pass it to from_env")
-        return cls(config.loaded_gait, beta_scale=config.beta_scale, observation_scale=config.observation_scale,
-                   options=config.step_options(), **kwargs)
+        controller = cls(config.loaded_gait, beta_scale=config.beta_scale,
+                         observation_scale=config.observation_scale, options=config.step_options(), **kwargs)
+        return controller.bind(config)
 
     # Largest regularisation (fraction of sigma_max(F_v)) whose closed loop keeps
     # rho(A_e) <= AUTO_TARGET_RHO: the smallest gains that still stabilise the linearisation.
@@ -165,7 +196,7 @@ class EventBasedController:
 
     def _design(self, j1: PhaseJacobians, j2: PhaseJacobians,
                 regularization: float) -> tuple[dict[Stance, _PhaseGain], NDArray, float]:
-        if self.design == "lqr":
+        if self.design in ("lqr", "identified"):  # the identifying law's proportional part: beta()
             K1, K2 = periodic_lqr((j1.A, j2.A), (j1.F, j2.F), *lqr_weights(self.lqr_beta_weight))
             gains = {j.stance: _PhaseGain(j.stance, K, j.A, j.F, 1.0) for j, K in zip((j1, j2), (K1, K2))}
         else:
@@ -187,6 +218,8 @@ class EventBasedController:
     # ------------------------------------------------------------------ law
     def beta(self, stance: Stance | int, z_prev: NDArray) -> NDArray:
         """Eq. (30): beta for the phase ``stance`` that starts now, from z of the phase that ended."""
+        if self.identifying is not None:
+            raise ValueError("design='identified' needs the impact's joint rates and a memory per robot: use predict")
         stance = Stance(stance)
         z_prev = np.asarray(z_prev, dtype=float)
         dz = z_prev - self.z_star[stance.other]
@@ -195,35 +228,66 @@ class EventBasedController:
             beta = np.clip(beta, -self.max_beta, self.max_beta)
         return beta
 
-    def predict(self, observation: ArrayLike, state: tuple[NDArray, ...] | None = None,
-                episode_start: NDArray | None = None, deterministic: bool = True) -> tuple[NDArray[np.float32], None]:
-        """SB3-style: observations (obs_dim,) or (n, obs_dim) of AsymBiped-v0 -> (actions, None).
+    def predict(self, observation: ArrayLike, state: NDArray | None = None, episode_start: NDArray | None = None,
+                deterministic: bool = True) -> tuple[NDArray[np.float32], NDArray | None]:
+        """SB3-style: observations (obs_dim,) or (n, obs_dim) of AsymBiped-v0 -> (actions, state).
 
         The observation holds the scaled section deviation ``(z - z*) / observation_scale``
         and a one-hot of the stance leg of the phase that starts (``ObservationLayout``'s
-        ``deviation`` and ``stance``); the reference reads nothing else.
+        ``deviation`` and ``stance``); the designs but "identified" read nothing else and
+        return ``state`` None. The identifying design also reads the impact's joint rates and
+        returns each robot's memory (n, STATE_SIZE) to pass back with the next observation;
+        ``state=None`` or ``episode_start`` True starts a robot afresh.
         """
         obs = np.asarray(observation, dtype=float)
         single = obs.ndim == 1
         obs = np.atleast_2d(obs)
-        if obs.shape[1] < _LAYOUT.size:
-            raise ValueError(f"observations must have at least {_LAYOUT.size} entries (dz, one-hot), found "
-                             f"{obs.shape}")
+        layout = self.layout if self.observe_impact else _LAYOUT  # the others read the first parts only
+        if obs.shape[1] < layout.size:
+            raise ValueError(f"observations must have {layout.size} entries ({', '.join(layout.parts)}), "
+                             f"found {obs.shape}")
         scale = np.ones(3) if self.observation_scale is None else self.observation_scale
         dz = obs[:, _LAYOUT.deviation] * scale
         left = _LAYOUT.coming_left(obs)
-        betas = np.empty((len(obs), N_U))
-        for stance in (Stance.LEFT, Stance.RIGHT):
-            k = left if stance == Stance.LEFT else ~left
-            betas[k] = -dz[k] @ self.gains[stance].K.T
+        if self.identifying is not None:
+            betas, state = self._identifying_betas(obs, dz, left, state, episode_start)
+        else:
+            betas = np.empty((len(obs), N_U))
+            for stance in (Stance.LEFT, Stance.RIGHT):
+                k = left if stance == Stance.LEFT else ~left
+                betas[k] = -dz[k] @ self.gains[stance].K.T
         if self.max_beta is not None:
             betas = np.clip(betas, -self.max_beta, self.max_beta)
         actions = np.clip(action_of_beta(betas, self.beta_scale), -1.0, 1.0).astype(np.float32)
-        return (actions[0] if single else actions), None
+        if single:
+            return actions[0], (None if state is None else state[0])
+        return actions, state
+
+    def _identifying_betas(self, obs: NDArray, dz: NDArray, left: NDArray, state: NDArray | None,
+                           episode_start: NDArray | None) -> tuple[NDArray, NDArray]:
+        """The identifying law's betas and memories for observations ``obs`` (see predict)."""
+        law = self.identifying
+        assert law is not None
+        if not self.layout.observe_impact:
+            raise ValueError("design='identified' reads the joint rates after each impact: bind() the controller "
+                             "to an env made with observe_impact=True (from_env does)")
+        n = len(obs)
+        memory = np.zeros((n, STATE_SIZE)) if state is None else np.array(state, dtype=float).reshape(n, STATE_SIZE)
+        if episode_start is not None:
+            memory[np.asarray(episode_start, bool).reshape(n)] = 0.0
+        coming = np.where(left, int(Stance.LEFT), int(Stance.RIGHT))
+        ended = [Stance(int(c)).other for c in coming]
+        z_prev = np.array([self.z_star[e] for e in ended]) + dz
+        scaled_rates = obs[:, self.layout.impact_rates]
+        rate_scale = 1.0 if self.observation_scale is None else self.observation_scale[1]
+        rates = scaled_rates * rate_scale + np.array([law.orbit_rates[e] for e in ended])
+        valid = np.abs(scaled_rates) < self.observation_clip  # a clipped rate says only that it is large
+        return law.betas(coming, z_prev, rates, valid, memory)
 
     def summary(self) -> dict:
         return {"design": self.design, "m": list(self.m), "regularization": self.regularization,
-                "lqr_beta_weight": self.lqr_beta_weight if self.design == "lqr" else None,
+                "lqr_beta_weight": self.lqr_beta_weight if self.design in ("lqr", "identified") else None,
+                "integral_weight": self.integral_weight if self.design == "identified" else None,
                 "rho_A": self.rho_open, "rho_Ae": self.rho_closed,
                 "K_max": float(max(np.max(np.abs(g.K)) for g in self.gains.values())),
                 "F_singular_values": {s.name.lower(): np.linalg.svd(g.F, compute_uv=False).tolist()

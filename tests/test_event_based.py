@@ -111,7 +111,7 @@ def test_predict_single_and_batched(rng):
         np.testing.assert_allclose(actions[k], expected, rtol=1e-6, atol=1e-7)
     zero, _ = ZeroAction().predict(obs)
     assert zero.shape == (4, N_U) and not zero.any()
-    with pytest.raises(ValueError, match="at least 5 entries"):
+    with pytest.raises(ValueError, match=r"observations must have 5 entries"):
         ctrl.predict(np.zeros(3))
 
 

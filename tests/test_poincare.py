@@ -295,3 +295,9 @@ def test_the_fixed_point_sensitivity_predicts_a_changed_robots_fixed_point(shipp
     for _ in range(6):
         z = z + np.linalg.solve(np.eye(3) - A, return_map(changed, z[None])[0] - z)
     np.testing.assert_allclose(z - gait.z_star(Stance.RIGHT), 1e-4 * sens.fixed_point[:, k], rtol=0.02, atol=1e-8)
+    # and its end of left support: the first phase's map from that fixed point
+    z1 = phase_map(changed, Stance.LEFT, z[None]).z[0]
+    np.testing.assert_allclose(z1 - gait.z_star(Stance.LEFT), 1e-4 * sens.left_fixed_point[:, k], rtol=0.02, atol=1e-8)
+    shift = sens.orbit_shift(1e-4 * np.eye(len(sens.fields))[k])
+    np.testing.assert_allclose(shift[Stance.LEFT], 1e-4 * sens.left_fixed_point[:, k])
+    np.testing.assert_allclose(shift[Stance.RIGHT], 1e-4 * sens.fixed_point[:, k])

@@ -25,8 +25,8 @@ if TYPE_CHECKING:
     from asym_biped_env.constraints.gait import Gait
     from controllers import EventBasedController
 
-__all__ = ["SHIPPED", "AgentPolicy", "load_agent", "pretrained_names", "pretrained_dir", "reference_policy",
-           "cached_reference"]
+__all__ = ["SHIPPED", "AgentPolicy", "ReferencePolicy", "load_agent", "pretrained_names", "pretrained_dir",
+           "reference_policy", "cached_reference"]
 
 # The shipped agents (training/agents/<name>, ``pretrained:NAME``), each the best seed of its method
 # (experiments/rl_pipeline.py): PPO, SAC, residual PPO, and the one student that walks the gait's robot
@@ -35,19 +35,19 @@ SHIPPED = ("ppo", "sac", "residual-ppo", "sac-mismatch-h2-impact-distilled")
 
 
 # ------------------------------------------------------------------ the reference
-def reference_policy(gait: Gait, config: EnvConfig) -> EventBasedController:
-    """The event-based controller (its default design, the periodic LQR) for a gait, in the env's
-    action units."""
+def reference_policy(gait: Gait, config: EnvConfig, design: str = "lqr") -> EventBasedController:
+    """The event-based controller (by default its default design, the periodic LQR) for a gait,
+    in the env's action units."""
     from controllers import EventBasedController
 
-    return EventBasedController(gait, beta_scale=config.beta_scale, observation_scale=config.observation_scale,
-                                options=config.step_options())
+    return EventBasedController(gait, design=design, beta_scale=config.beta_scale,
+                                observation_scale=config.observation_scale, options=config.step_options())
 
 
 _REFERENCES: dict = {}
 
 
-def cached_reference(config: EnvConfig) -> EventBasedController:
+def cached_reference(config: EnvConfig, design: str = "lqr") -> EventBasedController:
     """The reference controller of a (nominal, hzd) env config, designed once per process."""
     import os
 
@@ -55,10 +55,41 @@ def cached_reference(config: EnvConfig) -> EventBasedController:
     source = pathlib.Path(gait.source) if gait.source else None
     stamp = os.stat(source).st_mtime_ns if source is not None and source.exists() else None
     key = (str(source), stamp, repr(gait.selection), repr(config.step_options()), config.beta_scale,
-           config.observation_scale)
+           config.observation_scale, design)
     if key not in _REFERENCES:
-        _REFERENCES[key] = reference_policy(gait, config)
+        _REFERENCES[key] = reference_policy(gait, config, design)
     return _REFERENCES[key]
+
+
+class ReferencePolicy:
+    """An event-based design as a method of the evaluation (``reference:DESIGN``): designed for
+    each condition's env (its gait, outputs, units and step options) on the gait's robot, like
+    the reference; ``reference:identified`` observes the impact's joint rates."""
+
+    def __init__(self, design: str) -> None:
+        from controllers.event_based import DESIGNS
+
+        if design not in DESIGNS:
+            raise ValueError(f"reference:DESIGN needs one of {DESIGNS}, found {design!r}")
+        self.design = design
+        self.method = self.path = f"reference-{design}"
+        self.algo = ""
+        self.history_steps = 0
+        self.observe_impact = design == "identified"
+        self._controller: EventBasedController | None = None
+
+    def bind(self, config: EnvConfig) -> ReferencePolicy:
+        self._controller = cached_reference(config, self.design).bind(config)
+        return self
+
+    def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[NDArray, Any]:
+        if self._controller is None:
+            raise ValueError("bind(config) the policy to its evaluation env first")
+        return self._controller.predict(observation, state, episode_start, deterministic)
+
+    def summary(self) -> dict:
+        return {} if self._controller is None else self._controller.summary()
 
 
 # --------------------------------------------------------------------- an agent
@@ -245,13 +276,16 @@ def _load_vecnormalize(p: pathlib.Path, run_dir: pathlib.Path) -> Any:
     return None
 
 
-def load_agent(path: str | pathlib.Path, algo: str | None = None) -> AgentPolicy:
+def load_agent(path: str | pathlib.Path, algo: str | None = None) -> AgentPolicy | ReferencePolicy:
     """Load an SB3 agent: a ``model.zip`` (or a run directory holding one), ``[algo:]PATH``, or
-    ``pretrained:NAME`` for a shipped agent (:func:`pretrained_names`).
+    ``pretrained:NAME`` for a shipped agent (:func:`pretrained_names`); or ``reference:DESIGN``,
+    an event-based design (:class:`ReferencePolicy`).
 
     The algorithm comes from ``algo``, a ``ppo:`` prefix, the run's ``config.yml``, or else
     each of PPO, SAC, TD3, A2C is tried. ``vecnormalize.pkl`` next to the model is applied.
     """
+    if str(path).startswith("reference:"):
+        return ReferencePolicy(str(path).split(":", 1)[1])
     try:
         import stable_baselines3 as sb3
     except ImportError as exc:

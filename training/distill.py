@@ -47,7 +47,7 @@ from training._deps import require_sb3
 from training.robots import GAIT_ROBOT, robot_fields  # the teachers' robots, by name
 
 if TYPE_CHECKING:
-    from training.agents import AgentPolicy
+    from training.agents import AgentPolicy, ReferencePolicy
 
 __all__ = ["GAIT_ROBOT", "DistillConfig", "robot_fields", "distill"]
 
@@ -139,8 +139,9 @@ def _batch(cfg: DistillConfig, robot: str, n: int, env_kwargs: dict):
     return WalkerBatch(n, cfg.max_episode_steps, kwargs)
 
 
-def _rollout(cfg: DistillConfig, robot: str, n: int, student: AgentPolicy, teachers: dict[str, AgentPolicy],
-             share: float, rng: np.random.Generator, seed: int) -> tuple[np.ndarray, np.ndarray, float]:
+def _rollout(cfg: DistillConfig, robot: str, n: int, student: AgentPolicy,
+             teachers: dict[str, AgentPolicy | ReferencePolicy], share: float, rng: np.random.Generator,
+             seed: int) -> tuple[np.ndarray, np.ndarray, float]:
     """``n`` episodes of ``robot``: its states (observations), their labels (the actions of the
     robot's teacher, ``teachers[robot]``) and the share of episodes that walked
     ``max_episode_steps`` steps."""

@@ -263,6 +263,8 @@ def write_results(results: dict, out: str | pathlib.Path, agents: tuple | list =
     if plots:
         logs = {}
         for a in agents:
+            if not a.algo:  # not an SB3 agent: no training logs
+                continue
             run_dir = pathlib.Path(a.path).parent
             if run_dir.name == "checkpoints":
                 run_dir = run_dir.parent

@@ -33,7 +33,7 @@ import numpy as np
 
 from asym_biped_env.envs.config import EnvConfig
 from asym_biped_env.published import PAPER_WALK_STEPS
-from training.agents import AgentPolicy, cached_reference
+from training.agents import AgentPolicy, ReferencePolicy, cached_reference
 from training.conditions import Condition, condition_env_kwargs, suite_conditions
 from training.statistics import wilson_interval
 
@@ -68,6 +68,27 @@ class WalkerBatch:
     def step(self, actions: np.ndarray, idx: np.ndarray) -> tuple[list, np.ndarray]:
         """One walking step of robots ``idx``: their failure reasons and beta (rad)."""
         return self.env.step_robots(actions, idx)
+
+
+class _PolicyMemory:
+    """A stateful policy's memory of each robot (the SB3-style ``state`` that ``predict``
+    returns and takes back), and which robots start their episode."""
+
+    def __init__(self, n: int) -> None:
+        self.starts = np.ones(n, dtype=bool)
+        self.memory: np.ndarray | None = None
+
+    def state(self, idx: np.ndarray) -> np.ndarray | None:
+        return None if self.memory is None else self.memory[idx]
+
+    def keep(self, idx: np.ndarray, state: Any) -> None:
+        self.starts[idx] = False
+        if state is None:
+            return
+        state = np.asarray(state)
+        if self.memory is None:
+            self.memory = np.zeros((len(self.starts), *state.shape[1:]), dtype=state.dtype)
+        self.memory[idx] = state
 
 
 def _contraction(norms: list[list[float]], success: np.ndarray) -> list[float]:
@@ -116,7 +137,7 @@ def run_policy(policy: Any, batch: WalkerBatch, seeds: list[int], max_steps: int
     n = len(seeds)
     batch.reset(seeds)
     if hasattr(policy, "bind"):
-        policy.bind(batch.config)
+        policy = policy.bind(batch.config)
     dev0 = batch.deviation(np.arange(n)).copy()
     active = np.ones(n, dtype=bool)
     steps = np.zeros(n, dtype=int)
@@ -124,11 +145,14 @@ def run_policy(policy: Any, batch: WalkerBatch, seeds: list[int], max_steps: int
     abs_beta_sum, beta_count = 0.0, 0
     norms = [[float(np.linalg.norm(dev0[i]))] for i in range(n)]
     traj = [[dev0[i].tolist()] for i in range(min(record, n))]
+    memory = _PolicyMemory(n)
     for _ in range(max_steps):
         idx = np.flatnonzero(active)
         if not idx.size:
             break
-        actions, _ = policy.predict(batch.observation(idx), deterministic=True)
+        actions, state = policy.predict(batch.observation(idx), state=memory.state(idx),
+                                        episode_start=memory.starts[idx], deterministic=True)
+        memory.keep(idx, state)
         actions = np.asarray(actions, dtype=np.float64).reshape(len(idx), -1)
         failure, beta = batch.step(actions, idx)
         abs_beta_sum += float(np.abs(beta).sum())
@@ -193,6 +217,9 @@ def default_policies(agents: tuple | list = ()) -> dict:
 def _describe(policy: Any) -> dict:
     if isinstance(policy, str):
         return {"kind": "EventBasedController", "design": "lqr", "gains": "designed on the nominal model, hzd"}
+    if isinstance(policy, ReferencePolicy):
+        return {"kind": "EventBasedController", "design": policy.design,
+                "gains": "designed on the nominal model, for each condition's env"}
     if isinstance(policy, AgentPolicy):
         return {"kind": "sb3", "algo": policy.algo, "path": policy.path, "residual_scale": policy.residual_scale,
                 "train_env_kwargs": jsonable(policy.train_env_kwargs)}

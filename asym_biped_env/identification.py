@@ -1,0 +1,91 @@
+"""Which robot walks: the parameter error that explains the joint rates just after an impact.
+
+At each impact the env reports the section state ``z`` of the step that ended and, with
+``observe_impact``, the joint rates just after the impact (dq+). The gait's model predicts dq+
+from z alone: the pre-impact state on the gait's constraint surface where the swing foot meets
+the ground (:func:`~asym_biped_env.hybrid.section.pre_impact_state`; where that happens depends
+on the lengths), then the impact map and relabeling (Eq. 5-6). A robot whose lengths or masses
+differ shows other rates from the same z: half a percent on one leg segment moves them by about
+2 rad/s.
+
+:func:`identify_from_impact` finds the relative parameter error ``dp`` (per field of
+:data:`FIELDS`, ``p = p_gait (1 + dp)``) that explains the observed rates: the maximum a
+posteriori estimate under a Gaussian prior (:data:`PRIOR_SPREAD`) and rate noise
+(:data:`RATE_NOISE`), by Gauss-Newton with the Jacobian at each iterate. The rates are strongly
+nonlinear in dp and depend on z: one step linearised at the gait's robot, or a Jacobian taken at
+the gait's z* instead of the observed z, leaves most of a leg segment's error unexplained.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from asym_biped_env.constraints.gait import Gait
+from asym_biped_env.hybrid.section import pre_impact_state
+from asym_biped_env.model.biped import N_Q, BipedModel, Stance
+from asym_biped_env.params import BipedParams
+from asym_biped_env.poincare import SENSITIVITY_FIELDS
+
+__all__ = ["FIELDS", "PRIOR_SPREAD", "RATE_NOISE", "scaled_params", "impact_rates", "identify_from_impact"]
+
+FIELDS = SENSITIVITY_FIELDS  # L1 L2 L3 L4 L5 W m1 m2 m3 m4 m5
+# The prior spread of each relative error: the lengths and the hip width 1 %, the masses 5 %.
+PRIOR_SPREAD = np.array([0.01] * 6 + [0.05] * 5)
+RATE_NOISE = 1e-3  # rad/s: what of the observed rates no parameter error explains
+_MAX_PRIOR_SPREADS = 3.0  # each Gauss-Newton iterate stays within 3 prior spreads
+_JACOBIAN_STEP = 1e-4  # relative step of the forward differences
+
+
+def scaled_params(params: BipedParams, relative_error: ArrayLike) -> BipedParams:
+    """``params`` with each field of :data:`FIELDS` times ``1 + relative_error[i]``."""
+    error = np.asarray(relative_error, dtype=float)
+    if error.shape != (len(FIELDS),):
+        raise ValueError(f"relative_error must have shape ({len(FIELDS)},) for {FIELDS}, found {error.shape}")
+    return dataclasses.replace(params, **{f: getattr(params, f) * (1.0 + float(e)) for f, e in zip(FIELDS, error)})
+
+
+def impact_rates(gait: Gait, stance: Stance | int, z: ArrayLike, relative_error: ArrayLike | None = None) -> NDArray:
+    """(n, 8): the joint rates just after the impact that ends phase ``stance`` at section
+    states z (n, 3), as the robot ``scaled_params(gait.params, relative_error)`` (default: the
+    gait's own) walking the gait's constraints would show them."""
+    stance = Stance(stance)
+    z = np.atleast_2d(np.asarray(z, dtype=float))
+    params = gait.params if relative_error is None else scaled_params(gait.params, relative_error)
+    model = gait.model if relative_error is None else BipedModel(params)
+    q, dq, _ = pre_impact_state(model, gait.phase(stance), z)
+    return model.impact(q, dq, stance).dq_plus
+
+
+def identify_from_impact(gait: Gait, stance: Stance | int, z: ArrayLike, rates: ArrayLike,
+                         valid: ArrayLike | None = None, prior: ArrayLike = PRIOR_SPREAD, noise: float = RATE_NOISE,
+                         iterations: int = 3) -> NDArray:
+    """(11,): the relative parameter error (see the module docstring) that explains ``rates``
+    (8,), the joint rates observed just after the impact that ends phase ``stance`` at section
+    state ``z`` (3,). ``valid`` (8,) masks rates the observation clipped. Returns the last finite
+    iterate (zeros if the first fails)."""
+    z = np.asarray(z, dtype=float).reshape(1, 3)
+    rates = np.asarray(rates, dtype=float).reshape(N_Q)
+    use = np.ones(N_Q, bool) if valid is None else np.asarray(valid, bool).reshape(N_Q)
+    prior = np.asarray(prior, dtype=float)
+    weight = 1.0 / prior**2
+    dp = np.zeros(len(FIELDS))
+    for _ in range(iterations):
+        try:
+            base = impact_rates(gait, stance, z, dp)[0]
+            J = np.stack([(impact_rates(gait, stance, z, dp + _JACOBIAN_STEP * e)[0] - base) / _JACOBIAN_STEP
+                          for e in np.eye(len(FIELDS))], axis=1)
+        except ValueError:  # an iterate left the physical parameters
+            break
+        J, residual = J[use], (rates - base)[use]
+        # min |residual - J d|^2 / noise^2 + |dp + d|^2_weight (Gauss-Newton on the MAP objective)
+        normal = J.T @ J / noise**2 + np.diag(weight)
+        gradient = J.T @ residual / noise**2 - weight * dp
+        step = np.linalg.solve(normal, gradient)
+        candidate = np.clip(dp + step, -_MAX_PRIOR_SPREADS * prior, _MAX_PRIOR_SPREADS * prior)
+        if not np.all(np.isfinite(candidate)):
+            break
+        dp = candidate
+    return dp
