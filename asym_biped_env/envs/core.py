@@ -19,6 +19,7 @@ from asym_biped_env.envs.config import EnvConfig
 from asym_biped_env.envs.observation import HISTORY_STEP_SIZE, IMPACT_SIZE, ObservationLayout
 from asym_biped_env.hybrid.section import pre_impact_state
 from asym_biped_env.hybrid.step import section_coordinates, simulate_steps
+from asym_biped_env.identification import impact_rates
 from asym_biped_env.model.biped import N_Q, BipedModel, Stance
 from asym_biped_env.params import BipedParams
 
@@ -96,8 +97,7 @@ class Walkers:
 
     def _fixed_point_rates(self, stance: Stance) -> NDArray:
         """dq+ of the gait's robot at the end of ``stance`` on the orbit (z* through its impact)."""
-        q, dq, _ = pre_impact_state(self.gait.model, self.gait.phase(stance), self.z_star[stance][None])
-        return self.gait.model.impact(q, dq, stance).dq_plus[0]
+        return impact_rates(self.gait, stance, self.z_star[stance])[0]
 
     # ---------------------------------------------------------------- reset
     def _draw_model(self, rng: np.random.Generator) -> BipedModel:
