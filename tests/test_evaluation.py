@@ -435,16 +435,18 @@ def test_the_robots_are_named_once():
 
 
 def test_the_identifying_reference_is_a_method_that_walks_a_leg_error(env_kwargs):
-    """``reference:identified`` through the evaluation: the condition observes the impact, each
-    robot's memory passes from step to step, and a half-percent longer thigh walks where the
-    reference slips (the seeds here: the reference falls in its first 2 steps)."""
+    """``reference:identified`` (the evaluation's reference) and ``reference:lqr`` through the
+    evaluation: the condition observes the impact, each robot's memory passes from step to step,
+    and a half-percent longer thigh walks where the LQR slips (these seeds: in its first 2 steps)."""
     from training.evaluation import load_agent, run_condition
 
     policy = load_agent("reference:identified")
     assert policy.method == "reference-identified" and policy.observe_impact
-    res = run_condition(Condition("model_error", mismatch="L4+0.5%"), {"reference": "reference", "identified": policy},
-                        3, 1, env_kwargs, max_steps=12)
-    assert res["reference"]["mean_steps"] <= 2.0
+    lqr = load_agent("reference:lqr")
+    res = run_condition(Condition("model_error", mismatch="L4+0.5%"),
+                        {"reference": "reference", "identified": policy, "lqr": lqr}, 3, 1, env_kwargs, max_steps=12)
+    assert res["lqr"]["mean_steps"] <= 2.0
     assert res["identified"]["success_rate"] == 1.0
+    assert res["reference"]["steps"] == res["identified"]["steps"]  # the default reference is that design
     with pytest.raises(ValueError, match="reference:DESIGN needs one of"):
         load_agent("reference:pid")

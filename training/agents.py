@@ -25,7 +25,7 @@ if TYPE_CHECKING:
     from asym_biped_env.constraints.gait import Gait
     from controllers import EventBasedController
 
-__all__ = ["SHIPPED", "AgentPolicy", "ReferencePolicy", "load_agent", "pretrained_names", "pretrained_dir",
+__all__ = ["SHIPPED", "REFERENCE_DESIGN", "AgentPolicy", "ReferencePolicy", "load_agent", "pretrained_names", "pretrained_dir",
            "reference_policy", "cached_reference"]
 
 # The shipped agents (training/agents/<name>, ``pretrained:NAME``), each the best seed of its method
@@ -35,9 +35,15 @@ SHIPPED = ("ppo", "sac", "residual-ppo", "sac-mismatch-h2-impact-distilled")
 
 
 # ------------------------------------------------------------------ the reference
-def reference_policy(gait: Gait, config: EnvConfig, design: str = "lqr") -> EventBasedController:
-    """The event-based controller (by default its default design, the periodic LQR) for a gait,
-    in the env's action units."""
+# The evaluation's reference: the event-based design that identifies its robot at the first impact
+# (issue 24: it walks the small model errors the LQR does not, and the paper's box as the LQR does).
+# ``reference:lqr`` evaluates the LQR, the reference until 2026-12-20 (and a residual agent's base).
+REFERENCE_DESIGN = "identified"
+
+
+def reference_policy(gait: Gait, config: EnvConfig, design: str = REFERENCE_DESIGN) -> EventBasedController:
+    """The event-based controller of design ``design`` (default :data:`REFERENCE_DESIGN`) for a
+    gait, in the env's action units."""
     from controllers import EventBasedController
 
     return EventBasedController(gait, design=design, beta_scale=config.beta_scale,
@@ -47,7 +53,7 @@ def reference_policy(gait: Gait, config: EnvConfig, design: str = "lqr") -> Even
 _REFERENCES: dict = {}
 
 
-def cached_reference(config: EnvConfig, design: str = "lqr") -> EventBasedController:
+def cached_reference(config: EnvConfig, design: str = REFERENCE_DESIGN) -> EventBasedController:
     """The reference controller of a (nominal, hzd) env config, designed once per process."""
     import os
 
@@ -164,7 +170,7 @@ class AgentPolicy:
         self._eval_clip = float(config.observation_clip)
         self._eval_layout = ObservationLayout.of(config)
         if self.residual_scale is not None:
-            self._reference = cached_reference(config)
+            self._reference = cached_reference(config, "lqr")  # the design it was trained on
         return self
 
     def _own_observation(self, observation: Any) -> NDArray:

@@ -33,7 +33,7 @@ import numpy as np
 
 from asym_biped_env.envs.config import EnvConfig
 from asym_biped_env.published import PAPER_WALK_STEPS
-from training.agents import AgentPolicy, ReferencePolicy, cached_reference
+from training.agents import REFERENCE_DESIGN, AgentPolicy, ReferencePolicy, cached_reference
 from training.conditions import Condition, condition_env_kwargs, suite_conditions
 from training.statistics import wilson_interval
 
@@ -175,14 +175,16 @@ def run_condition(cond: Condition, policies: dict, episodes: int, seed: int, env
     """All methods on one condition, on the same seeds ``seed .. seed + episodes - 1``.
 
     ``policies`` maps a method name to a policy, or to ``"reference"`` (the event-based
-    controller designed on the nominal model of this condition's output set, in hzd mode).
+    controller, design :data:`~training.agents.REFERENCE_DESIGN`, designed on the nominal model
+    of this condition's output set, in hzd mode).
     """
     kw = dict(env_kwargs or {})
     # Observations long enough for every agent's history (each reads its own part).
     histories = [getattr(policy, "history_steps", 0) for policy in policies.values()]
     kw["history_steps"] = max([kw.get("history_steps", 0), *histories])
-    if any(getattr(policy, "observe_impact", False) for policy in policies.values()):
-        kw["observe_impact"] = True  # and the impact's joint rates for an agent that reads them
+    reads_impact = [getattr(policy, "observe_impact", False) for policy in policies.values()]
+    if any(reads_impact) or ("reference" in policies.values() and REFERENCE_DESIGN == "identified"):
+        kw["observe_impact"] = True  # and the impact's joint rates for a policy that reads them
     kw = condition_env_kwargs(cond, kw)
     seeds = [seed + i for i in range(episodes)]
     batch = WalkerBatch(episodes, max_steps, kw)
@@ -216,7 +218,8 @@ def default_policies(agents: tuple | list = ()) -> dict:
 
 def _describe(policy: Any) -> dict:
     if isinstance(policy, str):
-        return {"kind": "EventBasedController", "design": "lqr", "gains": "designed on the nominal model, hzd"}
+        return {"kind": "EventBasedController", "design": REFERENCE_DESIGN,
+                "gains": "designed on the nominal model, hzd"}
     if isinstance(policy, ReferencePolicy):
         return {"kind": "EventBasedController", "design": policy.design,
                 "gains": "designed on the nominal model, for each condition's env"}
