@@ -68,13 +68,18 @@ class IdentifyingLaw:
             ended = stance.other
             first = not state[i, _IDENTIFIED]
             if first:  # the first impact this robot shows: identify it
-                state[i, _DP] = identify_from_impact(self.gait, ended, z_prev[i], rates[i], valid[i])
+                state[i, _DP] = self.identify(ended, z_prev[i], rates[i], valid[i])
                 state[i, _IDENTIFIED] = 1.0
             deviation = self.deviation(ended, z_prev[i], state[i, _DP])
             if not first:  # a step this law chose has ended: its deviation joins its phase's sum
                 state[i, _IOTA[ended]] += deviation
             betas[i] = -self.gain[stance] @ np.concatenate([deviation, state[i, _SUMS]])
         return betas, state
+
+    def identify(self, ended: Stance, z: NDArray, rates: NDArray, valid: NDArray) -> NDArray:
+        """The relative parameter error (11,) of the robot that shows ``rates`` after the impact
+        that ends phase ``ended`` at z."""
+        return identify_from_impact(self.gait, ended, z, rates, valid)
 
     def deviation(self, ended: Stance, z: NDArray, dp: NDArray) -> NDArray:
         """z minus the identified robot's own fixed point at the end of phase ``ended``."""

@@ -86,7 +86,7 @@ class Robot:
         self.config = EnvConfig.from_kwargs(**kwargs, plant_params=robot_fields(name, kwargs) or None)
         self.friction = self.config.step_options().friction_coefficient
         if hasattr(guide, "bind"):  # the units are every robot's alike: only the plant differs
-            guide.bind(self.config)
+            self.guide = guide.bind(self.config)
 
     def act(self, walkers: Walkers, rows: Sequence[int] | np.ndarray) -> np.ndarray:
         """The guide's actions for robots ``rows`` of ``walkers``, in action units."""

@@ -161,7 +161,7 @@ def test_walk_on_walks_the_guide_and_searches_beyond_it(env_kwargs):
 
     study = _experiment("walk_on")
     config = EnvConfig.from_kwargs(**env_kwargs)
-    guide = reference_policy(config.loaded_gait, config)
+    guide = reference_policy(config.loaded_gait, config, "lqr")  # the study's guide: the LQR
     robots = {name: study.Robot(name, guide, 0, env_kwargs) for name in ("gait", *study.LIGHTER)}
     rng = np.random.default_rng(3)
     first, reach = study.walk_on_from(robots, np.zeros(3), 8, 2, rng, beam=None)

@@ -25,8 +25,8 @@ if TYPE_CHECKING:
     from asym_biped_env.constraints.gait import Gait
     from controllers import EventBasedController
 
-__all__ = ["SHIPPED", "REFERENCE_DESIGN", "AgentPolicy", "ReferencePolicy", "load_agent", "pretrained_names", "pretrained_dir",
-           "reference_policy", "cached_reference"]
+__all__ = ["SHIPPED", "REFERENCE_DESIGN", "AgentPolicy", "ReferencePolicy", "load_agent", "pretrained_names",
+           "pretrained_dir", "reference_policy", "cached_reference"]
 
 # The shipped agents (training/agents/<name>, ``pretrained:NAME``), each the best seed of its method
 # (experiments/rl_pipeline.py): PPO, SAC, residual PPO, and the one student that walks the gait's robot
