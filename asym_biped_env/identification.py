@@ -12,8 +12,9 @@ differ shows other rates from the same z: half a percent on one leg segment move
 :data:`FIELDS`, ``p = p_gait (1 + dp)``) that explains the observed rates: the maximum a
 posteriori estimate under a Gaussian prior (:data:`PRIOR_SPREAD`) and rate noise
 (:data:`RATE_NOISE`), by Gauss-Newton with the Jacobian at each iterate. The rates are strongly
-nonlinear in dp and depend on z: one step linearised at the gait's robot, or a Jacobian taken at
-the gait's z* instead of the observed z, leaves most of a leg segment's error unexplained.
+nonlinear in dp and depend on z (between starts of the paper's box their change for one leg
+segment differs by 5-10 %): with one step linearised at the gait's robot, or a Jacobian taken at
+the gait's z* instead of the observed z, the reference walks far fewer half-percent leg errors.
 """
 
 from __future__ import annotations

@@ -272,7 +272,11 @@ class EventBasedController:
             raise ValueError("design='identified' reads the joint rates after each impact: bind() the controller "
                              "to an env made with observe_impact=True (from_env does)")
         n = len(obs)
-        memory = np.zeros((n, STATE_SIZE)) if state is None else np.array(state, dtype=float).reshape(n, STATE_SIZE)
+        memory = np.zeros((n, STATE_SIZE)) if state is None else np.array(state, dtype=float)
+        if memory.size != n * STATE_SIZE:
+            raise ValueError(f"state must have shape ({n}, {STATE_SIZE}), as predict returned it for these "
+                             f"observations, found {memory.shape}")
+        memory = memory.reshape(n, STATE_SIZE)
         if episode_start is not None:
             memory[np.asarray(episode_start, bool).reshape(n)] = 0.0
         coming = np.where(left, int(Stance.LEFT), int(Stance.RIGHT))

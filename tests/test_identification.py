@@ -181,3 +181,7 @@ def test_the_identifying_reference_refuses_an_env_without_the_impact(gait, ident
         identified.beta(Stance.LEFT, gait.z_star(Stance.RIGHT))
     with pytest.raises(ValueError, match="integral_weight must be positive"):
         EventBasedController(gait, design="identified", integral_weight=-1.0)
+    env = gym.make("AsymBiped-v0", observe_impact=True)
+    obs, _ = env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"state must have shape \(1, 18\)"):
+        identified.bind(env.unwrapped.config).predict(obs, np.zeros(15))
