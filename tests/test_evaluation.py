@@ -450,3 +450,12 @@ def test_the_identifying_reference_is_a_method_that_walks_a_leg_error(env_kwargs
     assert res["reference"]["steps"] == res["identified"]["steps"]  # the default reference is that design
     with pytest.raises(ValueError, match="reference:DESIGN needs one of"):
         load_agent("reference:pid")
+
+
+def test_the_full_orders_own_settings_apply_to_the_full_order_conditions():
+    """``--env-kwargs epsilon=0.02`` reaches the full-order conditions; the hzd ones run without it
+    (in hzd it would be refused: the zero dynamics has no inner loop)."""
+    full = condition_env_kwargs(Condition("model_error", mismatch="torso_mass+5%", mode="full"), {"epsilon": 0.02})
+    hzd = condition_env_kwargs(Condition("model_error", mismatch="torso_mass+5%"), {"epsilon": 0.02, "kp": 2.0})
+    assert full["epsilon"] == 0.02 and full["mode"] == "full"
+    assert "epsilon" not in hzd and "kp" not in hzd and hzd["mode"] == "hzd"

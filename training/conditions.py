@@ -25,13 +25,14 @@ from typing import Any
 
 import numpy as np
 
-from asym_biped_env.envs.config import EnvArgumentError, EnvConfig, check_env_argument
+from asym_biped_env.envs.config import FULL_ORDER_ONLY, EnvArgumentError, EnvConfig, check_env_argument
 from asym_biped_env.hybrid.step import MODES
 from asym_biped_env.published import PAPER_PERTURBATION
 from training.robots import MISMATCHES, MODEL_ERRORS, SUITE_MISMATCHES
 
 __all__ = ["SUITES", "BASIN_SCALES", "OUTPUT_SETS", "MISMATCHES", "LOW_FRICTION", "PARAM_NOISE_LEVELS", "Condition",
-           "suite_conditions", "model_error_conditions", "condition_env_kwargs", "parse_env_kwargs"]
+           "suite_conditions", "model_error_conditions", "condition_env_kwargs", "hzd_kwargs",
+           "parse_env_kwargs"]
 
 BASIN_SCALES = (0.1, 0.3, 1, 2, 3, 5, 10, 20)  # x the paper perturbation box (3: the aim of the robust gait)
 SUITES = ("paper", "quick", "model_error", "full")
@@ -100,19 +101,28 @@ def suite_conditions(suite: str = "paper", scales: Iterable[float] = BASIN_SCALE
     return out + [c for c in model_error_conditions() if c.name not in named]
 
 
+def hzd_kwargs(env_kwargs: dict) -> dict[str, Any]:
+    """``env_kwargs`` in mode hzd, without the full order's own settings (the inner loop's gains,
+    torque limit and model, :data:`~asym_biped_env.envs.config.FULL_ORDER_ONLY`)."""
+    return {**{k: v for k, v in env_kwargs.items() if k not in FULL_ORDER_ONLY}, "mode": "hzd"}
+
+
 def condition_env_kwargs(cond: Condition, env_kwargs: dict | None = None) -> dict[str, Any]:
     """The env's kwargs under a condition: ``env_kwargs`` with the condition's output set and
     mode, its multiple of their ``reset_noise`` (default the paper's box), its friction and its
-    mismatched plant (built from the gait's robot)."""
+    mismatched plant (built from the gait's robot). The full order's own settings (``epsilon``,
+    ``kp``, ``kd``, ``torque_limit``, ``controller_params``) apply to the full-order conditions."""
     kw = dict(env_kwargs or {})
     base_noise = np.asarray(check_env_argument("reset_noise", kw.pop("reset_noise", PAPER_PERTURBATION)))
     kw.update(outputs=cond.outputs, mode=cond.mode, reset_noise=tuple(cond.scale * base_noise))
+    if cond.mode == "hzd":
+        kw = hzd_kwargs(kw)
     if cond.friction is not None:
         kw["friction_coefficient"] = cond.friction
     if cond.param_noise is not None:
         kw["param_noise"] = cond.param_noise
     if cond.mismatch:  # the simulated robot differs; the gait and the reference stay nominal
-        nominal = EnvConfig.from_kwargs(**{**kw, "mode": "hzd"}).loaded_gait.params
+        nominal = EnvConfig.from_kwargs(**hzd_kwargs(kw)).loaded_gait.params
         kw["plant_params"] = MISMATCHES[cond.mismatch](nominal)
     return kw
 

@@ -34,7 +34,7 @@ import numpy as np
 from asym_biped_env.envs.config import EnvConfig
 from asym_biped_env.published import PAPER_WALK_STEPS
 from training.agents import REFERENCE_DESIGN, AgentPolicy, ReferencePolicy, cached_reference
-from training.conditions import Condition, condition_env_kwargs, suite_conditions
+from training.conditions import Condition, condition_env_kwargs, hzd_kwargs, suite_conditions
 from training.statistics import wilson_interval
 
 __all__ = ["CONVERGENCE_THRESHOLD", "CONTRACTION_FLOOR", "WalkerBatch", "run_policy", "run_condition",
@@ -192,7 +192,7 @@ def run_condition(cond: Condition, policies: dict, episodes: int, seed: int, env
     for name, given in policies.items():
         policy = given
         if isinstance(given, str) and given == "reference":
-            nominal_cfg = EnvConfig.from_kwargs(**{**kw, "mode": "hzd", "plant_params": None})
+            nominal_cfg = EnvConfig.from_kwargs(**{**hzd_kwargs(kw), "plant_params": None})
             policy = cached_reference(nominal_cfg)
             if reference_cache is not None:
                 reference_cache[id(policy)] = policy
