@@ -80,7 +80,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         save_gait(short, short_gait(args.iterations))
     if not robust.exists():
         start = json.loads((checkpoint if checkpoint.exists() else short).read_text())
-        data = pipeline.design_default_gait(start=start, checkpoint=lambda d: checkpoint.write_text(json.dumps(d)))
+        def keep(data: dict) -> None:
+            checkpoint.write_text(json.dumps(data))
+
+        data = pipeline.design_default_gait(start=start, checkpoint=keep)
         save_gait(robust, data)
     print("| gait | step times left / right (s) | rho(A) | first step, q2 boxes per 1 % of a leg segment | "
           "LQR 1x success per output selection |")
