@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from asym_biped_env.published import PAPER_PERTURBATION
 
-__all__ = ["LQR_Z_UNIT", "LQR_BETA_UNIT", "lqr_weights", "periodic_lqr", "integral_lqr"]
+__all__ = ["LQR_Z_UNIT", "LQR_BETA_UNIT", "lqr_weights", "periodic_lqr", "integral_system", "integral_lqr"]
 
 LQR_Z_UNIT = tuple(PAPER_PERTURBATION)  # rad, rad/s, rad/s: z is priced per unit of the paper's perturbation
 LQR_BETA_UNIT = 0.01  # rad
@@ -59,24 +59,31 @@ def periodic_lqr(A: tuple, F: tuple, Q: NDArray, R: NDArray, tol: float = 1e-13,
                      "stabilisable with these weights")
 
 
-def integral_lqr(A: tuple, F: tuple, Q: NDArray, R: NDArray, integral_weight: float) -> tuple:
-    """Gains (K_1, K_2), each (6, 9), of the periodic LQR with integral action. The state of
-    phase v is ``[z_{v-1} - z*_{v-1}, iota_1, iota_2]``: ``iota_v`` is the running sum of the
-    deviations at the end of phase v (``iota_v += z_v - z*_v`` as phase v ends), priced
-    ``integral_weight * Q``; then ``beta_v = -K_v [z_{v-1} - z*_{v-1}, iota_1, iota_2]``. At a
-    periodic orbit of the closed loop both sums stand still, so both phases end on target
-    whatever constant error the step maps have (a wrong target's beta, another robot's orbit):
-    offset-free. One sum for both phases would only force their two deviations to cancel."""
-    if not (np.isfinite(integral_weight) and integral_weight > 0):
-        raise ValueError(f"integral_weight must be positive, found {integral_weight}")
-    n = np.shape(Q)[0]
+def integral_system(A: tuple, F: tuple) -> tuple[tuple, tuple]:
+    """The two phases' maps of the augmented state ``[z_{v-1} - z*_{v-1}, iota_1, iota_2]``:
+    ``iota_v`` is the running sum of the deviations at the end of phase v (``iota_v += z_v - z*_v``
+    as phase v ends, the other sum unchanged). Returns (A_v, F_v), each (9, 9) and (9, 6)."""
+    n = np.shape(A[0])[0]
     zero, eye = np.zeros((n, n)), np.eye(n)
     augmented_A, augmented_F = [], []
     for v, (a, f) in enumerate(zip(A, F)):
         sums = [[a, eye, zero], [zero, zero, eye]] if v == 0 else [[zero, eye, zero], [a, zero, eye]]
         augmented_A.append(np.block([[a, zero, zero], *sums]))
         augmented_F.append(np.vstack([f, f if v == 0 else np.zeros_like(f), f if v == 1 else np.zeros_like(f)]))
+    return tuple(augmented_A), tuple(augmented_F)
+
+
+def integral_lqr(A: tuple, F: tuple, Q: NDArray, R: NDArray, integral_weight: float) -> tuple:
+    """Gains (K_1, K_2), each (6, 9), of the periodic LQR with integral action on the augmented
+    state of :func:`integral_system`, the sums priced ``integral_weight * Q``; then
+    ``beta_v = -K_v [z_{v-1} - z*_{v-1}, iota_1, iota_2]``. At a periodic orbit of the closed loop
+    both sums stand still, so both phases end on target whatever constant error the step maps
+    have (a wrong target's beta, another robot's orbit): offset-free. One sum for both phases would
+    only force their two deviations to cancel."""
+    if not (np.isfinite(integral_weight) and integral_weight > 0):
+        raise ValueError(f"integral_weight must be positive, found {integral_weight}")
+    n = np.shape(Q)[0]
     augmented_Q = np.zeros((3 * n, 3 * n))
     augmented_Q[:n, :n] = Q
     augmented_Q[n:, n:] = np.kron(np.eye(2), integral_weight * np.asarray(Q))
-    return periodic_lqr(tuple(augmented_A), tuple(augmented_F), augmented_Q, R)
+    return periodic_lqr(*integral_system(A, F), augmented_Q, R)

@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from asym_biped_env.constraints.gait import Gait
-from asym_biped_env.event_design import integral_lqr, lqr_weights
+from asym_biped_env.event_design import integral_lqr, integral_system, lqr_weights
 from asym_biped_env.hybrid.step import StepOptions
 from asym_biped_env.identification import FIELDS, identify_from_impact, impact_rates
 from asym_biped_env.model.biped import N_U, Stance
@@ -88,14 +88,6 @@ class IdentifyingLaw:
 
 def _augmented_closed_loop(jacobians: tuple[PhaseJacobians, PhaseJacobians], gains: tuple[NDArray, NDArray]) -> NDArray:
     """The cycle's closed-loop matrix of the augmented state [z - z*, iota_1, iota_2] (Eq. 40
-    with integral action): each phase's z update, and the sum of the phase that ends."""
-    cycle = np.eye(9)
-    for v, (jac, K) in enumerate(zip(jacobians, gains)):
-        phase = np.eye(9)
-        phase[:3] = 0.0
-        phase[:3, :3] = jac.A
-        closed = phase - np.vstack([jac.F, np.zeros((6, N_U))]) @ K
-        ends = slice(3 + 3 * v, 6 + 3 * v)
-        closed[ends] += closed[:3]  # iota_v += z_v, the closed loop's new z
-        cycle = closed @ cycle
-    return cycle
+    with integral action): (A_2 - F_2 K_2)(A_1 - F_1 K_1) of :func:`integral_system`'s maps."""
+    A, F = integral_system(tuple(j.A for j in jacobians), tuple(j.F for j in jacobians))
+    return (A[1] - F[1] @ gains[1]) @ (A[0] - F[0] @ gains[0])
