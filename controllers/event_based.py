@@ -47,9 +47,10 @@ from asym_biped_env.model.biped import N_U, Stance
 from asym_biped_env.poincare import PhaseJacobians, phase_jacobians, spectral_radius
 from controllers.identified import STATE_SIZE, IdentifyingLaw
 
-__all__ = ["EventBasedController", "ZeroAction", "DESIGNS", "RankDeficientError"]
+__all__ = ["EventBasedController", "ZeroAction", "DESIGNS", "IMPACT_DESIGNS", "RankDeficientError"]
 
 DESIGNS = ("paper", "robust", "lqr", "identified")
+IMPACT_DESIGNS = ("identified",)  # the designs that read the impact's joint rates (observe_impact=True)
 # The observation's first parts, which every AsymBiped-v0 observation starts with.
 _LAYOUT = ObservationLayout()
 
@@ -61,7 +62,7 @@ class RankDeficientError(ValueError):
 @dataclass(frozen=True)
 class _PhaseGain:
     stance: Stance
-    K: NDArray  # (6, 3)
+    K: NDArray  # (6, 3); the identifying law's (6, 9), on [z - z*, iota_1, iota_2]
     A: NDArray  # (3, 3)
     F: NDArray  # (3, 6)
     m: float
@@ -140,20 +141,22 @@ class EventBasedController:
             self.regularization = self._auto_regularization(j1, j2)
         else:
             self.regularization = float(self._regularization)
-        self.gains, self.A_closed, self.rho_closed = self._design(j1, j2, self.regularization)
         self.z_star = {s: gait.z_star(s) for s in (Stance.LEFT, Stance.RIGHT)}
         self.integral_weight = float(integral_weight)
         self.identifying: IdentifyingLaw | None = None
         if design == "identified":
-            self.identifying = IdentifyingLaw(gait, self.jacobians, self.lqr_beta_weight, self.integral_weight,
-                                              options)
-            self.A_closed, self.rho_closed = self.identifying.A_closed, self.identifying.rho_closed
+            law = IdentifyingLaw(gait, self.jacobians, self.lqr_beta_weight, self.integral_weight, options)
+            self.identifying = law
+            self.gains = {j.stance: _PhaseGain(j.stance, law.gain[j.stance], j.A, j.F, 1.0) for j in (j1, j2)}
+            self.A_closed, self.rho_closed = law.A_closed, law.rho_closed
+        else:
+            self.gains, self.A_closed, self.rho_closed = self._design(j1, j2, self.regularization)
         self.layout, self.observation_clip = _LAYOUT, np.inf  # the env's: bind()
 
     @property
     def observe_impact(self) -> bool:
         """Whether this design reads the impact's joint rates (the env's ``observe_impact``)."""
-        return self.identifying is not None
+        return self.design in IMPACT_DESIGNS
 
     def bind(self, config: EnvConfig) -> EventBasedController:
         """A copy (sharing the design) that reads observations of the env ``config``: its layout
@@ -196,7 +199,7 @@ class EventBasedController:
 
     def _design(self, j1: PhaseJacobians, j2: PhaseJacobians,
                 regularization: float) -> tuple[dict[Stance, _PhaseGain], NDArray, float]:
-        if self.design in ("lqr", "identified"):  # the identifying law's proportional part: beta()
+        if self.design == "lqr":
             K1, K2 = periodic_lqr((j1.A, j2.A), (j1.F, j2.F), *lqr_weights(self.lqr_beta_weight))
             gains = {j.stance: _PhaseGain(j.stance, K, j.A, j.F, 1.0) for j, K in zip((j1, j2), (K1, K2))}
         else:

@@ -26,7 +26,7 @@ if TYPE_CHECKING:
     from controllers import EventBasedController
 
 __all__ = ["SHIPPED", "REFERENCE_DESIGN", "AgentPolicy", "ReferencePolicy", "load_agent", "pretrained_names",
-           "pretrained_dir", "reference_policy", "cached_reference"]
+           "pretrained_dir", "reference_policy", "cached_reference", "reads_impact"]
 
 # The shipped agents (training/agents/<name>, ``pretrained:NAME``), each the best seed of its method
 # (experiments/rl_pipeline.py): PPO, SAC, residual PPO, and the one student that walks the gait's robot
@@ -67,6 +67,14 @@ def cached_reference(config: EnvConfig, design: str = REFERENCE_DESIGN) -> Event
     return _REFERENCES[key]
 
 
+def reads_impact(design: str) -> bool:
+    """Whether the event-based design ``design`` reads the impact's joint rates (its env needs
+    ``observe_impact=True``)."""
+    from controllers.event_based import IMPACT_DESIGNS
+
+    return design in IMPACT_DESIGNS
+
+
 class ReferencePolicy:
     """An event-based design as a method of the evaluation (``reference:DESIGN``): designed for
     each condition's env (its gait, outputs, units and step options) on the gait's robot, like
@@ -81,7 +89,7 @@ class ReferencePolicy:
         self.method = self.path = f"reference-{design}"
         self.algo = ""
         self.history_steps = 0
-        self.observe_impact = design == "identified"
+        self.observe_impact = reads_impact(design)
         self._controller: EventBasedController | None = None
 
     def bind(self, config: EnvConfig) -> ReferencePolicy:

@@ -33,7 +33,7 @@ import numpy as np
 
 from asym_biped_env.envs.config import EnvConfig
 from asym_biped_env.published import PAPER_WALK_STEPS
-from training.agents import REFERENCE_DESIGN, AgentPolicy, ReferencePolicy, cached_reference
+from training.agents import REFERENCE_DESIGN, AgentPolicy, ReferencePolicy, cached_reference, reads_impact
 from training.conditions import Condition, condition_env_kwargs, hzd_kwargs, suite_conditions
 from training.statistics import wilson_interval
 
@@ -182,8 +182,8 @@ def run_condition(cond: Condition, policies: dict, episodes: int, seed: int, env
     # Observations long enough for every agent's history (each reads its own part).
     histories = [getattr(policy, "history_steps", 0) for policy in policies.values()]
     kw["history_steps"] = max([kw.get("history_steps", 0), *histories])
-    reads_impact = [getattr(policy, "observe_impact", False) for policy in policies.values()]
-    if any(reads_impact) or ("reference" in policies.values() and REFERENCE_DESIGN == "identified"):
+    observing = [getattr(policy, "observe_impact", False) for policy in policies.values()]
+    if any(observing) or ("reference" in policies.values() and reads_impact(REFERENCE_DESIGN)):
         kw["observe_impact"] = True  # and the impact's joint rates for a policy that reads them
     kw = condition_env_kwargs(cond, kw)
     seeds = [seed + i for i in range(episodes)]
