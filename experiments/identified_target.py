@@ -26,7 +26,6 @@ import importlib.util
 import json
 import pathlib
 from collections.abc import Sequence
-from dataclasses import asdict, replace
 from typing import Any
 
 import gymnasium as gym
@@ -39,12 +38,12 @@ from asym_biped_env.constraints.gait import Gait
 from asym_biped_env.envs.config import EnvConfig, action_of_beta
 from asym_biped_env.event_design import lqr_weights, periodic_lqr
 from asym_biped_env.hybrid.step import StepOptions
+from asym_biped_env.identification import FIELDS, impact_rates, scaled_params
 from asym_biped_env.model import Stance
 from asym_biped_env.params import BipedParams
-from asym_biped_env.poincare import phase_jacobians, pre_impact_state
+from asym_biped_env.poincare import phase_jacobians
 from training.robots import MODEL_ERRORS, robot_params
 
-FIELDS = ("L1", "L2", "L3", "L4", "L5", "W", "m1", "m2", "m3", "m4", "m5")  # the parameters identified
 STEP = 0.005  # relative step of the central differences
 # The prior spread of each relative error (lengths 1 %, masses 5 %): the identification's weights
 PRIOR = np.array([0.01] * 6 + [0.05] * 5)
@@ -64,12 +63,6 @@ def _own_orbit_study() -> Any:
 OWN_ORBIT = _own_orbit_study()
 
 
-def _scaled(params: BipedParams, relative: NDArray) -> BipedParams:
-    """params with each of FIELDS times (1 + relative[i])."""
-    values = asdict(params)
-    return replace(params, **{f: values[f] * (1.0 + r) for f, r in zip(FIELDS, relative, strict=True)})
-
-
 def _orbit_vector(nominal: Gait, params: BipedParams) -> NDArray:
     """[z_1*, z_2*, beta_1*, beta_2*] (18,) of the robot's own orbit nearest the gait's."""
     orbit = OWN_ORBIT.own_orbit(nominal, params, stages=2)
@@ -78,27 +71,18 @@ def _orbit_vector(nominal: Gait, params: BipedParams) -> NDArray:
     return np.concatenate([orbit["z1"], orbit["z2"], orbit["beta1"], orbit["beta2"]])
 
 
-def predicted_rates(model: Any, gait: Gait, stance: Stance, z: NDArray) -> NDArray:
-    """The joint rates just after the impact that ends phase ``stance`` at section state z
-    (n, 3), as the model predicts them: the pre-impact state on the gait's manifold, then Eq. 5."""
-    q, dq, _ = pre_impact_state(model, gait.phase(stance), np.atleast_2d(z))
-    return model.impact(q, dq, stance).dq_plus
-
-
 def sensitivities(nominal: Gait) -> dict[str, NDArray]:
     """S (18 x 11): the own orbit's, and G_v (8 x 11): the impact residual's after phase v, per
     relative parameter error."""
     S = np.empty((18, len(FIELDS)))
     G = {s: np.empty((8, len(FIELDS))) for s in (Stance.LEFT, Stance.RIGHT)}
-    model = nominal.model
     for i in range(len(FIELDS)):
         e = np.zeros(len(FIELDS))
         e[i] = STEP
-        plus, minus = _scaled(nominal.params, e), _scaled(nominal.params, -e)
+        plus, minus = scaled_params(nominal.params, e), scaled_params(nominal.params, -e)
         S[:, i] = (_orbit_vector(nominal, plus) - _orbit_vector(nominal, minus)) / (2 * STEP)
         for s in G:  # the robot's own impact at the gait's z*, against the model's prediction there
-            z = nominal.z_star(s)
-            rates = [predicted_rates(type(model)(p), replace(nominal, params=p), s, z)[0] for p in (plus, minus)]
+            rates = [impact_rates(nominal, s, nominal.z_star(s), sign * e)[0] for sign in (1, -1)]
             G[s][:, i] = (rates[0] - rates[1]) / (2 * STEP)
     return {"S": S, "G_left": G[Stance.LEFT], "G_right": G[Stance.RIGHT]}
 
@@ -118,7 +102,7 @@ class IdentifiedReference:
         j1, j2 = (phase_jacobians(nominal, s, options=options) for s in (Stance.LEFT, Stance.RIGHT))
         K1, K2 = periodic_lqr((j1.A, j2.A), (j1.F, j2.F), *lqr_weights(LQR_BETA_WEIGHT))
         self.K = {Stance.LEFT: K1, Stance.RIGHT: K2}
-        self.nominal, self.model = nominal, nominal.model
+        self.nominal = nominal
         self.orbit = np.concatenate([nominal.z_star(Stance.LEFT), nominal.z_star(Stance.RIGHT), np.zeros(12)])
         self.S, self.G = sens["S"], {Stance.LEFT: sens["G_left"], Stance.RIGHT: sens["G_right"]}
         self.beta_scale, self.average = beta_scale, average
@@ -132,7 +116,7 @@ class IdentifiedReference:
         """beta for phase ``stance`` from the section state and the impact's joint rates (dq+);
         the parameter error is the mean of this episode's impacts' estimates."""
         prev = stance.other
-        residual = rates - predicted_rates(self.model, self.nominal, prev, z_prev)[0]
+        residual = rates - impact_rates(self.nominal, prev, z_prev)[0]
         if not self.average:  # this impact's estimate alone
             self.estimates = []
         self.estimates.append(identify(self.G[prev], residual))
@@ -152,10 +136,8 @@ def observability(nominal: Gait, sens: dict[str, NDArray], robots: int, spread: 
     scale = np.concatenate([np.tile(np.array([0.01, 0.05, 0.05]), 2), np.full(12, 0.05)])
     for _ in range(robots):
         dp = rng.uniform(-spread, spread, len(FIELDS))
-        plant = _scaled(nominal.params, dp)
         z = nominal.z_star(Stance.RIGHT)
-        residual = (predicted_rates(type(nominal.model)(plant), replace(nominal, params=plant), Stance.RIGHT, z)[0]
-                    - predicted_rates(nominal.model, nominal, Stance.RIGHT, z)[0])
+        residual = impact_rates(nominal, Stance.RIGHT, z, dp)[0] - impact_rates(nominal, Stance.RIGHT, z)[0]
         shift = sens["S"] @ dp / scale
         error = sens["S"] @ identify(sens["G_right"], residual) / scale - shift
         recovered.append(1.0 - np.linalg.norm(error) / np.linalg.norm(shift))
@@ -172,7 +154,7 @@ def walk(robot: str, ref: IdentifiedReference, episodes: int, max_steps: int = 5
     env = gym.make("AsymBiped-v0", observe_impact=True, **robot_kwargs)
     layout = env.unwrapped.observation_layout  # type: ignore[attr-defined]
     rate_scale = EnvConfig().observation_scale[1]
-    fixed_rates = {s: predicted_rates(ref.model, ref.nominal, s, ref.nominal.z_star(s))[0]
+    fixed_rates = {s: impact_rates(ref.nominal, s, ref.nominal.z_star(s))[0]
                    for s in (Stance.LEFT, Stance.RIGHT)}
 
     def act(stance: Stance, z_prev: NDArray, obs: NDArray) -> NDArray:

@@ -229,9 +229,8 @@ def test_own_orbit_finds_the_nominal_fixed_point_on_the_gaits_robot_and_a_fixed_
 def test_identified_target_recovers_a_mass_error_from_the_impact():
     """The impact residual of a robot 5 % heavier in the torso identifies most of that error's
     shift of the robot's own orbit (measured 60-70 % of it from one impact at z*)."""
-    from dataclasses import replace
-
     from asym_biped_env import load_gait
+    from asym_biped_env.identification import impact_rates
     from asym_biped_env.model import Stance
 
     study = _experiment("identified_target")
@@ -240,10 +239,8 @@ def test_identified_target_recovers_a_mass_error_from_the_impact():
     assert sens["S"].shape == (18, 11) and sens["G_left"].shape == sens["G_right"].shape == (8, 11)
     dp = np.zeros(11)
     dp[study.FIELDS.index("m3")] = 0.05
-    plant = study._scaled(gait.params, dp)
     z = gait.z_star(Stance.RIGHT)
-    residual = (study.predicted_rates(type(gait.model)(plant), replace(gait, params=plant), Stance.RIGHT, z)[0]
-                - study.predicted_rates(gait.model, gait, Stance.RIGHT, z)[0])
+    residual = impact_rates(gait, Stance.RIGHT, z, dp)[0] - impact_rates(gait, Stance.RIGHT, z)[0]
     assert np.max(np.abs(residual)) > 1e-3  # rad/s: the impact shows the heavier torso
     shift, identified = sens["S"] @ dp, sens["S"] @ study.identify(sens["G_right"], residual)
     assert np.dot(identified, shift) / np.dot(shift, shift) > 0.4

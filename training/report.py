@@ -17,6 +17,7 @@ import numpy as np
 from asym_biped_env.published import PAPER_WALK_STEPS
 from training.agents import load_agent
 from training.conditions import Condition
+from training.robots import LEG_SEGMENTS
 from training.rollout import jsonable, run_suite
 from training.statistics import aggregate, wilson_interval
 
@@ -108,7 +109,7 @@ def _model_error_rows(conditions: list[dict]) -> list[tuple[str, list[dict]]]:
     for c in conditions:
         if c["param_noise"] is not None:
             rows.append((f"param_noise {c['param_noise']:g}", [c]))
-        elif c["mismatch"][:2] in ("L1", "L2", "L4", "L5"):
+        elif c["mismatch"][:2] in LEG_SEGMENTS:
             by_size.setdefault(c["mismatch"][3:-1], []).append(c)
         else:
             rows.append((c["mismatch"], [c]))
