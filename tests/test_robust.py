@@ -115,3 +115,53 @@ def test_closed_loop_success_is_seeded_and_graded(gait, gains):
     a = robust.closed_loop_success(gait, gains, scale=1.0, walks=8, steps=4, seed=3)
     assert a == robust.closed_loop_success(gait, gains, scale=1.0, walks=8, steps=4, seed=3)
     assert 0.0 <= a <= 1.0
+
+
+def test_error_robots_change_one_leg_segment_each():
+    gait = load_gait(outputs="actuated")
+    robots, errors = robust.error_robots(gait, 0.01)
+    assert len(robots) == errors.shape[0] == 2 * len(robust.MODEL_ERROR_FIELDS)
+    base = gait.params
+    for robot, dp in zip(robots, errors):
+        changed = {f for f in base.to_dict() if getattr(robot.params, f) != getattr(base, f)}
+        (field,) = changed
+        i = robust.MODEL_ERROR_FIELDS.index(field)
+        assert dp[i] in (0.01, -0.01) and np.count_nonzero(dp) == 1
+        np.testing.assert_allclose(getattr(robot.params, field), (1.0 + dp[i]) * getattr(base, field), rtol=1e-15)
+
+
+def test_model_error_walks_are_each_robots_own_walks(gait, gains):
+    """The batch of changed robots (one call, impacts grouped by robot) gives each robot's walk
+    run alone on a gait whose robot is that robot, with the same targets; with no error every
+    walk is the nominal orbit's."""
+    import dataclasses
+
+    sens = robust.model_error_sensitivity(gait)
+    limits = robust.RobustLimits(model_error=0.005, model_error_scale=0.5)
+    margins = robust.model_error_margins(gait, gains, sens, limits)
+    robots, errors = robust.error_robots(gait, 0.005)
+    assert margins.shape == (len(robots) * 8, len(robust.MARGINS))
+    for k in (0, 5):
+        alone = dataclasses.replace(gait, params=robots[k].params)
+        shift = sens.orbit_shift(np.repeat(errors[k:k + 1], 8, axis=0))
+        walks = robust.walk_batch(alone, gains, robust.box_corners(0.5), limits.steps, robust.RELAXED, shifts=shift)
+        np.testing.assert_allclose(margins[8 * k:8 * (k + 1)], robust._worst_margins(walks, limits), rtol=1e-9,
+                                   atol=1e-9)
+    nominal = robust.model_error_margins(gait, gains, sens, robust.RobustLimits(model_error=0.0, steps=2))
+    at_centre = robust.corner_margins(gait, gains, robust.RobustLimits(scale=0.0, steps=2))
+    np.testing.assert_allclose(nominal, np.repeat(at_centre[:1], len(nominal), axis=0), rtol=1e-9, atol=1e-12)
+
+
+def test_model_error_walks_aim_at_each_robots_own_orbit(gait, gains):
+    """A robot with L4 + 0.05 % started on its own orbit (the linearised shift) and regulated to it
+    stays near it; regulated to the gait's orbit instead, the LQR pulls it away (beta != 0)."""
+    sens = robust.model_error_sensitivity(gait)
+    robots, errors = robust.error_robots(gait, 0.0005)
+    k = 2 * robust.MODEL_ERROR_FIELDS.index("L4")
+    shift = sens.orbit_shift(errors[k:k + 1])
+    own = robust.walk_batch(gait, gains, shift[Stance.RIGHT], 2, robust.RELAXED, [robots[k]], shift)
+    end = own[-1][0].z[0] - (gait.z_star(Stance.RIGHT) + shift[Stance.RIGHT][0])
+    away = robust.walk_batch(gait, gains, shift[Stance.RIGHT], 2, robust.RELAXED, [robots[k]])
+    end_away = away[-1][0].z[0] - (gait.z_star(Stance.RIGHT) + shift[Stance.RIGHT][0])
+    assert np.all(np.abs(end) < 0.1 * PAPER_PERTURBATION)  # the linearisation's error only
+    assert np.max(np.abs(end_away) / PAPER_PERTURBATION) > 5 * np.max(np.abs(end) / PAPER_PERTURBATION)

@@ -33,6 +33,8 @@ def orbit_roll_profiles(gait: Gait, options: StepOptions | None = None) -> dict:
         prev = stance.other
         imp = model.impact(base.q_minus[prev], base.dq_minus[prev], prev)
         result = simulate_step(model, base.phase(stance), imp.q_plus, imp.dq_plus, options=options)
+        if result.failure is not None:
+            raise ValueError(f"the gait's nominal {stance.name.lower()} step fails ({result.failure}): no q2*(theta)")
         assert result.trajectory is not None  # recorded
         q = result.trajectory["q"]
         theta = np.append(theta_of(q), theta_of(result.q_minus))

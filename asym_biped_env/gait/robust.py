@@ -19,23 +19,28 @@ from __future__ import annotations
 
 import itertools
 import time
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy import optimize
 
 from asym_biped_env.constraints.gait import Gait
+from asym_biped_env.constraints.outputs import OutputSelection
+from asym_biped_env.constraints.virtual import PhaseSpec
 from asym_biped_env.event_design import lqr_weights, periodic_lqr
 from asym_biped_env.gait.design import _INEQUALITY_SCALE, _RESIDUAL_SCALE, GaitDesignProblem, gait_from_vector
+from asym_biped_env.gait.orbit import orbit_roll_profiles
 from asym_biped_env.hybrid.section import pre_impact_state
 from asym_biped_env.hybrid.step import StepOptions, StepResult, simulate_steps
-from asym_biped_env.model.biped import Stance
-from asym_biped_env.poincare import phase_jacobians
+from asym_biped_env.model.biped import BipedModel, Stance
+from asym_biped_env.poincare import ParameterSensitivity, parameter_sensitivity, phase_jacobians
 from asym_biped_env.published import PAPER_PERTURBATION, PAPER_WALK_STEPS
 
-__all__ = ["RobustLimits", "MARGINS", "FAILED", "box_corners", "closed_loop_gains", "walk_batch", "corner_margins",
-           "closed_loop_success", "maximise_robust_margin"]
+__all__ = ["RobustLimits", "MARGINS", "FAILED", "MODEL_ERROR_FIELDS", "box_corners", "closed_loop_gains", "walk_batch",
+           "corner_margins", "error_robots", "model_error_sensitivity", "model_error_margins", "closed_loop_success",
+           "maximise_robust_margin"]
 
 MARGINS = ("normal_force", "friction_ratio", "clearance", "dtheta", "impact_normal", "impact_friction", "lift_off")
 _MARGIN_SCALE = np.array([10.0, 0.1, 0.01, 0.5, 0.1, 0.1, 0.1])  # N, 1, m, rad/s, N s, N s, m/s
@@ -59,6 +64,13 @@ class RobustLimits:
     min_dtheta: float = 0.1  # rad/s
     min_impulse: float = 0.01  # N s, normal impact impulse
     min_lift_off: float = 0.02  # m/s, trailing foot after the impact
+    # Model-error walks: robots with each of MODEL_ERROR_FIELDS changed by +-model_error
+    # (relative; 0: none), walked from the corners of model_error_scale x the box (0: from z_2*).
+    model_error: float = 0.0
+    model_error_scale: float = 0.0
+
+
+MODEL_ERROR_FIELDS = ("L1", "L2", "L4", "L5")  # the leg segments: 1 % moves a step most (poincare)
 
 
 def box_corners(scale: float) -> NDArray:
@@ -95,35 +107,93 @@ def _step_margins(result: StepResult[list[str | None]], limits: RobustLimits) ->
 
 
 def walk_batch(gait: Gait, gains: tuple[NDArray, NDArray], deviations: NDArray, steps: int,
-               options: StepOptions) -> list:
+               options: StepOptions, plants: Sequence[BipedModel] | None = None,
+               shifts: dict[Stance, NDArray] | None = None) -> list:
     """Closed-loop walks from z_2* + deviations (n, 3), beta by Eq. 30 with ``gains``; per step
     (the batched StepResult, the mask of walks alive after it). A walk that fails stays in the
-    batch from the nominal fixed point, so every step is one call; it stays dead."""
-    model = gait.model
+    batch from its target, so every step is one call; it stays dead.
+
+    ``plants``: the robot of each walk (default the gait's own). ``shifts``: per stance, each
+    walk's target minus the gait's z* (n, 3), such as a changed robot's own fixed point
+    (:meth:`~asym_biped_env.poincare.ParameterSensitivity.orbit_shift`); default none."""
+    n = len(deviations)
+    shifts = shifts or {s: np.zeros((n, 3)) for s in (Stance.LEFT, Stance.RIGHT)}
+    target = {s: gait.z_star(s) + shifts[s] for s in (Stance.LEFT, Stance.RIGHT)}
     z_prev = gait.z_star(Stance.RIGHT) + deviations
-    prev, alive, out = Stance.RIGHT, np.ones(len(deviations), dtype=bool), []
+    prev, alive, out = Stance.RIGHT, np.ones(n, dtype=bool), []
     for _ in range(steps):
         stance = prev.other
-        beta = -(z_prev - gait.z_star(prev)) @ gains[0 if stance == Stance.LEFT else 1].T  # Eq. 30
-        q_m, dq_m, _ = pre_impact_state(model, gait.phase(prev), z_prev)
-        impact = model.impact(q_m, dq_m, prev)
-        r = simulate_steps(model, gait.phase(stance), impact.q_plus, impact.dq_plus, beta, "hzd", options)
+        beta = -(z_prev - target[prev]) @ gains[0 if stance == Stance.LEFT else 1].T  # Eq. 30
+        q_plus, dq_plus = _impacts(plants or [gait.model], gait.phase(prev), z_prev)
+        r = simulate_steps(plants or gait.model, gait.phase(stance), q_plus, dq_plus, beta, "hzd", options)
         alive = alive & np.array([f is None for f in r.failure]) & np.all(np.isfinite(r.z), axis=1)
         out.append((r, alive))
-        z_prev = np.where(alive[:, None], r.z, gait.z_star(stance))
+        z_prev = np.where(alive[:, None], r.z, target[stance])
         prev = stance
     return out
+
+
+def _impacts(plants: Sequence[BipedModel], phase: PhaseSpec, z: NDArray) -> tuple[NDArray, NDArray]:
+    """Post-impact states (n, 8) of the pre-impact states with section coordinates z (n, 3) at
+    the end of ``phase``, each walk on its robot (one robot for all when ``plants`` has one)."""
+    models = list(plants) if len(plants) == len(z) else [plants[0]] * len(z)
+    q_plus, dq_plus = np.empty((len(z), 8)), np.empty((len(z), 8))
+    groups: dict[int, list[int]] = {}
+    for i, model in enumerate(models):
+        groups.setdefault(id(model), []).append(i)
+    for index in groups.values():
+        model = models[index[0]]
+        q_m, dq_m, _ = pre_impact_state(model, phase, z[index])
+        impact = model.impact(q_m, dq_m, phase.stance)
+        q_plus[index], dq_plus[index] = impact.q_plus, impact.dq_plus
+    return q_plus, dq_plus
 
 
 def corner_margins(gait: Gait, gains: tuple[NDArray, NDArray], limits: RobustLimits) -> NDArray:
     """(8, len(MARGINS)): each corner walk's smallest margins over its steps (FAILED once a
     step fails)."""
-    worst = np.full((8, len(MARGINS)), np.inf)
-    for r, alive in walk_batch(gait, gains, box_corners(limits.scale), limits.steps, RELAXED):
+    return _worst_margins(walk_batch(gait, gains, box_corners(limits.scale), limits.steps, RELAXED), limits)
+
+
+def _worst_margins(walks: list, limits: RobustLimits) -> NDArray:
+    """(n, len(MARGINS)): each walk's smallest margins over its steps (FAILED once one fails)."""
+    worst = np.full((len(walks[0][1]), len(MARGINS)), np.inf)
+    for r, alive in walks:
         margins = _step_margins(r, limits)
         margins[~alive] = FAILED
         worst = np.minimum(worst, margins)
     return worst
+
+
+def error_robots(gait: Gait, relative_error: float) -> tuple[list[BipedModel], NDArray]:
+    """The robots with one field of MODEL_ERROR_FIELDS changed by +-relative_error each, and
+    their relative errors (2k, k)."""
+    errors = np.vstack([sign * relative_error * np.eye(len(MODEL_ERROR_FIELDS))[i]
+                        for i in range(len(MODEL_ERROR_FIELDS)) for sign in (1.0, -1.0)])
+    params = gait.params
+    robots = [BipedModel(replace(params, **{f: (1.0 + e) * getattr(params, f) for f, e in zip(MODEL_ERROR_FIELDS, dp)}))
+              for dp in errors]
+    return robots, errors
+
+
+def model_error_sensitivity(gait: Gait) -> ParameterSensitivity:
+    """The gait's orbit sensitivity to MODEL_ERROR_FIELDS, for the model-error walks' targets."""
+    return parameter_sensitivity(gait, fields=MODEL_ERROR_FIELDS, options=RELAXED)
+
+
+def model_error_margins(gait: Gait, gains: tuple[NDArray, NDArray], sensitivity: ParameterSensitivity,
+                        limits: RobustLimits) -> NDArray:
+    """(robots x starts, len(MARGINS)): the smallest margins of closed-loop walks on the changed
+    robots of :func:`error_robots`, each regulated to its own fixed point, linearised
+    (``sensitivity.orbit_shift``; what the identifying reference aims at once it knows the robot),
+    from the gait's z_2* or the corners of ``limits.model_error_scale`` x the box; FAILED once a
+    step fails."""
+    robots, errors = error_robots(gait, limits.model_error)
+    starts = box_corners(limits.model_error_scale) if limits.model_error_scale > 0 else np.zeros((1, 3))
+    plants = [robot for robot in robots for _ in starts]
+    shifts = {s: np.repeat(shift, len(starts), axis=0) for s, shift in sensitivity.orbit_shift(errors).items()}
+    return _worst_margins(walk_batch(gait, gains, np.tile(starts, (len(robots), 1)), limits.steps, RELAXED,
+                                     plants, shifts), limits)
 
 
 def closed_loop_success(gait: Gait, gains: tuple[NDArray, NDArray], scale: float = 1.0, walks: int = 100,
@@ -136,51 +206,78 @@ def closed_loop_success(gait: Gait, gains: tuple[NDArray, NDArray], scale: float
 
 
 class _Epigraph:
-    """Values and forward-difference Jacobians of (residual, nominal margins, corner margins)
-    at u = [V / scale, t], one batch per iterate; the gains follow the iterate."""
+    """Values and forward-difference Jacobians of (residual, nominal margins, walk margins) at
+    u = [V / scale, t], one batch per iterate; the gains (and the model-error walks' targets)
+    follow the iterate. The walks run with the actuated outputs, or ``selection`` with the
+    q2*(theta) of each candidate's own orbit."""
 
     _values: dict[str, tuple[NDArray, NDArray]]  # of the last u (its bytes: _key)
 
-    def __init__(self, problem: GaitDesignProblem, limits: RobustLimits, scale: NDArray, step: float = 1e-6):
-        self.problem, self.limits, self.scale, self.step = problem, limits, scale, step
+    def __init__(self, problem: GaitDesignProblem, limits: RobustLimits, scale: NDArray, step: float = 1e-6,
+                 selection: OutputSelection | None = None):
+        self.problem, self.limits, self.scale, self.step, self.selection = problem, limits, scale, step, selection
         self._key: bytes | None = None
-        self._gains: tuple[NDArray, NDArray] | None = None
-        self._gains_at: NDArray | None = None
+        self._design: tuple[tuple[NDArray, NDArray], ParameterSensitivity | None] | None = None
+        self._design_at: NDArray | None = None
 
-    def gains(self, V: NDArray) -> tuple[NDArray, NDArray]:
-        if self._gains_at is None or not np.array_equal(self._gains_at, V):
+    def walked_gait(self, V: NDArray) -> Gait:
+        gait = gait_from_vector(self.problem, V)
+        return gait if self.selection is None else gait.with_outputs(self.selection, orbit_roll_profiles(gait, RELAXED))
+
+    def design(self, V: NDArray) -> tuple[tuple[NDArray, NDArray], ParameterSensitivity | None]:
+        """The iterate's gains and (with model-error walks) its orbit sensitivity."""
+        if self._design_at is None or not np.array_equal(self._design_at, V):
             try:
-                self._gains = closed_loop_gains(gait_from_vector(self.problem, V), self.limits.beta_weight)
-                self._gains_at = V.copy()
-            except (RuntimeError, ValueError):  # no Jacobians here (a step fails): keep the last gains
-                if self._gains is None:
+                gait = self.walked_gait(V)
+                sensitivity = model_error_sensitivity(gait) if self.limits.model_error > 0 else None
+                self._design = closed_loop_gains(gait, self.limits.beta_weight), sensitivity
+                self._design_at = V.copy()
+            except (RuntimeError, ValueError):  # no Jacobians here (a step fails): keep the last ones
+                if self._design is None:
                     raise
-        assert self._gains is not None  # computed now, or kept from before
-        return self._gains
+        assert self._design is not None  # computed now, or kept from before
+        return self._design
+
+    def walk_margins(self, V: NDArray, design: tuple[tuple[NDArray, NDArray], ParameterSensitivity | None]) -> NDArray:
+        """The corner walks' margins, then the model-error walks' (flattened); all FAILED when the
+        candidate's own nominal step fails."""
+        gains, sensitivity = design
+        try:
+            gait = self.walked_gait(V)
+        except ValueError:
+            starts = 8 if self.limits.model_error_scale > 0 else 1
+            walks = 8 + (2 * len(MODEL_ERROR_FIELDS) * starts if sensitivity is not None else 0)
+            return np.full(walks * len(MARGINS), FAILED)
+        margins = [corner_margins(gait, gains, self.limits).ravel()]
+        if sensitivity is not None:
+            margins.append(model_error_margins(gait, gains, sensitivity, self.limits).ravel())
+        return np.concatenate(margins)
 
     def __call__(self, u: NDArray) -> dict:
         key = u.tobytes()
         if key == self._key:
             return self._values
         V = u[:-1] * self.scale
-        gains = self.gains(V)
+        design = self.design(V)
         Vs = np.vstack([V, V + np.diag(self.step * self.scale)])
         ev = self.problem.evaluate(Vs)
         parts = {"residual": ev["residual"] / _RESIDUAL_SCALE,
                  "nominal": ev["inequality"] / np.tile(_INEQUALITY_SCALE, 2),
-                 "robust": np.array([corner_margins(gait_from_vector(self.problem, v), gains, self.limits).ravel()
-                                     for v in Vs])}
+                 "robust": np.array([self.walk_margins(v, design) for v in Vs])}
         self._values = {name: (a[0], ((a[1:] - a[0]) / self.step).T) for name, a in parts.items()}
         self._key = key
         return self._values
 
 
 def maximise_robust_margin(problem: GaitDesignProblem, V0: NDArray, limits: RobustLimits, iterations: int = 40,
-                           trust: float = 0.05, verbose: bool = False) -> tuple[NDArray, list]:
-    """SLSQP on ``max t`` s.t. corner margins >= t, nominal margins >= 0, periodicity = 0,
-    each variable within ``trust`` x max(|V0|, 0.1) of V0. Returns (V, a log line per iterate)."""
+                           trust: float = 0.05, verbose: bool = False,
+                           selection: OutputSelection | None = None) -> tuple[NDArray, list]:
+    """SLSQP on ``max t`` s.t. walk margins (corners, and model errors when ``limits`` asks)
+    >= t, nominal margins >= 0, periodicity = 0, each variable within ``trust`` x max(|V0|, 0.1)
+    of V0; the walks with the actuated outputs or ``selection``. Returns (V, a log line per
+    iterate)."""
     scale = np.maximum(np.abs(V0), 0.1)
-    f = _Epigraph(problem, limits, scale)
+    f = _Epigraph(problem, limits, scale, selection=selection)
     u0 = np.r_[V0 / scale, 0.0]
     u0[-1] = float(np.min(f(u0)["robust"][0]))
     n_res, n_nom = f(u0)["residual"][0].size, f(u0)["nominal"][0].size

@@ -1,0 +1,107 @@
+"""Study: can the gait design hold the robot's leg-length errors as margins? (issue 24, part 3)
+
+Under param_noise 0.01 the identifying reference walks 42 % of the paper's box: robots whose
+leg-length difference moved by 1 % or more fail in their first steps, even knowing the robot.
+This study continues the default gait's robust design (``gait.robust.maximise_robust_margin``)
+with a second set of walks inside the same epigraph: robots with each leg segment
+(``robust.MODEL_ERROR_FIELDS``) changed by +-e, each regulated by the periodic LQR to its own
+fixed point (linearised, what the identifying reference aims at once it knows the robot), from
+the gait's z_2* or from the corners of a box. The 1x corner walks on the gait's robot stay in.
+The walks use the gait's heuristic outputs (torso roll), as the env does.
+
+Each stage (``STAGES``: e, the box of the model-error starts, SLSQP iterations) writes a
+checkpoint into ``--out`` (``checkpoint.json``, and ``stage_k.json``); a run resumes from it. Then the orbit is closed under the tight
+integrator and written as ``leg_tolerant.json``, for
+``asym-biped evaluate --suite model_error --env-kwargs gait=FILE``.
+
+    python experiments/leg_tolerant.py [--out runs/leg-tolerant] [--stages 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import time
+from collections.abc import Sequence
+from dataclasses import replace
+
+import numpy as np
+
+from asym_biped_env.gait import pipeline
+from asym_biped_env.gait.design import GaitDesignProblem, gait_from_vector
+from asym_biped_env.gait.io import gait_path, save_gait
+from asym_biped_env.gait.orbit import orbit_roll_profiles
+from asym_biped_env.gait.robust import (
+    FAILED,
+    RELAXED,
+    RobustLimits,
+    closed_loop_gains,
+    corner_margins,
+    maximise_robust_margin,
+    model_error_margins,
+    model_error_sensitivity,
+)
+from asym_biped_env.gait.selection import CANDIDATE_SELECTIONS
+from asym_biped_env.params import BipedParams
+
+SELECTION_NAME = "torso roll (q5 -> q_Tor_F)"  # the default gait's heuristic outputs
+SELECTION = CANDIDATE_SELECTIONS[SELECTION_NAME]
+STAGES = ((0.005, 0.0, 30), (0.0075, 0.0, 30), (0.01, 0.0, 30), (0.01, 0.3, 30), (0.01, 0.6, 30), (0.01, 1.0, 30))
+TRUST = 0.03
+
+
+def margins_line(problem: GaitDesignProblem, vector: np.ndarray, limits: RobustLimits) -> str:
+    """The smallest corner and model-error margins of ``vector`` (walked with SELECTION)."""
+    gait = gait_from_vector(problem, vector)
+    gait = gait.with_outputs(SELECTION, orbit_roll_profiles(gait, RELAXED))
+    gains = closed_loop_gains(gait, limits.beta_weight)
+    corners = corner_margins(gait, gains, limits)
+    errors = model_error_margins(gait, gains, model_error_sensitivity(gait), limits)
+    return (f"corners {corners.min():.3f}, model errors {errors.min():.3f} "
+            f"(failed {int(np.sum(errors.min(axis=1) <= FAILED))} of {len(errors)})")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="runs/leg-tolerant")
+    parser.add_argument("--stages", type=int, default=len(STAGES), help="how many of STAGES to run")
+    args = parser.parse_args(argv)
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    checkpoint = out / "checkpoint.json"
+    params = BipedParams()
+    start = json.loads((checkpoint if checkpoint.exists() else gait_path("default")).read_text())
+    log = start["design"]["stages"] if checkpoint.exists() else []
+    runtime = float(start["design"].get("runtime_s", 0.0)) if checkpoint.exists() else 0.0
+    x1 = np.r_[start["x_minus"]["left"]["q"], start["x_minus"]["left"]["dq"]]
+    problem = GaitDesignProblem(params, x1, free_x1=True, limits=pipeline.DEFAULT_LIMITS)
+    vector = pipeline._start_vector(problem, start)
+    done = sum(st["stage"] == "leg-tolerant" for st in log)
+    for error, box, iterations in STAGES[done:args.stages]:
+        t0 = time.perf_counter()
+        limits = RobustLimits(scale=1.0, model_error=error, model_error_scale=box)
+        print(f"stage e = {error}, box {box}: from {margins_line(problem, vector, limits)}", flush=True)
+        vector, trace = maximise_robust_margin(problem, vector, limits, iterations, TRUST, verbose=True,
+                                               selection=SELECTION)
+        print(f"  to {margins_line(problem, vector, limits)}", flush=True)
+        runtime += time.perf_counter() - t0
+        log.append({"stage": "leg-tolerant", "model_error": error, "model_error_scale": box,
+                    "iterations": len(trace), "final": trace[-1]})
+        saved = json.dumps(pipeline._checkpoint(problem, vector, params, log, runtime))
+        checkpoint.write_text(saved)
+        (out / f"stage_{len(log)}.json").write_text(saved)  # to finish at this stage: as checkpoint.json, --stages
+    t0 = time.perf_counter()
+    vector, closing = pipeline._close(params, vector, pipeline.DEFAULT_LIMITS, False)
+    tight = GaitDesignProblem(params, vector[-16:], free_x1=True, limits=pipeline.DEFAULT_LIMITS,
+                              options=replace(problem.options, dt=pipeline.TIGHT.dt))
+    record = {"pipeline": "experiments/leg_tolerant.py: the default gait with leg-length model-error walks",
+              "stages": log + closing, "leg_tolerant_stages": [list(st) for st in STAGES[:args.stages]]}
+    data = pipeline._finish(tight, vector, record, runtime + time.perf_counter() - t0, heuristic=SELECTION_NAME)
+    save_gait(out / "leg_tolerant.json", data)
+    print(f"wrote {out / 'leg_tolerant.json'}: success 1x {data['design']['closed_loop_success_1x']}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
