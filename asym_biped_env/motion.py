@@ -37,7 +37,10 @@ class MotionGains:
 
     kp: float = 1.0
     kd: float = 2.0
-    epsilon: float = 0.05  # s; the outputs converge at about 1 / epsilon rad/s
+    # s; the outputs converge at about 1 / epsilon rad/s. With the inner loop on the gait's model
+    # and a 5 % torso-mass error, 0.05 s leaves a tracking error of 0.05 rad and the walk slips;
+    # 0.02 s walks it as the zero dynamics do.
+    epsilon: float = 0.02
 
     def __post_init__(self) -> None:
         for name in ("kp", "kd", "epsilon"):

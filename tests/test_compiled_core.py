@@ -31,7 +31,8 @@ FIGURES = ("step_time", "max_friction_ratio", "min_normal_force", "min_clearance
            "min_lateral_gap", "min_dtheta", "peak_torque", "effort", "min_decoupling_sigma", "step_length")
 
 # Two steps of each mode from perturbed post-impact states, as a script (so that it can run
-# in a fresh interpreter with the JIT disabled).
+# in a fresh interpreter with the JIT disabled). Full order at eps = 0.05 s: the default 0.02 s
+# (K_P / eps^2 = 2500) amplifies the interpreter's other rounding to 2e-10 in the contact forces.
 SCRIPT = """
 import json, sys
 import numpy as np
@@ -40,6 +41,7 @@ from dataclasses import replace
 from asym_biped_env.gait import gait_from_reference_orbit
 from asym_biped_env.hybrid.step import StepOptions, simulate_step
 from asym_biped_env.model import Stance
+from asym_biped_env.motion import MotionGains
 gait = gait_from_reference_orbit(sys.argv[1])
 model = gait.model
 out = []
@@ -49,7 +51,7 @@ for mode, stance, dq_shift, beta in (("hzd", 1, 0.02, 0.0), ("hzd", 2, -0.03, 0.
     imp = model.impact(gait.q_minus[stance.other], gait.dq_minus[stance.other], stance.other)
     dq = imp.dq_plus + dq_shift
     r = simulate_step(model, gait.phase(stance), imp.q_plus, dq, beta=np.full(6, beta), mode=mode,
-                      options=StepOptions(friction_coefficient=0.7))
+                      options=StepOptions(friction_coefficient=0.7, gains=MotionGains(epsilon=0.05)))
     out.append({"failure": r.failure, "q_minus": r.q_minus.tolist(), "dq_minus": r.dq_minus.tolist(),
                 "rhs": r.rhs_evaluations, **{k: float(getattr(r, k)) for k in %r}})
 print(json.dumps(out))

@@ -55,7 +55,7 @@ def test_the_plants_own_model_in_the_inner_loop_is_todays_step_exactly(gait):
         np.testing.assert_array_equal(r.dq_minus, own.dq_minus)
         assert r.step_time == own.step_time and r.peak_torque == own.peak_torque
     # with its own model the inner loop tracks exactly (h_c zeroes the outputs at the impact):
-    # measured 2.2e-10 (|y|) and 2.9e-9 (|dy|), the integration error
+    # measured 3.4e-10 (|y|) and 2.0e-8 (|dy|), the integration error
     assert own.failure is None and own.peak_output_error < 1e-8 and own.peak_output_rate_error < 1e-7
 
 
@@ -67,8 +67,9 @@ def test_a_controller_model_other_than_the_plant_leaves_a_tracking_error_linear_
         r = full_step(gait, lighter_torso(gait, factor), gait.model)
         assert r.failure is None
         errors[factor] = (r.peak_output_error, r.peak_output_rate_error)
-    # measured: |y| 0.0106 / 0.0532 rad, |dy| 0.109 / 0.547 rad/s (1 % / 5 % lighter torso)
-    assert 0.005 < errors[0.99][0] < 0.02 and 0.05 < errors[0.99][1] < 0.2
+    # measured at the default eps = 0.02 s: |y| 0.0023 / 0.0113 rad, |dy| 0.028 / 0.139 rad/s (1 % / 5 %
+    # lighter torso)
+    assert 0.001 < errors[0.99][0] < 0.005 and 0.01 < errors[0.99][1] < 0.06
     np.testing.assert_allclose(np.array(errors[0.95]) / np.array(errors[0.99]), 5.0, rtol=0.05)
     exact = full_step(gait, lighter_torso(gait), None)
     assert np.max(np.abs(full_step(gait, lighter_torso(gait), gait.model).z - exact.z)) > 1e-4

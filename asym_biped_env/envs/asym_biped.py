@@ -117,7 +117,7 @@ class AsymBipedEnv(gym.Env):
     the plant integrates its own dynamics. Under a mismatch the outputs then stay off zero:
     ``info["peak_output_error"]`` and ``info["peak_output_rate_error"]`` give the step's largest
     |y| and |dy/dt| (rad, rad/s). ``epsilon``, ``kp`` and ``kd`` set the gains of Eq. 16 (None:
-    0.05 s, 1, 2) and ``torque_limit`` (N m) fails a step whose torque exceeds it.
+    0.02 s, 1, 2) and ``torque_limit`` (N m) fails a step whose torque exceeds it.
 
     ## Episode End
 

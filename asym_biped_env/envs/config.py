@@ -227,7 +227,7 @@ _CHECKS: dict[str, Any] = {
     "observe_impact": _observe_impact,
     "dt": lambda v: _positive("dt", v, " (s, a fixed RK4 step; None: adaptive)", allow_none=True),
     "controller_params": _controller_params,
-    "epsilon": lambda v: _positive("epsilon", v, " (s, Eq. 16's time scale; None: 0.05)", allow_none=True),
+    "epsilon": lambda v: _positive("epsilon", v, " (s, Eq. 16's time scale; None: 0.02)", allow_none=True),
     "kp": lambda v: _positive("kp", v, " (Eq. 16's K_P; None: 1.0)", allow_none=True),
     "kd": lambda v: _positive("kd", v, " (Eq. 16's K_D; None: 2.0)", allow_none=True),
 }
