@@ -28,6 +28,7 @@ from asym_biped_env.model import Stance
 from asym_biped_env.params import BipedParams
 from asym_biped_env.published import PAPER_PERTURBATION
 from controllers import EventBasedController
+from training.robots import leg_difference_moved
 
 BINS = (0.0, 0.5, 1.0, 2.0, np.inf)  # |leg-length difference moved|, % of a segment
 BOX = np.asarray(PAPER_PERTURBATION, dtype=float)
@@ -35,13 +36,6 @@ BOX = np.asarray(PAPER_PERTURBATION, dtype=float)
 
 def _relative_error(robot: BipedParams, gait_robot: BipedParams) -> NDArray:
     return np.array([getattr(robot, f) / getattr(gait_robot, f) - 1.0 for f in FIELDS])
-
-
-def _leg_difference_moved(robot: BipedParams, gait_robot: BipedParams) -> float:
-    """% of a segment (L1) by which (L1 + L2) - (L4 + L5) differs from the gait's robot's."""
-    def difference(p: BipedParams) -> float:
-        return (p.L1 + p.L2) - (p.L4 + p.L5)
-    return 100.0 * abs(difference(robot) - difference(gait_robot)) / gait_robot.L1
 
 
 class _Identification:
@@ -78,7 +72,7 @@ def walk(episodes: int, param_noise: float, oracle: bool) -> list[dict[str, Any]
                 break
             walked += 1
         shift = law.sensitivity.orbit_shift(identification.estimate - identification.truth)
-        rows.append({"seed": seed, "walked": walked, "leg_difference_moved": _leg_difference_moved(robot, gait_robot),
+        rows.append({"seed": seed, "walked": walked, "leg_difference_moved": leg_difference_moved(robot, gait_robot),
                      "orbit_error_boxes": float(max(np.max(np.abs(v) / BOX) for v in shift.values()))})
     return rows
 

@@ -26,19 +26,28 @@ from __future__ import annotations
 
 import argparse
 import collections
+import itertools
 import json
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 
+import gymnasium as gym
 import numpy as np
 
+import asym_biped_env  # noqa: F401  (registers AsymBiped-v0)
 from asym_biped_env.coordinates import Stance
 from asym_biped_env.envs.config import EnvConfig
 from asym_biped_env.gait import Gait
+from asym_biped_env.gait.robust import RobustLimits, closed_loop_gains
 from asym_biped_env.hybrid.section import pre_impact_state
-from asym_biped_env.hybrid.step import simulate_steps
+from asym_biped_env.hybrid.step import StepOptions, simulate_steps
 from asym_biped_env.model.biped import BipedModel
 from asym_biped_env.params import BipedParams
-from training.robots import MISMATCHES, SUITE_MISMATCHES
+from asym_biped_env.poincare import ParameterSensitivity
+from asym_biped_env.published import PAPER_PERTURBATION, PAPER_WALK_STEPS
+from controllers import EventBasedController
+from training.robots import MISMATCHES, SUITE_MISMATCHES, leg_difference_moved
+
+LEG_DIFFERENCE_BINS = (0.0, 0.5, 1.0, 2.0, np.inf)  # % of a segment, as experiments/identification_bound.py
 
 
 def _candidate_betas(rng: np.random.Generator, n_states: int, branch: int, beta_max: float) -> np.ndarray:
@@ -82,17 +91,41 @@ def first_step_overlap(mismatches: Iterable[str], n: int, seed: int = 0) -> dict
     return out
 
 
-def reach(mismatch: str, beam: int, branch: int, steps: int, seed: int = 0) -> dict:
-    """The most steps any searched beta sequence walks on ``mismatch``, and each stage's outcomes."""
-    config = EnvConfig.from_kwargs()
-    gait, options = config.loaded_gait, config.step_options()
-    plant = BipedModel(MISMATCHES[mismatch](gait.params))
+# A guide for the search: (section states (n, 3) at the end of ``stance``'s predecessor, the
+# stance about to be walked) -> (beta centres (n, 6), the targets (n, 3) of the steps' ends).
+Guide = Callable[[np.ndarray, Stance], tuple[np.ndarray, np.ndarray]]
+
+
+def _guided_betas(rng: np.random.Generator, centres: np.ndarray, branch: int, beta_max: float) -> np.ndarray:
+    """Per state: its centre, then the centre plus uniform directions at log-uniform scales in
+    1e-3..1 of the action box, clipped to it."""
+    n = centres.shape[0]
+    spread = rng.uniform(-1.0, 1.0, (n, branch, 6)) * np.exp(rng.uniform(np.log(1e-3), 0.0, (n, branch, 1)))
+    spread[:, 0] = 0.0
+    return np.clip(centres[:, None, :] + beta_max * spread, -beta_max, beta_max).reshape(-1, 6)
+
+
+def beam_search(plant: BipedModel, gait: Gait, options: StepOptions, q_plus: np.ndarray, dq_plus: np.ndarray,
+                beam: int, branch: int, steps: int, beta_scale: float, seed: int = 0,
+                guide: tuple[Guide, np.ndarray] | None = None) -> dict:
+    """The most steps any searched beta sequence walks ``plant`` from the post-impact state
+    (q_plus, dq_plus) (1, 8) at the start of left support, and each stage's outcomes.
+
+    Unguided, the betas are draws in the action box and the beam keeps the largest margins.
+    ``guide`` (the guide, the start's section state (1, 3)): half of each state's betas are
+    around the guide's centre, half draws in the box; the beam keeps half by margin and half by
+    the nearest to the guide's target (in boxes of the paper's perturbation)."""
     rng = np.random.default_rng(seed)
-    q_plus, dq_plus = _nominal_start(plant, gait)
-    stance = Stance.LEFT
+    stance, z = Stance.LEFT, None if guide is None else guide[1]
     stages, reached = [], 0
     for k in range(steps):
-        betas = _candidate_betas(rng, q_plus.shape[0], branch, config.beta_scale)
+        betas = _candidate_betas(rng, q_plus.shape[0], branch, beta_scale)
+        if guide is not None:
+            centres, target = guide[0](z, stance)
+            half = branch // 2
+            betas = np.concatenate([_guided_betas(rng, centres, half, beta_scale).reshape(-1, half, 6),
+                                    betas.reshape(-1, branch, 6)[:, half:]], axis=1).reshape(-1, 6)
+            target = np.repeat(target, branch, axis=0)
         r = simulate_steps(plant, gait.phase(stance), np.repeat(q_plus, branch, axis=0),
                            np.repeat(dq_plus, branch, axis=0), betas, "hzd", options)
         valid = np.flatnonzero([f is None for f in r.failure])
@@ -105,9 +138,81 @@ def reach(mismatch: str, beam: int, branch: int, steps: int, seed: int = 0) -> d
         margin = np.minimum(options.friction_coefficient - r.max_friction_ratio[valid],
                             r.min_normal_force[valid] / 100.0)
         keep = valid[np.argsort(-margin)[:beam]]
+        if guide is not None:
+            off = np.max(np.abs(r.z[valid] - target[valid]) / PAPER_PERTURBATION, axis=1)
+            keep = valid[np.argsort(-margin)[:beam - beam // 2]]
+            keep = np.r_[keep, [i for i in valid[np.argsort(off)] if i not in set(keep)][:beam // 2]].astype(int)
         assert r.impact is not None  # valid steps have an impact
         q_plus, dq_plus, stance = r.impact.q_plus[keep], r.impact.dq_plus[keep], stance.other
-    return {"mismatch": mismatch, "steps_reached": reached, "stages": stages}
+        z = r.z[keep]
+    return {"steps_reached": reached, "stages": stages}
+
+
+def own_orbit_guide(gait: Gait, plant: BipedModel, sensitivity: ParameterSensitivity) -> Guide:
+    """The periodic LQR of the gait toward the plant's own fixed point, linearised (what the
+    identifying reference aims at, knowing the robot)."""
+    gains = dict(zip((Stance.LEFT, Stance.RIGHT), closed_loop_gains(gait, RobustLimits().beta_weight)))
+    dp = np.array([getattr(plant.params, f) / getattr(gait.params, f) - 1.0 for f in sensitivity.fields])
+    shift = sensitivity.orbit_shift(dp)
+    target = {s: gait.z_star(s) + shift[s] for s in shift}
+
+    def guide(z: np.ndarray, stance: Stance) -> tuple[np.ndarray, np.ndarray]:
+        beta = -(z - target[stance.other]) @ gains[stance].T  # Eq. 30
+        return beta, np.repeat(target[stance][None], len(z), axis=0)
+
+    return guide
+
+
+def reach(mismatch: str, beam: int, branch: int, steps: int, seed: int = 0) -> dict:
+    """:func:`beam_search` on ``mismatch`` from its nominal start."""
+    config = EnvConfig.from_kwargs()
+    gait = config.loaded_gait
+    plant = BipedModel(MISMATCHES[mismatch](gait.params))
+    q_plus, dq_plus = _nominal_start(plant, gait)
+    found = beam_search(plant, gait, config.step_options(), q_plus, dq_plus, beam, branch, steps, config.beta_scale,
+                        seed)
+    return {"mismatch": mismatch, **found}
+
+
+def param_noise_reach(param_noise: float, episodes: int, beam: int, branch: int, steps: int) -> list[dict]:
+    """Each seeded param_noise episode of the evaluation (its robot, its start in the paper's
+    box): the steps the reference walks (of PAPER_WALK_STEPS) and the beam search's from the same
+    start, with the robot's leg-length difference moved."""
+    env = gym.make("AsymBiped-v0", observe_impact=True, param_noise=param_noise)
+    policy = EventBasedController.from_env(env, design="identified")
+    config = env.unwrapped.config  # type: ignore[attr-defined]
+    gait, options = config.loaded_gait, config.step_options()
+    rows = []
+    for seed in range(episodes):
+        obs, _ = env.reset(seed=seed)
+        walkers = env.unwrapped._walkers  # type: ignore[attr-defined]  # the episode's robot and start
+        plant, q_plus, dq_plus = walkers.models[0], walkers.q_plus[:1].copy(), walkers.dq_plus[:1].copy()
+        z_start = walkers.z_prev[:1].copy()
+        state, walked, terminated = None, 0, False
+        while walked < PAPER_WALK_STEPS and not terminated:
+            action, state = policy.predict(obs, state)
+            obs, _, terminated, _, _ = env.step(action)
+            walked += 0 if terminated else 1
+        guide = own_orbit_guide(gait, plant, policy.identifying.sensitivity)  # type: ignore[union-attr]
+        found = beam_search(plant, gait, options, q_plus, dq_plus, beam, branch, steps, config.beta_scale, seed,
+                            (guide, z_start))
+        rows.append({"seed": seed, "leg_difference_moved": leg_difference_moved(plant.params, gait.params),
+                     "reference_walked": walked, **found})
+    return rows
+
+
+def _param_noise_table(rows: list[dict], steps: int) -> list[str]:
+    """By the leg-length difference moved: the reference's walks, and the beam search's."""
+    lines = [("| leg-length difference moved | robots | the reference walks 50 steps | the search walks "
+             f"{steps} steps | the search's steps reached (median) |"), "|---|---|---|---|---|"]
+    for lo, hi in itertools.pairwise(LEG_DIFFERENCE_BINS):
+        inside = [r for r in rows if lo <= r["leg_difference_moved"] < hi]
+        if inside:
+            lines.append(f"| {lo:g}-{hi:g} % | {len(inside)} | "
+                         f"{sum(r['reference_walked'] >= PAPER_WALK_STEPS for r in inside)} | "
+                         f"{sum(r['steps_reached'] >= steps for r in inside)} | "
+                         f"{np.median([r['steps_reached'] for r in inside]):g} |")
+    return lines
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -119,12 +224,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--first-step", type=int, default=0, metavar="N",
                         help="also draw N betas and count those valid for the first step of the gait's robot, "
                              "of the mismatched one, and of both (default 0: not done)")
+    parser.add_argument("--param-noise", type=float, default=None, metavar="S",
+                        help="instead of --mismatch: the evaluation's param_noise S episodes (--episodes of them), "
+                             "each from its own start, beside the reference's walk")
+    parser.add_argument("--episodes", type=int, default=40, help="param_noise episodes (default 40)")
     parser.add_argument("--json", help="write the results to this JSON file")
     args = parser.parse_args(argv)
     print(f"beam {args.beam} x branch {args.branch}, {args.steps} steps, betas in the action box\n")
-    print("| mismatch | steps some beta sequence walks | valid / tried per stage |")
-    print("|---|---|---|")
-    rows = []
+    rows: list[dict] = []
+    if args.param_noise is not None:
+        rows = param_noise_reach(args.param_noise, args.episodes, args.beam, args.branch, args.steps)
+        print("\n".join(_param_noise_table(rows, args.steps)))
+        args.mismatch = []
+    else:
+        print("| mismatch | steps some beta sequence walks | valid / tried per stage |")
+        print("|---|---|---|")
     for name in args.mismatch:
         row = reach(name, args.beam, args.branch, args.steps)
         rows.append(row)

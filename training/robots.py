@@ -16,7 +16,7 @@ from asym_biped_env.params import BipedParams
 
 __all__ = ["GAIT_ROBOT", "HEAVIER_TORSO", "LIGHTER_TORSO", "LONGER_LEGS", "SHORTER_LEGS", "SWAPPED_ASYMMETRY",
            "LEG_SEGMENTS", "SEGMENT_ERRORS", "MISMATCHES", "SMALL_ERRORS", "SUITE_MISMATCHES", "MODEL_ERRORS",
-           "ROBOTS", "LIGHTER", "HEAVIER", "robot_params", "robot_fields"]
+           "ROBOTS", "LIGHTER", "HEAVIER", "robot_params", "robot_fields", "leg_difference_moved"]
 
 GAIT_ROBOT = "gait"  # the gait's own robot
 HEAVIER_TORSO = "torso_mass+20%"
@@ -81,3 +81,11 @@ def robot_fields(name: str, env_kwargs: dict | None = None) -> dict[str, float]:
     gait_robot = EnvConfig.from_kwargs(**(env_kwargs or {})).loaded_gait.params
     nominal, changed = asdict(gait_robot), asdict(robot_params(name, gait_robot))
     return {k: v for k, v in changed.items() if v != nominal[k]}
+
+
+def leg_difference_moved(robot: BipedParams, gait_robot: BipedParams) -> float:
+    """% of a segment (L1) by which the leg-length difference (L1 + L2) - (L4 + L5) of ``robot``
+    differs from the gait's robot's: what decides whether a param_noise robot walks."""
+    def difference(p: BipedParams) -> float:
+        return (p.L1 + p.L2) - (p.L4 + p.L5)
+    return 100.0 * abs(difference(robot) - difference(gait_robot)) / gait_robot.L1

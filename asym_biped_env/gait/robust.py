@@ -9,6 +9,10 @@ measured rather than stopped at, and gives the normalised margins of :data:`MARG
 not reach its impact (a fall, theta reversing, a missed impact) scores :data:`FAILED`, below
 every measured margin.
 
+With ``RobustLimits.model_error`` the same walks also run on robots with one leg segment
+(:data:`MODEL_ERROR_FIELDS`) changed by +-model_error, each regulated to its own fixed point
+(linearised), from z_2* or from box corners (:func:`model_error_margins`).
+
 :func:`maximise_robust_margin` raises the smallest of these margins by SLSQP on the epigraph
 ``max t s.t. margins >= t``, keeping periodicity and the nominal margins of a
 :class:`~asym_biped_env.gait.design.GaitDesignProblem`, inside a trust box around its start.
@@ -244,7 +248,7 @@ class _Epigraph:
         gains, sensitivity = design
         try:
             gait = self.walked_gait(V)
-        except ValueError:
+        except ValueError:  # as many as the walks give: the corners, each robot's starts
             starts = 8 if self.limits.model_error_scale > 0 else 1
             walks = 8 + (2 * len(MODEL_ERROR_FIELDS) * starts if sensitivity is not None else 0)
             return np.full(walks * len(MARGINS), FAILED)
