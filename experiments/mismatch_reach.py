@@ -19,7 +19,14 @@ box, which is harder than this nominal start.
 ``--first-step N`` also asks whether one beta can serve the gait's robot and the mismatched one
 in their first step (:func:`first_step_overlap`), before a policy could tell them apart.
 
+``--param-noise S`` asks it of the evaluation's param_noise episodes instead (seeds 0..N-1, each
+its drawn robot and its start in the paper's box): the identifying reference walks the episode,
+and the search starts where it started. Half of each state's betas are then drawn around the
+periodic LQR's beta toward the robot's own fixed point (linearised, knowing the robot), and half
+of the beam is kept nearest that orbit, half by margin.
+
     python experiments/mismatch_reach.py [--beam 64] [--branch 64] [--steps 12] [--first-step N] [--json OUT]
+    python experiments/mismatch_reach.py --param-noise 0.01 --episodes 100 [--beam 32] [--json OUT]
 """
 
 from __future__ import annotations
@@ -32,12 +39,13 @@ from collections.abc import Callable, Iterable, Sequence
 
 import gymnasium as gym
 import numpy as np
+from scipy import optimize
 
 import asym_biped_env  # noqa: F401  (registers AsymBiped-v0)
 from asym_biped_env.coordinates import Stance
 from asym_biped_env.envs.config import EnvConfig
 from asym_biped_env.gait import Gait
-from asym_biped_env.gait.robust import RobustLimits, closed_loop_gains
+from asym_biped_env.gait.robust import RELAXED, RobustLimits, closed_loop_gains
 from asym_biped_env.hybrid.section import pre_impact_state
 from asym_biped_env.hybrid.step import StepOptions, simulate_steps
 from asym_biped_env.model.biped import BipedModel
@@ -107,27 +115,29 @@ def _guided_betas(rng: np.random.Generator, centres: np.ndarray, branch: int, be
 
 def beam_search(plant: BipedModel, gait: Gait, options: StepOptions, q_plus: np.ndarray, dq_plus: np.ndarray,
                 beam: int, branch: int, steps: int, beta_scale: float, seed: int = 0,
-                guide: tuple[Guide, np.ndarray] | None = None) -> dict:
+                guide: tuple[Guide, np.ndarray] | None = None, first_branch: int | None = None) -> dict:
     """The most steps any searched beta sequence walks ``plant`` from the post-impact state
     (q_plus, dq_plus) (1, 8) at the start of left support, and each stage's outcomes.
 
     Unguided, the betas are draws in the action box and the beam keeps the largest margins.
     ``guide`` (the guide, the start's section state (1, 3)): half of each state's betas are
     around the guide's centre, half draws in the box; the beam keeps half by margin and half by
-    the nearest to the guide's target (in boxes of the paper's perturbation)."""
+    the nearest to the guide's target (in boxes of the paper's perturbation). ``first_branch``:
+    the betas tried from the start (default ``branch``)."""
     rng = np.random.default_rng(seed)
     stance, z = Stance.LEFT, None if guide is None else guide[1]
     stages, reached = [], 0
     for k in range(steps):
-        betas = _candidate_betas(rng, q_plus.shape[0], branch, beta_scale)
+        width = (first_branch or branch) if k == 0 else branch  # betas tried per state
+        betas = _candidate_betas(rng, q_plus.shape[0], width, beta_scale)
         if guide is not None:
             centres, target = guide[0](z, stance)
-            half = branch // 2
+            half = width // 2
             betas = np.concatenate([_guided_betas(rng, centres, half, beta_scale).reshape(-1, half, 6),
-                                    betas.reshape(-1, branch, 6)[:, half:]], axis=1).reshape(-1, 6)
-            target = np.repeat(target, branch, axis=0)
-        r = simulate_steps(plant, gait.phase(stance), np.repeat(q_plus, branch, axis=0),
-                           np.repeat(dq_plus, branch, axis=0), betas, "hzd", options)
+                                    betas.reshape(-1, width, 6)[:, half:]], axis=1).reshape(-1, 6)
+            target = np.repeat(target, width, axis=0)
+        r = simulate_steps(plant, gait.phase(stance), np.repeat(q_plus, width, axis=0),
+                           np.repeat(dq_plus, width, axis=0), betas, "hzd", options)
         valid = np.flatnonzero([f is None for f in r.failure])
         reasons = collections.Counter(f for f in r.failure if f is not None)
         stages.append({"step": k + 1, "tried": len(r.failure), "valid": int(valid.size),
@@ -137,11 +147,13 @@ def beam_search(plant: BipedModel, gait: Gait, options: StepOptions, q_plus: np.
         reached = k + 1
         margin = np.minimum(options.friction_coefficient - r.max_friction_ratio[valid],
                             r.min_normal_force[valid] / 100.0)
-        keep = valid[np.argsort(-margin)[:beam]]
-        if guide is not None:
+        if guide is None:
+            keep = valid[np.argsort(-margin)[:beam]]
+        else:
             off = np.max(np.abs(r.z[valid] - target[valid]) / PAPER_PERTURBATION, axis=1)
-            keep = valid[np.argsort(-margin)[:beam - beam // 2]]
-            keep = np.r_[keep, [i for i in valid[np.argsort(off)] if i not in set(keep)][:beam // 2]].astype(int)
+            by_margin = valid[np.argsort(-margin)[:beam - beam // 2]]
+            nearest = [i for i in valid[np.argsort(off)] if i not in set(by_margin)]
+            keep = np.r_[by_margin, nearest[:beam // 2]].astype(int)
         assert r.impact is not None  # valid steps have an impact
         q_plus, dq_plus, stance = r.impact.q_plus[keep], r.impact.dq_plus[keep], stance.other
         z = r.z[keep]
@@ -163,6 +175,32 @@ def own_orbit_guide(gait: Gait, plant: BipedModel, sensitivity: ParameterSensiti
     return guide
 
 
+def first_step_friction_floor(plant: BipedModel, gait: Gait, q_plus: np.ndarray, dq_plus: np.ndarray,
+                              beta_scale: float, seed: int = 0, draws: int = 4096) -> dict:
+    """The smallest peak friction ratio |F_t| / F_n of the first step over beta in the action box:
+    ``draws`` uniform betas with every limit off but the step's own end (gait.robust.RELAXED; a
+    step with a non-positive normal force counts as 10), then Nelder-Mead from the best four. A
+    floor above the env's mu: no beta of the box makes that first step hold."""
+    def ratios(betas: np.ndarray) -> np.ndarray:
+        r = simulate_steps(plant, gait.phase(Stance.LEFT), np.repeat(q_plus, len(betas), axis=0),
+                           np.repeat(dq_plus, len(betas), axis=0), betas, "hzd", RELAXED)
+        whole = np.array([f is None for f in r.failure]) & (r.min_normal_force > 0)
+        return np.where(whole, r.max_friction_ratio, 10.0)
+
+    def clipped(beta: np.ndarray) -> float:  # outside the box: a penalty, so the search comes back
+        return float(ratios(np.clip(beta, -beta_scale, beta_scale)[None])[0]
+                     + 10.0 * np.sum(np.maximum(np.abs(beta) - beta_scale, 0.0)))
+
+    betas = np.random.default_rng(seed).uniform(-beta_scale, beta_scale, (draws, 6))
+    betas[0] = 0.0
+    sampled = ratios(betas)
+    found = [optimize.minimize(clipped, betas[i], method="Nelder-Mead", options={"maxfev": 600, "xatol": 1e-5})
+             for i in np.argsort(sampled)[:4]]
+    best = min(found, key=lambda res: res.fun)
+    return {"sampled": float(sampled.min()), "optimised": float(best.fun),
+            "beta": np.clip(best.x, -beta_scale, beta_scale).tolist()}
+
+
 def reach(mismatch: str, beam: int, branch: int, steps: int, seed: int = 0) -> dict:
     """:func:`beam_search` on ``mismatch`` from its nominal start."""
     config = EnvConfig.from_kwargs()
@@ -174,7 +212,8 @@ def reach(mismatch: str, beam: int, branch: int, steps: int, seed: int = 0) -> d
     return {"mismatch": mismatch, **found}
 
 
-def param_noise_reach(param_noise: float, episodes: int, beam: int, branch: int, steps: int) -> list[dict]:
+def param_noise_reach(param_noise: float, seeds: Iterable[int], beam: int, branch: int, steps: int,
+                      first_branch: int | None = None) -> list[dict]:
     """Each seeded param_noise episode of the evaluation (its robot, its start in the paper's
     box): the steps the reference walks (of PAPER_WALK_STEPS) and the beam search's from the same
     start, with the robot's leg-length difference moved."""
@@ -183,7 +222,7 @@ def param_noise_reach(param_noise: float, episodes: int, beam: int, branch: int,
     config = env.unwrapped.config  # type: ignore[attr-defined]
     gait, options = config.loaded_gait, config.step_options()
     rows = []
-    for seed in range(episodes):
+    for seed in seeds:
         obs, _ = env.reset(seed=seed)
         walkers = env.unwrapped._walkers  # type: ignore[attr-defined]  # the episode's robot and start
         plant, q_plus, dq_plus = walkers.models[0], walkers.q_plus[:1].copy(), walkers.dq_plus[:1].copy()
@@ -195,7 +234,10 @@ def param_noise_reach(param_noise: float, episodes: int, beam: int, branch: int,
             walked += 0 if terminated else 1
         guide = own_orbit_guide(gait, plant, policy.identifying.sensitivity)  # type: ignore[union-attr]
         found = beam_search(plant, gait, options, q_plus, dq_plus, beam, branch, steps, config.beta_scale, seed,
-                            (guide, z_start))
+                            (guide, z_start), first_branch)
+        if found["steps_reached"] == 0:
+            found["first_step_friction_floor"] = first_step_friction_floor(plant, gait, q_plus, dq_plus,
+                                                                           config.beta_scale, seed)
         rows.append({"seed": seed, "leg_difference_moved": leg_difference_moved(plant.params, gait.params),
                      "reference_walked": walked, **found})
     return rows
@@ -212,6 +254,11 @@ def _param_noise_table(rows: list[dict], steps: int) -> list[str]:
                          f"{sum(r['reference_walked'] >= PAPER_WALK_STEPS for r in inside)} | "
                          f"{sum(r['steps_reached'] >= steps for r in inside)} | "
                          f"{np.median([r['steps_reached'] for r in inside]):g} |")
+    floors = [(r["seed"], r["first_step_friction_floor"]["optimised"])
+              for r in rows if "first_step_friction_floor" in r]
+    if floors:
+        lines.append("\nNo valid first step; the smallest peak friction ratio of any first step found (seed: ratio): "
+                     + ", ".join(f"{seed}: {ratio:.3g}" for seed, ratio in floors))
     return lines
 
 
@@ -228,12 +275,16 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="instead of --mismatch: the evaluation's param_noise S episodes (--episodes of them), "
                              "each from its own start, beside the reference's walk")
     parser.add_argument("--episodes", type=int, default=40, help="param_noise episodes (default 40)")
+    parser.add_argument("--seeds", type=int, nargs="*", help="these param_noise episodes instead of 0..episodes-1")
+    parser.add_argument("--first-branch", type=int, default=None,
+                        help="betas tried from the start (default --branch)")
     parser.add_argument("--json", help="write the results to this JSON file")
     args = parser.parse_args(argv)
     print(f"beam {args.beam} x branch {args.branch}, {args.steps} steps, betas in the action box\n")
     rows: list[dict] = []
     if args.param_noise is not None:
-        rows = param_noise_reach(args.param_noise, args.episodes, args.beam, args.branch, args.steps)
+        seeds = args.seeds if args.seeds else range(args.episodes)
+        rows = param_noise_reach(args.param_noise, seeds, args.beam, args.branch, args.steps, args.first_branch)
         print("\n".join(_param_noise_table(rows, args.steps)))
         args.mismatch = []
     else:
@@ -255,7 +306,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                   f"{overlap['valid_both']} |", flush=True)
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"beam": args.beam, "branch": args.branch, "steps": args.steps, "rows": rows}, f, indent=1)
+            json.dump({"beam": args.beam, "branch": args.branch, "first_branch": args.first_branch, "steps": args.steps,
+                       "rows": rows}, f, indent=1)
     return 0
 
 
