@@ -10,8 +10,8 @@ the gait's z_2* or from the corners of a box. The 1x corner walks on the gait's 
 The walks use the gait's heuristic outputs (torso roll), as the env does.
 
 Each stage (``STAGES``: e, the box of the model-error starts, SLSQP iterations) writes a
-checkpoint into ``--out`` (``checkpoint.json``, and ``stage_k.json``); a run resumes from it. Then the orbit is closed under the tight
-integrator and written as ``leg_tolerant.json``, for
+checkpoint into ``--out`` (``checkpoint.json``, and ``stage_k.json``); a run resumes from it.
+Then the orbit is closed under the tight integrator and written as ``leg_tolerant.json``, for
 ``asym-biped evaluate --suite model_error --env-kwargs gait=FILE``.
 
     python experiments/leg_tolerant.py [--out runs/leg-tolerant] [--stages 5]

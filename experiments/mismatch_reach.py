@@ -125,11 +125,13 @@ def beam_search(plant: BipedModel, gait: Gait, options: StepOptions, q_plus: np.
     the nearest to the guide's target (in boxes of the paper's perturbation). ``first_branch``:
     the betas tried from the start (default ``branch``)."""
     rng = np.random.default_rng(seed)
-    stance, z = Stance.LEFT, None if guide is None else guide[1]
+    stance = Stance.LEFT
+    z = guide[1] if guide is not None else np.zeros((1, 3))  # the section state of each kept state
     stages, reached = [], 0
     for k in range(steps):
         width = (first_branch or branch) if k == 0 else branch  # betas tried per state
         betas = _candidate_betas(rng, q_plus.shape[0], width, beta_scale)
+        target = np.zeros((len(betas), 3))  # where the guide aims each step's end
         if guide is not None:
             centres, target = guide[0](z, stance)
             half = width // 2
