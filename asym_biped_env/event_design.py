@@ -14,6 +14,9 @@ form a 2-periodic linear system. Its LQR (Bittanti, Laub & Williams 1991) minimi
 The weights are taken in units of the paper's perturbation for z and of ``LQR_BETA_UNIT`` for
 beta (:func:`lqr_weights`). The controllers use it (``design="lqr"``), and so does the gait
 design, whose robustness check walks the closed loop.
+
+The paper's own design (Eq. 42) is :func:`eq42_gain`, for the controllers (``design="paper"``,
+``"robust"``) and for a gait design that walks it.
 """
 
 from __future__ import annotations
@@ -23,7 +26,8 @@ from numpy.typing import NDArray
 
 from asym_biped_env.published import PAPER_PERTURBATION
 
-__all__ = ["LQR_Z_UNIT", "LQR_BETA_UNIT", "lqr_weights", "periodic_lqr", "integral_system", "integral_lqr"]
+__all__ = ["LQR_Z_UNIT", "LQR_BETA_UNIT", "lqr_weights", "periodic_lqr", "integral_system", "integral_lqr",
+           "eq42_gain"]
 
 LQR_Z_UNIT = tuple(PAPER_PERTURBATION)  # rad, rad/s, rad/s: z is priced per unit of the paper's perturbation
 LQR_BETA_UNIT = 0.01  # rad
@@ -87,3 +91,15 @@ def integral_lqr(A: tuple, F: tuple, Q: NDArray, R: NDArray, integral_weight: fl
     augmented_Q[:n, :n] = Q
     augmented_Q[n:, n:] = np.kron(np.eye(2), integral_weight * np.asarray(Q))
     return periodic_lqr(*integral_system(A, F), augmented_Q, R)
+
+
+def eq42_gain(A: NDArray, F: NDArray, m: float, regularization: float = 0.0) -> NDArray:
+    """Eq. (42): ``K_v = (1 - 1/m_v) F_v^+ A_v``, which leaves ``A_v / m_v`` in the direction F_v
+    reaches. ``regularization`` (lambda as a fraction of sigma_max(F_v); 0: the paper's F^+)
+    replaces F^+ by the damped ``F^T (F F^T + lambda^2 I)^-1``."""
+    if regularization == 0.0:
+        pinv = np.linalg.pinv(F)  # Eq. (42): F^+
+    else:
+        lam = regularization * np.linalg.norm(F, 2)
+        pinv = F.T @ np.linalg.inv(F @ F.T + lam**2 * np.eye(F.shape[0]))
+    return (1.0 - 1.0 / m) * pinv @ A  # Eq. (42)

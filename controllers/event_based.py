@@ -41,7 +41,7 @@ from numpy.typing import ArrayLike, NDArray
 from asym_biped_env.constraints.gait import Gait
 from asym_biped_env.envs.config import EnvConfig, action_of_beta
 from asym_biped_env.envs.observation import ObservationLayout
-from asym_biped_env.event_design import lqr_weights, periodic_lqr
+from asym_biped_env.event_design import eq42_gain, lqr_weights, periodic_lqr
 from asym_biped_env.hybrid.step import StepOptions
 from asym_biped_env.model.biped import N_U, Stance
 from asym_biped_env.poincare import PhaseJacobians, phase_jacobians, spectral_radius
@@ -209,14 +209,8 @@ class EventBasedController:
         return gains, A_closed, spectral_radius(A_closed)
 
     def _gain(self, jac: PhaseJacobians, m: float, regularization: float) -> _PhaseGain:
-        F, A = jac.F, jac.A
-        if self.design == "paper" or regularization == 0.0:
-            pinv = np.linalg.pinv(F)  # Eq. (42): F^+
-        else:
-            lam = regularization * np.linalg.norm(F, 2)
-            pinv = F.T @ np.linalg.inv(F @ F.T + lam**2 * np.eye(3))
-        K = (1.0 - 1.0 / m) * pinv @ A  # Eq. (42)
-        return _PhaseGain(jac.stance, K, A, F, m)
+        K = eq42_gain(jac.A, jac.F, m, 0.0 if self.design == "paper" else regularization)  # Eq. (42)
+        return _PhaseGain(jac.stance, K, jac.A, jac.F, m)
 
     # ------------------------------------------------------------------ law
     def beta(self, stance: Stance | int, z_prev: NDArray) -> NDArray:

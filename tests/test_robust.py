@@ -165,3 +165,16 @@ def test_model_error_walks_aim_at_each_robots_own_orbit(gait, gains):
     end_away = away[-1][0].z[0] - (gait.z_star(Stance.RIGHT) + shift[Stance.RIGHT][0])
     assert np.all(np.abs(end) < 0.1 * PAPER_PERTURBATION)  # the linearisation's error only
     assert np.max(np.abs(end_away) / PAPER_PERTURBATION) > 5 * np.max(np.abs(end) / PAPER_PERTURBATION)
+
+
+def test_eq42_gains_leave_a_over_m_and_unknown_designs_are_refused(gait):
+    """design="paper": Eq. 42's gains, so each phase's closed-loop map is A_v / m (F_v has full
+    row rank), independent of the LQR's."""
+    from asym_biped_env.poincare import phase_jacobians
+
+    K1, K2 = robust.closed_loop_gains(gait, 0.01, design="paper", m=4.0)
+    for stance, K in ((Stance.LEFT, K1), (Stance.RIGHT, K2)):
+        j = phase_jacobians(gait, stance, options=robust.RELAXED)
+        np.testing.assert_allclose(j.A - j.F @ K, j.A / 4.0, atol=1e-9 * np.abs(j.A).max())
+    with pytest.raises(ValueError, match="design must be one of"):
+        robust.closed_loop_gains(gait, 0.01, design="nope")

@@ -2,9 +2,10 @@
 
 From the 8 corners of ``scale`` times the paper's perturbation box (``PAPER_PERTURBATION`` on
 z = (q2, dtheta, dq2) at the end of right support), the closed loop walks ``steps`` steps:
-each step's beta is the periodic LQR's (:mod:`asym_biped_env.event_design`), with the gains of
-the gait's own phase Jacobians. Every step is run with relaxed limits, so that a violation is
-measured rather than stopped at, and gives the normalised margins of :data:`MARGINS`
+each step's beta is the periodic LQR's (:mod:`asym_biped_env.event_design`), or Eq. 42's
+(``RobustLimits.design="paper"``), with the gains of the gait's own phase Jacobians. Every
+step is run with relaxed limits, so that a violation is measured rather than stopped at, and
+gives the normalised margins of :data:`MARGINS`
 (>= 0 when the step is valid with the margin of :class:`RobustLimits`). A walk whose step does
 not reach its impact (a fall, theta reversing, a missed impact) scores :data:`FAILED`, below
 every measured margin.
@@ -33,7 +34,7 @@ from scipy import optimize
 from asym_biped_env.constraints.gait import Gait
 from asym_biped_env.constraints.outputs import OutputSelection
 from asym_biped_env.constraints.virtual import PhaseSpec
-from asym_biped_env.event_design import lqr_weights, periodic_lqr
+from asym_biped_env.event_design import eq42_gain, lqr_weights, periodic_lqr
 from asym_biped_env.gait.design import _INEQUALITY_SCALE, _RESIDUAL_SCALE, GaitDesignProblem, gait_from_vector
 from asym_biped_env.gait.orbit import orbit_roll_profiles
 from asym_biped_env.hybrid.section import pre_impact_state
@@ -42,9 +43,9 @@ from asym_biped_env.model.biped import BipedModel, Stance
 from asym_biped_env.poincare import ParameterSensitivity, parameter_sensitivity, phase_jacobians
 from asym_biped_env.published import PAPER_PERTURBATION, PAPER_WALK_STEPS
 
-__all__ = ["RobustLimits", "MARGINS", "FAILED", "MODEL_ERROR_FIELDS", "box_corners", "closed_loop_gains", "walk_batch",
-           "corner_margins", "error_robots", "model_error_sensitivity", "model_error_margins", "closed_loop_success",
-           "maximise_robust_margin"]
+__all__ = ["RobustLimits", "MARGINS", "FAILED", "MODEL_ERROR_FIELDS", "GAIN_DESIGNS", "box_corners",
+           "closed_loop_gains", "walk_batch", "corner_margins", "error_robots", "model_error_sensitivity",
+           "model_error_margins", "closed_loop_success", "maximise_robust_margin"]
 
 MARGINS = ("normal_force", "friction_ratio", "clearance", "dtheta", "impact_normal", "impact_friction", "lift_off")
 _MARGIN_SCALE = np.array([10.0, 0.1, 0.01, 0.5, 0.1, 0.1, 0.1])  # N, 1, m, rad/s, N s, N s, m/s
@@ -62,6 +63,8 @@ class RobustLimits:
     scale: float = 1.0  # x the paper's perturbation box
     steps: int = 2  # closed-loop steps walked from each corner
     beta_weight: float = 0.01  # the LQR's price of beta (event_design.lqr_weights)
+    design: str = "lqr"  # the walks' gains: "lqr" (periodic LQR) or "paper" (Eq. 42 as printed, m below)
+    m: float = 4.0  # Eq. 42's m_v, both phases
     min_normal_force: float = 10.0  # N
     max_friction_ratio: float = 0.6  # mu of the env
     min_clearance: float = 0.0  # m, swing foot for s in [0.1, 0.9]
@@ -82,10 +85,18 @@ def box_corners(scale: float) -> NDArray:
     return np.array(list(itertools.product((-1.0, 1.0), repeat=3))) * PAPER_PERTURBATION * scale
 
 
-def closed_loop_gains(gait: Gait, beta_weight: float, options: StepOptions = RELAXED) -> tuple[NDArray, NDArray]:
-    """The periodic LQR gains (K_1, K_2) of the gait's phase Jacobians."""
+GAIN_DESIGNS = ("lqr", "paper")
+
+
+def closed_loop_gains(gait: Gait, beta_weight: float, options: StepOptions = RELAXED, design: str = "lqr",
+                      m: float = 4.0) -> tuple[NDArray, NDArray]:
+    """The gains (K_1, K_2) of the gait's phase Jacobians: the periodic LQR, or Eq. 42 with m."""
+    if design not in GAIN_DESIGNS:
+        raise ValueError(f"design must be one of {GAIN_DESIGNS}, found {design!r}")
     j1 = phase_jacobians(gait, Stance.LEFT, options=options)
     j2 = phase_jacobians(gait, Stance.RIGHT, options=options)
+    if design == "paper":
+        return eq42_gain(j1.A, j1.F, m), eq42_gain(j2.A, j2.F, m)  # Eq. (42)
     return periodic_lqr((j1.A, j2.A), (j1.F, j2.F), *lqr_weights(beta_weight))
 
 
@@ -234,7 +245,8 @@ class _Epigraph:
             try:
                 gait = self.walked_gait(V)
                 sensitivity = model_error_sensitivity(gait) if self.limits.model_error > 0 else None
-                self._design = closed_loop_gains(gait, self.limits.beta_weight), sensitivity
+                gains = closed_loop_gains(gait, self.limits.beta_weight, design=self.limits.design, m=self.limits.m)
+                self._design = gains, sensitivity
                 self._design_at = V.copy()
             except (RuntimeError, ValueError):  # no Jacobians here (a step fails): keep the last ones
                 if self._design is None:

@@ -1,0 +1,117 @@
+"""Study: can the gait design make Eq. 42 as printed walk the paper's box? (issue 25, part 1)
+
+Eq. 42 (``K_v = (1 - 1/m) F_v^+ A_v``, m = 4, no clipping) walks the default gait's box corners at
+0.1x with its margins kept and fails outright from 0.3x: its gains reach 31 rad per unit of z,
+because F_v's smallest singular value is 0.003-0.004 (the authority of beta along F's weak
+direction). This study continues the default gait's robust design
+(``gait.robust.maximise_robust_margin``) with the corner walks of Eq. 42's closed loop
+(``RobustLimits(design="paper")``) on the torso-roll outputs the env uses, over growing boxes;
+a box with a corner walk that fails outright at a stage's start is approached halfway from the
+last box reached (a failed walk gives the optimiser no gradient).
+
+Each stage writes ``checkpoint.json`` and ``stage_k.json`` into ``--out``; a run resumes from
+the checkpoint. It prints, per stage, the smallest corner margin, F_v's smallest singular values
+and Eq. 42's closed-loop success from 40 seeded walks of the 1x box.
+
+    python experiments/eq42_gait.py [--out runs/eq42-gait] [--stages N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+from asym_biped_env.coordinates import Stance
+from asym_biped_env.gait import pipeline
+from asym_biped_env.gait.design import GaitDesignProblem, gait_from_vector
+from asym_biped_env.gait.io import gait_path
+from asym_biped_env.gait.orbit import orbit_roll_profiles
+from asym_biped_env.gait.robust import (
+    FAILED,
+    RELAXED,
+    RobustLimits,
+    closed_loop_gains,
+    closed_loop_success,
+    corner_margins,
+    maximise_robust_margin,
+)
+from asym_biped_env.gait.selection import CANDIDATE_SELECTIONS
+from asym_biped_env.params import BipedParams
+from asym_biped_env.poincare import phase_jacobians
+
+SELECTION = CANDIDATE_SELECTIONS["torso roll (q5 -> q_Tor_F)"]  # the default gait's heuristic outputs
+SCALES = (0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0)  # x the paper's box
+ITERATIONS, TRUST, MIN_SCALE_STEP = 30, 0.03, 0.01
+
+
+def _walked(problem: GaitDesignProblem, vector: np.ndarray):
+    gait = gait_from_vector(problem, vector)
+    return gait.with_outputs(SELECTION, orbit_roll_profiles(gait, RELAXED))
+
+
+def describe(problem: GaitDesignProblem, vector: np.ndarray, scale: float) -> dict:
+    """Eq. 42's smallest corner margin at ``scale``, sigma_min(F_v) and its 1x success (40 walks)."""
+    gait = _walked(problem, vector)
+    gains = closed_loop_gains(gait, 0.01, design="paper")
+    sigma = [float(np.linalg.svd(phase_jacobians(gait, s, options=RELAXED).F, compute_uv=False).min())
+             for s in (Stance.LEFT, Stance.RIGHT)]
+    return {"corner_margin": float(corner_margins(gait, gains, RobustLimits(scale=scale, design="paper")).min()),
+            "sigma_min_F": sigma, "max_abs_gain": float(max(np.abs(k).max() for k in gains)),
+            "success_1x": closed_loop_success(gait, gains, 1.0, walks=40)}
+
+
+def reachable(problem: GaitDesignProblem, vector: np.ndarray, reached: float, target: float) -> float:
+    """``target``, or halfway from ``reached`` while a corner walk fails outright there."""
+    gait = _walked(problem, vector)
+    gains = closed_loop_gains(gait, 0.01, design="paper")
+    scale = target
+    while scale - reached > MIN_SCALE_STEP:
+        if np.all(corner_margins(gait, gains, RobustLimits(scale=scale, design="paper")) > FAILED):
+            return scale
+        scale = 0.5 * (reached + scale)
+    return scale
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="runs/eq42-gait")
+    parser.add_argument("--stages", type=int, default=20, help="robust stages at most")
+    args = parser.parse_args(argv)
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    checkpoint = out / "checkpoint.json"
+    start = json.loads((checkpoint if checkpoint.exists() else gait_path("default")).read_text())
+    log = start["design"]["stages"] if checkpoint.exists() else []
+    runtime = float(start["design"].get("runtime_s", 0.0)) if checkpoint.exists() else 0.0
+    params = BipedParams()
+    x1 = np.r_[start["x_minus"]["left"]["q"], start["x_minus"]["left"]["dq"]]
+    problem = GaitDesignProblem(params, x1, free_x1=True, limits=pipeline.DEFAULT_LIMITS)
+    vector = pipeline._start_vector(problem, start)
+    reached = max([st["scale"] for st in log], default=0.0)
+    print(f"start: {describe(problem, vector, SCALES[0])}", flush=True)
+    while len(log) < args.stages:
+        targets = [s for s in SCALES if s > reached + 1e-12]
+        if not targets:
+            break
+        t0 = time.perf_counter()
+        scale = reachable(problem, vector, reached, targets[0])
+        limits = RobustLimits(scale=scale, design="paper")
+        vector, trace = maximise_robust_margin(problem, vector, limits, ITERATIONS, TRUST, selection=SELECTION)
+        runtime += time.perf_counter() - t0
+        figures = describe(problem, vector, scale)
+        log.append({"stage": "eq42-robust", "scale": scale, "iterations": len(trace), "final": trace[-1], **figures})
+        print(f"stage {len(log)}: scale {scale:g}: {figures} ({time.perf_counter() - t0:.0f} s)", flush=True)
+        reached = scale if figures["corner_margin"] > FAILED else reached
+        saved = json.dumps(pipeline._checkpoint(problem, vector, params, log, runtime))
+        checkpoint.write_text(saved)
+        (out / f"stage_{len(log)}.json").write_text(saved)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
