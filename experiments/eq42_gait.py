@@ -9,8 +9,9 @@ direction). This study continues the default gait's robust design
 a box with a corner walk that fails outright at a stage's start is approached halfway from the
 last box reached (a failed walk gives the optimiser no gradient).
 
-Each stage writes ``checkpoint.json`` and ``stage_k.json`` into ``--out``; a run resumes from
-the checkpoint. It prints, per stage, the smallest corner margin, F_v's smallest singular values
+Each stage writes ``stage_k.json`` into ``--out``, and ``checkpoint.json`` when its box is walked
+with every margin kept (a run resumes from it); the first stage that keeps no margin ends the
+continuation. It prints, per stage, the smallest corner margin, F_v's smallest singular values
 and Eq. 42's closed-loop success from 40 seeded walks of the 1x box.
 
     python experiments/eq42_gait.py [--out runs/eq42-gait] [--stages N]
@@ -45,7 +46,7 @@ from asym_biped_env.params import BipedParams
 from asym_biped_env.poincare import phase_jacobians
 
 SELECTION = CANDIDATE_SELECTIONS["torso roll (q5 -> q_Tor_F)"]  # the default gait's heuristic outputs
-SCALES = (0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0)  # x the paper's box
+SCALES = (0.1, 0.125, 0.15, 0.175, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0)  # x the paper's box
 ITERATIONS, TRUST, MIN_SCALE_STEP = 30, 0.03, 0.01
 
 
@@ -101,15 +102,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         t0 = time.perf_counter()
         scale = reachable(problem, vector, reached, targets[0])
         limits = RobustLimits(scale=scale, design="paper")
-        vector, trace = maximise_robust_margin(problem, vector, limits, ITERATIONS, TRUST, selection=SELECTION)
+        candidate, trace = maximise_robust_margin(problem, vector, limits, ITERATIONS, TRUST, selection=SELECTION)
         runtime += time.perf_counter() - t0
-        figures = describe(problem, vector, scale)
-        log.append({"stage": "eq42-robust", "scale": scale, "iterations": len(trace), "final": trace[-1], **figures})
-        print(f"stage {len(log)}: scale {scale:g}: {figures} ({time.perf_counter() - t0:.0f} s)", flush=True)
-        reached = scale if figures["corner_margin"] > FAILED else reached
-        saved = json.dumps(pipeline._checkpoint(problem, vector, params, log, runtime))
+        figures = describe(problem, candidate, scale)
+        stage = {"stage": "eq42-robust", "scale": scale, "iterations": len(trace), "final": trace[-1], **figures}
+        print(f"stage {len(log) + 1}: scale {scale:g}: {figures} ({time.perf_counter() - t0:.0f} s)", flush=True)
+        saved = json.dumps(pipeline._checkpoint(problem, candidate, params, [*log, stage], runtime))
+        (out / f"stage_{len(log) + 1}.json").write_text(saved)
+        if figures["corner_margin"] < 0:  # the box is not walked with its margins: the continuation ends here
+            print(f"stopped: at {scale:g}x Eq. 42's corner walks keep no margin; the checkpoint stays at {reached:g}x")
+            break
+        log.append(stage)
+        vector, reached = candidate, scale
         checkpoint.write_text(saved)
-        (out / f"stage_{len(log)}.json").write_text(saved)
     return 0
 
 
