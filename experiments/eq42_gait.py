@@ -102,7 +102,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         t0 = time.perf_counter()
         scale = reachable(problem, vector, reached, targets[0])
         limits = RobustLimits(scale=scale, design="paper")
-        candidate, trace = maximise_robust_margin(problem, vector, limits, ITERATIONS, TRUST, selection=SELECTION)
+        candidate, trace = maximise_robust_margin(problem, vector, limits, ITERATIONS, TRUST, selection=SELECTION,
+                                                   keep_best=True)
         runtime += time.perf_counter() - t0
         figures = describe(problem, candidate, scale)
         stage = {"stage": "eq42-robust", "scale": scale, "iterations": len(trace), "final": trace[-1], **figures}

@@ -178,3 +178,23 @@ def test_eq42_gains_leave_a_over_m_and_unknown_designs_are_refused(gait):
         np.testing.assert_allclose(j.A - j.F @ K, j.A / 4.0, atol=1e-9 * np.abs(j.A).max())
     with pytest.raises(ValueError, match="design must be one of"):
         robust.closed_loop_gains(gait, 0.01, design="nope")
+
+
+def test_keep_best_never_ends_below_its_start(gait, free_x1_problem_and_vector):
+    """With keep_best the result is the start or a counted iterate with a larger smallest walk
+    margin: one SLSQP iteration on the 0.5x box, its corner margins measured again here."""
+    from asym_biped_env.gait.design import gait_from_vector
+
+    problem, V0 = free_x1_problem_and_vector
+    limits = robust.RobustLimits(scale=0.5)
+    V, log = robust.maximise_robust_margin(problem, V0, limits, iterations=1, trust=0.03, keep_best=True)
+
+    def smallest(V):
+        g = gait_from_vector(problem, V)
+        return robust.corner_margins(g, robust.closed_loop_gains(g, limits.beta_weight), limits).min()
+
+    assert log[0]["smallest_margin"] == pytest.approx(smallest(V0))
+    assert smallest(V) >= smallest(V0) - 1e-9
+    counted = [line["smallest_margin"] for line in log if line["residual"] <= robust.BEST_RESIDUAL
+               and line["smallest_nominal_margin"] >= robust.BEST_NOMINAL]
+    assert smallest(V) == pytest.approx(max(counted))

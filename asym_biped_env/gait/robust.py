@@ -285,13 +285,20 @@ class _Epigraph:
         return self._values
 
 
+# keep_best: an iterate counts when it keeps periodicity and the nominal margins to these
+# tolerances (the scaled residual, the smallest scaled nominal margin).
+BEST_RESIDUAL, BEST_NOMINAL = 1e-5, -1e-4
+
+
 def maximise_robust_margin(problem: GaitDesignProblem, V0: NDArray, limits: RobustLimits, iterations: int = 40,
-                           trust: float = 0.05, verbose: bool = False,
-                           selection: OutputSelection | None = None) -> tuple[NDArray, list]:
+                           trust: float = 0.05, verbose: bool = False, selection: OutputSelection | None = None,
+                           keep_best: bool = False) -> tuple[NDArray, list]:
     """SLSQP on ``max t`` s.t. walk margins (corners, and model errors when ``limits`` asks)
     >= t, nominal margins >= 0, periodicity = 0, each variable within ``trust`` x max(|V0|, 0.1)
     of V0; the walks with the actuated outputs or ``selection``. Returns (V, a log line per
-    iterate)."""
+    iterate): SLSQP's last iterate, or with ``keep_best`` the start or iterate with the largest
+    smallest walk margin among those that keep periodicity and the nominal margins (SLSQP on an
+    infeasible epigraph may end below where it started)."""
     scale = np.maximum(np.abs(V0), 0.1)
     f = _Epigraph(problem, limits, scale, selection=selection)
     u0 = np.r_[V0 / scale, 0.0]
@@ -299,14 +306,22 @@ def maximise_robust_margin(problem: GaitDesignProblem, V0: NDArray, limits: Robu
     n_res, n_nom = f(u0)["residual"][0].size, f(u0)["nominal"][0].size
     n_rob = f(u0)["robust"][0].size
     log, t0 = [], time.perf_counter()
+    best: list = [-np.inf, u0.copy()]  # keep_best: (smallest walk margin, u) of the best counted iterate
 
     def record(u: NDArray) -> None:
         v = f(u)
         log.append({"t": float(u[-1]), "smallest_margin": float(np.min(v["robust"][0])),
                     "residual": float(np.linalg.norm(v["residual"][0])),
                     "smallest_nominal_margin": float(np.min(v["nominal"][0])), "seconds": time.perf_counter() - t0})
+        line = log[-1]
+        if (line["residual"] <= BEST_RESIDUAL and line["smallest_nominal_margin"] >= BEST_NOMINAL
+                and line["smallest_margin"] > best[0]):
+            best[:] = [line["smallest_margin"], u.copy()]
         if verbose:
-            print(log[-1], flush=True)
+            print(line, flush=True)
+
+    if keep_best:
+        record(u0)
 
     constraints = [
         {"type": "eq", "fun": lambda u: f(u)["residual"][0],
@@ -321,4 +336,5 @@ def maximise_robust_margin(problem: GaitDesignProblem, V0: NDArray, limits: Robu
                             constraints=constraints, bounds=bounds, callback=record,
                             options={"maxiter": iterations, "ftol": 1e-8})
     record(sol.x)
-    return sol.x[:-1] * scale, log
+    u = best[1] if keep_best else sol.x
+    return u[:-1] * scale, log
