@@ -292,7 +292,8 @@ PAPER_OUTPUTS_ROUNDS = (100, 100, 100, 100)  # SLSQP iterations per round; a che
 
 def design_paper_outputs_gait(params: BipedParams | None = None, rounds: Sequence[int] = PAPER_OUTPUTS_ROUNDS,
                               start: dict | None = None, verbose: bool = False,
-                              checkpoint: Callable[[dict], None] | None = None) -> dict:
+                              checkpoint: Callable[[dict], None] | None = None,
+                              check_step: float = PAPER_OUTPUTS_CHECK_STEP) -> dict:
     """The pipeline of the gait ``"paper-outputs"``; returns the gait file's content.
 
     1. Start from the shipped default gait, x1^- free.
@@ -300,7 +301,9 @@ def design_paper_outputs_gait(params: BipedParams | None = None, rounds: Sequenc
        and the paper's C1/C2 decoupling (sigma_min >= 0.05 on both steps, checked densely).
     3. Close the orbit under the tight integrator; the gait's heuristic selection is C1/C2.
 
-    ``start``: a checkpoint this pipeline wrote; the run continues with the remaining rounds.
+    ``start``: a checkpoint this pipeline wrote (or one in its format from another orbit); the
+    run continues with the remaining rounds. ``check_step``: s, the largest spacing of the
+    accepted points at which the decoupling is constrained.
     """
     from asym_biped_env.constraints.outputs import PAPER_C1, PAPER_C2
     from asym_biped_env.gait.io import gait_path
@@ -313,7 +316,7 @@ def design_paper_outputs_gait(params: BipedParams | None = None, rounds: Sequenc
         log, runtime = [], 0.0
     x1 = np.r_[begin["x_minus"]["left"]["q"], begin["x_minus"]["left"]["dq"]]
     problem = GaitDesignProblem(params, x1, free_x1=True, heuristic=(PAPER_C1, PAPER_C2), limits=PAPER_OUTPUTS_LIMITS)
-    problem.options = replace(problem.options, max_step=PAPER_OUTPUTS_CHECK_STEP)
+    problem.options = replace(problem.options, max_step=check_step)
     vector = _start_vector(problem, begin)
     for iterations in rounds[sum(st["stage"] == "optimal" for st in log):]:
         result = design_gait(problem, vector, max_iterations=iterations, stages=("optimal",), verbose=verbose)
@@ -329,7 +332,7 @@ def design_paper_outputs_gait(params: BipedParams | None = None, rounds: Sequenc
         "free_variables": ["x2_minus (q, dq)", "alpha_{1,2}", "alpha_{1,3}", "x1_minus (q, dq)"],
         "start": "the shipped default gait",
         "rounds": list(rounds),
-        "decoupling_check_step_s": PAPER_OUTPUTS_CHECK_STEP,
+        "decoupling_check_step_s": check_step,
         "stages": log + closing,
     }
     data = _finish(tight, vector, record, runtime + time.perf_counter() - t0, heuristic="paper (C1, C2)")
