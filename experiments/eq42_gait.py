@@ -30,7 +30,6 @@ import numpy as np
 from asym_biped_env.coordinates import Stance
 from asym_biped_env.gait import pipeline
 from asym_biped_env.gait.design import GaitDesignProblem, gait_from_vector
-from asym_biped_env.gait.io import gait_path
 from asym_biped_env.gait.orbit import orbit_roll_profiles
 from asym_biped_env.gait.robust import (
     FAILED,
@@ -42,7 +41,6 @@ from asym_biped_env.gait.robust import (
     maximise_robust_margin,
 )
 from asym_biped_env.gait.selection import CANDIDATE_SELECTIONS
-from asym_biped_env.params import BipedParams
 from asym_biped_env.poincare import phase_jacobians
 
 SELECTION = CANDIDATE_SELECTIONS["torso roll (q5 -> q_Tor_F)"]  # the default gait's heuristic outputs
@@ -86,13 +84,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     checkpoint = out / "checkpoint.json"
-    start = json.loads((checkpoint if checkpoint.exists() else gait_path("default")).read_text())
-    log = start["design"]["stages"] if checkpoint.exists() else []
-    runtime = float(start["design"].get("runtime_s", 0.0)) if checkpoint.exists() else 0.0
-    params = BipedParams()
-    x1 = np.r_[start["x_minus"]["left"]["q"], start["x_minus"]["left"]["dq"]]
-    problem = GaitDesignProblem(params, x1, free_x1=True, limits=pipeline.DEFAULT_LIMITS)
-    vector = pipeline._start_vector(problem, start)
+    problem, vector, log, runtime = pipeline.continue_default_gait(checkpoint)
+    params = problem.params
     reached = max([st["scale"] for st in log], default=0.0)
     print(f"start: {describe(problem, vector, SCALES[0])}", flush=True)
     while len(log) < args.stages:

@@ -30,7 +30,7 @@ import numpy as np
 
 from asym_biped_env.gait import pipeline
 from asym_biped_env.gait.design import GaitDesignProblem, gait_from_vector
-from asym_biped_env.gait.io import gait_path, save_gait
+from asym_biped_env.gait.io import save_gait
 from asym_biped_env.gait.orbit import orbit_roll_profiles
 from asym_biped_env.gait.robust import (
     FAILED,
@@ -43,7 +43,6 @@ from asym_biped_env.gait.robust import (
     model_error_sensitivity,
 )
 from asym_biped_env.gait.selection import CANDIDATE_SELECTIONS
-from asym_biped_env.params import BipedParams
 
 SELECTION_NAME = "torso roll (q5 -> q_Tor_F)"  # the default gait's heuristic outputs
 SELECTION = CANDIDATE_SELECTIONS[SELECTION_NAME]
@@ -70,13 +69,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     checkpoint = out / "checkpoint.json"
-    params = BipedParams()
-    start = json.loads((checkpoint if checkpoint.exists() else gait_path("default")).read_text())
-    log = start["design"]["stages"] if checkpoint.exists() else []
-    runtime = float(start["design"].get("runtime_s", 0.0)) if checkpoint.exists() else 0.0
-    x1 = np.r_[start["x_minus"]["left"]["q"], start["x_minus"]["left"]["dq"]]
-    problem = GaitDesignProblem(params, x1, free_x1=True, limits=pipeline.DEFAULT_LIMITS)
-    vector = pipeline._start_vector(problem, start)
+    problem, vector, log, runtime = pipeline.continue_default_gait(checkpoint)
+    params = problem.params
     done = sum(st["stage"] == "leg-tolerant" for st in log)
     for error, box, iterations in STAGES[done:args.stages]:
         t0 = time.perf_counter()

@@ -31,6 +31,7 @@ margins; the closed orbit is then checked on the dense output. On this model tha
 from __future__ import annotations
 
 import json
+import pathlib
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, replace
@@ -52,7 +53,8 @@ if TYPE_CHECKING:
     from asym_biped_env.constraints.gait import Gait
 
 __all__ = ["PUBLISHED_X1_MINUS", "PUBLISHED_GUESS", "SEED", "MARGINS_SEED", "TIGHT", "FAST", "ROBUST_STAGES",
-           "design_default_gait", "design_paper_x1_gait", "design_paper_outputs_gait", "PIPELINES", "NoGaitFound"]
+           "design_default_gait", "design_paper_x1_gait", "design_paper_outputs_gait", "PIPELINES", "NoGaitFound",
+           "continue_default_gait"]
 
 # Paper Sect. 4: x1^- (end of left support), the design's fixed boundary state, and the
 # published values of the free variables (x2^-, alpha_{1,2}, alpha_{1,3}).
@@ -266,6 +268,22 @@ def _reachable_scale(problem: GaitDesignProblem, vector: NDArray, reached: float
             return scale
         scale = 0.5 * (reached + scale)
     return scale
+
+
+def continue_default_gait(checkpoint: pathlib.Path) -> tuple[GaitDesignProblem, NDArray, list, float]:
+    """For a study that continues the default gait's design: its design problem (x1^- free,
+    :data:`DEFAULT_LIMITS`), and the decision vector, design log and runtime of ``checkpoint``
+    when it exists (a :func:`_checkpoint` file), else of the shipped default gait with an empty
+    log."""
+    from asym_biped_env.gait.io import gait_path
+
+    resumed = checkpoint.exists()
+    start = json.loads((checkpoint if resumed else gait_path("default")).read_text())
+    log = list(start["design"]["stages"]) if resumed else []
+    runtime = float(start["design"].get("runtime_s", 0.0)) if resumed else 0.0
+    x1 = np.r_[start["x_minus"]["left"]["q"], start["x_minus"]["left"]["dq"]]
+    problem = GaitDesignProblem(BipedParams.from_dict(start["params"]), x1, free_x1=True, limits=DEFAULT_LIMITS)
+    return problem, _start_vector(problem, start), log, runtime
 
 
 def _checkpoint(problem: GaitDesignProblem, vector: NDArray, params: BipedParams, log: list, runtime: float) -> dict:
