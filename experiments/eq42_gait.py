@@ -27,7 +27,6 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from asym_biped_env.coordinates import Stance
 from asym_biped_env.gait import pipeline
 from asym_biped_env.gait.design import GaitDesignProblem, gait_from_vector
 from asym_biped_env.gait.orbit import orbit_roll_profiles
@@ -35,13 +34,13 @@ from asym_biped_env.gait.robust import (
     FAILED,
     RELAXED,
     RobustLimits,
+    beta_authority,
     closed_loop_gains,
     closed_loop_success,
     corner_margins,
     maximise_robust_margin,
 )
 from asym_biped_env.gait.selection import CANDIDATE_SELECTIONS
-from asym_biped_env.poincare import phase_jacobians
 
 SELECTION = CANDIDATE_SELECTIONS["torso roll (q5 -> q_Tor_F)"]  # the default gait's heuristic outputs
 SCALES = (0.1, 0.125, 0.15, 0.175, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0)  # x the paper's box
@@ -57,8 +56,7 @@ def describe(problem: GaitDesignProblem, vector: np.ndarray, scale: float) -> di
     """Eq. 42's smallest corner margin at ``scale``, sigma_min(F_v) and its 1x success (40 walks)."""
     gait = _walked(problem, vector)
     gains = closed_loop_gains(gait, 0.01, design="paper")
-    sigma = [float(np.linalg.svd(phase_jacobians(gait, s, options=RELAXED).F, compute_uv=False).min())
-             for s in (Stance.LEFT, Stance.RIGHT)]
+    sigma = beta_authority(gait).tolist()
     return {"corner_margin": float(corner_margins(gait, gains, RobustLimits(scale=scale, design="paper")).min()),
             "sigma_min_F": sigma, "max_abs_gain": float(max(np.abs(k).max() for k in gains)),
             "success_1x": closed_loop_success(gait, gains, 1.0, walks=40)}
@@ -80,6 +78,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="runs/eq42-gait")
     parser.add_argument("--stages", type=int, default=20, help="robust stages at most")
+    parser.add_argument("--min-authority", type=float, default=0.0,
+                        help="sigma_min(F_v) each phase keeps, rad per rad (RobustLimits.min_authority; 0: free)")
     args = parser.parse_args(argv)
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -94,12 +94,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             break
         t0 = time.perf_counter()
         scale = reachable(problem, vector, reached, targets[0])
-        limits = RobustLimits(scale=scale, design="paper")
+        limits = RobustLimits(scale=scale, design="paper", min_authority=args.min_authority)
         candidate, trace = maximise_robust_margin(problem, vector, limits, ITERATIONS, TRUST, selection=SELECTION,
                                                    keep_best=True)
         runtime += time.perf_counter() - t0
         figures = describe(problem, candidate, scale)
-        stage = {"stage": "eq42-robust", "scale": scale, "iterations": len(trace), "final": trace[-1], **figures}
+        stage = {"stage": "eq42-robust", "scale": scale, "min_authority": args.min_authority, "iterations": len(trace),
+                 "final": trace[-1], **figures}
         print(f"stage {len(log) + 1}: scale {scale:g}: {figures} ({time.perf_counter() - t0:.0f} s)", flush=True)
         saved = json.dumps(pipeline._checkpoint(problem, candidate, params, [*log, stage], runtime))
         (out / f"stage_{len(log) + 1}.json").write_text(saved)

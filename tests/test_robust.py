@@ -198,3 +198,20 @@ def test_keep_best_never_ends_below_its_start(gait, free_x1_problem_and_vector):
     counted = [line["smallest_margin"] for line in log if line["residual"] <= robust.BEST_RESIDUAL
                and line["smallest_nominal_margin"] >= robust.BEST_NOMINAL]
     assert smallest(V) == pytest.approx(max(counted))
+
+
+def test_the_authority_constraint_is_each_phases_sigma_min_of_F(gait, free_x1_problem_and_vector):
+    """min_authority: (sigma_min(F_v) - min_authority) / AUTHORITY_UNIT per phase, F_v from the
+    phase Jacobians of the candidate (the shipped gait with the actuated outputs: 0.0037 and
+    0.0023, below 0.006)."""
+    from asym_biped_env.poincare import phase_jacobians
+
+    problem, V0 = free_x1_problem_and_vector
+    sigma = robust.beta_authority(gait)
+    for s, value in zip((Stance.LEFT, Stance.RIGHT), sigma):
+        F = phase_jacobians(gait, s, options=robust.RELAXED).F
+        assert value == pytest.approx(np.linalg.svd(F, compute_uv=False)[-1])
+    limits = robust.RobustLimits(min_authority=0.006)
+    f = robust._Epigraph(problem, limits, np.maximum(np.abs(V0), 0.1))
+    np.testing.assert_allclose(f.authority(V0), (sigma - 0.006) / robust.AUTHORITY_UNIT, rtol=1e-6, atol=1e-9)
+    assert np.all(f.authority(V0) < 0)

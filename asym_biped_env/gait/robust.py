@@ -45,7 +45,7 @@ from asym_biped_env.published import PAPER_PERTURBATION, PAPER_WALK_STEPS
 
 __all__ = ["RobustLimits", "MARGINS", "FAILED", "MODEL_ERROR_FIELDS", "GAIN_DESIGNS", "box_corners",
            "closed_loop_gains", "walk_batch", "corner_margins", "error_robots", "model_error_sensitivity",
-           "model_error_margins", "closed_loop_success", "maximise_robust_margin"]
+           "model_error_margins", "closed_loop_success", "maximise_robust_margin", "AUTHORITY_UNIT", "beta_authority"]
 
 MARGINS = ("normal_force", "friction_ratio", "clearance", "dtheta", "impact_normal", "impact_friction", "lift_off")
 _MARGIN_SCALE = np.array([10.0, 0.1, 0.01, 0.5, 0.1, 0.1, 0.1])  # N, 1, m, rad/s, N s, N s, m/s
@@ -75,9 +75,20 @@ class RobustLimits:
     # (relative; 0: none), walked from the corners of model_error_scale x the box (0: from z_2*).
     model_error: float = 0.0
     model_error_scale: float = 0.0
+    # The authority of beta: each phase's sigma_min(F_v) (rad of z per rad of beta) at least this,
+    # a hard constraint beside the nominal margins (0: none). Eq. 42's gains grow as 1 / sigma_min.
+    min_authority: float = 0.0
 
 
 MODEL_ERROR_FIELDS = ("L1", "L2", "L4", "L5")  # the leg segments: 1 % moves a step most (poincare)
+AUTHORITY_UNIT = 1e-3  # rad per rad: the scale of the authority constraint
+
+
+def beta_authority(gait: Gait) -> NDArray:
+    """sigma_min(F_v) of each phase (left, right): how far beta can move the step's end along
+    the direction it reaches least (on the shipped gaits the roll angle q2)."""
+    return np.array([np.linalg.svd(phase_jacobians(gait, s, options=RELAXED).F, compute_uv=False).min()
+                     for s in (Stance.LEFT, Stance.RIGHT)])
 
 
 def box_corners(scale: float) -> NDArray:
@@ -269,6 +280,14 @@ class _Epigraph:
             margins.append(model_error_margins(gait, gains, sensitivity, self.limits).ravel())
         return np.concatenate(margins)
 
+    def authority(self, V: NDArray) -> NDArray:
+        """(sigma_min(F_v) - min_authority) / AUTHORITY_UNIT per phase; FAILED where the candidate's
+        steps give no Jacobians."""
+        try:
+            return (beta_authority(self.walked_gait(V)) - self.limits.min_authority) / AUTHORITY_UNIT
+        except (RuntimeError, ValueError):
+            return np.full(2, FAILED)
+
     def __call__(self, u: NDArray) -> dict:
         key = u.tobytes()
         if key == self._key:
@@ -277,8 +296,10 @@ class _Epigraph:
         design = self.design(V)
         Vs = np.vstack([V, V + np.diag(self.step * self.scale)])
         ev = self.problem.evaluate(Vs)
-        parts = {"residual": ev["residual"] / _RESIDUAL_SCALE,
-                 "nominal": ev["inequality"] / np.tile(_INEQUALITY_SCALE, 2),
+        nominal = ev["inequality"] / np.tile(_INEQUALITY_SCALE, 2)
+        if self.limits.min_authority > 0:
+            nominal = np.hstack([nominal, np.array([self.authority(v) for v in Vs])])
+        parts = {"residual": ev["residual"] / _RESIDUAL_SCALE, "nominal": nominal,
                  "robust": np.array([self.walk_margins(v, design) for v in Vs])}
         self._values = {name: (a[0], ((a[1:] - a[0]) / self.step).T) for name, a in parts.items()}
         self._key = key
@@ -294,11 +315,12 @@ def maximise_robust_margin(problem: GaitDesignProblem, V0: NDArray, limits: Robu
                            trust: float = 0.05, verbose: bool = False, selection: OutputSelection | None = None,
                            keep_best: bool = False) -> tuple[NDArray, list]:
     """SLSQP on ``max t`` s.t. walk margins (corners, and model errors when ``limits`` asks)
-    >= t, nominal margins >= 0, periodicity = 0, each variable within ``trust`` x max(|V0|, 0.1)
-    of V0; the walks with the actuated outputs or ``selection``. Returns (V, a log line per
-    iterate): SLSQP's last iterate, or with ``keep_best`` the start or iterate with the largest
-    smallest walk margin among those that keep periodicity and the nominal margins (SLSQP on an
-    infeasible epigraph may end below where it started)."""
+    >= t, nominal margins (and beta's authority when ``limits`` asks) >= 0, periodicity = 0,
+    each variable within ``trust`` x max(|V0|, 0.1) of V0; the walks with the actuated outputs
+    or ``selection``. Returns (V, a log line per iterate): SLSQP's last iterate, or with
+    ``keep_best`` the start or iterate with the largest smallest walk margin among those that
+    keep periodicity and the nominal margins (SLSQP on an infeasible epigraph may end below
+    where it started)."""
     scale = np.maximum(np.abs(V0), 0.1)
     f = _Epigraph(problem, limits, scale, selection=selection)
     u0 = np.r_[V0 / scale, 0.0]
