@@ -213,5 +213,6 @@ def test_the_authority_constraint_is_each_phases_sigma_min_of_F(gait, free_x1_pr
         assert value == pytest.approx(np.linalg.svd(F, compute_uv=False)[-1])
     limits = robust.RobustLimits(min_authority=0.006)
     f = robust._Epigraph(problem, limits, np.maximum(np.abs(V0), 0.1))
-    np.testing.assert_allclose(f.authority(V0), (sigma - 0.006) / robust.AUTHORITY_UNIT, rtol=1e-6, atol=1e-9)
-    assert np.all(f.authority(V0) < 0)
+    authority = f.authority(f.walked_gait(V0))
+    np.testing.assert_allclose(authority, (sigma - 0.006) / robust.AUTHORITY_UNIT, rtol=1e-6, atol=1e-9)
+    assert np.all(authority < 0)

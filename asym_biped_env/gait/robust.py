@@ -250,11 +250,19 @@ class _Epigraph:
         gait = gait_from_vector(self.problem, V)
         return gait if self.selection is None else gait.with_outputs(self.selection, orbit_roll_profiles(gait, RELAXED))
 
-    def design(self, V: NDArray) -> tuple[tuple[NDArray, NDArray], ParameterSensitivity | None]:
-        """The iterate's gains and (with model-error walks) its orbit sensitivity."""
+    def _candidate(self, V: NDArray) -> Gait | None:
+        """The walked gait of ``V``, or None when its own nominal step fails."""
+        try:
+            return self.walked_gait(V)
+        except ValueError:
+            return None
+
+    def design(self, V: NDArray, gait: Gait | None) -> tuple[tuple[NDArray, NDArray], ParameterSensitivity | None]:
+        """The iterate's gains and (with model-error walks) its orbit sensitivity; ``gait`` its
+        walked gait (None: its nominal step fails)."""
         if self._design_at is None or not np.array_equal(self._design_at, V):
             try:
-                gait = self.walked_gait(V)
+                gait = gait if gait is not None else self.walked_gait(V)  # raises why it fails
                 sensitivity = model_error_sensitivity(gait) if self.limits.model_error > 0 else None
                 gains = closed_loop_gains(gait, self.limits.beta_weight, design=self.limits.design, m=self.limits.m)
                 self._design = gains, sensitivity
@@ -265,13 +273,12 @@ class _Epigraph:
         assert self._design is not None  # computed now, or kept from before
         return self._design
 
-    def walk_margins(self, V: NDArray, design: tuple[tuple[NDArray, NDArray], ParameterSensitivity | None]) -> NDArray:
+    def walk_margins(self, gait: Gait | None,
+                     design: tuple[tuple[NDArray, NDArray], ParameterSensitivity | None]) -> NDArray:
         """The corner walks' margins, then the model-error walks' (flattened); all FAILED when the
-        candidate's own nominal step fails."""
+        candidate's own nominal step fails (``gait`` None)."""
         gains, sensitivity = design
-        try:
-            gait = self.walked_gait(V)
-        except ValueError:  # as many as the walks give: the corners, each robot's starts
+        if gait is None:  # as many as the walks give: the corners, each robot's starts
             starts = 8 if self.limits.model_error_scale > 0 else 1
             walks = 8 + (2 * len(MODEL_ERROR_FIELDS) * starts if sensitivity is not None else 0)
             return np.full(walks * len(MARGINS), FAILED)
@@ -280,11 +287,13 @@ class _Epigraph:
             margins.append(model_error_margins(gait, gains, sensitivity, self.limits).ravel())
         return np.concatenate(margins)
 
-    def authority(self, V: NDArray) -> NDArray:
+    def authority(self, gait: Gait | None) -> NDArray:
         """(sigma_min(F_v) - min_authority) / AUTHORITY_UNIT per phase; FAILED where the candidate's
-        steps give no Jacobians."""
+        steps give no Jacobians (or its nominal step fails: ``gait`` None)."""
+        if gait is None:
+            return np.full(2, FAILED)
         try:
-            return (beta_authority(self.walked_gait(V)) - self.limits.min_authority) / AUTHORITY_UNIT
+            return (beta_authority(gait) - self.limits.min_authority) / AUTHORITY_UNIT
         except (RuntimeError, ValueError):
             return np.full(2, FAILED)
 
@@ -293,14 +302,15 @@ class _Epigraph:
         if key == self._key:
             return self._values
         V = u[:-1] * self.scale
-        design = self.design(V)
         Vs = np.vstack([V, V + np.diag(self.step * self.scale)])
+        gaits = [self._candidate(v) for v in Vs]  # each candidate's walked gait, once
+        design = self.design(V, gaits[0])
         ev = self.problem.evaluate(Vs)
         nominal = ev["inequality"] / np.tile(_INEQUALITY_SCALE, 2)
         if self.limits.min_authority > 0:
-            nominal = np.hstack([nominal, np.array([self.authority(v) for v in Vs])])
+            nominal = np.hstack([nominal, np.array([self.authority(g) for g in gaits])])
         parts = {"residual": ev["residual"] / _RESIDUAL_SCALE, "nominal": nominal,
-                 "robust": np.array([self.walk_margins(v, design) for v in Vs])}
+                 "robust": np.array([self.walk_margins(g, design) for g in gaits])}
         self._values = {name: (a[0], ((a[1:] - a[0]) / self.step).T) for name, a in parts.items()}
         self._key = key
         return self._values
