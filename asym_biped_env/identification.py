@@ -20,6 +20,7 @@ the gait's z* instead of the observed z, the reference walks far fewer half-perc
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -30,7 +31,8 @@ from asym_biped_env.model.biped import N_Q, BipedModel, Stance
 from asym_biped_env.params import BipedParams
 from asym_biped_env.poincare import SENSITIVITY_FIELDS
 
-__all__ = ["FIELDS", "PRIOR_SPREAD", "RATE_NOISE", "scaled_params", "impact_rates", "identify_from_impact"]
+__all__ = ["FIELDS", "PRIOR_SPREAD", "RATE_NOISE", "scaled_params", "relative_error", "impact_rates",
+           "identify_from_impact"]
 
 FIELDS = SENSITIVITY_FIELDS  # L1 L2 L3 L4 L5 W m1 m2 m3 m4 m5
 # The prior spread of each relative error: the lengths and the hip width 1 %, the masses 5 %.
@@ -46,6 +48,11 @@ def scaled_params(params: BipedParams, relative_error: ArrayLike) -> BipedParams
     if error.shape != (len(FIELDS),):
         raise ValueError(f"relative_error must have shape ({len(FIELDS)},) for {FIELDS}, found {error.shape}")
     return dataclasses.replace(params, **{f: getattr(params, f) * (1.0 + float(e)) for f, e in zip(FIELDS, error)})
+
+
+def relative_error(params: BipedParams, nominal: BipedParams, fields: Sequence[str] = FIELDS) -> NDArray:
+    """The inverse of :func:`scaled_params`: each of ``fields`` of ``params`` over ``nominal``'s, minus 1."""
+    return np.array([getattr(params, f) / getattr(nominal, f) - 1.0 for f in fields])
 
 
 def impact_rates(gait: Gait, stance: Stance | int, z: ArrayLike, relative_error: ArrayLike | None = None) -> NDArray:

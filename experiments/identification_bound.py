@@ -23,19 +23,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 import asym_biped_env  # noqa: F401  (registers AsymBiped-v0)
-from asym_biped_env.identification import FIELDS
+from asym_biped_env.identification import FIELDS, relative_error
 from asym_biped_env.model import Stance
-from asym_biped_env.params import BipedParams
 from asym_biped_env.published import PAPER_PERTURBATION
 from controllers import EventBasedController
 from training.robots import leg_difference_moved
 
 BINS = (0.0, 0.5, 1.0, 2.0, np.inf)  # |leg-length difference moved|, % of a segment
 BOX = np.asarray(PAPER_PERTURBATION, dtype=float)
-
-
-def _relative_error(robot: BipedParams, gait_robot: BipedParams) -> NDArray:
-    return np.array([getattr(robot, f) / getattr(gait_robot, f) - 1.0 for f in FIELDS])
 
 
 class _Identification:
@@ -63,7 +58,7 @@ def walk(episodes: int, param_noise: float, oracle: bool) -> list[dict[str, Any]
     for seed in range(episodes):
         obs, _ = env.reset(seed=seed)
         robot = env.unwrapped._walkers.models[0].params  # type: ignore[attr-defined]  # the episode's draw
-        identification.truth = _relative_error(robot, gait_robot)
+        identification.truth = relative_error(robot, gait_robot)
         state, walked = None, 0
         while walked < 50:
             action, state = policy.predict(obs, state)

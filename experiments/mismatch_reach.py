@@ -48,6 +48,7 @@ from asym_biped_env.gait import Gait
 from asym_biped_env.gait.robust import RELAXED, RobustLimits, closed_loop_gains
 from asym_biped_env.hybrid.section import pre_impact_state
 from asym_biped_env.hybrid.step import StepOptions, simulate_steps
+from asym_biped_env.identification import relative_error
 from asym_biped_env.model.biped import BipedModel
 from asym_biped_env.params import BipedParams
 from asym_biped_env.poincare import ParameterSensitivity
@@ -166,8 +167,7 @@ def own_orbit_guide(gait: Gait, plant: BipedModel, sensitivity: ParameterSensiti
     """The periodic LQR of the gait toward the plant's own fixed point, linearised (what the
     identifying reference aims at, knowing the robot)."""
     gains = dict(zip((Stance.LEFT, Stance.RIGHT), closed_loop_gains(gait, RobustLimits().beta_weight)))
-    dp = np.array([getattr(plant.params, f) / getattr(gait.params, f) - 1.0 for f in sensitivity.fields])
-    shift = sensitivity.orbit_shift(dp)
+    shift = sensitivity.orbit_shift(relative_error(plant.params, gait.params, sensitivity.fields))
     target = {s: gait.z_star(s) + shift[s] for s in shift}
 
     def guide(z: np.ndarray, stance: Stance) -> tuple[np.ndarray, np.ndarray]:
