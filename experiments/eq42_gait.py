@@ -28,17 +28,16 @@ from collections.abc import Sequence
 import numpy as np
 
 from asym_biped_env.gait import pipeline
-from asym_biped_env.gait.design import GaitDesignProblem, gait_from_vector
-from asym_biped_env.gait.orbit import orbit_roll_profiles
+from asym_biped_env.gait.design import GaitDesignProblem
 from asym_biped_env.gait.robust import (
     FAILED,
-    RELAXED,
     RobustLimits,
     beta_authority,
     closed_loop_gains,
     closed_loop_success,
     corner_margins,
     maximise_robust_margin,
+    walked_gait,
 )
 from asym_biped_env.gait.selection import CANDIDATE_SELECTIONS
 
@@ -47,14 +46,9 @@ SCALES = (0.1, 0.125, 0.15, 0.175, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0)  # x
 ITERATIONS, TRUST, MIN_SCALE_STEP = 30, 0.03, 0.01
 
 
-def _walked(problem: GaitDesignProblem, vector: np.ndarray):
-    gait = gait_from_vector(problem, vector)
-    return gait.with_outputs(SELECTION, orbit_roll_profiles(gait, RELAXED))
-
-
 def describe(problem: GaitDesignProblem, vector: np.ndarray, scale: float) -> dict:
     """Eq. 42's smallest corner margin at ``scale``, sigma_min(F_v) and its 1x success (40 walks)."""
-    gait = _walked(problem, vector)
+    gait = walked_gait(problem, vector, SELECTION)
     gains = closed_loop_gains(gait, 0.01, design="paper")
     sigma = beta_authority(gait).tolist()
     return {"corner_margin": float(corner_margins(gait, gains, RobustLimits(scale=scale, design="paper")).min()),
@@ -64,7 +58,7 @@ def describe(problem: GaitDesignProblem, vector: np.ndarray, scale: float) -> di
 
 def reachable(problem: GaitDesignProblem, vector: np.ndarray, reached: float, target: float) -> float:
     """``target``, or halfway from ``reached`` while a corner walk fails outright there."""
-    gait = _walked(problem, vector)
+    gait = walked_gait(problem, vector, SELECTION)
     gains = closed_loop_gains(gait, 0.01, design="paper")
     scale = target
     while scale - reached > MIN_SCALE_STEP:

@@ -29,18 +29,17 @@ from dataclasses import replace
 import numpy as np
 
 from asym_biped_env.gait import pipeline
-from asym_biped_env.gait.design import GaitDesignProblem, gait_from_vector
+from asym_biped_env.gait.design import GaitDesignProblem
 from asym_biped_env.gait.io import save_gait
-from asym_biped_env.gait.orbit import orbit_roll_profiles
 from asym_biped_env.gait.robust import (
     FAILED,
-    RELAXED,
     RobustLimits,
     closed_loop_gains,
     corner_margins,
     maximise_robust_margin,
     model_error_margins,
     model_error_sensitivity,
+    walked_gait,
 )
 from asym_biped_env.gait.selection import CANDIDATE_SELECTIONS
 
@@ -52,8 +51,7 @@ TRUST = 0.03
 
 def margins_line(problem: GaitDesignProblem, vector: np.ndarray, limits: RobustLimits) -> str:
     """The smallest corner and model-error margins of ``vector`` (walked with SELECTION)."""
-    gait = gait_from_vector(problem, vector)
-    gait = gait.with_outputs(SELECTION, orbit_roll_profiles(gait, RELAXED))
+    gait = walked_gait(problem, vector, SELECTION)
     gains = closed_loop_gains(gait, limits.beta_weight)
     corners = corner_margins(gait, gains, limits)
     errors = model_error_margins(gait, gains, model_error_sensitivity(gait), limits)

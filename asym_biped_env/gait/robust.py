@@ -45,7 +45,8 @@ from asym_biped_env.published import PAPER_PERTURBATION, PAPER_WALK_STEPS
 
 __all__ = ["RobustLimits", "MARGINS", "FAILED", "MODEL_ERROR_FIELDS", "GAIN_DESIGNS", "box_corners",
            "closed_loop_gains", "walk_batch", "corner_margins", "error_robots", "model_error_sensitivity",
-           "model_error_margins", "closed_loop_success", "maximise_robust_margin", "AUTHORITY_UNIT", "beta_authority"]
+           "model_error_margins", "closed_loop_success", "maximise_robust_margin", "AUTHORITY_UNIT", "beta_authority",
+           "walked_gait"]
 
 MARGINS = ("normal_force", "friction_ratio", "clearance", "dtheta", "impact_normal", "impact_friction", "lift_off")
 _MARGIN_SCALE = np.array([10.0, 0.1, 0.01, 0.5, 0.1, 0.1, 0.1])  # N, 1, m, rad/s, N s, N s, m/s
@@ -231,6 +232,14 @@ def closed_loop_success(gait: Gait, gains: tuple[NDArray, NDArray], scale: float
     return float(np.mean(walk_batch(gait, gains, deviations, steps, options or StepOptions())[-1][1]))
 
 
+def walked_gait(problem: GaitDesignProblem, V: NDArray, selection: OutputSelection | None = None) -> Gait:
+    """The gait of decision vector ``V`` as the robustness walks run it: the actuated outputs, or
+    ``selection`` with the q2*(theta) of the candidate's own orbit. ValueError when the
+    candidate's own nominal step fails."""
+    gait = gait_from_vector(problem, V)
+    return gait if selection is None else gait.with_outputs(selection, orbit_roll_profiles(gait, RELAXED))
+
+
 class _Epigraph:
     """Values and forward-difference Jacobians of (residual, nominal margins, walk margins) at
     u = [V / scale, t], one batch per iterate; the gains (and the model-error walks' targets)
@@ -247,8 +256,7 @@ class _Epigraph:
         self._design_at: NDArray | None = None
 
     def walked_gait(self, V: NDArray) -> Gait:
-        gait = gait_from_vector(self.problem, V)
-        return gait if self.selection is None else gait.with_outputs(self.selection, orbit_roll_profiles(gait, RELAXED))
+        return walked_gait(self.problem, V, self.selection)
 
     def _candidate(self, V: NDArray) -> Gait | None:
         """The walked gait of ``V``, or None when its own nominal step fails."""
