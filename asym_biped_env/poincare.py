@@ -28,7 +28,7 @@ from asym_biped_env.model.biped import N_U, Stance
 
 __all__ = ["pre_impact_state", "phase_map", "return_map", "fixed_point_residual",
            "PhaseJacobians", "phase_jacobians", "poincare_jacobian", "spectral_radius", "SENSITIVITY_FIELDS",
-           "ParameterSensitivity", "parameter_sensitivity"]
+           "ParameterSensitivity", "parameter_sensitivity", "first_step_sensitivity"]
 
 
 def phase_map(gait: Gait, stance: Stance | int, z_prev: NDArray, beta: NDArray | None = None, mode: str = "hzd",
@@ -168,6 +168,31 @@ def _changed(gait: Gait, field: str, factor: float) -> Gait:
     return dataclasses.replace(gait, params=dataclasses.replace(params, **{field: factor * getattr(params, field)}))
 
 
+def _changed_ends(gait: Gait, field: str, relative_step: float, options: StepOptions | None,
+                  cycle: bool) -> dict[int, tuple[NDArray, NDArray | None]]:
+    """For ``field`` times 1 +- relative_step (keys +1, -1): the end of the first step from z_2*,
+    and with ``cycle`` the end of the second. RuntimeError naming the field when a step fails."""
+    z2 = gait.z_star(Stance.RIGHT)[None]
+    ends: dict[int, tuple[NDArray, NDArray | None]] = {}
+    for sign in (1, -1):
+        changed = _changed(gait, field, 1.0 + sign * relative_step)
+        z1 = _successful(phase_map(changed, Stance.LEFT, z2, options=options), f"P_1 with {field}")
+        ends[sign] = (z1[0], _successful(phase_map(changed, Stance.RIGHT, z1, options=options), "P_2")[0]
+                      if cycle else None)
+    return ends
+
+
+def first_step_sensitivity(gait: Gait, fields: tuple[str, ...] = SENSITIVITY_FIELDS, relative_step: float = 1e-4,
+                           options: StepOptions | None = None) -> NDArray:
+    """(3, k): d P_1(z_2*) / d(p/p0), the end of the first step (beta = 0) per relative change of
+    each field, by central differences; :attr:`ParameterSensitivity.first_step` alone."""
+    columns = []
+    for field in fields:
+        ends = _changed_ends(gait, field, relative_step, options, cycle=False)
+        columns.append((ends[1][0] - ends[-1][0]) / (2 * relative_step))
+    return np.array(columns).T
+
+
 def parameter_sensitivity(gait: Gait, fields: tuple[str, ...] = SENSITIVITY_FIELDS, relative_step: float = 1e-4,
                           options: StepOptions | None = None) -> ParameterSensitivity:
     """Central differences in each field of the robot that walks the gait's constraints: of the
@@ -175,16 +200,13 @@ def parameter_sensitivity(gait: Gait, fields: tuple[str, ...] = SENSITIVITY_FIEL
     (the implicit function theorem on P(z) = z, A = dP/dz). The step is small because the map is
     strongly unstable: with 1e-3 a leg length's column of dP/dp is off by 85 % (the cycle's second
     step amplifies the first's deviation by about 5); 1e-4 and 1e-5 agree to 0.5 %."""
-    z2 = gait.z_star(Stance.RIGHT)[None]
     first, cycle = [], []
     for field in fields:
-        ends = {}
-        for sign in (1, -1):
-            changed = _changed(gait, field, 1.0 + sign * relative_step)
-            z1 = _successful(phase_map(changed, Stance.LEFT, z2, options=options), f"P_1 with {field}")
-            ends[sign] = (z1[0], _successful(phase_map(changed, Stance.RIGHT, z1, options=options), "P_2")[0])
+        ends = _changed_ends(gait, field, relative_step, options, cycle=True)
         first.append((ends[1][0] - ends[-1][0]) / (2 * relative_step))
-        cycle.append((ends[1][1] - ends[-1][1]) / (2 * relative_step))
+        (_, plus), (_, minus) = ends[1], ends[-1]
+        assert plus is not None and minus is not None  # cycle=True
+        cycle.append((plus - minus) / (2 * relative_step))
     A, left, _ = poincare_jacobian(gait, options=options)
     fixed_point = np.linalg.solve(np.eye(3) - A, np.array(cycle).T)
     first_step = np.array(first).T

@@ -13,7 +13,7 @@ output.
 A checkpoint after every round (``checkpoint.json`` in ``--out``) lets a run resume. It writes
 ``paper_gait.json`` when the dense check passes, else ``candidate.json`` with the evidence.
 
-    python experiments/c1c2_gait.py [--orbit runC1C2] [--out runs/c1c2-gait] [--check-step 0.0005]
+    python experiments/c1c2_gait.py [--orbit runC1C2] [--out runs/c1c2-gait] [--check-step 0.0005] [--rounds 4]
 """
 
 from __future__ import annotations
@@ -50,6 +50,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--orbit", default="runC1C2", help="runC1C2 or runC1C2b")
     parser.add_argument("--out", default="runs/c1c2-gait")
     parser.add_argument("--check-step", type=float, default=5e-4, help="s between the constrained points")
+    parser.add_argument("--rounds", type=int, default=len(pipeline.PAPER_OUTPUTS_ROUNDS),
+                        help="SLSQP rounds in all (100 iterations each), counting a resumed run's")
     args = parser.parse_args(argv)
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -62,7 +64,8 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"{data['design']['stages'][-1].get('message')}", flush=True)
 
     try:
-        data = pipeline.design_paper_outputs_gait(start=start, checkpoint=keep, check_step=args.check_step)
+        data = pipeline.design_paper_outputs_gait(start=start, checkpoint=keep, check_step=args.check_step,
+                                                  rounds=(pipeline.PAPER_OUTPUTS_ROUNDS[0],) * args.rounds)
     except pipeline.NoGaitFound as exc:
         (out / "candidate.json").write_text(json.dumps(exc.data))
         print(f"no gait: {exc}")

@@ -301,3 +301,17 @@ def test_the_fixed_point_sensitivity_predicts_a_changed_robots_fixed_point(shipp
     shift = sens.orbit_shift(1e-4 * np.eye(len(sens.fields))[k])
     np.testing.assert_allclose(shift[Stance.LEFT], 1e-4 * sens.left_fixed_point[:, k])
     np.testing.assert_allclose(shift[Stance.RIGHT], 1e-4 * sens.fixed_point[:, k])
+
+
+def test_first_step_sensitivity_is_the_changed_robots_first_step(shipped_sensitivity):
+    """first_step_sensitivity alone gives parameter_sensitivity's first step, and predicts the
+    nonlinear first step of a robot with L4 x 1.001 (from z_2*, beta = 0) to 5 %."""
+    from asym_biped_env.poincare import first_step_sensitivity
+
+    gait, sens = shipped_sensitivity
+    first = first_step_sensitivity(gait, ("L1", "L4"))
+    np.testing.assert_array_equal(first, sens.first_step[:, [sens.fields.index("L1"), sens.fields.index("L4")]])
+    z2 = gait.z_star(Stance.RIGHT)[None]
+    changed = replace(gait, params=replace(gait.params, L4=1.001 * gait.params.L4))
+    moved = phase_map(changed, LEFT, z2).z[0] - phase_map(gait, LEFT, z2).z[0]
+    np.testing.assert_allclose(moved, 1e-3 * first[:, 1], rtol=0.05, atol=1e-4)

@@ -216,3 +216,22 @@ def test_the_authority_constraint_is_each_phases_sigma_min_of_F(gait, free_x1_pr
     authority = f.authority(f.walked_gait(V0))
     np.testing.assert_allclose(authority, (sigma - 0.006) / robust.AUTHORITY_UNIT, rtol=1e-6, atol=1e-9)
     assert np.all(authority < 0)
+
+
+def test_leg_sensitivity_margins_join_the_walk_margins(gait, gains, free_x1_problem_and_vector):
+    """max_leg_sensitivity: bound - |d P_1 / d(p/p0)| x 1 % in boxes per section coordinate and leg
+    segment, after the corner walks' margins; with the actuated outputs the shipped gait's q2
+    moves 6.2-7.7 boxes per 1 % (11.4 with torso roll)."""
+    problem, V0 = free_x1_problem_and_vector
+    legs = robust.leg_sensitivity(gait)
+    assert legs.shape == (3, len(robust.MODEL_ERROR_FIELDS))
+    assert 6.0 <= np.abs(legs[0]).min() and np.abs(legs[0]).max() <= 8.0
+    limits = robust.RobustLimits(max_leg_sensitivity=5.0)
+    np.testing.assert_allclose(robust.leg_sensitivity_margins(gait, limits), (5.0 - np.abs(legs)).ravel())
+    f = robust._Epigraph(problem, limits, np.maximum(np.abs(V0), 0.1))
+    walked = f.walked_gait(V0)
+    margins = f.walk_margins(walked, (gains, None))
+    corners = robust.corner_margins(walked, gains, limits).ravel()
+    np.testing.assert_allclose(margins[:corners.size], corners)
+    np.testing.assert_allclose(margins[corners.size:], robust.leg_sensitivity_margins(walked, limits))
+    assert f.walk_margins(None, (gains, None)).size == margins.size

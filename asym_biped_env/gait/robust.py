@@ -40,7 +40,7 @@ from asym_biped_env.gait.orbit import orbit_roll_profiles
 from asym_biped_env.hybrid.section import pre_impact_state
 from asym_biped_env.hybrid.step import StepOptions, StepResult, simulate_steps
 from asym_biped_env.model.biped import BipedModel, Stance
-from asym_biped_env.poincare import ParameterSensitivity, parameter_sensitivity, phase_jacobians
+from asym_biped_env.poincare import ParameterSensitivity, first_step_sensitivity, parameter_sensitivity, phase_jacobians
 from asym_biped_env.published import PAPER_PERTURBATION, PAPER_WALK_STEPS
 
 __all__ = ["RobustLimits", "MARGINS", "FAILED", "MODEL_ERROR_FIELDS", "GAIN_DESIGNS", "box_corners",
@@ -79,6 +79,11 @@ class RobustLimits:
     # The authority of beta: each phase's sigma_min(F_v) (rad of z per rad of beta) at least this,
     # a hard constraint beside the nominal margins (0: none). Eq. 42's gains grow as 1 / sigma_min.
     min_authority: float = 0.0
+    # The first step's leg sensitivity: |d P_1(z_2*) / d(p/p0)| x 1 % in units of the paper's box,
+    # each section coordinate and each of MODEL_ERROR_FIELDS, at most this (0: not a margin).
+    # A leg-length error moves the touchdown theta; the joints' slope there carries into the
+    # next step's roll (poincare.first_step_sensitivity; the default gait: 8-11 boxes in q2).
+    max_leg_sensitivity: float = 0.0
 
 
 MODEL_ERROR_FIELDS = ("L1", "L2", "L4", "L5")  # the leg segments: 1 % moves a step most (poincare)
@@ -208,6 +213,20 @@ def model_error_sensitivity(gait: Gait) -> ParameterSensitivity:
     return parameter_sensitivity(gait, fields=MODEL_ERROR_FIELDS, options=RELAXED)
 
 
+def leg_sensitivity(gait: Gait) -> NDArray:
+    """(3, len(MODEL_ERROR_FIELDS)): the first step's end moved by 1 % of each leg segment, in
+    units of the paper's box (beta = 0, from z_2*)."""
+    return first_step_sensitivity(gait, MODEL_ERROR_FIELDS, options=RELAXED) * 0.01 / PAPER_PERTURBATION[:, None]
+
+
+def leg_sensitivity_margins(gait: Gait, limits: RobustLimits) -> NDArray:
+    """max_leg_sensitivity - |leg_sensitivity| (boxes), flattened; FAILED when a changed step fails."""
+    try:
+        return (limits.max_leg_sensitivity - np.abs(leg_sensitivity(gait))).ravel()
+    except RuntimeError:
+        return np.full(3 * len(MODEL_ERROR_FIELDS), FAILED)
+
+
 def model_error_margins(gait: Gait, gains: tuple[NDArray, NDArray], sensitivity: ParameterSensitivity,
                         limits: RobustLimits) -> NDArray:
     """(robots x starts, len(MARGINS)): the smallest margins of closed-loop walks on the changed
@@ -283,16 +302,20 @@ class _Epigraph:
 
     def walk_margins(self, gait: Gait | None,
                      design: tuple[tuple[NDArray, NDArray], ParameterSensitivity | None]) -> NDArray:
-        """The corner walks' margins, then the model-error walks' (flattened); all FAILED when the
-        candidate's own nominal step fails (``gait`` None)."""
+        """The corner walks' margins, then the model-error walks' and the leg-sensitivity margins
+        (flattened, when ``limits`` asks); all FAILED when the candidate's own nominal step fails
+        (``gait`` None)."""
         gains, sensitivity = design
+        legs = self.limits.max_leg_sensitivity > 0
         if gait is None:  # as many as the walks give: the corners, each robot's starts
             starts = 8 if self.limits.model_error_scale > 0 else 1
             walks = 8 + (2 * len(MODEL_ERROR_FIELDS) * starts if sensitivity is not None else 0)
-            return np.full(walks * len(MARGINS), FAILED)
+            return np.full(walks * len(MARGINS) + (3 * len(MODEL_ERROR_FIELDS) if legs else 0), FAILED)
         margins = [corner_margins(gait, gains, self.limits).ravel()]
         if sensitivity is not None:
             margins.append(model_error_margins(gait, gains, sensitivity, self.limits).ravel())
+        if legs:
+            margins.append(leg_sensitivity_margins(gait, self.limits))
         return np.concatenate(margins)
 
     def authority(self, gait: Gait | None) -> NDArray:

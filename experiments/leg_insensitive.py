@@ -1,0 +1,97 @@
+"""Study: a gait whose first step hardly moves with the robot's leg lengths (issue 24, part 3)
+
+Under param_noise 0.01 the identifying reference walks 42 % of the paper's box; the robots it
+loses have leg-length differences of 1-2 %, and on ten of them no beta makes the first step hold.
+The first step's end moves 8-11 boxes of the paper's perturbation in q2 per 1 % of a leg segment
+(``gait.robust.leg_sensitivity``), while the robot's own fixed point moves 1-2: a leg-length error
+moves the touchdown theta (by about 0.009 rad per 1 %), and the joints' slope there carries into
+the next step's roll. The leg-error walks of ``leg_tolerant.py`` fail outright at 1 % and give the
+optimiser nothing to follow; this sensitivity is smooth.
+
+Each stage continues the default gait's robust design (``gait.robust.maximise_robust_margin``,
+SLSQP on the smallest of the 1x corner walks' margins) with the margins
+``max_leg_sensitivity - |leg_sensitivity|`` (boxes) in the same epigraph, for a lower bound each
+stage (``STAGES``: bound, SLSQP iterations), keeping periodicity and the default nominal margins.
+The walks and the sensitivity use the gait's torso-roll outputs, as the env does. A checkpoint
+after each stage (``checkpoint.json``, ``stage_k.json`` in ``--out``) lets a run resume; then the
+orbit is closed under the tight integrator and written as ``leg_insensitive.json``, for
+``experiments/mismatch_reach.py`` and ``asym-biped evaluate --suite model_error``.
+
+    python experiments/leg_insensitive.py [--out runs/leg-insensitive] [--stages 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import time
+from collections.abc import Sequence
+from dataclasses import replace
+
+import numpy as np
+
+from asym_biped_env.gait import pipeline
+from asym_biped_env.gait.design import GaitDesignProblem
+from asym_biped_env.gait.io import save_gait
+from asym_biped_env.gait.robust import (
+    RobustLimits,
+    closed_loop_gains,
+    corner_margins,
+    leg_sensitivity,
+    maximise_robust_margin,
+    walked_gait,
+)
+from asym_biped_env.gait.selection import CANDIDATE_SELECTIONS
+
+SELECTION_NAME = "torso roll (q5 -> q_Tor_F)"  # the default gait's heuristic outputs
+SELECTION = CANDIDATE_SELECTIONS[SELECTION_NAME]
+STAGES = ((8.0, 30), (6.0, 30), (4.0, 30), (3.0, 30), (2.0, 30))
+TRUST = 0.03
+
+
+def margins_line(problem: GaitDesignProblem, vector: np.ndarray, limits: RobustLimits) -> str:
+    """The smallest corner margin and the largest leg sensitivity of ``vector`` (walked with SELECTION)."""
+    gait = walked_gait(problem, vector, SELECTION)
+    corners = corner_margins(gait, closed_loop_gains(gait, limits.beta_weight), limits)
+    return f"corners {corners.min():.3f}, leg sensitivity {np.abs(leg_sensitivity(gait)).max():.2f} boxes per 1 %"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="runs/leg-insensitive")
+    parser.add_argument("--stages", type=int, default=len(STAGES), help="how many of STAGES to run")
+    args = parser.parse_args(argv)
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    checkpoint = out / "checkpoint.json"
+    problem, vector, log, runtime = pipeline.continue_default_gait(checkpoint)
+    params = problem.params
+    done = sum(st["stage"] == "leg-insensitive" for st in log)
+    for bound, iterations in STAGES[done:args.stages]:
+        t0 = time.perf_counter()
+        limits = RobustLimits(scale=1.0, max_leg_sensitivity=bound)
+        print(f"stage bound {bound}: from {margins_line(problem, vector, limits)}", flush=True)
+        vector, trace = maximise_robust_margin(problem, vector, limits, iterations, TRUST, verbose=True,
+                                               selection=SELECTION, keep_best=True)
+        print(f"  to {margins_line(problem, vector, limits)}", flush=True)
+        runtime += time.perf_counter() - t0
+        log.append({"stage": "leg-insensitive", "max_leg_sensitivity": bound, "iterations": len(trace),
+                    "final": trace[-1]})
+        saved = json.dumps(pipeline._checkpoint(problem, vector, params, log, runtime))
+        checkpoint.write_text(saved)
+        (out / f"stage_{len(log)}.json").write_text(saved)  # to finish at this stage: as checkpoint.json, --stages
+    t0 = time.perf_counter()
+    vector, closing = pipeline._close(params, vector, pipeline.DEFAULT_LIMITS, False)
+    tight = GaitDesignProblem(params, vector[-16:], free_x1=True, limits=pipeline.DEFAULT_LIMITS,
+                              options=replace(problem.options, dt=pipeline.TIGHT.dt))
+    record = {"pipeline": "experiments/leg_insensitive.py: the default gait, its first step's leg sensitivity bounded",
+              "stages": log + closing, "leg_insensitive_stages": [list(st) for st in STAGES[:args.stages]]}
+    data = pipeline._finish(tight, vector, record, runtime + time.perf_counter() - t0, heuristic=SELECTION_NAME)
+    save_gait(out / "leg_insensitive.json", data)
+    print(f"wrote {out / 'leg_insensitive.json'}: success 1x {data['design']['closed_loop_success_1x']}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
