@@ -459,3 +459,22 @@ def test_the_full_orders_own_settings_apply_to_the_full_order_conditions():
     hzd = condition_env_kwargs(Condition("model_error", mismatch="torso_mass+5%"), {"epsilon": 0.02, "kp": 2.0})
     assert full["epsilon"] == 0.02 and full["mode"] == "full"
     assert "epsilon" not in hzd and "kp" not in hzd and hzd["mode"] == "hzd"
+
+
+def test_the_reference_cache_tells_gaits_built_in_memory_apart():
+    """Two gaits without a file (source "") share a cached reference only when their orbit and
+    constraints agree: the same gait twice is one reference; the same outputs on a Bezier moved
+    by 1e-9 rad are another."""
+    from dataclasses import replace
+
+    from asym_biped_env.envs.config import EnvConfig
+    from asym_biped_env.model.biped import Stance
+    from training.agents import cached_reference
+
+    gait = replace(load_gait(), source="")
+    left = gait.phases[Stance.LEFT]
+    moved = replace(gait, phases={**gait.phases, Stance.LEFT: replace(left, alpha=left.alpha + 1e-9)})
+    first = cached_reference(EnvConfig.from_kwargs(gait=gait, mode="hzd"), design="lqr")
+    assert cached_reference(EnvConfig.from_kwargs(gait=replace(gait), mode="hzd"), design="lqr") is first
+    other = cached_reference(EnvConfig.from_kwargs(gait=moved, mode="hzd"), design="lqr")
+    assert other is not first and other.gait is moved

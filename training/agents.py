@@ -60,11 +60,25 @@ def cached_reference(config: EnvConfig, design: str = REFERENCE_DESIGN) -> Event
     gait = config.loaded_gait
     source = pathlib.Path(gait.source) if gait.source else None
     stamp = os.stat(source).st_mtime_ns if source is not None and source.exists() else None
-    key = (str(source), stamp, repr(gait.selection), repr(config.step_options()), config.beta_scale,
+    # a gait file by its path and time stamp; a gait built in memory (no file) by its own content
+    content = None if source is not None else _gait_fingerprint(gait)
+    key = (str(source), stamp, content, repr(gait.selection), repr(config.step_options()), config.beta_scale,
            config.observation_scale, design)
     if key not in _REFERENCES:
         _REFERENCES[key] = reference_policy(gait, config, design)
     return _REFERENCES[key]
+
+
+def _gait_fingerprint(gait: Gait) -> bytes:
+    """The orbit and constraints of a gait as bytes: its pre-impact states and each phase's Bezier
+    coefficients, theta range, output gains N and roll profile q2*(theta)."""
+    parts = [np.asarray(gait.q_minus[s]).tobytes() + np.asarray(gait.dq_minus[s]).tobytes()
+             for s in sorted(gait.q_minus)]
+    for stance in sorted(gait.phases):
+        ph = gait.phases[stance]
+        parts.append(np.asarray(ph.alpha).tobytes() + np.asarray([ph.theta_ini, ph.theta_f]).tobytes()
+                     + np.asarray(ph.outputs.N).tobytes() + (b"" if ph.roll is None else ph.roll.q2.tobytes()))
+    return b"".join(parts) + repr(gait.params).encode()
 
 
 def reads_impact(design: str) -> bool:
