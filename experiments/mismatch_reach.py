@@ -26,7 +26,7 @@ periodic LQR's beta toward the robot's own fixed point (linearised, knowing the 
 of the beam is kept nearest that orbit, half by margin.
 
     python experiments/mismatch_reach.py [--beam 64] [--branch 64] [--steps 12] [--first-step N] [--json OUT]
-    python experiments/mismatch_reach.py --param-noise 0.01 --episodes 100 [--beam 32] [--json OUT]
+    python experiments/mismatch_reach.py --param-noise 0.01 --episodes 100 [--beam 32] [--gait GAIT] [--json OUT]
 """
 
 from __future__ import annotations
@@ -215,11 +215,12 @@ def reach(mismatch: str, beam: int, branch: int, steps: int, seed: int = 0) -> d
 
 
 def param_noise_reach(param_noise: float, seeds: Iterable[int], beam: int, branch: int, steps: int,
-                      first_branch: int | None = None) -> list[dict]:
+                      first_branch: int | None = None, gait: str | None = None) -> list[dict]:
     """Each seeded param_noise episode of the evaluation (its robot, its start in the paper's
     box): the steps the reference walks (of PAPER_WALK_STEPS) and the beam search's from the same
-    start, with the robot's leg-length difference moved."""
-    env = gym.make("AsymBiped-v0", observe_impact=True, param_noise=param_noise)
+    start, with the robot's leg-length difference moved; on the env's default gait or ``gait``
+    (a gait file or name)."""
+    env = gym.make("AsymBiped-v0", observe_impact=True, param_noise=param_noise, gait=gait)
     policy = EventBasedController.from_env(env, design="identified")
     config = env.unwrapped.config  # type: ignore[attr-defined]
     gait, options = config.loaded_gait, config.step_options()
@@ -280,13 +281,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--seeds", type=int, nargs="*", help="these param_noise episodes instead of 0..episodes-1")
     parser.add_argument("--first-branch", type=int, default=None,
                         help="betas tried from the start (default --branch)")
+    parser.add_argument("--gait", default=None, help="--param-noise: this gait file or name instead of the default")
     parser.add_argument("--json", help="write the results to this JSON file")
     args = parser.parse_args(argv)
     print(f"beam {args.beam} x branch {args.branch}, {args.steps} steps, betas in the action box\n")
     rows: list[dict] = []
     if args.param_noise is not None:
         seeds = args.seeds if args.seeds else range(args.episodes)
-        rows = param_noise_reach(args.param_noise, seeds, args.beam, args.branch, args.steps, args.first_branch)
+        rows = param_noise_reach(args.param_noise, seeds, args.beam, args.branch, args.steps, args.first_branch,
+                                 args.gait)
         print("\n".join(_param_noise_table(rows, args.steps)))
         args.mismatch = []
     else:
@@ -309,7 +312,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"beam": args.beam, "branch": args.branch, "first_branch": args.first_branch, "steps": args.steps,
-                       "rows": rows}, f, indent=1)
+                       "gait": args.gait or "default", "rows": rows}, f, indent=1)
     return 0
 
 

@@ -125,6 +125,14 @@ def test_mismatch_reach_searches_beta_sequences(tmp_path):
     assert first["valid_gait"] >= 3  # 99 % of such betas are valid on the gait's own robot (8192 drawn)
 
 
+def test_mismatch_reach_walks_param_noise_episodes_on_the_gait_it_is_given():
+    """--gait reaches the env: an unknown gait is refused by name before any search."""
+    study = _experiment("mismatch_reach")
+    with pytest.raises(ValueError, match="no-such-gait"):
+        study.main(["--param-noise", "0.01", "--seeds", "0", "--beam", "2", "--branch", "2", "--steps", "1",
+                    "--gait", "no-such-gait"])
+
+
 def test_walk_on_draws_candidates_and_counts_shared_first_steps():
     study = _experiment("walk_on")
     own = {"gait": np.full(6, 0.4), "torso_mass-20%": np.full(6, -0.4), "leg_lengths-5%": np.full(6, 0.1)}
