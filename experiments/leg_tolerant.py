@@ -14,7 +14,7 @@ checkpoint into ``--out`` (``checkpoint.json``, and ``stage_k.json``); a run res
 Then the orbit is closed under the tight integrator and written as ``leg_tolerant.json``, for
 ``asym-biped evaluate --suite model_error --env-kwargs gait=FILE``.
 
-    python experiments/leg_tolerant.py [--out runs/leg-tolerant] [--stages 5]
+    python experiments/leg_tolerant.py [--out runs/leg-tolerant] [--stages 5] [--one-step]
 """
 
 from __future__ import annotations
@@ -46,6 +46,10 @@ from asym_biped_env.gait.selection import CANDIDATE_SELECTIONS
 SELECTION_NAME = "torso roll (q5 -> q_Tor_F)"  # the default gait's heuristic outputs
 SELECTION = CANDIDATE_SELECTIONS[SELECTION_NAME]
 STAGES = ((0.005, 0.0, 30), (0.0075, 0.0, 30), (0.01, 0.0, 30), (0.01, 0.3, 30), (0.01, 0.6, 30), (0.01, 1.0, 30))
+# --one-step: each robot's walk is one step from its own fixed point (linearised), so that up to
+# 2 % a walk ends with finite (if negative) margins instead of failing outright; each stage keeps
+# its best iterate (maximise_robust_margin's keep_best).
+ONE_STEP_STAGES = ((0.01, 0.0, 30), (0.0125, 0.0, 30), (0.015, 0.0, 30), (0.0175, 0.0, 30), (0.02, 0.0, 30))
 TRUST = 0.03
 
 
@@ -62,20 +66,24 @@ def margins_line(problem: GaitDesignProblem, vector: np.ndarray, limits: RobustL
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="runs/leg-tolerant")
-    parser.add_argument("--stages", type=int, default=len(STAGES), help="how many of STAGES to run")
+    parser.add_argument("--stages", type=int, default=None, help="how many of the stages to run (default all)")
+    parser.add_argument("--one-step", action="store_true", help="ONE_STEP_STAGES: one-step model-error walks")
     args = parser.parse_args(argv)
+    stages = ONE_STEP_STAGES if args.one_step else STAGES
+    args.stages = len(stages) if args.stages is None else args.stages
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     checkpoint = out / "checkpoint.json"
     problem, vector, log, runtime = pipeline.continue_default_gait(checkpoint)
     params = problem.params
     done = sum(st["stage"] == "leg-tolerant" for st in log)
-    for error, box, iterations in STAGES[done:args.stages]:
+    for error, box, iterations in stages[done:args.stages]:
         t0 = time.perf_counter()
-        limits = RobustLimits(scale=1.0, model_error=error, model_error_scale=box)
+        limits = RobustLimits(scale=1.0, model_error=error, model_error_scale=box,
+                              model_error_steps=1 if args.one_step else 0)
         print(f"stage e = {error}, box {box}: from {margins_line(problem, vector, limits)}", flush=True)
         vector, trace = maximise_robust_margin(problem, vector, limits, iterations, TRUST, verbose=True,
-                                               selection=SELECTION)
+                                               selection=SELECTION, keep_best=args.one_step)
         print(f"  to {margins_line(problem, vector, limits)}", flush=True)
         runtime += time.perf_counter() - t0
         log.append({"stage": "leg-tolerant", "model_error": error, "model_error_scale": box,
@@ -88,7 +96,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     tight = GaitDesignProblem(params, vector[-16:], free_x1=True, limits=pipeline.DEFAULT_LIMITS,
                               options=replace(problem.options, dt=pipeline.TIGHT.dt))
     record = {"pipeline": "experiments/leg_tolerant.py: the default gait with leg-length model-error walks",
-              "stages": log + closing, "leg_tolerant_stages": [list(st) for st in STAGES[:args.stages]]}
+              "stages": log + closing, "leg_tolerant_stages": [list(st) for st in stages[:args.stages]],
+              "model_error_steps": 1 if args.one_step else RobustLimits().steps}
     data = pipeline._finish(tight, vector, record, runtime + time.perf_counter() - t0, heuristic=SELECTION_NAME)
     save_gait(out / "leg_tolerant.json", data)
     print(f"wrote {out / 'leg_tolerant.json'}: success 1x {data['design']['closed_loop_success_1x']}")

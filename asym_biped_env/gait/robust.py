@@ -76,6 +76,7 @@ class RobustLimits:
     # (relative; 0: none), walked from the corners of model_error_scale x the box (0: from z_2*).
     model_error: float = 0.0
     model_error_scale: float = 0.0
+    model_error_steps: int = 0  # closed-loop steps of each model-error walk (0: ``steps``)
     # The authority of beta: each phase's sigma_min(F_v) (rad of z per rad of beta) at least this,
     # a hard constraint beside the nominal margins (0: none). Eq. 42's gains grow as 1 / sigma_min.
     min_authority: float = 0.0
@@ -238,7 +239,8 @@ def model_error_margins(gait: Gait, gains: tuple[NDArray, NDArray], sensitivity:
     starts = box_corners(limits.model_error_scale) if limits.model_error_scale > 0 else np.zeros((1, 3))
     plants = [robot for robot in robots for _ in starts]
     shifts = {s: np.repeat(shift, len(starts), axis=0) for s, shift in sensitivity.orbit_shift(errors).items()}
-    return _worst_margins(walk_batch(gait, gains, np.tile(starts, (len(robots), 1)), limits.steps, RELAXED,
+    steps = limits.model_error_steps or limits.steps
+    return _worst_margins(walk_batch(gait, gains, np.tile(starts, (len(robots), 1)), steps, RELAXED,
                                      plants, shifts), limits)
 
 
