@@ -13,6 +13,11 @@ identification of the robot (say from the impact's joint rates) followed by a de
 on the identified robot could reach at best.
 
     python experiments/own_orbit.py [--robots NAME ...] [--episodes N] [--json OUT]
+    python experiments/own_orbit.py --param-noise 0.01 --episodes 100 [--gait GAIT] [--json OUT]
+
+``--param-noise S``: the evaluation's param_noise episodes instead (seeds 0..N-1, each its own
+robot and start in the paper's box): each robot's own orbit, and that episode walked with the
+reference around it, by how far the robot's leg-length difference moved.
 """
 
 from __future__ import annotations
@@ -153,13 +158,14 @@ def nominal_gains_rho(nominal: Gait, gait: Gait) -> float:
 
 
 def walk_episodes(env: gym.Env, act: Callable[[Stance, NDArray, NDArray], NDArray], episodes: int,
-                  max_steps: int = 50, reset: Callable[[], None] | None = None) -> dict[str, Any]:
-    """Episodes seeded 0..episodes-1 of ``env``, each starting in left support, with
-    ``act(stance, z_prev, observation)`` (``reset()`` first, if given): the share that walks
-    ``max_steps`` steps, the mean steps walked, and the failures by reason."""
+                  max_steps: int = 50, reset: Callable[[], None] | None = None,
+                  first_seed: int = 0) -> dict[str, Any]:
+    """Episodes seeded first_seed.. of ``env`` (``episodes`` of them), each starting in left
+    support, with ``act(stance, z_prev, observation)`` (``reset()`` first, if given): the share
+    that walks ``max_steps`` steps, the mean steps walked, and the failures by reason."""
     steps: list[int] = []
     failures: dict[str, int] = {}
-    for seed in range(episodes):
+    for seed in range(first_seed, first_seed + episodes):
         obs, info = env.reset(seed=seed)
         if reset is not None:
             reset()
@@ -194,12 +200,62 @@ def walk(robot: str, episodes: int, max_steps: int = 50) -> dict[str, Any]:
             "nominal_gains_rho": nominal_gains_rho(nominal, gait), "episodes": episodes, **walked}
 
 
+def walk_param_noise(param_noise: float, seed: int, gait: str | None = None, max_steps: int = 50) -> dict[str, Any]:
+    """The param_noise episode ``seed``: its robot's own orbit, and the episode walked with the
+    reference around that orbit (from the episode's own start)."""
+    from training.robots import leg_difference_moved
+
+    env = gym.make("AsymBiped-v0", param_noise=param_noise, gait=gait)
+    env.reset(seed=seed)
+    nominal = env.unwrapped.config.loaded_gait  # type: ignore[attr-defined]
+    plant = env.unwrapped._walkers.models[0].params  # type: ignore[attr-defined]  # the episode's robot
+    row: dict[str, Any] = {"seed": seed, "leg_difference_moved": leg_difference_moved(plant, nominal.params)}
+    orbit = own_orbit(nominal, plant)
+    row["orbit_found"] = bool(orbit["converged"])
+    if not orbit["converged"]:
+        return {**row, "reason": orbit["reason"], "walked": False}
+    ref = OwnOrbitReference(replace(nominal, params=plant), nominal, orbit, EnvConfig().beta_scale)
+    walked = walk_episodes(env, lambda stance, z_prev, _: ref.action(stance, z_prev), 1, max_steps, first_seed=seed)
+    return {**row, "max_abs_beta_star": float(max(np.max(np.abs(orbit["beta1"])), np.max(np.abs(orbit["beta2"])))),
+            "orbit_offset_boxes": float(np.max(np.abs(orbit["z2"] - nominal.z_star(Stance.RIGHT)) / Z_UNIT)),
+            "walked": walked["success_rate"] == 1.0, "failures": walked["failures"]}
+
+
+BINS = ((0.0, 0.5), (0.5, 1.0), (1.0, 2.0), (2.0, np.inf))  # % of a segment: the leg-length difference moved
+
+
+def param_noise_table(rows: list[dict[str, Any]]) -> list[str]:
+    """By the leg-length difference moved: the robots, those with an own orbit, those walked."""
+    header = ("| leg-length difference moved | robots | own orbit found (beta* constant, the env's limits) | "
+              "the reference around it walks 50 steps |")
+    lines = [header, "|---|---|---|---|"]
+    for lo, hi in (*BINS, (0.0, np.inf)):
+        b = [r for r in rows if lo <= abs(r["leg_difference_moved"]) < hi]
+        name = "all" if (lo, hi) == (0.0, np.inf) else (f"> {lo:g} %" if hi == np.inf else f"{lo:g}-{hi:g} %")
+        lines.append(f"| {name} | {len(b)} | {sum(r['orbit_found'] for r in b)} | {sum(r['walked'] for r in b)} |")
+    return lines
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--robots", nargs="*", default=list(MODEL_ERRORS), help="robots of training.robots")
     parser.add_argument("--episodes", type=int, default=20, help="episodes per robot from the paper's box")
+    parser.add_argument("--param-noise", type=float, default=None, metavar="S",
+                        help="the evaluation's param_noise episodes instead of --robots")
+    parser.add_argument("--gait", default=None, help="--param-noise: this gait file or name instead of the default")
     parser.add_argument("--json", help="write the results to this JSON file")
     args = parser.parse_args(argv)
+    if args.param_noise is not None:
+        rows = []
+        for seed in range(args.episodes):
+            rows.append(walk_param_noise(args.param_noise, seed, args.gait))
+            print(json.dumps(rows[-1]), flush=True)
+        print("\n".join(param_noise_table(rows)))
+        if args.json:
+            with open(args.json, "w") as file:
+                json.dump({"param_noise": args.param_noise, "gait": args.gait or "default", "rows": rows}, file,
+                          indent=1)
+        return 0
     print("| robot | fixed point found | its z_2* off the nominal (boxes) | max |beta*| (rad) | rho(A) / rho(A_e) | "
           "the reference's gains: rho(A_e) at z* | success | mean steps | failures |")
     print("|---|---|---|---|---|---|---|---|---|")

@@ -234,6 +234,17 @@ def test_own_orbit_finds_the_nominal_fixed_point_on_the_gaits_robot_and_a_fixed_
     assert 0 < max(np.max(np.abs(orbit["beta1"])), np.max(np.abs(orbit["beta2"]))) < 0.01  # rad
 
 
+def test_own_orbit_walks_a_param_noise_episode_around_its_robots_orbit():
+    """--param-noise: episode 2's robot (its leg-length difference moved 0.27 %) has an own orbit
+    near the gait's, and the reference around it walks that episode; the table counts it."""
+    study = _experiment("own_orbit")
+    row = study.walk_param_noise(0.01, 2)
+    assert row["orbit_found"] and row["walked"] and row["orbit_offset_boxes"] < 1.0
+    assert 0.1 < abs(row["leg_difference_moved"]) < 0.5
+    table = study.param_noise_table([row, {**row, "leg_difference_moved": 1.5, "walked": False}])
+    assert "| 0-0.5 % | 1 | 1 | 1 |" in table and "| 1-2 % | 1 | 1 | 0 |" in table and "| all | 2 | 2 | 1 |" in table
+
+
 def test_identified_target_recovers_a_mass_error_from_the_impact():
     """The impact residual of a robot 5 % heavier in the torso identifies most of that error's
     shift of the robot's own orbit (measured 60-70 % of it from one impact at z*)."""
