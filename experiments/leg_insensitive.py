@@ -29,23 +29,18 @@ param_noise 0.01, on the evaluation's seeds.
 from __future__ import annotations
 
 import argparse
-import json
 import pathlib
-import time
 from collections.abc import Sequence
-from dataclasses import replace
 
 import numpy as np
 
 from asym_biped_env.gait import pipeline
 from asym_biped_env.gait.design import GaitDesignProblem
-from asym_biped_env.gait.io import save_gait
 from asym_biped_env.gait.robust import (
     RobustLimits,
     closed_loop_gains,
     corner_margins,
     leg_sensitivity,
-    maximise_robust_margin,
     walked_gait,
 )
 from asym_biped_env.gait.selection import CANDIDATE_SELECTIONS
@@ -109,33 +104,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         for path in args.evaluate:
             evaluate(path, args.episodes)
         return 0
+    stages = [({"stage": "leg-insensitive", "max_leg_sensitivity": bound},
+               RobustLimits(scale=1.0, max_leg_sensitivity=bound), iterations)
+              for bound, iterations in STAGES[:args.stages]]
     out = pathlib.Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    checkpoint = out / "checkpoint.json"
-    problem, vector, log, runtime = pipeline.continue_default_gait(checkpoint)
-    params = problem.params
-    done = sum(st["stage"] == "leg-insensitive" for st in log)
-    for bound, iterations in STAGES[done:args.stages]:
-        t0 = time.perf_counter()
-        limits = RobustLimits(scale=1.0, max_leg_sensitivity=bound)
-        print(f"stage bound {bound}: from {margins_line(problem, vector, limits)}", flush=True)
-        vector, trace = maximise_robust_margin(problem, vector, limits, iterations, TRUST, verbose=True,
-                                               selection=SELECTION, keep_best=True)
-        print(f"  to {margins_line(problem, vector, limits)}", flush=True)
-        runtime += time.perf_counter() - t0
-        log.append({"stage": "leg-insensitive", "max_leg_sensitivity": bound, "iterations": len(trace),
-                    "final": trace[-1]})
-        saved = json.dumps(pipeline._checkpoint(problem, vector, params, log, runtime))
-        checkpoint.write_text(saved)
-        (out / f"stage_{len(log)}.json").write_text(saved)  # to finish at this stage: as checkpoint.json, --stages
-    t0 = time.perf_counter()
-    vector, closing = pipeline._close(params, vector, pipeline.DEFAULT_LIMITS, False)
-    tight = GaitDesignProblem(params, vector[-16:], free_x1=True, limits=pipeline.DEFAULT_LIMITS,
-                              options=replace(problem.options, dt=pipeline.TIGHT.dt))
+    problem, vector, log, runtime = pipeline.run_study_stages(out, stages, SELECTION, TRUST, keep_best=True,
+                                                              describe=margins_line)
     record = {"pipeline": "experiments/leg_insensitive.py: the default gait, its first step's leg sensitivity bounded",
-              "stages": log + closing, "leg_insensitive_stages": [list(st) for st in STAGES[:args.stages]]}
-    data = pipeline._finish(tight, vector, record, runtime + time.perf_counter() - t0, heuristic=SELECTION_NAME)
-    save_gait(out / "leg_insensitive.json", data)
+              "leg_insensitive_stages": [list(st) for st in STAGES[:args.stages]]}
+    data = pipeline.close_study_gait(out / "leg_insensitive.json", problem, vector, log, runtime, record,
+                                     SELECTION_NAME)
     print(f"wrote {out / 'leg_insensitive.json'}: success 1x {data['design']['closed_loop_success_1x']}")
     return 0
 

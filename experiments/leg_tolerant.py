@@ -20,23 +20,18 @@ Then the orbit is closed under the tight integrator and written as ``leg_toleran
 from __future__ import annotations
 
 import argparse
-import json
 import pathlib
-import time
 from collections.abc import Sequence
-from dataclasses import replace
 
 import numpy as np
 
 from asym_biped_env.gait import pipeline
 from asym_biped_env.gait.design import GaitDesignProblem
-from asym_biped_env.gait.io import save_gait
 from asym_biped_env.gait.robust import (
     FAILED,
     RobustLimits,
     closed_loop_gains,
     corner_margins,
-    maximise_robust_margin,
     model_error_margins,
     model_error_sensitivity,
     walked_gait,
@@ -69,37 +64,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--stages", type=int, default=None, help="how many of the stages to run (default all)")
     parser.add_argument("--one-step", action="store_true", help="ONE_STEP_STAGES: one-step model-error walks")
     args = parser.parse_args(argv)
-    stages = ONE_STEP_STAGES if args.one_step else STAGES
-    args.stages = len(stages) if args.stages is None else args.stages
+    chosen = (ONE_STEP_STAGES if args.one_step else STAGES)[:args.stages]
+    steps = 1 if args.one_step else 0
+    stages = [({"stage": "leg-tolerant", "model_error": error, "model_error_scale": box},
+               RobustLimits(scale=1.0, model_error=error, model_error_scale=box, model_error_steps=steps), iterations)
+              for error, box, iterations in chosen]
     out = pathlib.Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    checkpoint = out / "checkpoint.json"
-    problem, vector, log, runtime = pipeline.continue_default_gait(checkpoint)
-    params = problem.params
-    done = sum(st["stage"] == "leg-tolerant" for st in log)
-    for error, box, iterations in stages[done:args.stages]:
-        t0 = time.perf_counter()
-        limits = RobustLimits(scale=1.0, model_error=error, model_error_scale=box,
-                              model_error_steps=1 if args.one_step else 0)
-        print(f"stage e = {error}, box {box}: from {margins_line(problem, vector, limits)}", flush=True)
-        vector, trace = maximise_robust_margin(problem, vector, limits, iterations, TRUST, verbose=True,
-                                               selection=SELECTION, keep_best=args.one_step)
-        print(f"  to {margins_line(problem, vector, limits)}", flush=True)
-        runtime += time.perf_counter() - t0
-        log.append({"stage": "leg-tolerant", "model_error": error, "model_error_scale": box,
-                    "iterations": len(trace), "final": trace[-1]})
-        saved = json.dumps(pipeline._checkpoint(problem, vector, params, log, runtime))
-        checkpoint.write_text(saved)
-        (out / f"stage_{len(log)}.json").write_text(saved)  # to finish at this stage: as checkpoint.json, --stages
-    t0 = time.perf_counter()
-    vector, closing = pipeline._close(params, vector, pipeline.DEFAULT_LIMITS, False)
-    tight = GaitDesignProblem(params, vector[-16:], free_x1=True, limits=pipeline.DEFAULT_LIMITS,
-                              options=replace(problem.options, dt=pipeline.TIGHT.dt))
+    problem, vector, log, runtime = pipeline.run_study_stages(out, stages, SELECTION, TRUST, keep_best=args.one_step,
+                                                              describe=margins_line)
     record = {"pipeline": "experiments/leg_tolerant.py: the default gait with leg-length model-error walks",
-              "stages": log + closing, "leg_tolerant_stages": [list(st) for st in stages[:args.stages]],
-              "model_error_steps": 1 if args.one_step else RobustLimits().steps}
-    data = pipeline._finish(tight, vector, record, runtime + time.perf_counter() - t0, heuristic=SELECTION_NAME)
-    save_gait(out / "leg_tolerant.json", data)
+              "leg_tolerant_stages": [list(st) for st in chosen],
+              "model_error_steps": steps or RobustLimits().steps}
+    data = pipeline.close_study_gait(out / "leg_tolerant.json", problem, vector, log, runtime, record, SELECTION_NAME)
     print(f"wrote {out / 'leg_tolerant.json'}: success 1x {data['design']['closed_loop_success_1x']}")
     return 0
 

@@ -51,6 +51,8 @@ from asym_biped_env.published import ALPHA_LEFT_MIDDLE, PRE_IMPACT
 
 if TYPE_CHECKING:
     from asym_biped_env.constraints.gait import Gait
+    from asym_biped_env.constraints.outputs import OutputSelection
+    from asym_biped_env.gait.robust import RobustLimits
 
 __all__ = ["PUBLISHED_X1_MINUS", "PUBLISHED_GUESS", "SEED", "MARGINS_SEED", "TIGHT", "FAST", "ROBUST_STAGES",
            "design_default_gait", "design_paper_x1_gait", "design_paper_outputs_gait", "PIPELINES", "NoGaitFound",
@@ -284,6 +286,59 @@ def continue_default_gait(checkpoint: pathlib.Path) -> tuple[GaitDesignProblem, 
     x1 = np.r_[start["x_minus"]["left"]["q"], start["x_minus"]["left"]["dq"]]
     problem = GaitDesignProblem(BipedParams.from_dict(start["params"]), x1, free_x1=True, limits=DEFAULT_LIMITS)
     return problem, _start_vector(problem, start), log, runtime
+
+
+# A stage of a study that continues the default gait's robust design: what its log records of
+# it (a dict with the key "stage", the study's name), its limits and its SLSQP iterations.
+StudyStage = tuple[dict, "RobustLimits", int]
+
+
+def run_study_stages(out: pathlib.Path, stages: Sequence[StudyStage], selection: OutputSelection, trust: float,
+                     keep_best: bool = False,
+                     describe: Callable[[GaitDesignProblem, NDArray, RobustLimits], str] | None = None,
+                     ) -> tuple[GaitDesignProblem, NDArray, list, float]:
+    """Continue the default gait's design (or ``out/checkpoint.json``) with the stages the
+    checkpoint has not run yet: each ``gait.robust.maximise_robust_margin`` with its limits, the
+    walks with ``selection``; a checkpoint (``checkpoint.json`` and ``stage_k.json`` in ``out``)
+    after each. ``describe(problem, vector, limits)`` is printed before and after each stage.
+    Returns the problem, the vector, the log and the runtime."""
+    from asym_biped_env.gait.robust import maximise_robust_margin
+
+    out.mkdir(parents=True, exist_ok=True)
+    checkpoint = out / "checkpoint.json"
+    problem, vector, log, runtime = continue_default_gait(checkpoint)
+    names = {entry["stage"] for entry, _, _ in stages}
+    done = sum(st["stage"] in names for st in log)
+    for entry, limits, iterations in stages[done:]:
+        t0 = time.perf_counter()
+        if describe is not None:
+            print(f"stage {entry}: from {describe(problem, vector, limits)}", flush=True)
+        vector, trace = maximise_robust_margin(problem, vector, limits, iterations, trust, verbose=True,
+                                               selection=selection, keep_best=keep_best)
+        if describe is not None:
+            print(f"  to {describe(problem, vector, limits)}", flush=True)
+        runtime += time.perf_counter() - t0
+        log.append({**entry, "iterations": len(trace), "final": trace[-1]})
+        saved = json.dumps(_checkpoint(problem, vector, problem.params, log, runtime))
+        checkpoint.write_text(saved)
+        (out / f"stage_{len(log)}.json").write_text(saved)  # to finish at this stage: as checkpoint.json
+    return problem, vector, log, runtime
+
+
+def close_study_gait(path: pathlib.Path, problem: GaitDesignProblem, vector: NDArray, log: list, runtime: float,
+                     record: dict, heuristic: str) -> dict:
+    """Close a study's orbit under the tight integrator and write its gait file to ``path``, with
+    ``record`` (and the stages of ``log``) as its design record; returns the file's content."""
+    from asym_biped_env.gait.io import save_gait
+
+    t0 = time.perf_counter()
+    vector, closing = _close(problem.params, vector, DEFAULT_LIMITS, False)
+    tight = GaitDesignProblem(problem.params, vector[-16:], free_x1=True, limits=DEFAULT_LIMITS,
+                              options=replace(problem.options, dt=TIGHT.dt))
+    data = _finish(tight, vector, {**record, "stages": log + closing}, runtime + time.perf_counter() - t0,
+                   heuristic=heuristic)
+    save_gait(path, data)
+    return data
 
 
 def _checkpoint(problem: GaitDesignProblem, vector: NDArray, params: BipedParams, log: list, runtime: float) -> dict:
