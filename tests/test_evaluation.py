@@ -462,9 +462,9 @@ def test_the_full_orders_own_settings_apply_to_the_full_order_conditions():
 
 
 def test_the_reference_cache_tells_gaits_built_in_memory_apart():
-    """Two gaits without a file (source "") share a cached reference only when their orbit and
-    constraints agree: the same gait twice is one reference; the same outputs on a Bezier moved
-    by 1e-9 rad are another."""
+    """Two gaits share a cached reference only when their orbit and constraints agree: the same
+    gait twice is one reference; the same outputs on a Bezier moved by 1e-9 rad are another, with
+    no file (source "") or with the file's name kept."""
     from dataclasses import replace
 
     from asym_biped_env.envs.config import EnvConfig
@@ -478,3 +478,7 @@ def test_the_reference_cache_tells_gaits_built_in_memory_apart():
     assert cached_reference(EnvConfig.from_kwargs(gait=replace(gait), mode="hzd"), design="lqr") is first
     other = cached_reference(EnvConfig.from_kwargs(gait=moved, mode="hzd"), design="lqr")
     assert other is not first and other.gait is moved
+    filed = load_gait()
+    moved_filed = replace(filed, phases={**filed.phases, Stance.LEFT: replace(left, alpha=left.alpha + 1e-9)})
+    on_file = cached_reference(EnvConfig.from_kwargs(gait=filed, mode="hzd"), design="lqr")
+    assert cached_reference(EnvConfig.from_kwargs(gait=moved_filed, mode="hzd"), design="lqr") is not on_file

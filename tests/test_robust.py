@@ -243,9 +243,9 @@ def test_study_stages_checkpoint_each_stage_and_resume(tmp_path):
     from asym_biped_env.gait import pipeline
 
     stages = [({"stage": "test-study", "bound": 1}, robust.RobustLimits(scale=0.3), 1)]
-    problem, vector, log, _ = pipeline.run_study_stages(tmp_path, stages, "actuated", 0.01)
+    _, vector, log, _ = pipeline.run_study_stages(tmp_path, stages, "actuated", 0.01)
     assert [entry["stage"] for entry in log] == ["test-study"] and log[0]["bound"] == 1
     assert (tmp_path / "checkpoint.json").exists() and (tmp_path / "stage_1.json").exists()
-    again, resumed, log2, _ = pipeline.run_study_stages(tmp_path, stages, "actuated", 0.01)
+    _, resumed, log2, _ = pipeline.run_study_stages(tmp_path, stages, "actuated", 0.01)
     assert log2 == log
     np.testing.assert_allclose(resumed, vector, rtol=0, atol=1e-12)

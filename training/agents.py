@@ -60,10 +60,10 @@ def cached_reference(config: EnvConfig, design: str = REFERENCE_DESIGN) -> Event
     gait = config.loaded_gait
     source = pathlib.Path(gait.source) if gait.source else None
     stamp = os.stat(source).st_mtime_ns if source is not None and source.exists() else None
-    # a gait file by its path and time stamp; a gait built in memory (no file) by its own content
-    content = None if source is not None else _gait_fingerprint(gait)
-    key = (str(source), stamp, content, repr(gait.selection), repr(config.step_options()), config.beta_scale,
-           config.observation_scale, design)
+    # a gait file by its path and time stamp, and any gait by its own content (one built or
+    # changed in memory may carry another's source)
+    key = (str(source), stamp, _gait_fingerprint(gait), repr(gait.selection), repr(config.step_options()),
+           config.beta_scale, config.observation_scale, design)
     if key not in _REFERENCES:
         _REFERENCES[key] = reference_policy(gait, config, design)
     return _REFERENCES[key]
