@@ -215,12 +215,12 @@ def reach(mismatch: str, beam: int, branch: int, steps: int, seed: int = 0) -> d
 
 
 def param_noise_reach(param_noise: float, seeds: Iterable[int], beam: int, branch: int, steps: int,
-                      first_branch: int | None = None, gait: str | None = None) -> list[dict]:
+                      first_branch: int | None = None, gait_name: str | None = None) -> list[dict]:
     """Each seeded param_noise episode of the evaluation (its robot, its start in the paper's
     box): the steps the reference walks (of PAPER_WALK_STEPS) and the beam search's from the same
-    start, with the robot's leg-length difference moved; on the env's default gait or ``gait``
+    start, with the robot's leg-length difference moved; on the env's default gait or ``gait_name``
     (a gait file or name)."""
-    env = gym.make("AsymBiped-v0", observe_impact=True, param_noise=param_noise, gait=gait)
+    env = gym.make("AsymBiped-v0", observe_impact=True, param_noise=param_noise, gait=gait_name)
     policy = EventBasedController.from_env(env, design="identified")
     config = env.unwrapped.config  # type: ignore[attr-defined]
     gait, options = config.loaded_gait, config.step_options()
