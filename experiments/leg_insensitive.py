@@ -59,8 +59,9 @@ def margins_line(problem: GaitDesignProblem, vector: np.ndarray, limits: RobustL
     return f"corners {corners.min():.3f}, leg sensitivity {np.abs(leg_sensitivity(gait)).max():.2f} boxes per 1 %"
 
 
-REFERENCE_VARIANTS: dict[str, dict[str, Any]] = {"lqr": {"design": "lqr"}, "identified": {"design": "identified"},
-                      "identified, beta weight 0.1": {"design": "identified", "lqr_beta_weight": 0.1}}
+REFERENCE_VARIANTS: dict[str, dict[str, Any]] = {
+    "lqr": {"design": "lqr"}, "identified": {"design": "identified"},
+    "identified, beta weight 0.1": {"design": "identified", "lqr_beta_weight": 0.1}}
 
 
 def evaluate(path: str, episodes: int) -> None:
