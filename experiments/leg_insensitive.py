@@ -10,7 +10,7 @@ optimiser nothing to follow; this sensitivity is smooth.
 
 Each stage continues the default gait's robust design (``gait.robust.maximise_robust_margin``,
 SLSQP on the smallest of the 1x corner walks' margins) with the margins
-``max_leg_sensitivity - |leg_sensitivity|`` (boxes) in the same epigraph, for a lower bound each
+``max_leg_sensitivity - |leg_sensitivity|`` (boxes) in the same epigraph, a smaller bound each
 stage (``STAGES``: bound, SLSQP iterations), keeping periodicity and the default nominal margins.
 The walks and the sensitivity use the gait's torso-roll outputs, as the env does. A checkpoint
 after each stage (``checkpoint.json``, ``stage_k.json`` in ``--out``) lets a run resume; then the
