@@ -39,9 +39,8 @@ from asym_biped_env.gait.robust import (
     maximise_robust_margin,
     walked_gait,
 )
-from asym_biped_env.gait.selection import CANDIDATE_SELECTIONS
 
-SELECTION = CANDIDATE_SELECTIONS["torso roll (q5 -> q_Tor_F)"]  # the default gait's heuristic outputs
+SELECTION = pipeline.STUDY_SELECTION  # the default gait's heuristic outputs
 SCALES = (0.1, 0.125, 0.15, 0.175, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0)  # x the paper's box
 ITERATIONS, TRUST, MIN_SCALE_STEP = 30, 0.03, 0.01
 

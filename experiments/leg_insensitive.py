@@ -44,17 +44,13 @@ from asym_biped_env.gait.robust import (
     leg_sensitivity,
     walked_gait,
 )
-from asym_biped_env.gait.selection import CANDIDATE_SELECTIONS
 
-SELECTION_NAME = "torso roll (q5 -> q_Tor_F)"  # the default gait's heuristic outputs
-SELECTION = CANDIDATE_SELECTIONS[SELECTION_NAME]
 STAGES = ((8.0, 30), (6.0, 30), (4.0, 30), (3.0, 30), (2.0, 30))
-TRUST = 0.03
 
 
 def margins_line(problem: GaitDesignProblem, vector: np.ndarray, limits: RobustLimits) -> str:
-    """The smallest corner margin and the largest leg sensitivity of ``vector`` (walked with SELECTION)."""
-    gait = walked_gait(problem, vector, SELECTION)
+    """The smallest corner margin and the largest leg sensitivity of ``vector`` (walked with the study's outputs)."""
+    gait = walked_gait(problem, vector, pipeline.STUDY_SELECTION)
     corners = corner_margins(gait, closed_loop_gains(gait, limits.beta_weight), limits)
     return f"corners {corners.min():.3f}, leg sensitivity {np.abs(leg_sensitivity(gait)).max():.2f} boxes per 1 %"
 
@@ -110,12 +106,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                RobustLimits(scale=1.0, max_leg_sensitivity=bound), iterations)
               for bound, iterations in STAGES[:args.stages]]
     out = pathlib.Path(args.out)
-    problem, vector, log, runtime = pipeline.run_study_stages(out, stages, SELECTION, TRUST, keep_best=True,
+    problem, vector, log, runtime = pipeline.run_study_stages(out, stages, keep_best=True,
                                                               describe=margins_line)
     record = {"pipeline": "experiments/leg_insensitive.py: the default gait, its first step's leg sensitivity bounded",
               "leg_insensitive_stages": [list(st) for st in STAGES[:args.stages]]}
-    data = pipeline.close_study_gait(out / "leg_insensitive.json", problem, vector, log, runtime, record,
-                                     SELECTION_NAME)
+    data = pipeline.close_study_gait(out / "leg_insensitive.json", problem, vector, log, runtime, record)
     print(f"wrote {out / 'leg_insensitive.json'}: success 1x {data['design']['closed_loop_success_1x']}")
     return 0
 

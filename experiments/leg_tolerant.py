@@ -36,21 +36,17 @@ from asym_biped_env.gait.robust import (
     model_error_sensitivity,
     walked_gait,
 )
-from asym_biped_env.gait.selection import CANDIDATE_SELECTIONS
 
-SELECTION_NAME = "torso roll (q5 -> q_Tor_F)"  # the default gait's heuristic outputs
-SELECTION = CANDIDATE_SELECTIONS[SELECTION_NAME]
 STAGES = ((0.005, 0.0, 30), (0.0075, 0.0, 30), (0.01, 0.0, 30), (0.01, 0.3, 30), (0.01, 0.6, 30), (0.01, 1.0, 30))
 # --one-step: each robot's walk is one step from its own fixed point (linearised), so that up to
 # 2 % a walk ends with finite (if negative) margins instead of failing outright; each stage keeps
 # its best iterate (maximise_robust_margin's keep_best).
 ONE_STEP_STAGES = ((0.01, 0.0, 30), (0.0125, 0.0, 30), (0.015, 0.0, 30), (0.0175, 0.0, 30), (0.02, 0.0, 30))
-TRUST = 0.03
 
 
 def margins_line(problem: GaitDesignProblem, vector: np.ndarray, limits: RobustLimits) -> str:
-    """The smallest corner and model-error margins of ``vector`` (walked with SELECTION)."""
-    gait = walked_gait(problem, vector, SELECTION)
+    """The smallest corner and model-error margins of ``vector`` (walked with the study's outputs)."""
+    gait = walked_gait(problem, vector, pipeline.STUDY_SELECTION)
     gains = closed_loop_gains(gait, limits.beta_weight)
     corners = corner_margins(gait, gains, limits)
     errors = model_error_margins(gait, gains, model_error_sensitivity(gait), limits)
@@ -70,12 +66,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                RobustLimits(scale=1.0, model_error=error, model_error_scale=box, model_error_steps=steps), iterations)
               for error, box, iterations in chosen]
     out = pathlib.Path(args.out)
-    problem, vector, log, runtime = pipeline.run_study_stages(out, stages, SELECTION, TRUST, keep_best=args.one_step,
+    problem, vector, log, runtime = pipeline.run_study_stages(out, stages, keep_best=args.one_step,
                                                               describe=margins_line)
     record = {"pipeline": "experiments/leg_tolerant.py: the default gait with leg-length model-error walks",
               "leg_tolerant_stages": [list(st) for st in chosen],
               "model_error_steps": steps or RobustLimits().steps}
-    data = pipeline.close_study_gait(out / "leg_tolerant.json", problem, vector, log, runtime, record, SELECTION_NAME)
+    data = pipeline.close_study_gait(out / "leg_tolerant.json", problem, vector, log, runtime, record)
     print(f"wrote {out / 'leg_tolerant.json'}: success 1x {data['design']['closed_loop_success_1x']}")
     return 0
 

@@ -237,15 +237,22 @@ def test_leg_sensitivity_margins_join_the_walk_margins(gait, gains, free_x1_prob
     assert f.walk_margins(None, (gains, None)).size == margins.size
 
 
+def test_the_studies_walk_with_the_default_gaits_heuristic_outputs():
+    """pipeline.STUDY_SELECTION is the shipped default gait's own heuristic selection."""
+    from asym_biped_env.gait import pipeline
+
+    assert load_gait("default").selection == pipeline.STUDY_SELECTION
+
+
 def test_study_stages_checkpoint_each_stage_and_resume(tmp_path):
     """pipeline.run_study_stages: one stage of one SLSQP iteration writes its checkpoint and log
     entry; run again with the same stages it resumes there and runs none."""
     from asym_biped_env.gait import pipeline
 
     stages = [({"stage": "test-study", "bound": 1}, robust.RobustLimits(scale=0.3), 1)]
-    _, vector, log, _ = pipeline.run_study_stages(tmp_path, stages, "actuated", 0.01)
+    _, vector, log, _ = pipeline.run_study_stages(tmp_path, stages)
     assert [entry["stage"] for entry in log] == ["test-study"] and log[0]["bound"] == 1
     assert (tmp_path / "checkpoint.json").exists() and (tmp_path / "stage_1.json").exists()
-    _, resumed, log2, _ = pipeline.run_study_stages(tmp_path, stages, "actuated", 0.01)
+    _, resumed, log2, _ = pipeline.run_study_stages(tmp_path, stages)
     assert log2 == log
     np.testing.assert_allclose(resumed, vector, rtol=0, atol=1e-12)

@@ -55,15 +55,11 @@ _REFERENCES: dict = {}
 
 def cached_reference(config: EnvConfig, design: str = REFERENCE_DESIGN) -> EventBasedController:
     """The reference controller of a (nominal, hzd) env config, designed once per process."""
-    import os
-
     gait = config.loaded_gait
-    source = pathlib.Path(gait.source) if gait.source else None
-    stamp = os.stat(source).st_mtime_ns if source is not None and source.exists() else None
-    # a gait file by its path and time stamp, and any gait by its own content (one built or
-    # changed in memory may carry another's source)
-    key = (str(source), stamp, _gait_fingerprint(gait), repr(gait.selection), repr(config.step_options()),
-           config.beta_scale, config.observation_scale, design)
+    # a gait by its own content: a file rewritten since, or a gait built or changed in memory
+    # (which may carry another's source), is another gait
+    key = (_gait_fingerprint(gait), repr(gait.selection), repr(config.step_options()), config.beta_scale,
+           config.observation_scale, design)
     if key not in _REFERENCES:
         _REFERENCES[key] = reference_policy(gait, config, design)
     return _REFERENCES[key]
@@ -71,13 +67,14 @@ def cached_reference(config: EnvConfig, design: str = REFERENCE_DESIGN) -> Event
 
 def _gait_fingerprint(gait: Gait) -> bytes:
     """The orbit and constraints of a gait as bytes: its pre-impact states and each phase's Bezier
-    coefficients, theta range, output gains N and roll profile q2*(theta)."""
+    coefficients, theta range, output gains N and roll profile q2*(theta), and its robot."""
     parts = [np.asarray(gait.q_minus[s]).tobytes() + np.asarray(gait.dq_minus[s]).tobytes()
              for s in sorted(gait.q_minus)]
     for stance in sorted(gait.phases):
         ph = gait.phases[stance]
         parts.append(np.asarray(ph.alpha).tobytes() + np.asarray([ph.theta_ini, ph.theta_f]).tobytes()
-                     + np.asarray(ph.outputs.N).tobytes() + (b"" if ph.roll is None else ph.roll.q2.tobytes()))
+                     + np.asarray(ph.outputs.N).tobytes()
+                     + (b"" if ph.roll is None else ph.roll.theta.tobytes() + ph.roll.q2.tobytes()))
     return b"".join(parts) + repr(gait.params).encode()
 
 

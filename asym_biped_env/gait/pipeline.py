@@ -44,6 +44,7 @@ from asym_biped_env.constraints.outputs import resolve_selection
 from asym_biped_env.gait.design import DesignLimits, GaitDesignProblem, design_gait, gait_from_vector, project_to_ground
 from asym_biped_env.gait.io import gait_to_dict
 from asym_biped_env.gait.orbit import orbit_roll_profiles
+from asym_biped_env.gait.selection import CANDIDATE_SELECTIONS
 from asym_biped_env.hybrid.step import StepOptions
 from asym_biped_env.model.biped import BipedModel, Stance
 from asym_biped_env.params import BipedParams
@@ -51,7 +52,6 @@ from asym_biped_env.published import ALPHA_LEFT_MIDDLE, PRE_IMPACT
 
 if TYPE_CHECKING:
     from asym_biped_env.constraints.gait import Gait
-    from asym_biped_env.constraints.outputs import OutputSelection
     from asym_biped_env.gait.robust import RobustLimits
 
 __all__ = ["PUBLISHED_X1_MINUS", "PUBLISHED_GUESS", "SEED", "MARGINS_SEED", "TIGHT", "FAST", "ROBUST_STAGES",
@@ -288,20 +288,25 @@ def continue_default_gait(checkpoint: pathlib.Path) -> tuple[GaitDesignProblem, 
     return problem, _start_vector(problem, start), log, runtime
 
 
+# The shipped default gait's heuristic outputs (a name of gait.selection.CANDIDATE_SELECTIONS):
+# a study that continues the default gait's design walks with them, as the env does.
+DEFAULT_GAIT_HEURISTIC = "torso roll (q5 -> q_Tor_F)"
+STUDY_SELECTION = CANDIDATE_SELECTIONS[DEFAULT_GAIT_HEURISTIC]
+
 # A stage of a study that continues the default gait's robust design: what its log records of
 # it (a dict with the key "stage", the study's name), its limits and its SLSQP iterations.
 StudyStage = tuple[dict, "RobustLimits", int]
 
 
-def run_study_stages(out: pathlib.Path, stages: Sequence[StudyStage], selection: OutputSelection, trust: float,
-                     keep_best: bool = False,
+def run_study_stages(out: pathlib.Path, stages: Sequence[StudyStage], keep_best: bool = False,
                      describe: Callable[[GaitDesignProblem, NDArray, RobustLimits], str] | None = None,
                      ) -> tuple[GaitDesignProblem, NDArray, list, float]:
     """Continue the default gait's design (or ``out/checkpoint.json``) with the stages the
-    checkpoint has not run yet: each ``gait.robust.maximise_robust_margin`` with its limits, the
-    walks with ``selection``; a checkpoint (``checkpoint.json`` and ``stage_k.json`` in ``out``)
-    after each. ``describe(problem, vector, limits)`` is printed before and after each stage.
-    Returns the problem, the vector, the log and the runtime."""
+    checkpoint has not run yet: each ``gait.robust.maximise_robust_margin`` with its limits
+    (trust :data:`ROBUST_TRUST`), the walks with :data:`STUDY_SELECTION`; a checkpoint
+    (``checkpoint.json`` and ``stage_k.json`` in ``out``) after each. ``describe(problem,
+    vector, limits)`` is printed before and after each stage. Returns the problem, the vector,
+    the log and the runtime."""
     from asym_biped_env.gait.robust import maximise_robust_margin
 
     out.mkdir(parents=True, exist_ok=True)
@@ -313,8 +318,8 @@ def run_study_stages(out: pathlib.Path, stages: Sequence[StudyStage], selection:
         t0 = time.perf_counter()
         if describe is not None:
             print(f"stage {entry}: from {describe(problem, vector, limits)}", flush=True)
-        vector, trace = maximise_robust_margin(problem, vector, limits, iterations, trust, verbose=True,
-                                               selection=selection, keep_best=keep_best)
+        vector, trace = maximise_robust_margin(problem, vector, limits, iterations, ROBUST_TRUST, verbose=True,
+                                               selection=STUDY_SELECTION, keep_best=keep_best)
         if describe is not None:
             print(f"  to {describe(problem, vector, limits)}", flush=True)
         runtime += time.perf_counter() - t0
@@ -326,9 +331,10 @@ def run_study_stages(out: pathlib.Path, stages: Sequence[StudyStage], selection:
 
 
 def close_study_gait(path: pathlib.Path, problem: GaitDesignProblem, vector: NDArray, log: list, runtime: float,
-                     record: dict, heuristic: str) -> dict:
+                     record: dict) -> dict:
     """Close a study's orbit under the tight integrator and write its gait file to ``path``, with
-    ``record`` (and the stages of ``log``) as its design record; returns the file's content."""
+    ``record`` (and the stages of ``log``) as its design record and the default gait's heuristic
+    outputs; returns the file's content."""
     from asym_biped_env.gait.io import save_gait
 
     t0 = time.perf_counter()
@@ -336,7 +342,7 @@ def close_study_gait(path: pathlib.Path, problem: GaitDesignProblem, vector: NDA
     tight = GaitDesignProblem(problem.params, vector[-16:], free_x1=True, limits=DEFAULT_LIMITS,
                               options=replace(problem.options, dt=TIGHT.dt))
     data = _finish(tight, vector, {**record, "stages": log + closing}, runtime + time.perf_counter() - t0,
-                   heuristic=heuristic)
+                   heuristic=DEFAULT_GAIT_HEURISTIC)
     save_gait(path, data)
     return data
 
