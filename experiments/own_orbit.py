@@ -194,31 +194,34 @@ def walk(robot: str, episodes: int, max_steps: int = 50) -> dict[str, Any]:
     walked = walk_episodes(env, lambda stance, z_prev, _: ref.action(stance, z_prev), episodes, max_steps)
     return {"robot": robot, "orbit": {k: np.asarray(v).tolist() if isinstance(v, np.ndarray) else v
                                       for k, v in orbit.items()},
-            "max_abs_beta_star": float(max(np.max(np.abs(orbit["beta1"])), np.max(np.abs(orbit["beta2"])))),
-            "orbit_offset_boxes": float(np.max(np.abs(orbit["z2"] - nominal.z_star(Stance.RIGHT)) / Z_UNIT)),
-            "rho_open": ref.rho_open, "rho_closed": ref.rho_closed,
+            **orbit_figures(orbit, nominal), "rho_open": ref.rho_open, "rho_closed": ref.rho_closed,
             "nominal_gains_rho": nominal_gains_rho(nominal, gait), "episodes": episodes, **walked}
 
 
-def walk_param_noise(param_noise: float, seed: int, gait: str | None = None, max_steps: int = 50) -> dict[str, Any]:
-    """The param_noise episode ``seed``: its robot's own orbit, and the episode walked with the
-    reference around that orbit (from the episode's own start)."""
+def orbit_figures(orbit: dict[str, Any], nominal: Gait) -> dict[str, float]:
+    """The largest |beta*| of a found orbit (rad) and how far its z_2* is from the gait's (boxes)."""
+    return {"max_abs_beta_star": float(max(np.max(np.abs(orbit["beta1"])), np.max(np.abs(orbit["beta2"])))),
+            "orbit_offset_boxes": float(np.max(np.abs(orbit["z2"] - nominal.z_star(Stance.RIGHT)) / Z_UNIT))}
+
+
+def walk_param_noise(env: gym.Env, seed: int, max_steps: int = 50) -> dict[str, Any]:
+    """The episode ``seed`` of a param_noise env: its robot's own orbit, and the episode walked
+    with the reference around that orbit (from the episode's own start)."""
     from training.robots import leg_difference_moved
 
-    env = gym.make("AsymBiped-v0", param_noise=param_noise, gait=gait)
     env.reset(seed=seed)
-    nominal = env.unwrapped.config.loaded_gait  # type: ignore[attr-defined]
+    config = env.unwrapped.config  # type: ignore[attr-defined]
+    nominal = config.loaded_gait
     plant = env.unwrapped._walkers.models[0].params  # type: ignore[attr-defined]  # the episode's robot
     row: dict[str, Any] = {"seed": seed, "leg_difference_moved": leg_difference_moved(plant, nominal.params)}
     orbit = own_orbit(nominal, plant)
     row["orbit_found"] = bool(orbit["converged"])
     if not orbit["converged"]:
         return {**row, "reason": orbit["reason"], "walked": False}
-    ref = OwnOrbitReference(replace(nominal, params=plant), nominal, orbit, EnvConfig().beta_scale)
+    ref = OwnOrbitReference(replace(nominal, params=plant), nominal, orbit, config.beta_scale)
     walked = walk_episodes(env, lambda stance, z_prev, _: ref.action(stance, z_prev), 1, max_steps, first_seed=seed)
-    return {**row, "max_abs_beta_star": float(max(np.max(np.abs(orbit["beta1"])), np.max(np.abs(orbit["beta2"])))),
-            "orbit_offset_boxes": float(np.max(np.abs(orbit["z2"] - nominal.z_star(Stance.RIGHT)) / Z_UNIT)),
-            "walked": walked["success_rate"] == 1.0, "failures": walked["failures"]}
+    return {**row, **orbit_figures(orbit, nominal), "walked": walked["success_rate"] == 1.0,
+            "failures": walked["failures"]}
 
 
 BINS = ((0.0, 0.5), (0.5, 1.0), (1.0, 2.0), (2.0, np.inf))  # % of a segment: the leg-length difference moved
@@ -246,9 +249,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--json", help="write the results to this JSON file")
     args = parser.parse_args(argv)
     if args.param_noise is not None:
+        env = gym.make("AsymBiped-v0", param_noise=args.param_noise, gait=args.gait)
         rows = []
         for seed in range(args.episodes):
-            rows.append(walk_param_noise(args.param_noise, seed, args.gait))
+            rows.append(walk_param_noise(env, seed))
             print(json.dumps(rows[-1]), flush=True)
         print("\n".join(param_noise_table(rows)))
         if args.json:

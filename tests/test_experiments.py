@@ -237,8 +237,10 @@ def test_own_orbit_finds_the_nominal_fixed_point_on_the_gaits_robot_and_a_fixed_
 def test_own_orbit_walks_a_param_noise_episode_around_its_robots_orbit():
     """--param-noise: episode 2's robot (its leg-length difference moved 0.27 %) has an own orbit
     near the gait's, and the reference around it walks that episode; the table counts it."""
+    import gymnasium as gym
+
     study = _experiment("own_orbit")
-    row = study.walk_param_noise(0.01, 2)
+    row = study.walk_param_noise(gym.make("AsymBiped-v0", param_noise=0.01), 2)
     assert row["orbit_found"] and row["walked"] and row["orbit_offset_boxes"] < 1.0
     assert 0.1 < abs(row["leg_difference_moved"]) < 0.5
     table = study.param_noise_table([row, {**row, "leg_difference_moved": 1.5, "walked": False}])
