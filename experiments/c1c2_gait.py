@@ -12,8 +12,12 @@ output.
 
 A checkpoint after every round (``checkpoint.json`` in ``--out``) lets a run resume. It writes
 ``paper_gait.json`` when the dense check passes, else ``candidate.json`` with the evidence.
+``--start GAIT.json`` continues a gait file this study wrote (its rounds count toward
+``--rounds``) instead of an orbit; ``--min-sigma`` is the C1/C2 sigma_min the rounds and the
+dense check keep (default 0.05).
 
-    python experiments/c1c2_gait.py [--orbit runC1C2] [--out runs/c1c2-gait] [--check-step 0.0005] [--rounds 4]
+    python experiments/c1c2_gait.py [--orbit runC1C2 | --start GAIT.json] [--out runs/c1c2-gait]
+        [--check-step 0.0005] [--rounds 4] [--min-sigma 0.05]
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ import argparse
 import json
 import pathlib
 from collections.abc import Sequence
+from dataclasses import replace
 
 import numpy as np
 
@@ -48,6 +53,9 @@ def orbit_checkpoint(name: str) -> dict:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--orbit", default="runC1C2", help="runC1C2 or runC1C2b")
+    parser.add_argument("--start", default=None, help="a gait file this study wrote, instead of --orbit")
+    parser.add_argument("--min-sigma", type=float, default=pipeline.PAPER_OUTPUTS_LIMITS.min_decoupling_sigma,
+                        help="C1/C2's smallest sigma_min along both steps (default %(default)s)")
     parser.add_argument("--out", default="runs/c1c2-gait")
     parser.add_argument("--check-step", type=float, default=5e-4, help="s between the constrained points")
     parser.add_argument("--rounds", type=int, default=len(pipeline.PAPER_OUTPUTS_ROUNDS),
@@ -56,7 +64,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     checkpoint = out / "checkpoint.json"
-    start = json.loads(checkpoint.read_text()) if checkpoint.exists() else orbit_checkpoint(args.orbit)
+    if checkpoint.exists():
+        start = json.loads(checkpoint.read_text())
+    else:
+        start = json.loads(pathlib.Path(args.start).read_text()) if args.start else orbit_checkpoint(args.orbit)
+    if args.min_sigma <= 0:
+        parser.error(f"--min-sigma must be positive, found {args.min_sigma}")
+    limits = replace(pipeline.PAPER_OUTPUTS_LIMITS, min_decoupling_sigma=args.min_sigma)
 
     def keep(data: dict) -> None:
         checkpoint.write_text(json.dumps(data))
@@ -65,7 +79,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     try:
         data = pipeline.design_paper_outputs_gait(start=start, checkpoint=keep, check_step=args.check_step,
-                                                  rounds=(pipeline.PAPER_OUTPUTS_ROUNDS[0],) * args.rounds)
+                                                  rounds=(pipeline.PAPER_OUTPUTS_ROUNDS[0],) * args.rounds,
+                                                  limits=limits)
     except pipeline.NoGaitFound as exc:
         (out / "candidate.json").write_text(json.dumps(exc.data))
         print(f"no gait: {exc}")

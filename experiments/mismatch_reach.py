@@ -25,8 +25,13 @@ and the search starts where it started. Half of each state's betas are then draw
 periodic LQR's beta toward the robot's own fixed point (linearised, knowing the robot), and half
 of the beam is kept nearest that orbit, half by margin.
 
+``--floor-steps K`` asks the other side where the search does not walk: the smallest violation
+of the env's limits that a cross-entropy search finds over beta sequences of 1..K steps
+(:func:`deepest_floor`). A floor above 0 at some K: no K-step sequence it could find holds.
+
     python experiments/mismatch_reach.py [--beam 64] [--branch 64] [--steps 12] [--first-step N] [--json OUT]
-    python experiments/mismatch_reach.py --param-noise 0.01 --episodes 100 [--beam 32] [--gait GAIT] [--json OUT]
+    python experiments/mismatch_reach.py --param-noise 0.01 --episodes 100 [--beam 32] [--gait GAIT]
+        [--floor-steps K] [--json OUT]
 """
 
 from __future__ import annotations
@@ -203,6 +208,108 @@ def first_step_friction_floor(plant: BipedModel, gait: Gait, q_plus: np.ndarray,
             "beta": np.clip(best.x, -beta_scale, beta_scale).tolist()}
 
 
+def sequence_violation(plant: BipedModel, gait: Gait, options: StepOptions, q_plus: np.ndarray,
+                       dq_plus: np.ndarray, betas: np.ndarray) -> np.ndarray:
+    """The worst violation of the env's step limits over each beta sequence of ``betas`` (n, K, 6)
+    walked from (q_plus, dq_plus) (1, 8), in units of the limits: the friction ratio over mu
+    (during the step and of the impact's impulse), the normal force under
+    ``options.min_normal_force`` per 100 N, the swing foot below the scuff tolerance per cm, the
+    trailing foot's lift-off speed under 0 per 0.1 m/s; 10 for a step that fails even with those
+    limits off (gait.robust.RELAXED: theta reversal, a missed impact, a non-positive impulse). A
+    step the env accepts has a violation <= 0, so a floor above 0 over every sequence means no K
+    steps hold."""
+    n, k_steps = betas.shape[:2]
+    worst = np.full(n, -np.inf)
+    alive = np.arange(n)
+    q, dq, stance = np.repeat(q_plus, n, axis=0), np.repeat(dq_plus, n, axis=0), Stance.LEFT
+    for k in range(k_steps):
+        r = simulate_steps(plant, gait.phase(stance), q, dq, betas[alive, k], "hzd", RELAXED)
+        whole = np.array([f is None for f in r.failure])
+        assert r.impact is not None or not whole.any()
+        impulse = r.impact.impulse if r.impact is not None else np.ones((len(whole), 4))
+        lift = r.impact.trailing_foot_velocity[:, 2] if r.impact is not None else np.ones(len(whole))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cone = np.hypot(impulse[:, 0], impulse[:, 1]) / impulse[:, 2]
+        v = np.max([r.max_friction_ratio - options.friction_coefficient,
+                    (options.min_normal_force - r.min_normal_force) / 100.0,
+                    -(r.min_clearance + options.scuff_tolerance) / 0.01,
+                    cone - options.friction_coefficient, -lift / 0.1], axis=0)
+        v = np.where(whole & np.isfinite(v), v, 10.0 + k_steps - k)  # failing sooner counts worse
+        worst[alive] = np.maximum(worst[alive], v)
+        if not whole.any():
+            break
+        assert r.impact is not None  # some step of the batch reached its impact
+        q, dq, alive, stance = r.impact.q_plus[whole], r.impact.dq_plus[whole], alive[whole], stance.other
+    worst[worst == -np.inf] = 10.0  # (every sequence ended before its last step)
+    return worst
+
+
+FLOOR_MARGIN = 0.03  # the violation at which violation_floor stops: 0.03 of mu, 3 N, 0.3 mm
+
+
+def violation_floor(plant: BipedModel, gait: Gait, options: StepOptions, q_plus: np.ndarray, dq_plus: np.ndarray,
+                    k_steps: int, beta_scale: float, seed: int = 0, start: np.ndarray | None = None,
+                    population: int = 192, generations: int | None = None, restarts: int = 2) -> dict:
+    """The smallest :func:`sequence_violation` of any K-step beta sequence in the action box that
+    a cross-entropy search finds (``restarts`` runs of ``generations`` (default 40 + 20 K) x
+    ``population``; the first from ``start`` (K, 6) when given, else from 0), and whether its
+    best sequence walks K steps under the env's own limits. It stops at the first sequence with
+    a violation below -FLOOR_MARGIN (a margin, so that the next K starts inside the limits). A
+    floor above 0 is evidence, not proof, that no sequence of K steps holds."""
+    generations = generations or 40 + 20 * k_steps
+    rng = np.random.default_rng(seed)
+    best_v, best = np.inf, np.zeros((k_steps, 6))
+    for restart in range(restarts):
+        mean = start.copy() if (start is not None and restart == 0) else np.zeros((k_steps, 6))
+        spread = np.full((k_steps, 6), 0.5 * beta_scale)
+        for _ in range(generations):
+            betas = np.clip(mean + spread * rng.standard_normal((population, k_steps, 6)), -beta_scale, beta_scale)
+            betas[0] = np.clip(mean, -beta_scale, beta_scale)
+            v = sequence_violation(plant, gait, options, q_plus, dq_plus, betas)
+            order = np.argsort(v)
+            if v[order[0]] < best_v:
+                best_v, best = float(v[order[0]]), betas[order[0]].copy()
+            if best_v < -FLOOR_MARGIN:
+                break
+            elite = betas[order[:population // 10]]
+            mean = 0.3 * mean + 0.7 * elite.mean(axis=0)
+            spread = np.maximum(0.3 * spread + 0.7 * elite.std(axis=0), 1e-3 * beta_scale)
+        if best_v < -FLOOR_MARGIN:
+            break
+    return {"steps": k_steps, "floor": best_v, "betas": best.tolist(),
+            "walked_with_env_limits": _steps_walked(plant, gait, options, q_plus, dq_plus, best)}
+
+
+def _steps_walked(plant: BipedModel, gait: Gait, options: StepOptions, q_plus: np.ndarray, dq_plus: np.ndarray,
+                  betas: np.ndarray) -> int:
+    """Steps the beta sequence (K, 6) walks from (q_plus, dq_plus) under ``options``."""
+    stance = Stance.LEFT
+    for k, beta in enumerate(betas):
+        r = simulate_steps(plant, gait.phase(stance), q_plus, dq_plus, beta[None], "hzd", options)
+        if r.failure[0] is not None or r.impact is None:
+            return k
+        q_plus, dq_plus, stance = r.impact.q_plus, r.impact.dq_plus, stance.other
+    return len(betas)
+
+
+def deepest_floor(plant: BipedModel, gait: Gait, options: StepOptions, q_plus: np.ndarray, dq_plus: np.ndarray,
+                  max_steps: int, beta_scale: float, seed: int = 0) -> dict:
+    """:func:`violation_floor` for K = 1, 2, ... ``max_steps``, each from the last K's sequence
+    (one more step of beta = 0), until no K-step sequence is found: the K where it ends and the
+    floor there, and the last K whose sequence walked under the env's limits."""
+    start, rows = None, []
+    for k in range(1, max_steps + 1):
+        row = violation_floor(plant, gait, options, q_plus, dq_plus, k, beta_scale, seed,
+                              None if start is None else np.vstack([start, np.zeros((1, 6))]))
+        rows.append({key: row[key] for key in ("steps", "floor", "walked_with_env_limits")})
+        if row["floor"] > 0:
+            break
+        start = np.array(row["betas"])
+    found = [r["steps"] for r in rows if r["walked_with_env_limits"] == r["steps"]]
+    return {"floors": rows, "no_sequence_at": rows[-1]["steps"] if rows[-1]["floor"] > 0 else None,
+            "walked_steps": max(found, default=0)}
+
+
 def reach(mismatch: str, beam: int, branch: int, steps: int, seed: int = 0) -> dict:
     """:func:`beam_search` on ``mismatch`` from its nominal start."""
     config = EnvConfig.from_kwargs()
@@ -215,11 +322,13 @@ def reach(mismatch: str, beam: int, branch: int, steps: int, seed: int = 0) -> d
 
 
 def param_noise_reach(param_noise: float, seeds: Iterable[int], beam: int, branch: int, steps: int,
-                      first_branch: int | None = None, gait_name: str | None = None) -> list[dict]:
+                      first_branch: int | None = None, gait_name: str | None = None,
+                      floor_steps: int = 0) -> list[dict]:
     """Each seeded param_noise episode of the evaluation (its robot, its start in the paper's
     box): the steps the reference walks (of PAPER_WALK_STEPS) and the beam search's from the same
     start, with the robot's leg-length difference moved; on the env's default gait or ``gait_name``
-    (a gait file or name)."""
+    (a gait file or name). ``floor_steps``: where the search does not walk ``steps``, also the
+    :func:`deepest_floor` up to that many steps."""
     env = gym.make("AsymBiped-v0", observe_impact=True, param_noise=param_noise, gait=gait_name)
     policy = EventBasedController.from_env(env, design="identified")
     config = env.unwrapped.config  # type: ignore[attr-defined]
@@ -241,6 +350,10 @@ def param_noise_reach(param_noise: float, seeds: Iterable[int], beam: int, branc
         if found["steps_reached"] == 0:
             found["first_step_friction_floor"] = first_step_friction_floor(plant, gait, q_plus, dq_plus,
                                                                            config.beta_scale, seed)
+        if floor_steps > 0 and found["steps_reached"] < steps:
+            found["violation_floor"] = deepest_floor(plant, gait, options, q_plus, dq_plus, floor_steps,
+                                                     config.beta_scale, seed)
+            print(f"seed {seed}: search {found['steps_reached']} steps; {found['violation_floor']}", flush=True)
         rows.append({"seed": seed, "leg_difference_moved": leg_difference_moved(plant.params, gait.params),
                      "reference_walked": walked, **found})
     return rows
@@ -282,14 +395,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--first-branch", type=int, default=None,
                         help="betas tried from the start (default --branch)")
     parser.add_argument("--gait", default=None, help="--param-noise: this gait file or name instead of the default")
+    parser.add_argument("--floor-steps", type=int, default=0, metavar="K",
+                        help="--param-noise: where the search does not walk --steps, the smallest violation of the "
+                             "env's limits of any beta sequence of 1..K steps (a cross-entropy search; default 0: "
+                             "not done)")
     parser.add_argument("--json", help="write the results to this JSON file")
     args = parser.parse_args(argv)
+    if args.beam < 1 or args.branch < (2 if args.param_noise is not None else 1) or args.floor_steps < 0:
+        parser.error(f"--beam must be >= 1, --branch >= 1 (>= 2 with --param-noise: half of them are guided) and "
+                     f"--floor-steps >= 0; found {args.beam}, {args.branch}, {args.floor_steps}")
     print(f"beam {args.beam} x branch {args.branch}, {args.steps} steps, betas in the action box\n")
     rows: list[dict] = []
     if args.param_noise is not None:
         seeds = args.seeds if args.seeds else range(args.episodes)
         rows = param_noise_reach(args.param_noise, seeds, args.beam, args.branch, args.steps, args.first_branch,
-                                 args.gait)
+                                 args.gait, args.floor_steps)
         print("\n".join(_param_noise_table(rows, args.steps)))
         args.mismatch = []
     else:

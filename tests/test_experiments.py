@@ -133,6 +133,51 @@ def test_mismatch_reach_walks_param_noise_episodes_on_the_gait_it_is_given():
                     "--gait", "no-such-gait"])
 
 
+def test_violation_floor_is_a_relaxation_of_the_envs_limits():
+    """Every beta sequence the env walks has a violation <= 0 (so a floor above 0 rules the
+    steps out), the gait's own robot walks beta = 0 within its limits, and the floor search
+    returns a sequence no worse than its start."""
+    from asym_biped_env.envs.config import EnvConfig
+    from asym_biped_env.model.biped import BipedModel
+
+    study = _experiment("mismatch_reach")
+    config = EnvConfig.from_kwargs()
+    gait, options = config.loaded_gait, config.step_options()
+    plant = BipedModel(gait.params)
+    q_plus, dq_plus = study._nominal_start(plant, gait)
+    betas = np.random.default_rng(3).uniform(-0.3, 0.3, (24, 2, 6))
+    betas[0] = 0.0
+    violation = study.sequence_violation(plant, gait, options, q_plus, dq_plus, betas)
+    walked = np.array([study._steps_walked(plant, gait, options, q_plus, dq_plus, b) for b in betas])
+    assert violation[0] < 0 and walked[0] == 2
+    assert np.all(violation[walked == 2] <= 0)
+    assert np.any(violation > 0)  # the box holds betas that break the limits
+    floor = study.violation_floor(plant, gait, options, q_plus, dq_plus, 2, 0.3, population=8, generations=2,
+                                  restarts=1)
+    assert floor["floor"] <= violation[0] and floor["walked_with_env_limits"] == 2
+
+
+def test_c1c2_gait_starts_from_a_handed_over_orbit_and_refuses_a_bad_sigma(tmp_path, capsys):
+    """The study's start is the orbit's states and left Bezier rows in the checkpoint format the
+    pipeline resumes from; an unknown orbit and a non-positive --min-sigma are refused by name."""
+    from asym_biped_env.gait import pipeline
+    from asym_biped_env.gait.design import GaitDesignProblem
+
+    study = _experiment("c1c2_gait")
+    start = study.orbit_checkpoint("runC1C2")
+    orbit = {o["name"]: o for o in json.loads(study.ORBITS.read_text())["orbits"]}["runC1C2"]
+    problem = GaitDesignProblem(pipeline.BipedParams(), np.r_[orbit["x1_minus"]["q"], orbit["x1_minus"]["dq"]],
+                                free_x1=True)
+    vector = pipeline._start_vector(problem, start)
+    assert np.array_equal(vector[:16], np.r_[orbit["x2_minus"]["q"], orbit["x2_minus"]["dq"]])
+    assert np.array_equal(vector[16:28], np.r_[orbit["alpha_1_2"], orbit["alpha_1_3"]])
+    with pytest.raises(ValueError, match="runC1C2c"):
+        study.orbit_checkpoint("runC1C2c")
+    with pytest.raises(SystemExit):
+        study.main(["--out", str(tmp_path), "--min-sigma", "0"])
+    assert "--min-sigma must be positive" in capsys.readouterr().err
+
+
 def test_walk_on_draws_candidates_and_counts_shared_first_steps():
     study = _experiment("walk_on")
     own = {"gait": np.full(6, 0.4), "torso_mass-20%": np.full(6, -0.4), "leg_lengths-5%": np.full(6, 0.1)}

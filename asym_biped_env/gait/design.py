@@ -18,12 +18,11 @@ Inequalities, evaluated along both steps (see :class:`DesignLimits`): normal for
 ratio, clearance at mid-step and over the step, lateral gap of the feet, peak torque, theta
 rate, the decoupling matrix of the actuated *and* of the heuristic outputs, impact impulse
 inside the friction cone, lift-off of the trailing foot. Objective: effort per distance,
-``(int |u|^2 dt over both steps) / (sum of step lengths)``, optionally plus a weight times
-the spectral radius of the heuristic outputs' Poincare map (the stability term of [22]).
+``(int |u|^2 dt over both steps) / (sum of step lengths)``.
 
 On the nominal orbit every output selection gives the same motion (``q2 = q2*(theta)``), so
 the orbit is designed with the actuated outputs and the heuristic selection enters through
-its decoupling matrix and, optionally, its spectral radius.
+its decoupling matrix. The closed loop's robustness is a later stage (gait.robust).
 """
 
 from __future__ import annotations

@@ -360,10 +360,11 @@ def _checkpoint(problem: GaitDesignProblem, vector: NDArray, params: BipedParams
 
 # The gait "paper-outputs": the paper's own C1/C2 as the heuristic outputs (Sect. 3.1). The
 # design constrains their sigma_min >= 0.05 at accepted points at most PAPER_OUTPUTS_CHECK_STEP
-# apart; the result is then checked on the 0.5 ms dense output. On this model the determinant of
-# C1's decoupling matrix changes sign in left support on every orbit tried (default gait at
-# s = 0.442, paper-x1 at 0.374), and SLSQP only moves the collapse between its check points, so
-# the check refuses the candidate (NoGaitFound) and no such gait ships.
+# apart; the result is then checked on the 0.5 ms dense output. From the shipped gaits the
+# determinant of C1's decoupling matrix changes sign in left support (default gait at s = 0.442,
+# paper-x1 at 0.374) and SLSQP only moves the collapse between its check points, so the check
+# refuses the candidate (NoGaitFound). From an orbit with one sign (experiments/c1c2_gait.py)
+# the rounds reach a regular gait within the margins; none ships (docs/reproduction.md).
 PAPER_OUTPUTS_LIMITS = replace(DEFAULT_LIMITS, min_decoupling_sigma=0.05)
 PAPER_OUTPUTS_CHECK_STEP = 0.003  # s
 PAPER_OUTPUTS_ROUNDS = (100, 100, 100, 100)  # SLSQP iterations per round; a checkpoint after each
@@ -372,7 +373,8 @@ PAPER_OUTPUTS_ROUNDS = (100, 100, 100, 100)  # SLSQP iterations per round; a che
 def design_paper_outputs_gait(params: BipedParams | None = None, rounds: Sequence[int] = PAPER_OUTPUTS_ROUNDS,
                               start: dict | None = None, verbose: bool = False,
                               checkpoint: Callable[[dict], None] | None = None,
-                              check_step: float = PAPER_OUTPUTS_CHECK_STEP) -> dict:
+                              check_step: float = PAPER_OUTPUTS_CHECK_STEP,
+                              limits: DesignLimits = PAPER_OUTPUTS_LIMITS) -> dict:
     """The pipeline of the gait ``"paper-outputs"``; returns the gait file's content.
 
     1. Start from the shipped default gait, x1^- free.
@@ -382,7 +384,8 @@ def design_paper_outputs_gait(params: BipedParams | None = None, rounds: Sequenc
 
     ``start``: a checkpoint this pipeline wrote (or one in its format from another orbit); the
     run continues with the remaining rounds. ``check_step``: s, the largest spacing of the
-    accepted points at which the decoupling is constrained.
+    accepted points at which the decoupling is constrained. ``limits``: the margins and C1/C2's
+    smallest sigma_min (``min_decoupling_sigma``), in the rounds and in the dense check.
     """
     from asym_biped_env.constraints.outputs import PAPER_C1, PAPER_C2
     from asym_biped_env.gait.io import gait_path
@@ -394,7 +397,7 @@ def design_paper_outputs_gait(params: BipedParams | None = None, rounds: Sequenc
     if start is None:  # the default gait's own record is not this pipeline's
         log, runtime = [], 0.0
     x1 = np.r_[begin["x_minus"]["left"]["q"], begin["x_minus"]["left"]["dq"]]
-    problem = GaitDesignProblem(params, x1, free_x1=True, heuristic=(PAPER_C1, PAPER_C2), limits=PAPER_OUTPUTS_LIMITS)
+    problem = GaitDesignProblem(params, x1, free_x1=True, heuristic=(PAPER_C1, PAPER_C2), limits=limits)
     problem.options = replace(problem.options, max_step=check_step)
     vector = _start_vector(problem, begin)
     for iterations in rounds[sum(st["stage"] == "optimal" for st in log):]:
@@ -403,9 +406,9 @@ def design_paper_outputs_gait(params: BipedParams | None = None, rounds: Sequenc
         log += result.stages
         if checkpoint is not None:
             checkpoint(_checkpoint(problem, vector, params, log, runtime + time.perf_counter() - t0))
-    vector, closing = _close(params, vector, PAPER_OUTPUTS_LIMITS, verbose)
+    vector, closing = _close(params, vector, limits, verbose)
     tight = GaitDesignProblem(params, vector[-16:], free_x1=True, heuristic=(PAPER_C1, PAPER_C2),
-                              limits=PAPER_OUTPUTS_LIMITS, options=replace(problem.options, dt=TIGHT.dt))
+                              limits=limits, options=replace(problem.options, dt=TIGHT.dt))
     record = {
         "pipeline": f"{__name__}.design_paper_outputs_gait",
         "free_variables": ["x2_minus (q, dq)", "alpha_{1,2}", "alpha_{1,3}", "x1_minus (q, dq)"],
@@ -415,7 +418,7 @@ def design_paper_outputs_gait(params: BipedParams | None = None, rounds: Sequenc
         "stages": log + closing,
     }
     data = _finish(tight, vector, record, runtime + time.perf_counter() - t0, heuristic="paper (C1, C2)")
-    _check_dense_decoupling(data, PAPER_OUTPUTS_LIMITS.min_decoupling_sigma)
+    _check_dense_decoupling(data, limits.min_decoupling_sigma)
     return data
 
 
