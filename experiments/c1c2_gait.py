@@ -61,6 +61,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--rounds", type=int, default=len(pipeline.PAPER_OUTPUTS_ROUNDS),
                         help="SLSQP rounds in all (100 iterations each), counting a resumed run's")
     args = parser.parse_args(argv)
+    if args.min_sigma <= 0:
+        parser.error(f"--min-sigma must be positive, found {args.min_sigma}")
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     checkpoint = out / "checkpoint.json"
@@ -68,8 +70,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         start = json.loads(checkpoint.read_text())
     else:
         start = json.loads(pathlib.Path(args.start).read_text()) if args.start else orbit_checkpoint(args.orbit)
-    if args.min_sigma <= 0:
-        parser.error(f"--min-sigma must be positive, found {args.min_sigma}")
     limits = replace(pipeline.PAPER_OUTPUTS_LIMITS, min_decoupling_sigma=args.min_sigma)
 
     def keep(data: dict) -> None:

@@ -40,7 +40,7 @@ import argparse
 import collections
 import itertools
 import json
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -52,7 +52,7 @@ from asym_biped_env.envs.config import EnvConfig
 from asym_biped_env.gait import Gait
 from asym_biped_env.gait.robust import RELAXED, RobustLimits, closed_loop_gains
 from asym_biped_env.hybrid.section import pre_impact_state
-from asym_biped_env.hybrid.step import StepOptions, simulate_steps
+from asym_biped_env.hybrid.step import StepOptions, StepResult, simulate_steps
 from asym_biped_env.identification import relative_error
 from asym_biped_env.model.biped import BipedModel
 from asym_biped_env.params import BipedParams
@@ -208,6 +208,24 @@ def first_step_friction_floor(plant: BipedModel, gait: Gait, q_plus: np.ndarray,
             "beta": np.clip(best.x, -beta_scale, beta_scale).tolist()}
 
 
+def _sequence_steps(plant: BipedModel, gait: Gait, options: StepOptions, q_plus: np.ndarray, dq_plus: np.ndarray,
+                    betas: np.ndarray) -> Iterator[tuple[int, np.ndarray, StepResult, np.ndarray]]:
+    """Walk the beta sequences ``betas`` (n, K, 6) from (q_plus, dq_plus) (1, 8) under
+    ``options``, one batch a step: (k, the rows of the sequences whose first k steps held, their
+    step k, which of those held it)."""
+    n, k_steps = betas.shape[:2]
+    rows = np.arange(n)
+    q, dq, stance = np.repeat(q_plus, n, axis=0), np.repeat(dq_plus, n, axis=0), Stance.LEFT
+    for k in range(k_steps):
+        r = simulate_steps(plant, gait.phase(stance), q, dq, betas[rows, k], "hzd", options)
+        held = np.array([f is None for f in r.failure])
+        yield k, rows, r, held
+        if not held.any():
+            return
+        assert r.impact is not None  # some step of the batch reached its impact
+        q, dq, rows, stance = r.impact.q_plus[held], r.impact.dq_plus[held], rows[held], stance.other
+
+
 def sequence_violation(plant: BipedModel, gait: Gait, options: StepOptions, q_plus: np.ndarray,
                        dq_plus: np.ndarray, betas: np.ndarray) -> np.ndarray:
     """The worst violation of the env's step limits over each beta sequence of ``betas`` (n, K, 6)
@@ -218,30 +236,30 @@ def sequence_violation(plant: BipedModel, gait: Gait, options: StepOptions, q_pl
     limits off (gait.robust.RELAXED: theta reversal, a missed impact, a non-positive impulse). A
     step the env accepts has a violation <= 0, so a floor above 0 over every sequence means no K
     steps hold."""
-    n, k_steps = betas.shape[:2]
-    worst = np.full(n, -np.inf)
-    alive = np.arange(n)
-    q, dq, stance = np.repeat(q_plus, n, axis=0), np.repeat(dq_plus, n, axis=0), Stance.LEFT
-    for k in range(k_steps):
-        r = simulate_steps(plant, gait.phase(stance), q, dq, betas[alive, k], "hzd", RELAXED)
-        whole = np.array([f is None for f in r.failure])
-        assert r.impact is not None or not whole.any()
-        impulse = r.impact.impulse if r.impact is not None else np.ones((len(whole), 4))
-        lift = r.impact.trailing_foot_velocity[:, 2] if r.impact is not None else np.ones(len(whole))
+    k_steps = betas.shape[1]
+    worst = np.full(len(betas), -np.inf)
+    for k, rows, r, held in _sequence_steps(plant, gait, RELAXED, q_plus, dq_plus, betas):
+        impulse = r.impact.impulse if r.impact is not None else np.ones((len(held), 4))
+        lift = r.impact.trailing_foot_velocity[:, 2] if r.impact is not None else np.ones(len(held))
         with np.errstate(divide="ignore", invalid="ignore"):
             cone = np.hypot(impulse[:, 0], impulse[:, 1]) / impulse[:, 2]
         v = np.max([r.max_friction_ratio - options.friction_coefficient,
                     (options.min_normal_force - r.min_normal_force) / 100.0,
                     -(r.min_clearance + options.scuff_tolerance) / 0.01,
                     cone - options.friction_coefficient, -lift / 0.1], axis=0)
-        v = np.where(whole & np.isfinite(v), v, 10.0 + k_steps - k)  # failing sooner counts worse
-        worst[alive] = np.maximum(worst[alive], v)
-        if not whole.any():
-            break
-        assert r.impact is not None  # some step of the batch reached its impact
-        q, dq, alive, stance = r.impact.q_plus[whole], r.impact.dq_plus[whole], alive[whole], stance.other
-    worst[worst == -np.inf] = 10.0  # (every sequence ended before its last step)
+        v = np.where(held & np.isfinite(v), v, 10.0 + k_steps - k)  # failing sooner counts worse
+        worst[rows] = np.maximum(worst[rows], v)
     return worst
+
+
+def steps_walked(plant: BipedModel, gait: Gait, options: StepOptions, q_plus: np.ndarray, dq_plus: np.ndarray,
+                 betas: np.ndarray) -> np.ndarray:
+    """The steps each beta sequence of ``betas`` (n, K, 6) walks from (q_plus, dq_plus) (1, 8)
+    under ``options`` (n,)."""
+    walked = np.zeros(len(betas), dtype=int)
+    for k, rows, _, held in _sequence_steps(plant, gait, options, q_plus, dq_plus, betas):
+        walked[rows[held]] = k + 1
+    return walked
 
 
 FLOOR_MARGIN = 0.03  # the violation at which violation_floor stops: 0.03 of mu, 3 N, 0.3 mm
@@ -277,19 +295,7 @@ def violation_floor(plant: BipedModel, gait: Gait, options: StepOptions, q_plus:
         if best_v < -FLOOR_MARGIN:
             break
     return {"steps": k_steps, "floor": best_v, "betas": best.tolist(),
-            "walked_with_env_limits": _steps_walked(plant, gait, options, q_plus, dq_plus, best)}
-
-
-def _steps_walked(plant: BipedModel, gait: Gait, options: StepOptions, q_plus: np.ndarray, dq_plus: np.ndarray,
-                  betas: np.ndarray) -> int:
-    """Steps the beta sequence (K, 6) walks from (q_plus, dq_plus) under ``options``."""
-    stance = Stance.LEFT
-    for k, beta in enumerate(betas):
-        r = simulate_steps(plant, gait.phase(stance), q_plus, dq_plus, beta[None], "hzd", options)
-        if r.failure[0] is not None or r.impact is None:
-            return k
-        q_plus, dq_plus, stance = r.impact.q_plus, r.impact.dq_plus, stance.other
-    return len(betas)
+            "walked_with_env_limits": int(steps_walked(plant, gait, options, q_plus, dq_plus, best[None])[0])}
 
 
 def deepest_floor(plant: BipedModel, gait: Gait, options: StepOptions, q_plus: np.ndarray, dq_plus: np.ndarray,

@@ -148,7 +148,7 @@ def test_violation_floor_is_a_relaxation_of_the_envs_limits():
     betas = np.random.default_rng(3).uniform(-0.3, 0.3, (24, 2, 6))
     betas[0] = 0.0
     violation = study.sequence_violation(plant, gait, options, q_plus, dq_plus, betas)
-    walked = np.array([study._steps_walked(plant, gait, options, q_plus, dq_plus, b) for b in betas])
+    walked = study.steps_walked(plant, gait, options, q_plus, dq_plus, betas)
     assert violation[0] < 0 and walked[0] == 2
     assert np.all(violation[walked == 2] <= 0)
     assert np.any(violation > 0)  # the box holds betas that break the limits
