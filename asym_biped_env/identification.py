@@ -32,7 +32,7 @@ from asym_biped_env.params import BipedParams
 from asym_biped_env.poincare import SENSITIVITY_FIELDS
 
 __all__ = ["FIELDS", "PRIOR_SPREAD", "RATE_NOISE", "scaled_params", "relative_error", "impact_rates",
-           "identify_from_impact"]
+           "identify_from_impact", "identify_from_impacts", "Impact"]
 
 FIELDS = SENSITIVITY_FIELDS  # L1 L2 L3 L4 L5 W m1 m2 m3 m4 m5
 # The prior spread of each relative error: the lengths and the hip width 1 %, the masses 5 %.
@@ -74,17 +74,44 @@ def identify_from_impact(gait: Gait, stance: Stance | int, z: ArrayLike, rates: 
     (8,), the joint rates observed just after the impact that ends phase ``stance`` at section
     state ``z`` (3,). ``valid`` (8,) masks rates the observation clipped. Returns the last finite
     iterate (zeros if the first fails)."""
-    z = np.asarray(z, dtype=float).reshape(1, 3)
-    rates = np.asarray(rates, dtype=float).reshape(N_Q)
-    use = np.ones(N_Q, bool) if valid is None else np.asarray(valid, bool).reshape(N_Q)
+    return identify_from_impacts(gait, [Impact(Stance(stance), z, rates, valid)], prior, noise, iterations)
+
+
+@dataclasses.dataclass(frozen=True)
+class Impact:
+    """One observed impact: it ends phase ``stance`` at section state ``z`` (3,), and the joint
+    rates just after it are ``rates`` (8,); ``valid`` (8,) masks those the observation clipped."""
+
+    stance: Stance
+    z: ArrayLike
+    rates: ArrayLike
+    valid: ArrayLike | None = None
+
+
+def identify_from_impacts(gait: Gait, impacts: Sequence[Impact], prior: ArrayLike = PRIOR_SPREAD,
+                          noise: float = RATE_NOISE, iterations: int = 8) -> NDArray:
+    """(11,): the relative parameter error that explains the rates of every impact of
+    ``impacts`` at once (the MAP estimate of the module docstring, their residuals stacked).
+    The first Gauss-Newton iterates of a stack overshoot to the prior's bounds: with two impacts
+    the estimate settles after about 6. Returns the last finite iterate (zeros if the first fails)."""
+    if not impacts:
+        raise ValueError("identify_from_impacts needs at least one impact")
+    z = [np.asarray(i.z, dtype=float).reshape(1, 3) for i in impacts]
+    rates = np.concatenate([np.asarray(i.rates, dtype=float).reshape(N_Q) for i in impacts])
+    use = np.concatenate([np.ones(N_Q, bool) if i.valid is None else np.asarray(i.valid, bool).reshape(N_Q)
+                          for i in impacts])
     prior = np.asarray(prior, dtype=float)
     weight = 1.0 / prior**2
+
+    def predicted(dp: NDArray) -> NDArray:
+        return np.concatenate([impact_rates(gait, i.stance, zi, dp)[0] for i, zi in zip(impacts, z)])
+
     dp = np.zeros(len(FIELDS))
     for _ in range(iterations):
         try:
-            base = impact_rates(gait, stance, z, dp)[0]
-            J = np.stack([(impact_rates(gait, stance, z, dp + _JACOBIAN_STEP * e)[0] - base) / _JACOBIAN_STEP
-                          for e in np.eye(len(FIELDS))], axis=1)
+            base = predicted(dp)
+            J = np.stack([(predicted(dp + _JACOBIAN_STEP * e) - base) / _JACOBIAN_STEP for e in np.eye(len(FIELDS))],
+                         axis=1)
         except ValueError:  # an iterate left the physical parameters
             break
         J, residual = J[use], (rates - base)[use]

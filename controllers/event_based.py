@@ -247,7 +247,7 @@ class EventBasedController:
         dz = obs[:, _LAYOUT.deviation] * scale
         left = _LAYOUT.coming_left(obs)
         if self.identifying is not None:
-            betas, state = self._identifying_betas(obs, dz, left, state, episode_start)
+            betas, state = self._identifying_betas(obs, left, state, episode_start)
         else:
             betas = np.empty((len(obs), N_U))
             for stance in (Stance.LEFT, Stance.RIGHT):
@@ -260,7 +260,7 @@ class EventBasedController:
             return actions[0], (None if state is None else state[0])
         return actions, state
 
-    def _identifying_betas(self, obs: NDArray, dz: NDArray, left: NDArray, state: NDArray | None,
+    def _identifying_betas(self, obs: NDArray, left: NDArray, state: NDArray | None,
                            episode_start: NDArray | None) -> tuple[NDArray, NDArray]:
         """The identifying law's betas and memories for observations ``obs`` (see predict)."""
         law = self.identifying
@@ -277,13 +277,24 @@ class EventBasedController:
         if episode_start is not None:
             memory[np.asarray(episode_start, bool).reshape(n)] = 0.0
         coming = np.where(left, int(Stance.LEFT), int(Stance.RIGHT))
-        ended = [Stance(int(c)).other for c in coming]
-        z_prev = np.array([self.z_star[e] for e in ended]) + dz
-        scaled_rates = obs[:, self.layout.impact_rates]
-        rate_scale = 1.0 if self.observation_scale is None else self.observation_scale[1]
-        rates = scaled_rates * rate_scale + np.array([law.orbit_rates[e] for e in ended])
-        valid = np.abs(scaled_rates) < self.observation_clip  # a clipped rate says only that it is large
+        _, z_prev, rates, valid = self.observed_impacts(obs)
         return law.betas(coming, z_prev, rates, valid, memory)
+
+    def observed_impacts(self, observation: ArrayLike) -> tuple[list[Stance], NDArray, NDArray, NDArray]:
+        """What observations (n, obs_dim) of an env made with ``observe_impact`` say of the impact
+        each shows: the phases it ended (n,), the section states z there (n, 3), the joint rates
+        just after it (n, 8) and which of those the observation did not clip (n, 8)."""
+        law = self.identifying
+        if law is None or not self.layout.observe_impact:
+            raise ValueError("observed_impacts needs design='identified' bound to an env made with observe_impact=True")
+        obs = np.atleast_2d(np.asarray(observation, dtype=float))
+        scale = np.ones(3) if self.observation_scale is None else self.observation_scale
+        ended = [Stance.RIGHT if left else Stance.LEFT for left in _LAYOUT.coming_left(obs)]
+        z_prev = np.array([self.z_star[e] for e in ended]) + obs[:, _LAYOUT.deviation] * scale
+        scaled_rates = obs[:, self.layout.impact_rates]
+        rates = scaled_rates * scale[1] + np.array([law.orbit_rates[e] for e in ended])
+        valid = np.abs(scaled_rates) < self.observation_clip  # a clipped rate says only that it is large
+        return ended, z_prev, rates, valid
 
     def summary(self) -> dict:
         return {"design": self.design, "m": list(self.m), "regularization": self.regularization,

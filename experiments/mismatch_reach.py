@@ -209,13 +209,14 @@ def first_step_friction_floor(plant: BipedModel, gait: Gait, q_plus: np.ndarray,
 
 
 def _sequence_steps(plant: BipedModel, gait: Gait, options: StepOptions, q_plus: np.ndarray, dq_plus: np.ndarray,
-                    betas: np.ndarray) -> Iterator[tuple[int, np.ndarray, StepResult, np.ndarray]]:
-    """Walk the beta sequences ``betas`` (n, K, 6) from (q_plus, dq_plus) (1, 8) under
-    ``options``, one batch a step: (k, the rows of the sequences whose first k steps held, their
-    step k, which of those held it)."""
+                    betas: np.ndarray, stance: Stance = Stance.LEFT
+                    ) -> Iterator[tuple[int, np.ndarray, StepResult, np.ndarray]]:
+    """Walk the beta sequences ``betas`` (n, K, 6) from (q_plus, dq_plus) (1, 8) at the start of
+    ``stance`` under ``options``, one batch a step: (k, the rows of the sequences whose first k
+    steps held, their step k, which of those held it)."""
     n, k_steps = betas.shape[:2]
     rows = np.arange(n)
-    q, dq, stance = np.repeat(q_plus, n, axis=0), np.repeat(dq_plus, n, axis=0), Stance.LEFT
+    q, dq = np.repeat(q_plus, n, axis=0), np.repeat(dq_plus, n, axis=0)
     for k in range(k_steps):
         r = simulate_steps(plant, gait.phase(stance), q, dq, betas[rows, k], "hzd", options)
         held = np.array([f is None for f in r.failure])
@@ -226,19 +227,20 @@ def _sequence_steps(plant: BipedModel, gait: Gait, options: StepOptions, q_plus:
         q, dq, rows, stance = r.impact.q_plus[held], r.impact.dq_plus[held], rows[held], stance.other
 
 
-def sequence_violation(plant: BipedModel, gait: Gait, options: StepOptions, q_plus: np.ndarray,
-                       dq_plus: np.ndarray, betas: np.ndarray) -> np.ndarray:
-    """The worst violation of the env's step limits over each beta sequence of ``betas`` (n, K, 6)
-    walked from (q_plus, dq_plus) (1, 8), in units of the limits: the friction ratio over mu
-    (during the step and of the impact's impulse), the normal force under
-    ``options.min_normal_force`` per 100 N, the swing foot below the scuff tolerance per cm, the
-    trailing foot's lift-off speed under 0 per 0.1 m/s; 10 for a step that fails even with those
-    limits off (gait.robust.RELAXED: theta reversal, a missed impact, a non-positive impulse). A
-    step the env accepts has a violation <= 0, so a floor above 0 over every sequence means no K
-    steps hold."""
-    k_steps = betas.shape[1]
-    worst = np.full(len(betas), -np.inf)
-    for k, rows, r, held in _sequence_steps(plant, gait, RELAXED, q_plus, dq_plus, betas):
+def step_violations(plant: BipedModel, gait: Gait, options: StepOptions, q_plus: np.ndarray, dq_plus: np.ndarray,
+                    betas: np.ndarray, stance: Stance = Stance.LEFT) -> tuple[np.ndarray, np.ndarray]:
+    """The violation of the env's step limits in each step of each beta sequence of ``betas``
+    (n, K, 6) walked from (q_plus, dq_plus) (1, 8) at the start of ``stance``, in units of the
+    limits (n, K): the friction ratio over mu (during the step and of the impact's impulse), the
+    normal force under ``options.min_normal_force`` per 100 N, the swing foot below the scuff
+    tolerance per cm, the trailing foot's lift-off speed under 0 per 0.1 m/s; 10 + K - k for a
+    step k that fails even with those limits off (gait.robust.RELAXED: theta reversal, a missed
+    impact, a non-positive impulse), and the same for the steps after it. A step the env accepts
+    has a violation <= 0. Also the section states at each step's end (n, K, 3; NaN after a
+    failure)."""
+    n, k_steps = betas.shape[:2]
+    violation, z = np.full((n, k_steps), np.nan), np.full((n, k_steps, 3), np.nan)
+    for k, rows, r, held in _sequence_steps(plant, gait, RELAXED, q_plus, dq_plus, betas, stance):
         impulse = r.impact.impulse if r.impact is not None else np.ones((len(held), 4))
         lift = r.impact.trailing_foot_velocity[:, 2] if r.impact is not None else np.ones(len(held))
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -247,9 +249,18 @@ def sequence_violation(plant: BipedModel, gait: Gait, options: StepOptions, q_pl
                     (options.min_normal_force - r.min_normal_force) / 100.0,
                     -(r.min_clearance + options.scuff_tolerance) / 0.01,
                     cone - options.friction_coefficient, -lift / 0.1], axis=0)
-        v = np.where(held & np.isfinite(v), v, 10.0 + k_steps - k)  # failing sooner counts worse
-        worst[rows] = np.maximum(worst[rows], v)
-    return worst
+        failed = ~held | ~np.isfinite(v)
+        violation[rows, k] = np.where(failed, 10.0 + k_steps - k, v)  # failing sooner counts worse
+        violation[rows[failed], k:] = 10.0 + k_steps - k
+        z[rows[held], k] = r.z[held]
+    return violation, z
+
+
+def sequence_violation(plant: BipedModel, gait: Gait, options: StepOptions, q_plus: np.ndarray,
+                       dq_plus: np.ndarray, betas: np.ndarray) -> np.ndarray:
+    """The worst of :func:`step_violations` over each beta sequence of ``betas`` (n, K, 6) from
+    the start of left support (n,). A floor above 0 over every sequence means no K steps hold."""
+    return step_violations(plant, gait, options, q_plus, dq_plus, betas)[0].max(axis=1)
 
 
 def steps_walked(plant: BipedModel, gait: Gait, options: StepOptions, q_plus: np.ndarray, dq_plus: np.ndarray,

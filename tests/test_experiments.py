@@ -10,6 +10,7 @@ import importlib.util
 import json
 import pathlib
 import re
+import sys
 from types import ModuleType
 
 import numpy as np
@@ -24,6 +25,7 @@ def _experiment(name: str) -> ModuleType:
     spec = importlib.util.spec_from_file_location(name, EXPERIMENTS / f"{name}.py")
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module  # a dataclass of the study looks its module up there
     spec.loader.exec_module(module)
     return module
 
@@ -310,3 +312,47 @@ def test_identified_target_recovers_a_mass_error_from_the_impact():
     assert np.max(np.abs(residual)) > 1e-3  # rad/s: the impact shows the heavier torso
     shift, identified = sens["S"] @ dp, sens["S"] @ study.identify(sens["G_right"], residual)
     assert np.dot(identified, shift) / np.dot(shift, shift) > 0.4
+
+
+def test_receding_search_takes_the_law_where_it_holds_and_plans_where_it_does_not():
+    """On the gait's robot the own-orbit law's plan holds and is taken; where the law's first
+    step breaks a limit the search's plan is no worse than the law's (its cost), and a step that
+    fails marks every later step of its sequence; the episode walks and reports how it chose."""
+    import gymnasium as gym
+
+    from asym_biped_env.coordinates import Stance
+    from controllers import EventBasedController
+
+    study = _experiment("receding_reach")
+    env = gym.make("AsymBiped-v0", observe_impact=True, param_noise=0.01)
+    policy = EventBasedController.from_env(env, design="identified")
+    config = env.unwrapped.config
+    gait, options, scale = config.loaded_gait, config.step_options(), config.beta_scale
+    own = study.RobotModel.of(gait, gait.params, policy.identifying.sensitivity, scale)
+    assert own.own_orbit and np.allclose(own.target[Stance.RIGHT], gait.z_star(Stance.RIGHT), atol=1e-5)
+    q_plus, dq_plus = study._post_impact(own, Stance.RIGHT, gait.z_star(Stance.RIGHT))
+    rng = np.random.default_rng(0)
+    beta, plan, how = study.choose_beta(own, options, q_plus, dq_plus, Stance.LEFT, gait.z_star(Stance.RIGHT), None,
+                                        2, scale, rng)
+    assert how == "law" and plan is None and np.max(np.abs(beta)) < 1e-3
+
+    wild = np.full((1, 3, 6), -scale)  # every joint's beta at the box's edge: its first step slips
+    violation, z = study.REACH.step_violations(own.model, gait, options, q_plus, dq_plus, wild)
+    assert 0 < violation[0, 0] < 10 and np.all(np.isfinite(z[0, 0]))
+    # its second step fails even with the limits off: so does the rest of the sequence
+    assert violation[0, 1] == violation[0, 2] == 10 + 3 - 1 and np.all(np.isnan(z[0, 1:]))
+    wild = wild[:, :2]
+    starts = [wild[0], np.zeros((2, 6))]
+    found, worst, _ = study.cross_entropy_plan(own, options, q_plus, dq_plus, Stance.LEFT, starts, scale, rng,
+                                               population=8, generations=2)
+    cost = own.score(options, q_plus, dq_plus, Stance.LEFT, np.array([*starts, found]))[0]
+    assert cost[2] <= cost.min() + 1e-12 and worst < 0
+
+    row = study.walk_episode(env, policy, 3, "robot", 2, steps=2)
+    assert row["seed"] == 3 and row["walked"] == 2 and row["failure"] is None
+    assert set(row["first_searches"]) <= {"l", "t", "s"} and len(row["first_searches"]) == 2
+    # the robot identified from the observed impacts, again after the first step, walks too
+    row = study.walk_episode(env, policy, 3, "impacts", 2, steps=2)
+    assert row["walked"] == 2 and row["own_orbit"]
+    with pytest.raises(SystemExit):
+        study.main(["--horizon", "0"])

@@ -12,7 +12,14 @@ import pytest
 import asym_biped_env  # noqa: F401  (registers AsymBiped-v0)
 from asym_biped_env import load_gait
 from asym_biped_env.event_design import integral_lqr, lqr_weights, periodic_lqr
-from asym_biped_env.identification import FIELDS, identify_from_impact, impact_rates, scaled_params
+from asym_biped_env.identification import (
+    FIELDS,
+    Impact,
+    identify_from_impact,
+    identify_from_impacts,
+    impact_rates,
+    scaled_params,
+)
 from asym_biped_env.model import BipedModel, Stance
 from asym_biped_env.poincare import parameter_sensitivity, pre_impact_state
 from controllers import EventBasedController
@@ -77,6 +84,46 @@ def test_identification_of_the_gaits_robot_is_zero_and_clipped_rates_are_ignored
     corrupted[3] += 50.0  # what a clipped observation would report is not the rate
     np.testing.assert_allclose(identify_from_impact(gait, Stance.LEFT, z, corrupted, valid),
                                identify_from_impact(gait, Stance.LEFT, z, rates, valid), atol=1e-12)
+
+
+def test_identification_from_several_impacts_stacks_their_rates(gait):
+    """Two impacts of one robot, one per phase and at other states: their joint estimate explains
+    both impacts' rates better than either impact's own estimate does, and finds the changed
+    fields; one impact alone is identify_from_impact; no impact is refused."""
+    true = _relative("L1", 0.006) + _relative("L5", -0.004) + _relative("m3", 0.03)
+    seen = []
+    for stance, offset in ((Stance.RIGHT, [-0.7, 0.4, 0.9]), (Stance.LEFT, [0.5, -0.6, 0.3])):
+        z = gait.z_star(stance) + np.array(offset) * BOX
+        seen.append(Impact(stance, z, impact_rates(gait, stance, z, true)[0]))
+
+    def misfit(dp):
+        return sum(np.sum((impact_rates(gait, i.stance, i.z, dp)[0] - i.rates) ** 2) for i in seen)
+
+    alone = [identify_from_impacts(gait, [i]) for i in seen]
+    both = identify_from_impacts(gait, seen)
+    assert misfit(both) < min(misfit(a) for a in alone)
+    np.testing.assert_array_equal(identify_from_impacts(gait, seen[:1], iterations=3),
+                                  identify_from_impact(gait, Stance.RIGHT, seen[0].z, seen[0].rates))
+    # and the stack finds the robot: the leg segments within 0.05 %, the torso's 3 % within 1 %
+    np.testing.assert_allclose(both[[0, 4]], true[[0, 4]], atol=5e-4)
+    assert abs(both[8] - true[8]) < 0.01
+    with pytest.raises(ValueError, match="at least one impact"):
+        identify_from_impacts(gait, [])
+
+
+def test_the_identifying_reference_reads_the_impact_an_observation_shows(identified):
+    """observed_impacts gives back the env's own z and the plant's joint rates after the impact
+    (those the observation did not clip)."""
+    env = gym.make("AsymBiped-v0", observe_impact=True, plant_params={"L4": 0.2765})
+    bound = identified.bind(env.unwrapped.config)
+    obs, info = env.reset(seed=2)
+    ended, z, rates, valid = bound.observed_impacts(obs)
+    assert ended == [Stance.RIGHT] and valid.sum() >= 6
+    np.testing.assert_allclose(z[0], info["z"], rtol=1e-6, atol=1e-7)
+    walkers = env.unwrapped._walkers
+    np.testing.assert_allclose(rates[0][valid[0]], walkers.dq_plus[0][valid[0]], rtol=1e-5, atol=1e-4)
+    with pytest.raises(ValueError, match="observe_impact=True"):
+        EventBasedController.from_env(gym.make("AsymBiped-v0")).observed_impacts(obs)
 
 
 # ------------------------------------------------------------------ integral action
