@@ -273,6 +273,21 @@ def steps_walked(plant: BipedModel, gait: Gait, options: StepOptions, q_plus: np
     return walked
 
 
+def cross_entropy_draws(mean: np.ndarray, spread: np.ndarray, population: int, beta_scale: float,
+                        rng: np.random.Generator) -> np.ndarray:
+    """``population`` beta sequences (population, K, 6) drawn around ``mean`` (K, 6) with
+    ``spread``, clipped to the action box."""
+    return np.clip(mean + spread * rng.standard_normal((population, *mean.shape)), -beta_scale, beta_scale)
+
+
+def cross_entropy_update(mean: np.ndarray, spread: np.ndarray, elite: np.ndarray,
+                         beta_scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """The next generation's mean and spread: 0.7 of the elite's (n, K, 6), 0.3 of the last; the
+    spread at least 1e-3 of the box."""
+    return (0.3 * mean + 0.7 * elite.mean(axis=0),
+            np.maximum(0.3 * spread + 0.7 * elite.std(axis=0), 1e-3 * beta_scale))
+
+
 FLOOR_MARGIN = 0.03  # the violation at which violation_floor stops: 0.03 of mu, 3 N, 0.3 mm
 
 
@@ -292,7 +307,7 @@ def violation_floor(plant: BipedModel, gait: Gait, options: StepOptions, q_plus:
         mean = start.copy() if (start is not None and restart == 0) else np.zeros((k_steps, 6))
         spread = np.full((k_steps, 6), 0.5 * beta_scale)
         for _ in range(generations):
-            betas = np.clip(mean + spread * rng.standard_normal((population, k_steps, 6)), -beta_scale, beta_scale)
+            betas = cross_entropy_draws(mean, spread, population, beta_scale, rng)
             betas[0] = np.clip(mean, -beta_scale, beta_scale)
             v = sequence_violation(plant, gait, options, q_plus, dq_plus, betas)
             order = np.argsort(v)
@@ -300,9 +315,7 @@ def violation_floor(plant: BipedModel, gait: Gait, options: StepOptions, q_plus:
                 best_v, best = float(v[order[0]]), betas[order[0]].copy()
             if best_v < -FLOOR_MARGIN:
                 break
-            elite = betas[order[:population // 10]]
-            mean = 0.3 * mean + 0.7 * elite.mean(axis=0)
-            spread = np.maximum(0.3 * spread + 0.7 * elite.std(axis=0), 1e-3 * beta_scale)
+            mean, spread = cross_entropy_update(mean, spread, betas[order[:population // 10]], beta_scale)
         if best_v < -FLOOR_MARGIN:
             break
     return {"steps": k_steps, "floor": best_v, "betas": best.tolist(),

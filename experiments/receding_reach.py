@@ -134,15 +134,13 @@ def cross_entropy_plan(robot: RobotModel, options: StepOptions, q_plus: NDArray,
                 break
             mean = best[1].copy() if generation == generations else np.zeros_like(mean)
             spread = np.full_like(mean, 0.5 * beta_scale)
-        plans = np.clip(mean + spread * rng.standard_normal((population, *mean.shape)), -beta_scale, beta_scale)
+        plans = REACH.cross_entropy_draws(mean, spread, population, beta_scale, rng)
         plans[0] = best[1]
         cost, worst, distance = robot.score(options, q_plus, dq_plus, stance, plans)
         order = np.argsort(cost)
         if cost[order[0]] < best[0]:
             best = (cost[order[0]], plans[order[0]].copy(), worst[order[0]], distance[order[0], -1])
-        elite = plans[order[:population // 8]]
-        mean = 0.3 * mean + 0.7 * elite.mean(axis=0)
-        spread = np.maximum(0.3 * spread + 0.7 * elite.std(axis=0), 1e-3 * beta_scale)
+        mean, spread = REACH.cross_entropy_update(mean, spread, plans[order[:population // 8]], beta_scale)
     return best[1], float(best[2]), float(best[3])
 
 
