@@ -527,6 +527,41 @@ def _assert_failed(result, reason):
     assert np.all(np.isnan(result.q_minus)) == (reason not in IMPACT_REASONS)
 
 
+def _rate_below_ground(model, stance, result):
+    """(t, swing-foot rate) at the recorded step's last point, if the scuffing check stopped it
+    there, below ground at s >= 0.5; else None."""
+    tr = result.trajectory
+    q, dq = tr["q"][-1:], tr["dq"][-1:]
+    if result.failure != step_module.SCUFFING or tr["s"][-1] < 0.5:
+        return None
+    assert model.swing_foot_position(q, stance)[0, 2] < 0.0
+    return tr["t"][-1], model.swing_foot_velocity(q, dq, stance)[0, 2]
+
+
+def test_touchdown_is_found_when_the_foot_rises_again_by_the_next_point(gait, model, post_impact):
+    """The guard is the swing-foot height going from > 0 to <= 0 between two accepted points (as
+    solve_ivp's direction=-1). With RK4 steps of 30-90 ms, the first point below ground sometimes
+    has the foot rising again; the step must still end at that touchdown, inside that RK4 step
+    (a guard that also asked for a descending foot at that point walked on past it)."""
+    relaxed = dict(friction_coefficient=1e9, min_normal_force=-1e9)
+    rising = 0
+    for stance in STANCES:
+        for dt in np.arange(0.03, 0.0951, 0.005):
+            # never armed: the step goes on until the scuffing check stops it below ground
+            unarmed = _run(gait, model, stance, *post_impact[stance], dt=dt, guard_fraction=2.0, record_dt=dt,
+                           **relaxed)
+            below = _rate_below_ground(model, stance, unarmed)
+            if below is None or below[1] <= 0.0:
+                continue
+            t_below = below[0]
+            rising += 1
+            armed = simulate_step(model, gait.phase(stance), *post_impact[stance],
+                                  options=StepOptions(dt=dt, **relaxed))
+            assert armed.failure is None, (stance, dt, armed.failure)
+            assert t_below - dt < armed.step_time <= t_below + 1e-12, (stance, dt, armed.step_time, t_below)
+    assert rising >= 1  # measured: 4 of the 28 steps (3 left, 1 right)
+
+
 IMPACT_REASONS = (step_module.IMPACT_IMPULSE, step_module.IMPACT_SLIP, step_module.NO_LIFT_OFF)
 
 

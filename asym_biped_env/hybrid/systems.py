@@ -405,7 +405,10 @@ def _progress(q: _Array, robot: _Array) -> float:
 
 @jit(signature=GUARD_SIGNATURE, native=True, cost=0.8, group="points_jacobians")
 def guard(x: _Array, params: Any) -> tuple[float, bool]:
-    """(swing-foot height, armed): armed once s >= guard_fraction with the foot descending."""
+    """(swing-foot height, armed): armed once s >= guard_fraction. The integrator's event is the
+    height going from > 0 to <= 0 between two accepted points, so the foot descends through the
+    ground there; its rate at the later point may have turned already (a long step past the
+    touchdown), and asking for a descending foot there missed that impact."""
     p = dereference(params)
     q, dq = p.q, p.dq
     if p.mode == HZD:
@@ -413,8 +416,8 @@ def guard(x: _Array, params: Any) -> tuple[float, bool]:
         _manifold(x, p.N, p.phi3, q, dq, p.Y)
     else:
         _split_state(x, q, dq)
-    z, dz, _, _ = _swing_foot(q, dq, p.points_k, p.points)
-    return z, (_progress(q, p.robot) >= p.limits[GUARD_FRACTION]) and dz < 0.0
+    z, _, _, _ = _swing_foot(q, dq, p.points_k, p.points)
+    return z, _progress(q, p.robot) >= p.limits[GUARD_FRACTION]
 
 
 # ----------------------------------------------------------------------------- witnesses
