@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from asym_biped_env.constraints.gait import Gait
-from asym_biped_env.hybrid.section import pre_impact_state
+from asym_biped_env.hybrid.section import post_impact_state
 from asym_biped_env.model.biped import N_Q, BipedModel, Stance
 from asym_biped_env.params import BipedParams
 from asym_biped_env.poincare import SENSITIVITY_FIELDS
@@ -63,8 +63,7 @@ def impact_rates(gait: Gait, stance: Stance | int, z: ArrayLike, relative_error:
     z = np.atleast_2d(np.asarray(z, dtype=float))
     params = gait.params if relative_error is None else scaled_params(gait.params, relative_error)
     model = gait.model if relative_error is None else BipedModel(params)
-    q, dq, _ = pre_impact_state(model, gait.phase(stance), z)
-    return model.impact(q, dq, stance).dq_plus
+    return post_impact_state(model, gait.phase(stance), z).dq_plus
 
 
 def identify_from_impact(gait: Gait, stance: Stance | int, z: ArrayLike, rates: ArrayLike,

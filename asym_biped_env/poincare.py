@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from asym_biped_env.constraints.gait import Gait
-from asym_biped_env.hybrid.section import pre_impact_state
+from asym_biped_env.hybrid.section import post_impact_state, pre_impact_state
 from asym_biped_env.hybrid.step import StepOptions, StepResult, simulate_steps
 from asym_biped_env.model.biped import N_U, Stance
 
@@ -43,11 +43,8 @@ def phase_map(gait: Gait, stance: Stance | int, z_prev: NDArray, beta: NDArray |
         raise ValueError(f"z_prev must have shape (3,) or (n, 3), found {np.shape(z_prev)}")
     if not np.all(np.isfinite(z_prev)):
         raise ValueError("z_prev must be finite (did the previous step fail?)")
-    model = gait.model
-    prev = gait.phase(stance.other)
-    q_m, dq_m, _ = pre_impact_state(model, prev, z_prev)
-    imp = model.impact(q_m, dq_m, prev.stance)
-    return simulate_steps(model, gait.phase(stance), imp.q_plus, imp.dq_plus, beta, mode, options)
+    impact = post_impact_state(gait.model, gait.phase(stance.other), z_prev)
+    return simulate_steps(gait.model, gait.phase(stance), impact.q_plus, impact.dq_plus, beta, mode, options)
 
 
 def _successful(result: StepResult[list[str | None]], what: str) -> NDArray:

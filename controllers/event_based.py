@@ -26,6 +26,10 @@ closed-loop Jacobian is ``A_e = (A_2 - F_2 K_2)(A_1 - F_1 K_1)`` (Eq. 40). Two g
   identifies from the joint rates after the episode's first impact (:mod:`controllers.identified`).
   It reads the ``observe_impact`` part of the observation and keeps a memory per robot: the
   SB3-style ``state`` of :meth:`EventBasedController.predict`.
+* ``design="predictive"``: at every impact, a search over the next steps' betas on the robot it
+  identifies from the impacts so far, toward that robot's own orbit (:mod:`controllers.predictive`).
+  It reads the impacts as "identified" does, with a memory per robot; it steps 10-100 times
+  slower than the linear laws where it searches (off the orbit).
 """
 
 from __future__ import annotations
@@ -46,11 +50,12 @@ from asym_biped_env.hybrid.step import StepOptions
 from asym_biped_env.model.biped import N_U, Stance
 from asym_biped_env.poincare import PhaseJacobians, phase_jacobians, spectral_radius
 from controllers.identified import STATE_SIZE, IdentifyingLaw
+from controllers.predictive import PredictiveLaw
 
 __all__ = ["EventBasedController", "ZeroAction", "DESIGNS", "IMPACT_DESIGNS", "RankDeficientError"]
 
-DESIGNS = ("paper", "robust", "lqr", "identified")
-IMPACT_DESIGNS = ("identified",)  # the designs that read the impact's joint rates (observe_impact=True)
+DESIGNS = ("paper", "robust", "lqr", "identified", "predictive")
+IMPACT_DESIGNS = ("identified", "predictive")  # the designs that read the impact's joint rates (observe_impact=True)
 # The observation's first parts, which every AsymBiped-v0 observation starts with.
 _LAYOUT = ObservationLayout()
 
@@ -76,6 +81,23 @@ def _check_rank(jac: PhaseJacobians) -> None:
             f"F_{int(jac.stance)} has rank {rank} < 3 (singular values {sv}); Eq. 42-43 need full row rank")
 
 
+def _check_arguments(design: str, regularization: float | str, max_beta: float | None, beta_scale: float,
+                     lqr_beta_weight: float, integral_weight: float) -> None:
+    """EventBasedController's scalar arguments, each named in the error that refuses it."""
+    if design not in DESIGNS:
+        raise ValueError(f"design must be one of {DESIGNS}, found {design!r}")
+    if not (np.isfinite(beta_scale) and beta_scale > 0):
+        raise ValueError(f"beta_scale must be positive, found {beta_scale}")
+    for name, value in (("lqr_beta_weight", lqr_beta_weight), ("integral_weight", integral_weight)):
+        if not (np.isfinite(value) and value > 0):
+            raise ValueError(f"{name} must be positive, found {value}")
+    if max_beta is not None and not (np.isfinite(max_beta) and max_beta > 0):
+        raise ValueError(f"max_beta must be None or positive, found {max_beta}")
+    if not (regularization == "auto" or (isinstance(regularization, (int, float))
+                                         and np.isfinite(regularization) and regularization >= 0)):
+        raise ValueError(f"regularization must be 'auto' or a number >= 0, found {regularization!r}")
+
+
 class EventBasedController:
     """``beta_v = -K_v (z_{v-1} - z*_{v-1})`` with the gains of Eq. 42.
 
@@ -84,7 +106,7 @@ class EventBasedController:
     gait: the gait (with its output selection) the controller is designed on.
     m: (m_1, m_2) of Eq. 42, default (4, 4); or ``target_rho`` in [0.3, 0.8] to solve
         ``m_1 = m_2 = sqrt(rho(A) / target_rho)`` (paper, end of Sect. 3.2).
-    design: ``"paper"``, ``"robust"`` or ``"lqr"``.
+    design: ``"paper"``, ``"robust"``, ``"lqr"`` (default), ``"identified"`` or ``"predictive"``.
     regularization: the robust design's lambda as a fraction of sigma_max(F_v), or "auto".
     max_beta: rad, the robust and LQR designs' bound on every beta component (None: unbounded).
     lqr_beta_weight: the LQR design's price of beta (per 0.01 rad) against z (per unit of the
@@ -99,18 +121,7 @@ class EventBasedController:
                  beta_scale: float = 0.3, jacobians: tuple[PhaseJacobians, PhaseJacobians] | None = None,
                  observation_scale: ArrayLike | None = None, options: StepOptions | None = None,
                  lqr_beta_weight: float = 0.01, integral_weight: float = 1.0) -> None:
-        if design not in DESIGNS:
-            raise ValueError(f"design must be one of {DESIGNS}, found {design!r}")
-        if not (np.isfinite(beta_scale) and beta_scale > 0):
-            raise ValueError(f"beta_scale must be positive, found {beta_scale}")
-        for name, value in (("lqr_beta_weight", lqr_beta_weight), ("integral_weight", integral_weight)):
-            if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be positive, found {value}")
-        if max_beta is not None and not (np.isfinite(max_beta) and max_beta > 0):
-            raise ValueError(f"max_beta must be None or positive, found {max_beta}")
-        if not (regularization == "auto" or (isinstance(regularization, (int, float))
-                                             and np.isfinite(regularization) and regularization >= 0)):
-            raise ValueError(f"regularization must be 'auto' or a number >= 0, found {regularization!r}")
+        _check_arguments(design, regularization, max_beta, beta_scale, lqr_beta_weight, integral_weight)
         self.gait = gait
         self.design = design
         self.beta_scale = float(beta_scale)
@@ -144,9 +155,12 @@ class EventBasedController:
         self.z_star = {s: gait.z_star(s) for s in (Stance.LEFT, Stance.RIGHT)}
         self.integral_weight = float(integral_weight)
         self.identifying: IdentifyingLaw | None = None
-        if design == "identified":
+        self.predictive: PredictiveLaw | None = None
+        if design in IMPACT_DESIGNS:
             law = IdentifyingLaw(gait, self.jacobians, self.lqr_beta_weight, self.integral_weight, options)
             self.identifying = law
+            if design == "predictive":
+                self.predictive = PredictiveLaw(gait, law.sensitivity, options, self.beta_scale)
             self.gains = {j.stance: _PhaseGain(j.stance, law.gain[j.stance], j.A, j.F, 1.0) for j in (j1, j2)}
             self.A_closed, self.rho_closed = law.A_closed, law.rho_closed
         else:
@@ -163,7 +177,7 @@ class EventBasedController:
         and clip. ``from_env`` and the evaluation do this. The identifying design needs
         ``observe_impact=True``."""
         if self.observe_impact and not config.observe_impact:
-            raise ValueError("design='identified' reads the joint rates after each impact: make the env with "
+            raise ValueError(f"design={self.design!r} reads the joint rates after each impact: make the env with "
                              "observe_impact=True")
         bound = copy.copy(self)
         bound.layout, bound.observation_clip = ObservationLayout.of(config), float(config.observation_clip)
@@ -216,7 +230,8 @@ class EventBasedController:
     def beta(self, stance: Stance | int, z_prev: NDArray) -> NDArray:
         """Eq. (30): beta for the phase ``stance`` that starts now, from z of the phase that ended."""
         if self.identifying is not None:
-            raise ValueError("design='identified' needs the impact's joint rates and a memory per robot: use predict")
+            raise ValueError(f"design={self.design!r} needs the impact's joint rates and a memory per robot: "
+                             "use predict")
         stance = Stance(stance)
         z_prev = np.asarray(z_prev, dtype=float)
         dz = z_prev - self.z_star[stance.other]
@@ -231,9 +246,9 @@ class EventBasedController:
 
         The observation holds the scaled section deviation ``(z - z*) / observation_scale``
         and a one-hot of the stance leg of the phase that starts (``ObservationLayout``'s
-        ``deviation`` and ``stance``); the designs but "identified" read nothing else and
-        return ``state`` None. The identifying design also reads the impact's joint rates and
-        returns each robot's memory (n, STATE_SIZE) to pass back with the next observation;
+        ``deviation`` and ``stance``); the designs but "identified" and "predictive" read nothing
+        else and return ``state`` None. Those two also read the impact's joint rates and return
+        each robot's memory (n, state_size) to pass back with the next observation;
         ``state=None`` or ``episode_start`` True starts a robot afresh.
         """
         obs = np.asarray(observation, dtype=float)
@@ -260,20 +275,27 @@ class EventBasedController:
             return actions[0], (None if state is None else state[0])
         return actions, state
 
+    @property
+    def state_size(self) -> int:
+        """The length of one robot's memory in predict's ``state`` (0 for the memoryless designs)."""
+        if self.predictive is not None:
+            return self.predictive.state_size
+        return STATE_SIZE if self.identifying is not None else 0
+
     def _identifying_betas(self, obs: NDArray, left: NDArray, state: NDArray | None,
                            episode_start: NDArray | None) -> tuple[NDArray, NDArray]:
-        """The identifying law's betas and memories for observations ``obs`` (see predict)."""
-        law = self.identifying
+        """The identifying or predictive law's betas and memories for observations ``obs`` (see predict)."""
+        law = self.predictive or self.identifying
         assert law is not None
         if not self.layout.observe_impact:
-            raise ValueError("design='identified' reads the joint rates after each impact: bind() the controller "
-                             "to an env made with observe_impact=True (from_env does)")
-        n = len(obs)
-        memory = np.zeros((n, STATE_SIZE)) if state is None else np.array(state, dtype=float)
-        if memory.size != n * STATE_SIZE:
-            raise ValueError(f"state must have shape ({n}, {STATE_SIZE}), as predict returned it for these "
+            raise ValueError(f"design={self.design!r} reads the joint rates after each impact: bind() the "
+                             "controller to an env made with observe_impact=True (from_env does)")
+        n, size = len(obs), self.state_size
+        memory = np.zeros((n, size)) if state is None else np.array(state, dtype=float)
+        if memory.size != n * size:
+            raise ValueError(f"state must have shape ({n}, {size}), as predict returned it for these "
                              f"observations, found {memory.shape}")
-        memory = memory.reshape(n, STATE_SIZE)
+        memory = memory.reshape(n, size)
         if episode_start is not None:
             memory[np.asarray(episode_start, bool).reshape(n)] = 0.0
         coming = np.where(left, int(Stance.LEFT), int(Stance.RIGHT))
@@ -286,7 +308,8 @@ class EventBasedController:
         just after it (n, 8) and which of those the observation did not clip (n, 8)."""
         law = self.identifying
         if law is None or not self.layout.observe_impact:
-            raise ValueError("observed_impacts needs design='identified' bound to an env made with observe_impact=True")
+            raise ValueError("observed_impacts needs design='identified' or 'predictive' bound to an env made with "
+                             "observe_impact=True")
         obs = np.atleast_2d(np.asarray(observation, dtype=float))
         scale = np.ones(3) if self.observation_scale is None else self.observation_scale
         ended = [Stance.RIGHT if left else Stance.LEFT for left in _LAYOUT.coming_left(obs)]
@@ -298,8 +321,8 @@ class EventBasedController:
 
     def summary(self) -> dict:
         return {"design": self.design, "m": list(self.m), "regularization": self.regularization,
-                "lqr_beta_weight": self.lqr_beta_weight if self.design in ("lqr", "identified") else None,
-                "integral_weight": self.integral_weight if self.design == "identified" else None,
+                "lqr_beta_weight": self.lqr_beta_weight if self.design in ("lqr", *IMPACT_DESIGNS) else None,
+                "integral_weight": self.integral_weight if self.design in IMPACT_DESIGNS else None,
                 "rho_A": self.rho_open, "rho_Ae": self.rho_closed,
                 "K_max": float(max(np.max(np.abs(g.K)) for g in self.gains.values())),
                 "F_singular_values": {s.name.lower(): np.linalg.svd(g.F, compute_uv=False).tolist()

@@ -40,6 +40,7 @@ from asym_biped_env.event_design import lqr_weights, periodic_lqr
 from asym_biped_env.hybrid.step import StepOptions
 from asym_biped_env.identification import FIELDS, impact_rates, scaled_params
 from asym_biped_env.model import Stance
+from asym_biped_env.own_orbit import own_orbit
 from asym_biped_env.params import BipedParams
 from asym_biped_env.poincare import phase_jacobians
 from training.robots import MODEL_ERRORS, robot_params
@@ -65,10 +66,10 @@ OWN_ORBIT = _own_orbit_study()
 
 def _orbit_vector(nominal: Gait, params: BipedParams) -> NDArray:
     """[z_1*, z_2*, beta_1*, beta_2*] (18,) of the robot's own orbit nearest the gait's."""
-    orbit = OWN_ORBIT.own_orbit(nominal, params, stages=2)
-    if not orbit["converged"]:
-        raise RuntimeError(f"no own orbit: {orbit['reason']}")
-    return np.concatenate([orbit["z1"], orbit["z2"], orbit["beta1"], orbit["beta2"]])
+    orbit = own_orbit(nominal, params, stages=2)
+    if not orbit.converged:
+        raise RuntimeError(f"no own orbit: {orbit.reason}")
+    return np.concatenate([orbit.z1, orbit.z2, orbit.beta1, orbit.beta2])
 
 
 def sensitivities(nominal: Gait) -> dict[str, NDArray]:

@@ -40,7 +40,7 @@ import argparse
 import collections
 import itertools
 import json
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -51,14 +51,16 @@ from asym_biped_env.coordinates import Stance
 from asym_biped_env.envs.config import EnvConfig
 from asym_biped_env.gait import Gait
 from asym_biped_env.gait.robust import RELAXED, RobustLimits, closed_loop_gains
-from asym_biped_env.hybrid.section import pre_impact_state
-from asym_biped_env.hybrid.step import StepOptions, StepResult, simulate_steps
+from asym_biped_env.hybrid.section import post_impact_state
+from asym_biped_env.hybrid.step import StepOptions, simulate_steps
+from asym_biped_env.hybrid.walk import step_violations, walk_sequences
 from asym_biped_env.identification import relative_error
 from asym_biped_env.model.biped import BipedModel
 from asym_biped_env.params import BipedParams
 from asym_biped_env.poincare import ParameterSensitivity
 from asym_biped_env.published import PAPER_PERTURBATION, PAPER_WALK_STEPS
 from controllers import EventBasedController
+from controllers.predictive import cross_entropy_draws, cross_entropy_update
 from training.robots import MISMATCHES, SUITE_MISMATCHES, leg_difference_moved
 
 LEG_DIFFERENCE_BINS = (0.0, 0.5, 1.0, 2.0, np.inf)  # % of a segment, as experiments/identification_bound.py
@@ -74,8 +76,7 @@ def _candidate_betas(rng: np.random.Generator, n_states: int, branch: int, beta_
 
 def _nominal_start(plant: BipedModel, gait: Gait) -> tuple[np.ndarray, np.ndarray]:
     """The plant's post-impact state (q+, dq+) from the gait's z_2*, through its own impact."""
-    q, dq, _ = pre_impact_state(plant, gait.phase(Stance.RIGHT), gait.z_star(Stance.RIGHT)[None])
-    impact = plant.impact(q, dq, Stance.RIGHT)
+    impact = post_impact_state(plant, gait.phase(Stance.RIGHT), gait.z_star(Stance.RIGHT)[None])
     return impact.q_plus, impact.dq_plus
 
 
@@ -208,54 +209,6 @@ def first_step_friction_floor(plant: BipedModel, gait: Gait, q_plus: np.ndarray,
             "beta": np.clip(best.x, -beta_scale, beta_scale).tolist()}
 
 
-def _sequence_steps(plant: BipedModel, gait: Gait, options: StepOptions, q_plus: np.ndarray, dq_plus: np.ndarray,
-                    betas: np.ndarray, stance: Stance = Stance.LEFT
-                    ) -> Iterator[tuple[int, np.ndarray, StepResult, np.ndarray]]:
-    """Walk the beta sequences ``betas`` (n, K, 6) from (q_plus, dq_plus) (1, 8) at the start of
-    ``stance`` under ``options``, one batch a step: (k, the rows of the sequences whose first k
-    steps held, their step k, which of those held it)."""
-    n, k_steps = betas.shape[:2]
-    rows = np.arange(n)
-    q, dq = np.repeat(q_plus, n, axis=0), np.repeat(dq_plus, n, axis=0)
-    for k in range(k_steps):
-        r = simulate_steps(plant, gait.phase(stance), q, dq, betas[rows, k], "hzd", options)
-        held = np.array([f is None for f in r.failure])
-        yield k, rows, r, held
-        if not held.any():
-            return
-        assert r.impact is not None  # some step of the batch reached its impact
-        q, dq, rows, stance = r.impact.q_plus[held], r.impact.dq_plus[held], rows[held], stance.other
-
-
-def step_violations(plant: BipedModel, gait: Gait, options: StepOptions, q_plus: np.ndarray, dq_plus: np.ndarray,
-                    betas: np.ndarray, stance: Stance = Stance.LEFT) -> tuple[np.ndarray, np.ndarray]:
-    """The violation of the env's step limits in each step of each beta sequence of ``betas``
-    (n, K, 6) walked from (q_plus, dq_plus) (1, 8) at the start of ``stance``, in units of the
-    limits (n, K): the friction ratio over mu (during the step and of the impact's impulse), the
-    normal force under ``options.min_normal_force`` per 100 N, the swing foot below the scuff
-    tolerance per cm, the trailing foot's lift-off speed under 0 per 0.1 m/s; 10 + K - k for a
-    step k that fails even with those limits off (gait.robust.RELAXED: theta reversal, a missed
-    impact, a non-positive impulse), and the same for the steps after it. A step the env accepts
-    has a violation <= 0. Also the section states at each step's end (n, K, 3; NaN after a
-    failure)."""
-    n, k_steps = betas.shape[:2]
-    violation, z = np.full((n, k_steps), np.nan), np.full((n, k_steps, 3), np.nan)
-    for k, rows, r, held in _sequence_steps(plant, gait, RELAXED, q_plus, dq_plus, betas, stance):
-        impulse = r.impact.impulse if r.impact is not None else np.ones((len(held), 4))
-        lift = r.impact.trailing_foot_velocity[:, 2] if r.impact is not None else np.ones(len(held))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            cone = np.hypot(impulse[:, 0], impulse[:, 1]) / impulse[:, 2]
-        v = np.max([r.max_friction_ratio - options.friction_coefficient,
-                    (options.min_normal_force - r.min_normal_force) / 100.0,
-                    -(r.min_clearance + options.scuff_tolerance) / 0.01,
-                    cone - options.friction_coefficient, -lift / 0.1], axis=0)
-        failed = ~held | ~np.isfinite(v)
-        violation[rows, k] = np.where(failed, 10.0 + k_steps - k, v)  # failing sooner counts worse
-        violation[rows[failed], k:] = 10.0 + k_steps - k
-        z[rows[held], k] = r.z[held]
-    return violation, z
-
-
 def sequence_violation(plant: BipedModel, gait: Gait, options: StepOptions, q_plus: np.ndarray,
                        dq_plus: np.ndarray, betas: np.ndarray) -> np.ndarray:
     """The worst of :func:`step_violations` over each beta sequence of ``betas`` (n, K, 6) from
@@ -268,24 +221,9 @@ def steps_walked(plant: BipedModel, gait: Gait, options: StepOptions, q_plus: np
     """The steps each beta sequence of ``betas`` (n, K, 6) walks from (q_plus, dq_plus) (1, 8)
     under ``options`` (n,)."""
     walked = np.zeros(len(betas), dtype=int)
-    for k, rows, _, held in _sequence_steps(plant, gait, options, q_plus, dq_plus, betas):
+    for k, rows, _, held in walk_sequences(plant, gait, options, q_plus, dq_plus, betas):
         walked[rows[held]] = k + 1
     return walked
-
-
-def cross_entropy_draws(mean: np.ndarray, spread: np.ndarray, population: int, beta_scale: float,
-                        rng: np.random.Generator) -> np.ndarray:
-    """``population`` beta sequences (population, K, 6) drawn around ``mean`` (K, 6) with
-    ``spread``, clipped to the action box."""
-    return np.clip(mean + spread * rng.standard_normal((population, *mean.shape)), -beta_scale, beta_scale)
-
-
-def cross_entropy_update(mean: np.ndarray, spread: np.ndarray, elite: np.ndarray,
-                         beta_scale: float) -> tuple[np.ndarray, np.ndarray]:
-    """The next generation's mean and spread: 0.7 of the elite's (n, K, 6), 0.3 of the last; the
-    spread at least 1e-3 of the box."""
-    return (0.3 * mean + 0.7 * elite.mean(axis=0),
-            np.maximum(0.3 * spread + 0.7 * elite.std(axis=0), 1e-3 * beta_scale))
 
 
 FLOOR_MARGIN = 0.03  # the violation at which violation_floor stops: 0.03 of mu, 3 N, 0.3 mm

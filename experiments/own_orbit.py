@@ -3,10 +3,9 @@
 A robot whose legs or torso differ a little from the gait's has its own periodic orbits under
 the gait's constraints, with a constant beta_v per phase: the fixed points of its return map
 ``P(z_2) = P_2(P_1(z_2, beta_1), beta_2)`` (Eq. 20 / 27, the zero dynamics of that robot). This
-study finds, for each robot, the fixed point nearest to the nominal one (Gauss-Newton with the
-least change, in units of the paper's box and of 0.05 rad of beta), linearises the robot's own
-phase maps there, designs the periodic LQR of the reference (``event_design``) around it, and
-walks the robot from the paper's box with ``beta_v = beta_v* - K_v (z_{v-1} - z_{v-1}*)``.
+study finds, for each robot, the fixed point nearest to the nominal one and the periodic LQR
+around it (``asym_biped_env.own_orbit``), and walks the robot from the paper's box with
+``beta_v = beta_v* - K_v (z_{v-1} - z_{v-1}*)``.
 
 That controller knows the plant, which no deployed controller does: its success is what an
 identification of the robot (say from the impact's joint rates) followed by a design scheduled
@@ -25,7 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, replace
+from dataclasses import replace
 from typing import Any
 
 import gymnasium as gym
@@ -39,108 +38,26 @@ from asym_biped_env.envs.config import EnvConfig, action_of_beta
 from asym_biped_env.event_design import lqr_weights, periodic_lqr
 from asym_biped_env.hybrid.step import StepOptions
 from asym_biped_env.model import Stance
-from asym_biped_env.params import BipedParams
-from asym_biped_env.poincare import phase_jacobians, phase_map
+from asym_biped_env.own_orbit import OwnOrbit, own_orbit, own_orbit_law
+from asym_biped_env.poincare import phase_jacobians
 from asym_biped_env.published import PAPER_PERTURBATION
 from training.robots import MODEL_ERRORS, robot_params
 
 Z_UNIT = np.asarray(PAPER_PERTURBATION, dtype=float)  # rad, rad/s, rad/s
-BETA_UNIT = 0.05  # rad
 LQR_BETA_WEIGHT = 0.01
-# boxes: 1e-7 rad on q2, the adaptive integration's own accuracy (the gait's fixed point reads 1e-6 here)
-RESIDUAL_TOLERANCE = 1e-5
-
-
-def _return_map(gait: Gait, x: NDArray) -> tuple[NDArray, NDArray]:
-    """(z_1, z_2) after one cycle from rows x = [z_2, beta_1, beta_2] (n, 15); NaN where a step failed."""
-    r1 = phase_map(gait, Stance.LEFT, x[:, :3], x[:, 3:9])
-    z1 = np.where(np.array([f is None for f in r1.failure])[:, None], r1.z, np.nan)
-    ok = np.all(np.isfinite(z1), axis=1)
-    z2 = np.full_like(z1, np.nan)
-    if ok.any():
-        r2 = phase_map(gait, Stance.RIGHT, z1[ok], x[ok, 9:])
-        z2[ok] = np.where(np.array([f is None for f in r2.failure])[:, None], r2.z, np.nan)
-    return z1, z2
-
-
-def _residual(gait: Gait, x: NDArray) -> NDArray:
-    """(P(z_2) - z_2) in units of the paper's box; NaN where a step failed."""
-    return (_return_map(gait, x[None])[1][0] - x[:3]) / Z_UNIT
-
-
-def own_orbit(nominal: Gait, plant: BipedParams, stages: int = 10) -> dict[str, Any]:
-    """The fixed point of the robot ``plant`` nearest to the nominal one, continued from the
-    nominal robot through ``stages`` robots in between (each stage starts from the last's)."""
-    x = np.concatenate([nominal.z_star(Stance.RIGHT), np.zeros(12)])
-    a, b = asdict(nominal.params), asdict(plant)
-    result: dict[str, Any] = {"converged": False, "reason": "no stage"}
-    for k in range(1, stages + 1):
-        blend = BipedParams(**{name: a[name] + k / stages * (b[name] - a[name]) for name in a})
-        result = _fixed_point(replace(nominal, params=blend), x)
-        if not result["converged"]:
-            result["reason"] += f" (stage {k} of {stages})"
-            return result
-        x = np.concatenate([result["z2"], result["beta1"], result["beta2"]])
-    return result
-
-
-def _fixed_point(gait: Gait, x: NDArray, iterations: int = 40, h: float = 1e-5) -> dict[str, Any]:
-    """The fixed point nearest to x = [z_2, beta_1, beta_2]: damped Gauss-Newton steps of least
-    change, in units of the paper's box and of BETA_UNIT (halved until the residual falls)."""
-    scale = np.concatenate([Z_UNIT, np.full(12, BETA_UNIT)])
-    residual = _residual(gait, x)
-    for it in range(iterations):
-        if not np.all(np.isfinite(residual)):
-            return {"converged": False, "iterations": it, "reason": "the start does not walk a cycle"}
-        if np.max(np.abs(residual)) < RESIDUAL_TOLERANCE:
-            z1, _ = _return_map(gait, x[None])
-            return {"converged": True, "iterations": it, "z2": x[:3], "z1": z1[0], "beta1": x[3:9],
-                    "beta2": x[9:]}
-        pts = np.concatenate([x + np.diag(h * scale), x - np.diag(h * scale)])
-        _, z2 = _return_map(gait, pts)
-        if not np.all(np.isfinite(z2)):
-            return {"converged": False, "iterations": it, "reason": "a step of the differences failed"}
-        J = ((z2[:15] - z2[15:]) / (2 * h)).T / Z_UNIT[:, None]  # d (P / unit) / d (x / scale)
-        J[:, :3] -= np.eye(3)  # minus z_2 itself, in the same units
-        delta = scale * (np.linalg.pinv(J) @ residual)
-        for _ in range(30):
-            trial = _residual(gait, x - delta)
-            if np.all(np.isfinite(trial)) and np.linalg.norm(trial) < np.linalg.norm(residual):
-                break
-            delta *= 0.5
-        else:
-            return {"converged": False, "iterations": it, "reason": "no step lowers the residual"}
-        x, residual = x - delta, trial
-    return {"converged": False, "iterations": iterations, "reason": "no convergence"}
-
-
-def _phase_jacobians(gait: Gait, stance: Stance, z_prev: NDArray, beta: NDArray,
-                     h: float = 1e-5) -> tuple[NDArray, NDArray]:
-    """A_v, F_v of the robot's own phase map at (z_{v-1}*, beta_v*), by central differences."""
-    x = np.concatenate([z_prev, beta])
-    steps = np.concatenate([Z_UNIT, np.full(6, BETA_UNIT)]) * h
-    pts = np.concatenate([x + np.diag(steps), x - np.diag(steps)])
-    r = phase_map(gait, stance, pts[:, :3], pts[:, 3:])
-    d = ((r.z[:9] - r.z[9:]) / (2 * steps[:, None])).T
-    return d[:, :3], d[:, 3:]
 
 
 class OwnOrbitReference:
-    """beta_v = beta_v* - K_v (z_{v-1} - z_{v-1}*) around a robot's own orbit (knows the robot)."""
+    """beta_v = beta_v* - K_v (z_{v-1} - z_{v-1}*) around a robot's own orbit (knows the robot),
+    as an env action."""
 
-    def __init__(self, gait: Gait, nominal: Gait, orbit: dict[str, Any], beta_scale: float) -> None:
-        A1, F1 = _phase_jacobians(gait, Stance.LEFT, orbit["z2"], orbit["beta1"])
-        A2, F2 = _phase_jacobians(gait, Stance.RIGHT, orbit["z1"], orbit["beta2"])
-        K1, K2 = periodic_lqr((A1, A2), (F1, F2), *lqr_weights(LQR_BETA_WEIGHT))
-        self.law = {Stance.LEFT: (orbit["beta1"], K1, orbit["z2"]), Stance.RIGHT: (orbit["beta2"], K2, orbit["z1"])}
-        self.nominal = {s: nominal.z_star(s) for s in (Stance.LEFT, Stance.RIGHT)}
+    def __init__(self, gait: Gait, orbit: OwnOrbit, beta_scale: float) -> None:
+        self.law = own_orbit_law(gait, orbit, LQR_BETA_WEIGHT)
         self.beta_scale = beta_scale
-        self.rho_open = float(max(abs(np.linalg.eigvals(A2 @ A1))))
-        self.rho_closed = float(max(abs(np.linalg.eigvals((A2 - F2 @ K2) @ (A1 - F1 @ K1)))))
+        self.rho_open, self.rho_closed = self.law.rho_open, self.law.rho_closed
 
     def action(self, stance: Stance, z_prev: NDArray) -> NDArray:
-        beta_star, K, z_star_prev = self.law[stance]
-        beta = beta_star - K @ (z_prev - z_star_prev)
+        beta = self.law.beta(stance, z_prev, np.inf)
         return np.clip(action_of_beta(beta, self.beta_scale), -1.0, 1.0).astype(np.float32)
 
 
@@ -187,21 +104,20 @@ def walk(robot: str, episodes: int, max_steps: int = 50) -> dict[str, Any]:
     plant = robot_params(robot, nominal.params)
     gait = replace(nominal, params=plant)  # the gait's constraints on this robot
     orbit = own_orbit(nominal, plant)
-    if not orbit["converged"]:
-        return {"robot": robot, "orbit": orbit}
+    if not orbit.converged:
+        return {"robot": robot, "orbit": orbit.to_dict()}
     env = gym.make("AsymBiped-v0", plant_params=plant)
-    ref = OwnOrbitReference(gait, nominal, orbit, EnvConfig().beta_scale)
+    ref = OwnOrbitReference(gait, orbit, EnvConfig().beta_scale)
     walked = walk_episodes(env, lambda stance, z_prev, _: ref.action(stance, z_prev), episodes, max_steps)
-    return {"robot": robot, "orbit": {k: np.asarray(v).tolist() if isinstance(v, np.ndarray) else v
-                                      for k, v in orbit.items()},
+    return {"robot": robot, "orbit": orbit.to_dict(),
             **orbit_figures(orbit, nominal), "rho_open": ref.rho_open, "rho_closed": ref.rho_closed,
             "nominal_gains_rho": nominal_gains_rho(nominal, gait), "episodes": episodes, **walked}
 
 
-def orbit_figures(orbit: dict[str, Any], nominal: Gait) -> dict[str, float]:
+def orbit_figures(orbit: OwnOrbit, nominal: Gait) -> dict[str, float]:
     """The largest |beta*| of a found orbit (rad) and how far its z_2* is from the gait's (boxes)."""
-    return {"max_abs_beta_star": float(max(np.max(np.abs(orbit["beta1"])), np.max(np.abs(orbit["beta2"])))),
-            "orbit_offset_boxes": float(np.max(np.abs(orbit["z2"] - nominal.z_star(Stance.RIGHT)) / Z_UNIT))}
+    return {"max_abs_beta_star": float(max(np.max(np.abs(orbit.beta1)), np.max(np.abs(orbit.beta2)))),
+            "orbit_offset_boxes": float(np.max(np.abs(orbit.z2 - nominal.z_star(Stance.RIGHT)) / Z_UNIT))}
 
 
 def walk_param_noise(env: gym.Env, seed: int, max_steps: int = 50) -> dict[str, Any]:
@@ -215,10 +131,10 @@ def walk_param_noise(env: gym.Env, seed: int, max_steps: int = 50) -> dict[str, 
     plant = env.unwrapped._walkers.models[0].params  # type: ignore[attr-defined]  # the episode's robot
     row: dict[str, Any] = {"seed": seed, "leg_difference_moved": leg_difference_moved(plant, nominal.params)}
     orbit = own_orbit(nominal, plant)
-    row["orbit_found"] = bool(orbit["converged"])
-    if not orbit["converged"]:
-        return {**row, "reason": orbit["reason"], "walked": False}
-    ref = OwnOrbitReference(replace(nominal, params=plant), nominal, orbit, config.beta_scale)
+    row["orbit_found"] = orbit.converged
+    if not orbit.converged:
+        return {**row, "reason": orbit.reason, "walked": False}
+    ref = OwnOrbitReference(replace(nominal, params=plant), orbit, config.beta_scale)
     walked = walk_episodes(env, lambda stance, z_prev, _: ref.action(stance, z_prev), 1, max_steps, first_seed=seed)
     return {**row, **orbit_figures(orbit, nominal), "walked": walked["success_rate"] == 1.0,
             "failures": walked["failures"]}

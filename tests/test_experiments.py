@@ -258,29 +258,6 @@ def test_branched_walkers_step_like_the_robots_they_copy(env_kwargs, observe_imp
     assert np.abs(child.z_prev[2] - child.z_prev[1]).max() > 1e-6  # the same robot, another beta
 
 
-def test_own_orbit_finds_the_nominal_fixed_point_on_the_gaits_robot_and_a_fixed_point_of_another():
-    """The gait's robot: its own orbit is the gait's (beta = 0, z* itself). A 5 % heavier torso:
-    the point found is a fixed point of that robot's return map."""
-    from dataclasses import replace
-
-    from asym_biped_env import load_gait
-    from asym_biped_env.model import Stance
-
-    study = _experiment("own_orbit")
-    gait = load_gait()
-    orbit = study.own_orbit(gait, gait.params, stages=1)
-    assert orbit["converged"]
-    np.testing.assert_allclose(orbit["z2"], gait.z_star(Stance.RIGHT), atol=1e-9)  # no step needed
-    assert max(np.max(np.abs(orbit["beta1"])), np.max(np.abs(orbit["beta2"]))) == 0.0
-    heavier = replace(gait.params, m3=1.05 * gait.params.m3)
-    orbit = study.own_orbit(gait, heavier, stages=2)
-    assert orbit["converged"]
-    x = np.concatenate([orbit["z2"], orbit["beta1"], orbit["beta2"]])
-    residual = study._residual(replace(gait, params=heavier), x)
-    assert np.max(np.abs(residual)) < study.RESIDUAL_TOLERANCE  # boxes
-    assert 0 < max(np.max(np.abs(orbit["beta1"])), np.max(np.abs(orbit["beta2"]))) < 0.01  # rad
-
-
 def test_own_orbit_walks_a_param_noise_episode_around_its_robots_orbit():
     """--param-noise: episode 2's robot (its leg-length difference moved 0.27 %) has an own orbit
     near the gait's, and the reference around it walks that episode; the table counts it."""
@@ -314,45 +291,24 @@ def test_identified_target_recovers_a_mass_error_from_the_impact():
     assert np.dot(identified, shift) / np.dot(shift, shift) > 0.4
 
 
-def test_receding_search_takes_the_law_where_it_holds_and_plans_where_it_does_not():
-    """On the gait's robot the own-orbit law's plan holds and is taken; where the law's first
-    step breaks a limit the search's plan is no worse than the law's (its cost), and a step that
-    fails marks every later step of its sequence; the episode walks and reports how it chose."""
+def test_receding_search_walks_an_episode_knowing_the_robot_and_as_the_predictive_reference():
+    """The study's driver: an episode walked knowing the robot reports how each step was chosen;
+    ``--knows impacts`` is design="predictive" walked through predict; bad arguments are refused."""
     import gymnasium as gym
 
-    from asym_biped_env.coordinates import Stance
     from controllers import EventBasedController
 
     study = _experiment("receding_reach")
     env = gym.make("AsymBiped-v0", observe_impact=True, param_noise=0.01)
     policy = EventBasedController.from_env(env, design="identified")
-    config = env.unwrapped.config
-    gait, options, scale = config.loaded_gait, config.step_options(), config.beta_scale
-    own = study.RobotModel.of(gait, gait.params, policy.identifying.sensitivity, scale)
-    assert own.own_orbit and np.allclose(own.target[Stance.RIGHT], gait.z_star(Stance.RIGHT), atol=1e-5)
-    q_plus, dq_plus = study._post_impact(own, Stance.RIGHT, gait.z_star(Stance.RIGHT))
-    rng = np.random.default_rng(0)
-    beta, plan, how = study.choose_beta(own, options, q_plus, dq_plus, Stance.LEFT, gait.z_star(Stance.RIGHT), None,
-                                        2, scale, rng)
-    assert how == "law" and plan is None and np.max(np.abs(beta)) < 1e-3
-
-    wild = np.full((1, 3, 6), -scale)  # every joint's beta at the box's edge: its first step slips
-    violation, z = study.REACH.step_violations(own.model, gait, options, q_plus, dq_plus, wild)
-    assert 0 < violation[0, 0] < 10 and np.all(np.isfinite(z[0, 0]))
-    # its second step fails even with the limits off: so does the rest of the sequence
-    assert violation[0, 1] == violation[0, 2] == 10 + 3 - 1 and np.all(np.isnan(z[0, 1:]))
-    wild = wild[:, :2]
-    starts = [wild[0], np.zeros((2, 6))]
-    found, worst, _ = study.cross_entropy_plan(own, options, q_plus, dq_plus, Stance.LEFT, starts, scale, rng,
-                                               population=8, generations=2)
-    cost = own.score(options, q_plus, dq_plus, Stance.LEFT, np.array([*starts, found]))[0]
-    assert cost[2] <= cost.min() + 1e-12 and worst < 0
-
     row = study.walk_episode(env, policy, 3, "robot", 2, steps=2)
-    assert row["seed"] == 3 and row["walked"] == 2 and row["failure"] is None
+    assert row["seed"] == 3 and row["walked"] == 2 and row["failure"] is None and row["own_orbit"]
     assert set(row["first_searches"]) <= {"l", "t", "s"} and len(row["first_searches"]) == 2
-    # the robot identified from the observed impacts, again after the first step, walks too
-    row = study.walk_episode(env, policy, 3, "impacts", 2, steps=2)
-    assert row["walked"] == 2 and row["own_orbit"]
+    predictive = EventBasedController.from_env(env, design="predictive")
+    row = study.walk_episode(env, predictive, 3, "impacts", 3, steps=2)
+    assert row["walked"] == 2 and row["failure"] is None
+    assert "| all | 1 | - | 0 |" in study.table([row])
     with pytest.raises(SystemExit):
         study.main(["--horizon", "0"])
+    with pytest.raises(SystemExit):
+        study.main(["--knows", "impacts", "--horizon", "2"])

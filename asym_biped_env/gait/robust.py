@@ -37,13 +37,13 @@ from asym_biped_env.constraints.virtual import PhaseSpec
 from asym_biped_env.event_design import eq42_gain, lqr_weights, periodic_lqr
 from asym_biped_env.gait.design import _INEQUALITY_SCALE, _RESIDUAL_SCALE, GaitDesignProblem, gait_from_vector
 from asym_biped_env.gait.orbit import orbit_roll_profiles
-from asym_biped_env.hybrid.section import pre_impact_state
-from asym_biped_env.hybrid.step import StepOptions, StepResult, simulate_steps
+from asym_biped_env.hybrid.section import post_impact_state
+from asym_biped_env.hybrid.step import RELAXED, StepOptions, StepResult, simulate_steps
 from asym_biped_env.model.biped import BipedModel, Stance
 from asym_biped_env.poincare import ParameterSensitivity, first_step_sensitivity, parameter_sensitivity, phase_jacobians
 from asym_biped_env.published import PAPER_PERTURBATION, PAPER_WALK_STEPS
 
-__all__ = ["RobustLimits", "MARGINS", "FAILED", "MODEL_ERROR_FIELDS", "GAIN_DESIGNS", "box_corners",
+__all__ = ["RELAXED", "RobustLimits", "MARGINS", "FAILED", "MODEL_ERROR_FIELDS", "GAIN_DESIGNS", "box_corners",
            "closed_loop_gains", "walk_batch", "corner_margins", "error_robots", "model_error_sensitivity",
            "model_error_margins", "closed_loop_success", "maximise_robust_margin", "AUTHORITY_UNIT", "beta_authority",
            "walked_gait"]
@@ -52,9 +52,7 @@ MARGINS = ("normal_force", "friction_ratio", "clearance", "dtheta", "impact_norm
 _MARGIN_SCALE = np.array([10.0, 0.1, 0.01, 0.5, 0.1, 0.1, 0.1])  # N, 1, m, rad/s, N s, N s, m/s
 FAILED = -10.0
 
-# Steps of the robustness walks: limits off, so that every margin is measured.
-RELAXED = StepOptions(friction_coefficient=1e9, min_normal_force=-1e9, fall_height=1e-3, decoupling_tolerance=1e-12,
-                      measure_decoupling=False, scuff_tolerance=0.05)
+# The robustness walks' steps are hybrid.step.RELAXED: limits off, so that every margin is measured.
 
 
 @dataclass(frozen=True)
@@ -176,8 +174,7 @@ def _impacts(plants: Sequence[BipedModel], phase: PhaseSpec, z: NDArray) -> tupl
         groups.setdefault(id(model), []).append(i)
     for index in groups.values():
         model = models[index[0]]
-        q_m, dq_m, _ = pre_impact_state(model, phase, z[index])
-        impact = model.impact(q_m, dq_m, phase.stance)
+        impact = post_impact_state(model, phase, z[index])
         q_plus[index], dq_plus[index] = impact.q_plus, impact.dq_plus
     return q_plus, dq_plus
 

@@ -3,7 +3,8 @@
 On the guard, theta follows from q2 (the swing foot is on the ground), and the joints follow
 from the phase's nominal constraints (h_c and h_s have vanished by then). So z determines the
 whole pre-impact state, and :func:`pre_impact_state` rebuilds it: the env's resets, the walks
-and the Poincare maps start from it.
+and the Poincare maps start from it. :func:`post_impact_state` takes that state through the
+impact (Eq. 5): the start of the next phase.
 """
 
 from __future__ import annotations
@@ -13,9 +14,9 @@ from numpy.typing import NDArray
 
 from asym_biped_env.constraints.virtual import PhaseSpec, StepConstraint
 from asym_biped_env.coordinates import N_U
-from asym_biped_env.model.biped import BipedModel
+from asym_biped_env.model.biped import BipedModel, ImpactResult
 
-__all__ = ["pre_impact_state"]
+__all__ = ["pre_impact_state", "post_impact_state"]
 
 
 def pre_impact_state(model: BipedModel, phase: PhaseSpec, z: NDArray,
@@ -42,3 +43,10 @@ def pre_impact_state(model: BipedModel, phase: PhaseSpec, z: NDArray,
     xi = np.stack([theta, z[:, 0], z[:, 1], z[:, 2]], axis=1)
     q, dq, _, _ = nominal.manifold_state(xi)
     return q, dq, model.swing_foot_position(q, phase.stance)[:, 2]
+
+
+def post_impact_state(model: BipedModel, phase: PhaseSpec, z: NDArray) -> ImpactResult:
+    """The impact (Eq. 5, relabelled) at the pre-impact state of ``phase`` with section coordinate
+    z (n, 3): its q_plus and dq_plus (n, 8) start the next phase."""
+    q_minus, dq_minus, _ = pre_impact_state(model, phase, z)
+    return model.impact(q_minus, dq_minus, phase.stance)

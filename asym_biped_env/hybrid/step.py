@@ -62,7 +62,7 @@ from asym_biped_env.model.biped import BipedModel, ImpactResult
 from asym_biped_env.model.kernels import call_impact
 from asym_biped_env.motion import MotionGains
 
-__all__ = ["FAILURE_REASONS", "StepOptions", "StepResult", "MonitoredOutputs", "simulate_step",
+__all__ = ["FAILURE_REASONS", "RELAXED", "StepOptions", "StepResult", "MonitoredOutputs", "simulate_step",
            "simulate_steps", "section_coordinates", "MODES"]
 
 MODES = ("hzd", "full")
@@ -142,6 +142,13 @@ class StepOptions:
 
 # StepResult.failure: None or the reason for one robot, a list of those for a batch
 _Failure = TypeVar("_Failure", "str | None", "list[str | None]")
+
+
+# Steps whose every margin is measured: the env's limits off (friction, normal force, decoupling,
+# scuffing up to 5 cm), a failure only where the step itself ends (theta reversal, a fall to 1 mm,
+# a missed impact, a singular solve).
+RELAXED = StepOptions(friction_coefficient=1e9, min_normal_force=-1e9, fall_height=1e-3, decoupling_tolerance=1e-12,
+                      measure_decoupling=False, scuff_tolerance=0.05)
 
 
 @dataclass

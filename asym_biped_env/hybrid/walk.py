@@ -4,11 +4,15 @@ A walk starts at the end of right support, at ``z_2* + deviation`` on ``S_2^1 âˆ
 (the paper's initial condition for Figs. 6-7), and alternates left and right support. The
 policy is called at each impact with the stance of the phase that starts and the section
 coordinate of the phase that ended, and returns beta for Eq. 23.
+
+:func:`walk_sequences` walks many given beta sequences from one post-impact state, a batch a
+step, and :func:`step_violations` measures how far each of their steps is from the env's limits:
+what a planner over beta sequences scores.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -17,10 +21,19 @@ from numpy.typing import NDArray
 from asym_biped_env.constraints.gait import Gait
 from asym_biped_env.coordinates import N_U, Stance, theta_of
 from asym_biped_env.hybrid.section import pre_impact_state
-from asym_biped_env.hybrid.step import IMPACT_IMPULSE, NO_LIFT_OFF, StepOptions, simulate_step
+from asym_biped_env.hybrid.step import (
+    IMPACT_IMPULSE,
+    NO_LIFT_OFF,
+    RELAXED,
+    StepOptions,
+    StepResult,
+    simulate_step,
+    simulate_steps,
+)
+from asym_biped_env.model.biped import BipedModel
 from asym_biped_env.published import PAPER_PERTURBATION, PAPER_WALK_STEPS
 
-__all__ = ["WalkResult", "walk"]
+__all__ = ["WalkResult", "walk", "walk_sequences", "step_violations"]
 
 Policy = Callable[[Stance, NDArray], NDArray]
 
@@ -88,3 +101,49 @@ def walk(gait: Gait, policy: Policy | None = None, deviation: NDArray = PAPER_PE
             return out
         z_prev, q_m, dq_m, prev = r.z, r.q_minus, r.dq_minus, stance
     return out
+
+
+def walk_sequences(model: BipedModel, gait: Gait, options: StepOptions, q_plus: NDArray, dq_plus: NDArray,
+                   betas: NDArray, stance: Stance = Stance.LEFT) -> Iterator[tuple[int, NDArray, StepResult, NDArray]]:
+    """Walk the beta sequences ``betas`` (n, K, 6) of the robot ``model`` from (q_plus, dq_plus)
+    (1, 8) at the start of ``stance`` under ``options``, one batch a step: yields (k, the rows of
+    the sequences whose first k steps held, their step k, which of those held it)."""
+    n, k_steps = betas.shape[:2]
+    rows = np.arange(n)
+    q, dq = np.repeat(q_plus, n, axis=0), np.repeat(dq_plus, n, axis=0)
+    for k in range(k_steps):
+        r = simulate_steps(model, gait.phase(stance), q, dq, betas[rows, k], "hzd", options)
+        held = np.array([f is None for f in r.failure])
+        yield k, rows, r, held
+        if not held.any():
+            return
+        assert r.impact is not None  # some step of the batch reached its impact
+        q, dq, rows, stance = r.impact.q_plus[held], r.impact.dq_plus[held], rows[held], stance.other
+
+
+def step_violations(model: BipedModel, gait: Gait, options: StepOptions, q_plus: NDArray, dq_plus: NDArray,
+                    betas: NDArray, stance: Stance = Stance.LEFT) -> tuple[NDArray, NDArray]:
+    """The violation of the step limits ``options`` in each step of each beta sequence of ``betas``
+    (n, K, 6) walked from (q_plus, dq_plus) (1, 8) at the start of ``stance``, in units of the
+    limits (n, K): the friction ratio over mu (during the step and of the impact's impulse), the
+    normal force under ``options.min_normal_force`` per 100 N, the swing foot below the scuff
+    tolerance per cm, the trailing foot's lift-off speed under 0 per 0.1 m/s; 10 + K - k for a
+    step k that fails even with those limits off (RELAXED: theta reversal, a missed impact, a
+    non-positive impulse), and the same for the steps after it. A step the env accepts has a
+    violation <= 0. Also the section states at each step's end (n, K, 3; NaN after a failure)."""
+    n, k_steps = betas.shape[:2]
+    violation, z = np.full((n, k_steps), np.nan), np.full((n, k_steps, 3), np.nan)
+    for k, rows, r, held in walk_sequences(model, gait, RELAXED, q_plus, dq_plus, betas, stance):
+        impulse = r.impact.impulse if r.impact is not None else np.ones((len(held), 4))
+        lift = r.impact.trailing_foot_velocity[:, 2] if r.impact is not None else np.ones(len(held))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cone = np.hypot(impulse[:, 0], impulse[:, 1]) / impulse[:, 2]
+        v = np.max([r.max_friction_ratio - options.friction_coefficient,
+                    (options.min_normal_force - r.min_normal_force) / 100.0,
+                    -(r.min_clearance + options.scuff_tolerance) / 0.01,
+                    cone - options.friction_coefficient, -lift / 0.1], axis=0)
+        failed = ~held | ~np.isfinite(v)
+        violation[rows, k] = np.where(failed, 10.0 + k_steps - k, v)  # failing sooner counts worse
+        violation[rows[failed], k:] = 10.0 + k_steps - k
+        z[rows[held], k] = r.z[held]
+    return violation, z

@@ -1,0 +1,231 @@
+"""The event-based law that plans: ``EventBasedController(design="predictive")``.
+
+The identifying law (``design="identified"``) regulates, linearly, to the orbit of the robot it
+identifies. On a robot 1 % off the gait's, the first steps need large betas, and a linear law
+chooses betas that break a limit a step or two later. This law searches instead. At every
+impact:
+
+1. it identifies the robot again from the joint rates after each impact seen so far, up to
+   IDENTIFIED_IMPACTS of them (:func:`~asym_biped_env.identification.identify_from_impacts`),
+   and rebuilds the post-impact state from the observed z on that robot;
+2. on that model it plans HORIZON steps of beta, toward the model's own orbit
+   (:mod:`asym_biped_env.own_orbit`; where the model has none, toward its linearised orbit
+   with beta* = 0), and takes the plan's first beta:
+
+   a. the own-orbit LQR's beta, then beta*, walked H steps: taken if every step keeps the
+      env's limits with MARGIN (:func:`~asym_biped_env.hybrid.walk.step_violations`);
+   b. else the last plan's tail, if it holds so and ends nearer the orbit than its first step;
+   c. else a cross-entropy search over H-step sequences in the action box (from those two and,
+      if no sequence holds, from the best and from 0): the violations beyond -MARGIN weighed
+      100 x 10^(H-1-k) for step k (the first step's limits count most), plus the distance to
+      the orbit (boxes of the paper's perturbation) at the horizon and 0.3 x its mean.
+
+Each robot's memory (the impacts seen, the last plan, the step count) is the SB3-style
+``state`` of :meth:`EventBasedController.predict`. The search draws from a generator seeded by
+the step count and the observed z, so a decision depends on its observation alone.
+"""
+
+from __future__ import annotations
+
+import zlib
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from asym_biped_env.constraints.gait import Gait
+from asym_biped_env.hybrid.section import post_impact_state
+from asym_biped_env.hybrid.step import StepOptions
+from asym_biped_env.hybrid.walk import step_violations
+from asym_biped_env.identification import Impact, identify_from_impacts, relative_error, scaled_params
+from asym_biped_env.model.biped import N_Q, N_U, BipedModel, Stance
+from asym_biped_env.own_orbit import OwnOrbitLaw, own_orbit, own_orbit_law
+from asym_biped_env.params import BipedParams
+from asym_biped_env.poincare import ParameterSensitivity
+from asym_biped_env.published import PAPER_PERTURBATION
+
+__all__ = ["PlanningModel", "PredictiveLaw", "choose_beta", "cross_entropy_plan", "cross_entropy_draws",
+           "cross_entropy_update", "HORIZON", "MARGIN", "IDENTIFIED_IMPACTS", "predictive_state_size"]
+
+MARGIN = 0.03  # of the limits' units (0.03 of mu, 3 N, 0.3 mm): what a planned step keeps
+HORIZON = 3  # steps planned ahead
+IDENTIFIED_IMPACTS = 3  # the impacts after which the robot is identified again
+_IMPACT_SIZE = 1 + 3 + 2 * N_Q  # ended stance, z, rates, valid
+
+
+def cross_entropy_draws(mean: NDArray, spread: NDArray, population: int, beta_scale: float,
+                        rng: np.random.Generator) -> NDArray:
+    """``population`` beta sequences (population, K, 6) drawn around ``mean`` (K, 6) with
+    ``spread``, clipped to the action box."""
+    return np.clip(mean + spread * rng.standard_normal((population, *mean.shape)), -beta_scale, beta_scale)
+
+
+def cross_entropy_update(mean: NDArray, spread: NDArray, elite: NDArray, beta_scale: float) -> tuple[NDArray, NDArray]:
+    """The next generation's mean and spread: 0.7 of the elite's (n, K, 6), 0.3 of the last; the
+    spread at least 1e-3 of the box."""
+    return (0.3 * mean + 0.7 * elite.mean(axis=0),
+            np.maximum(0.3 * spread + 0.7 * elite.std(axis=0), 1e-3 * beta_scale))
+
+
+@dataclass(frozen=True)
+class PlanningModel:
+    """What the planner knows of a robot: its model and the gait's constraints on it, its own
+    orbit's targets (the section state at the end of each phase) and the LQR around that orbit
+    (None where the robot has no own orbit: beta* = 0 toward the linearised one)."""
+
+    model: BipedModel
+    gait: Gait
+    target: dict[Stance, NDArray]
+    law: OwnOrbitLaw | None
+
+    @classmethod
+    def of(cls, nominal: Gait, params: BipedParams, sensitivity: ParameterSensitivity) -> PlanningModel:
+        gait = replace(nominal, params=params)
+        orbit = own_orbit(nominal, params)
+        if orbit.converged:
+            return cls(gait.model, gait, {Stance.LEFT: orbit.z1, Stance.RIGHT: orbit.z2}, own_orbit_law(gait, orbit))
+        shift = sensitivity.orbit_shift(relative_error(params, nominal.params, sensitivity.fields))
+        return cls(gait.model, gait, {s: nominal.z_star(s) + shift[s] for s in shift}, None)
+
+    @property
+    def own_orbit(self) -> bool:
+        return self.law is not None
+
+    def post_impact(self, ended: Stance, z: NDArray) -> tuple[NDArray, NDArray]:
+        """The model's post-impact state (1, 8) x2 after the phase ``ended`` ended at z."""
+        impact = post_impact_state(self.model, self.gait.phase(ended), np.asarray(z, dtype=float)[None])
+        return impact.q_plus, impact.dq_plus
+
+    def law_plan(self, stance: Stance, z_prev: NDArray, horizon: int, beta_scale: float) -> NDArray:
+        """(H, 6): the own-orbit LQR's beta for ``stance`` from z_prev, then each phase's beta*
+        (zeros without an own orbit)."""
+        if self.law is None:
+            return np.zeros((horizon, N_U))
+        phases = [stance if k % 2 == 0 else stance.other for k in range(horizon)]
+        return np.vstack([self.law.beta(stance, z_prev, beta_scale)] + [self.law.beta_star[s] for s in phases[1:]])
+
+    def score(self, options: StepOptions, q_plus: NDArray, dq_plus: NDArray, stance: Stance,
+              plans: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+        """Each plan's (n, H, 6) cost, its worst violation and its distance to the orbit after each
+        step (n, H; boxes)."""
+        violation, z = step_violations(self.model, self.gait, options, q_plus, dq_plus, plans, stance)
+        targets = np.array([self.target[stance if k % 2 == 0 else stance.other] for k in range(plans.shape[1])])
+        distance = np.max(np.abs(z - targets) / PAPER_PERTURBATION, axis=2)
+        distance = np.where(np.isfinite(distance), distance, 50.0)
+        weights = 100.0 * 10.0 ** np.arange(plans.shape[1] - 1, -1, -1)
+        cost = np.maximum(violation + MARGIN, 0.0) @ weights + distance[:, -1] + 0.3 * distance.mean(axis=1)
+        return cost, violation.max(axis=1), distance
+
+
+def cross_entropy_plan(robot: PlanningModel, options: StepOptions, q_plus: NDArray, dq_plus: NDArray,
+                       stance: Stance, starts: Sequence[NDArray], beta_scale: float, rng: np.random.Generator,
+                       population: int = 128, generations: int = 30) -> tuple[NDArray, float, float]:
+    """The best H-step plan (H, 6) found from ``starts``, its worst violation and final distance:
+    ``generations`` of ``population``; if no plan holds with MARGIN, as many again from the best
+    and then from 0 at a wider spread."""
+    cost, worst, distance = robot.score(options, q_plus, dq_plus, stance, np.array(starts))
+    i = int(np.argmin(cost))
+    best = (cost[i], np.array(starts[i]), worst[i], distance[i, -1])
+    mean, spread = best[1].copy(), np.full_like(best[1], 0.3 * beta_scale)
+    for generation in range(3 * generations):
+        if generation in (generations, 2 * generations):
+            if best[2] < -MARGIN:
+                break
+            mean = best[1].copy() if generation == generations else np.zeros_like(mean)
+            spread = np.full_like(mean, 0.5 * beta_scale)
+        plans = cross_entropy_draws(mean, spread, population, beta_scale, rng)
+        plans[0] = best[1]
+        cost, worst, distance = robot.score(options, q_plus, dq_plus, stance, plans)
+        order = np.argsort(cost)
+        if cost[order[0]] < best[0]:
+            best = (cost[order[0]], plans[order[0]].copy(), worst[order[0]], distance[order[0], -1])
+        mean, spread = cross_entropy_update(mean, spread, plans[order[:population // 8]], beta_scale)
+    return best[1], float(best[2]), float(best[3])
+
+
+def choose_beta(robot: PlanningModel, options: StepOptions, q_plus: NDArray, dq_plus: NDArray, stance: Stance,
+                z_prev: NDArray, last_plan: NDArray | None, horizon: int, beta_scale: float,
+                rng: np.random.Generator) -> tuple[NDArray, NDArray | None, str]:
+    """This step's beta, the plan it came from (None: the law's) and how it was chosen
+    (module docstring: "law", "tail" or "search")."""
+    law = robot.law_plan(stance, z_prev, horizon, beta_scale)
+    starts = [law] if last_plan is None else [law, np.vstack([last_plan[1:], law[-1:]])]
+    _, worst, distance = robot.score(options, q_plus, dq_plus, stance, np.array(starts))
+    if worst[0] < -MARGIN:
+        return law[0], None, "law"
+    if len(starts) > 1 and worst[1] < -MARGIN and distance[1, -1] < distance[1, 0]:
+        return starts[1][0], starts[1], "tail"
+    plan, _, _ = cross_entropy_plan(robot, options, q_plus, dq_plus, stance, starts, beta_scale, rng)
+    return plan[0], plan, "search"
+
+
+def predictive_state_size(horizon: int = HORIZON) -> int:
+    """The length of one robot's memory: the impacts, their count, the last plan, whether there
+    is one, the steps chosen."""
+    return IDENTIFIED_IMPACTS * _IMPACT_SIZE + 1 + horizon * N_U + 2
+
+
+class PredictiveLaw:
+    """The planner of the module docstring, with a memory per robot."""
+
+    def __init__(self, gait: Gait, sensitivity: ParameterSensitivity, options: StepOptions | None,
+                 beta_scale: float, horizon: int = HORIZON, cache_size: int = 64) -> None:
+        if horizon < 1:
+            raise ValueError(f"horizon must be >= 1, found {horizon}")
+        self.gait, self.sensitivity = gait, sensitivity
+        self.options = options or StepOptions()
+        self.beta_scale, self.horizon = float(beta_scale), int(horizon)
+        self.state_size = predictive_state_size(self.horizon)
+        self._models: dict[bytes, PlanningModel] = {}
+        self._cache_size = cache_size
+        n_impacts = IDENTIFIED_IMPACTS * _IMPACT_SIZE
+        self._impacts, self._count = slice(0, n_impacts), n_impacts
+        self._plan = slice(n_impacts + 1, n_impacts + 1 + self.horizon * N_U)
+        self._has_plan, self._steps = self._plan.stop, self._plan.stop + 1
+
+    def betas(self, coming: NDArray, z_prev: NDArray, rates: NDArray, valid: NDArray,
+              state: NDArray) -> tuple[NDArray, NDArray]:
+        """beta (n, 6) for the phases ``coming`` (n,) of Stance values that start now, from the
+        section states z_prev (n, 3) of the phases that ended, the joint rates after their impacts
+        (n, 8; ``valid`` marks those not clipped) and each robot's memory (n, state_size); and the
+        updated memory."""
+        state = np.array(state, dtype=float)
+        betas = np.empty((len(z_prev), N_U))
+        for i, stance in enumerate(Stance(int(s)) for s in coming):
+            betas[i], state[i] = self._beta(stance, np.asarray(z_prev[i], float), rates[i], valid[i], state[i])
+        return betas, state
+
+    def _beta(self, stance: Stance, z_prev: NDArray, rates: NDArray, valid: NDArray,
+              memory: NDArray) -> tuple[NDArray, NDArray]:
+        memory = memory.copy()
+        seen = int(memory[self._count])
+        if seen < IDENTIFIED_IMPACTS:
+            row = slice(seen * _IMPACT_SIZE, (seen + 1) * _IMPACT_SIZE)
+            memory[row] = np.concatenate([[int(stance.other)], z_prev, rates, np.asarray(valid, float)])
+            memory[self._count] = seen = seen + 1
+        robot = self.planning_model(self._stored_impacts(memory, seen))
+        q_plus, dq_plus = robot.post_impact(stance.other, z_prev)
+        steps = int(memory[self._steps])
+        last = memory[self._plan].reshape(self.horizon, N_U) if memory[self._has_plan] else None
+        rng = np.random.default_rng([steps, zlib.crc32(z_prev.tobytes())])
+        beta, plan, _ = choose_beta(robot, self.options, q_plus, dq_plus, stance, z_prev, last, self.horizon,
+                                    self.beta_scale, rng)
+        memory[self._has_plan] = plan is not None
+        memory[self._plan] = 0.0 if plan is None else plan.ravel()
+        memory[self._steps] = steps + 1
+        return beta, memory
+
+    def _stored_impacts(self, memory: NDArray, seen: int) -> list[Impact]:
+        rows = memory[self._impacts].reshape(IDENTIFIED_IMPACTS, _IMPACT_SIZE)[:seen]
+        return [Impact(Stance(int(r[0])), r[1:4], r[4:4 + N_Q], r[4 + N_Q:] > 0.5) for r in rows]
+
+    def planning_model(self, impacts: Sequence[Impact]) -> PlanningModel:
+        """The planning model of the robot identified from ``impacts``, cached by its estimate."""
+        dp = identify_from_impacts(self.gait, impacts)
+        key = np.round(dp, 12).tobytes()
+        if key not in self._models:
+            if len(self._models) >= self._cache_size:
+                self._models.pop(next(iter(self._models)))
+            self._models[key] = PlanningModel.of(self.gait, scaled_params(self.gait.params, dp), self.sensitivity)
+        return self._models[key]
