@@ -38,7 +38,7 @@ from asym_biped_env.constraints.gait import Gait
 from asym_biped_env.hybrid.section import post_impact_state
 from asym_biped_env.hybrid.step import StepOptions
 from asym_biped_env.hybrid.walk import step_violations
-from asym_biped_env.identification import Impact, identify_from_impacts, relative_error, scaled_params
+from asym_biped_env.identification import FIELDS, Impact, identify_from_impacts, relative_error, scaled_params
 from asym_biped_env.model.biped import N_Q, N_U, BipedModel, Stance
 from asym_biped_env.own_orbit import OwnOrbitLaw, own_orbit, own_orbit_law
 from asym_biped_env.params import BipedParams
@@ -161,9 +161,9 @@ def choose_beta(robot: PlanningModel, options: StepOptions, q_plus: NDArray, dq_
 
 
 def predictive_state_size(horizon: int = HORIZON) -> int:
-    """The length of one robot's memory: the impacts, their count, the last plan, whether there
-    is one, the steps chosen."""
-    return IDENTIFIED_IMPACTS * _IMPACT_SIZE + 1 + horizon * N_U + 2
+    """The length of one robot's memory: the impacts, their count, the robot identified from
+    them, the last plan, whether there is one, the steps chosen."""
+    return IDENTIFIED_IMPACTS * _IMPACT_SIZE + 1 + len(FIELDS) + horizon * N_U + 2
 
 
 class PredictiveLaw:
@@ -181,7 +181,8 @@ class PredictiveLaw:
         self._cache_size = cache_size
         n_impacts = IDENTIFIED_IMPACTS * _IMPACT_SIZE
         self._impacts, self._count = slice(0, n_impacts), n_impacts
-        self._plan = slice(n_impacts + 1, n_impacts + 1 + self.horizon * N_U)
+        self._dp = slice(n_impacts + 1, n_impacts + 1 + len(FIELDS))
+        self._plan = slice(self._dp.stop, self._dp.stop + self.horizon * N_U)
         self._has_plan, self._steps = self._plan.stop, self._plan.stop + 1
 
     def betas(self, coming: NDArray, z_prev: NDArray, rates: NDArray, valid: NDArray,
@@ -200,11 +201,12 @@ class PredictiveLaw:
               memory: NDArray) -> tuple[NDArray, NDArray]:
         memory = memory.copy()
         seen = int(memory[self._count])
-        if seen < IDENTIFIED_IMPACTS:
+        if seen < IDENTIFIED_IMPACTS:  # identify the robot again, from this impact too
             row = slice(seen * _IMPACT_SIZE, (seen + 1) * _IMPACT_SIZE)
             memory[row] = np.concatenate([[int(stance.other)], z_prev, rates, np.asarray(valid, float)])
-            memory[self._count] = seen = seen + 1
-        robot = self.planning_model(self._stored_impacts(memory, seen))
+            memory[self._count] = seen + 1
+            memory[self._dp] = identify_from_impacts(self.gait, self._stored_impacts(memory, seen + 1))
+        robot = self.planning_model(memory[self._dp])
         q_plus, dq_plus = robot.post_impact(stance.other, z_prev)
         steps = int(memory[self._steps])
         last = memory[self._plan].reshape(self.horizon, N_U) if memory[self._has_plan] else None
@@ -220,10 +222,9 @@ class PredictiveLaw:
         rows = memory[self._impacts].reshape(IDENTIFIED_IMPACTS, _IMPACT_SIZE)[:seen]
         return [Impact(Stance(int(r[0])), r[1:4], r[4:4 + N_Q], r[4 + N_Q:] > 0.5) for r in rows]
 
-    def planning_model(self, impacts: Sequence[Impact]) -> PlanningModel:
-        """The planning model of the robot identified from ``impacts``, cached by its estimate."""
-        dp = identify_from_impacts(self.gait, impacts)
-        key = np.round(dp, 12).tobytes()
+    def planning_model(self, dp: NDArray) -> PlanningModel:
+        """The planning model of the robot with the relative parameter error dp (11,), cached."""
+        key = np.asarray(dp, dtype=float).tobytes()
         if key not in self._models:
             if len(self._models) >= self._cache_size:
                 self._models.pop(next(iter(self._models)))
