@@ -92,6 +92,16 @@ def _central_jacobian(fun: Callable[[NDArray], NDArray], x0: NDArray, h: NDArray
     return ((vals[:k] - vals[k:]) / (2 * h[:, None])).T
 
 
+def _perturbation(row: int, step_z: float, step_beta: float) -> str:
+    """Which perturbation row ``row`` of phase_jacobians' batch is: per scale (1, 1/2) of the
+    steps, +z, -z (3 each), then +beta, -beta (6 each)."""
+    scale, j = (1.0, 0.5)[row // (6 + 2 * N_U)], row % (6 + 2 * N_U)
+    if j < 6:
+        return f"with z_prev {'+-'[j // 3]}{step_z * scale:g} in {('q2', 'dtheta', 'dq2')[j % 3]}"
+    j -= 6
+    return f"with beta {'+-'[j // N_U]}{step_beta * scale:g} in component {j % N_U + 1}"
+
+
 def phase_jacobians(gait: Gait, stance: Stance | int, step_z: float = 1e-4, step_beta: float = 1e-4,
                     options: StepOptions | None = None) -> PhaseJacobians:
     """A_v and F_v by central differences, with a step-halving convergence figure.
@@ -99,7 +109,7 @@ def phase_jacobians(gait: Gait, stance: Stance | int, step_z: float = 1e-4, step
     All 2 x (2 x 3 + 2 x 6) perturbed steps run as one parallel batch. Each robot has its own
     adaptive step sizes, which move continuously with the state between rejections: the
     differences converge under step halving (``step_halving_change``, about 2e-5 on the
-    shipped gait).
+    shipped gait). Raises RuntimeError naming the first perturbation whose step failed.
     """
     stance = Stance(stance)
     z_prev = gait.z_star(stance.other)
@@ -112,7 +122,14 @@ def phase_jacobians(gait: Gait, stance: Stance | int, step_z: float = 1e-4, step
         b_pts += [np.zeros((6, N_U)), np.concatenate([np.diag(np.full(N_U, hb)), -np.diag(np.full(N_U, hb))])]
     z_all = np.concatenate(z_pts)
     b_all = np.concatenate(b_pts)
-    vals = _successful(phase_map(gait, stance, z_all, b_all, options=options), f"A_{int(stance)}, F_{int(stance)}")
+    steps = phase_map(gait, stance, z_all, b_all, options=options)
+    failed = [i for i, f in enumerate(steps.failure) if f is not None]
+    if failed:
+        raise RuntimeError(f"A_{int(stance)}, F_{int(stance)}: {len(failed)} of {len(z_all)} perturbed steps failed, "
+                           f"the first {_perturbation(failed[0], step_z, step_beta)} ({steps.failure[failed[0]]}): "
+                           "the phase map is not differentiable with these steps here; try smaller step_z and "
+                           "step_beta")
+    vals = steps.z
     result = []
     per_scale = 6 + 2 * N_U
     for i, scale in enumerate(scales):

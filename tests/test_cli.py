@@ -77,3 +77,17 @@ def test_gait_sensitivity_prints_each_fields_row(capsys):
     first_q2 = {name: float(row.split("|")[2].split(",")[0]) for name, row in rows.items()}
     assert all(7.0 < abs(first_q2[f]) < 14.0 for f in ("L1", "L2", "L4", "L5")), first_q2
     assert all(abs(first_q2[f]) < 1.0 for f in ("m1", "m2", "m3", "m4", "m5")), first_q2
+
+
+def test_reproduce_reports_a_gait_it_cannot_differentiate_in_one_line(monkeypatch, capsys):
+    """A gait whose perturbed steps fail (say a C1/C2 gait, 1e-4 rad off its roll): status 1 and
+    the error on one line, not a traceback."""
+    import training.reproduce
+
+    def undifferentiable(*args, **kwargs):
+        raise RuntimeError("A_1, F_1: 1 of 36 perturbed steps failed, the first with z_prev +0.0001 in q2")
+
+    monkeypatch.setattr(training.reproduce, "reproduce", undifferentiable)
+    assert main(["reproduce", "--no-basins", "--no-plots"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("asym-biped reproduce: error: A_1, F_1: 1 of 36") and err.count("\n") == 1

@@ -28,6 +28,7 @@ from asym_biped_env.hybrid.step import StepOptions, simulate_step
 from asym_biped_env.model import Stance
 from asym_biped_env.poincare import (
     _central_jacobian,
+    _perturbation,
     fixed_point_residual,
     phase_jacobians,
     phase_map,
@@ -249,6 +250,18 @@ def test_return_map_failure_raises_runtime_error_naming_it(gait):
     # a theta rate of 0.05 rad/s at the end of right support: the next step falls back
     with pytest.raises(RuntimeError, match=r"P_1.*theta reversal"):
         return_map(gait, np.array([0.045, 0.05, 0.6]), options=BEZIER)
+
+
+def test_phase_jacobians_failure_names_the_perturbation(gait):
+    """A perturbed step that fails is named (which row of the batch, which step) in the error;
+    with mu = 0.05 every step slips, so the first row fails: z_prev + step_z in q2."""
+    with pytest.raises(RuntimeError, match=r"A_1, F_1: 36 of 36 perturbed steps failed, the first with z_prev "
+                                           r"\+0.0002 in q2 \(slip\)"):
+        phase_jacobians(gait, LEFT, step_z=2e-4, options=StepOptions(friction_coefficient=0.05))
+    rows = [_perturbation(i, 1e-4, 2e-4) for i in range(36)]
+    assert rows[4] == "with z_prev -0.0001 in dtheta" and rows[6] == "with beta +0.0002 in component 1"
+    assert rows[17] == "with beta -0.0002 in component 6" and rows[18] == "with z_prev +5e-05 in q2"
+    assert rows[35] == "with beta -0.0001 in component 6" and len(set(rows)) == 36
 
 
 @pytest.mark.parametrize("z", [np.array([0.0, np.nan, 0.0]), np.array([np.inf, 1.0, 0.0]), np.zeros(2),

@@ -358,8 +358,12 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
     from training.reproduce import reproduce
 
-    results = reproduce(args.out, gait_path=args.gait, n_cycles=args.cycles, plots=not args.no_plots,
-                        basins=not args.no_basins, verbose=not args.quiet)
+    try:
+        results = reproduce(args.out, gait_path=args.gait, n_cycles=args.cycles, plots=not args.no_plots,
+                            basins=not args.no_basins, verbose=not args.quiet)
+    except RuntimeError as exc:  # a gait whose return map can't be differentiated: a result, not a crash
+        print(f"asym-biped reproduce: error: {exc}", file=sys.stderr)
+        return 1
     summary = {k: v for k, v in results.items() if not isinstance(v, list)}
     print(json.dumps(summary, indent=1))
     print(f"wrote {args.out}/paper_results.json and details.json")
