@@ -20,6 +20,8 @@ Each robot's memory (dp, whether it is identified, iota) is the SB3-style ``stat
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -30,7 +32,7 @@ from asym_biped_env.identification import FIELDS, identify_from_impact, impact_r
 from asym_biped_env.model.biped import N_U, Stance
 from asym_biped_env.poincare import PhaseJacobians, parameter_sensitivity, spectral_radius
 
-__all__ = ["IdentifyingLaw", "STATE_SIZE"]
+__all__ = ["IdentifyingLaw", "STATE_SIZE", "betas_per_robot"]
 
 _DP = slice(0, len(FIELDS))  # the identified relative parameter error
 _IDENTIFIED = len(FIELDS)  # 1 once the robot is identified
@@ -58,23 +60,21 @@ class IdentifyingLaw:
 
     def betas(self, coming: NDArray, z_prev: NDArray, rates: NDArray, valid: NDArray,
               state: NDArray) -> tuple[NDArray, NDArray]:
-        """beta (n, 6) for the phases ``coming`` (n,) of Stance values that start now, from the
-        section states z_prev (n, 3) of the phases that ended, the joint rates after their impacts
-        (n, 8; ``valid`` marks those not clipped) and each robot's memory (n, STATE_SIZE); and the
-        updated memory."""
-        state = np.array(state, dtype=float)
-        betas = np.empty((len(z_prev), N_U))
-        for i, stance in enumerate(Stance(int(s)) for s in coming):
-            ended = stance.other
-            first = not state[i, _IDENTIFIED]
-            if first:  # the first impact this robot shows: identify it
-                state[i, _DP] = self.identify(ended, z_prev[i], rates[i], valid[i])
-                state[i, _IDENTIFIED] = 1.0
-            deviation = self.deviation(ended, z_prev[i], state[i, _DP])
-            if not first:  # a step this law chose has ended: its deviation joins its phase's sum
-                state[i, _IOTA[ended]] += deviation
-            betas[i] = -self.gain[stance] @ np.concatenate([deviation, state[i, _SUMS]])
-        return betas, state
+        """beta (n, 6) for the phases ``coming`` (n,) of Stance values that start now, and the
+        updated memory (n, STATE_SIZE): :func:`betas_per_robot` of this law."""
+        return betas_per_robot(self._beta, coming, z_prev, rates, valid, state)
+
+    def _beta(self, stance: Stance, z_prev: NDArray, rates: NDArray, valid: NDArray,
+              memory: NDArray) -> tuple[NDArray, NDArray]:
+        ended = stance.other
+        first = not memory[_IDENTIFIED]
+        if first:  # the first impact this robot shows: identify it
+            memory[_DP] = self.identify(ended, z_prev, rates, valid)
+            memory[_IDENTIFIED] = 1.0
+        deviation = self.deviation(ended, z_prev, memory[_DP])
+        if not first:  # a step this law chose has ended: its deviation joins its phase's sum
+            memory[_IOTA[ended]] += deviation
+        return -self.gain[stance] @ np.concatenate([deviation, memory[_SUMS]]), memory
 
     def identify(self, ended: Stance, z: NDArray, rates: NDArray, valid: NDArray) -> NDArray:
         """The relative parameter error (11,) of the robot that shows ``rates`` after the impact
@@ -84,6 +84,21 @@ class IdentifyingLaw:
     def deviation(self, ended: Stance, z: NDArray, dp: NDArray) -> NDArray:
         """z minus the identified robot's own fixed point at the end of phase ``ended``."""
         return z - (self.z_star[ended] + self.sensitivity.orbit_shift(dp)[ended])
+
+
+def betas_per_robot(decide: Callable[[Stance, NDArray, NDArray, NDArray, NDArray], tuple[NDArray, NDArray]],
+                    coming: NDArray, z_prev: NDArray, rates: NDArray, valid: NDArray,
+                    state: NDArray) -> tuple[NDArray, NDArray]:
+    """beta (n, 6) for the phases ``coming`` (n,) of Stance values that start now, from the
+    section states z_prev (n, 3) of the phases that ended, the joint rates after their impacts
+    (n, 8; ``valid`` marks those not clipped) and each robot's memory (n, k); and the updated
+    memory. ``decide(stance, z_prev, rates, valid, memory)`` is a law's choice for one robot,
+    on a copy of its memory row that it may change and returns."""
+    state = np.array(state, dtype=float)
+    betas = np.empty((len(z_prev), N_U))
+    for i, stance in enumerate(Stance(int(s)) for s in coming):
+        betas[i], state[i] = decide(stance, np.asarray(z_prev[i], dtype=float), rates[i], valid[i], state[i].copy())
+    return betas, state
 
 
 def _augmented_closed_loop(jacobians: tuple[PhaseJacobians, PhaseJacobians], gains: tuple[NDArray, NDArray]) -> NDArray:

@@ -44,6 +44,7 @@ from asym_biped_env.own_orbit import OwnOrbitLaw, own_orbit, own_orbit_law
 from asym_biped_env.params import BipedParams
 from asym_biped_env.poincare import ParameterSensitivity
 from asym_biped_env.published import PAPER_PERTURBATION
+from controllers.identified import betas_per_robot
 
 __all__ = ["PlanningModel", "PredictiveLaw", "choose_beta", "cross_entropy_plan", "cross_entropy_draws",
            "cross_entropy_update", "HORIZON", "MARGIN", "IDENTIFIED_IMPACTS", "predictive_state_size"]
@@ -187,19 +188,12 @@ class PredictiveLaw:
 
     def betas(self, coming: NDArray, z_prev: NDArray, rates: NDArray, valid: NDArray,
               state: NDArray) -> tuple[NDArray, NDArray]:
-        """beta (n, 6) for the phases ``coming`` (n,) of Stance values that start now, from the
-        section states z_prev (n, 3) of the phases that ended, the joint rates after their impacts
-        (n, 8; ``valid`` marks those not clipped) and each robot's memory (n, state_size); and the
-        updated memory."""
-        state = np.array(state, dtype=float)
-        betas = np.empty((len(z_prev), N_U))
-        for i, stance in enumerate(Stance(int(s)) for s in coming):
-            betas[i], state[i] = self._beta(stance, np.asarray(z_prev[i], float), rates[i], valid[i], state[i])
-        return betas, state
+        """beta (n, 6) for the phases ``coming`` (n,) of Stance values that start now, and the
+        updated memory (n, state_size): :func:`~controllers.identified.betas_per_robot` of this law."""
+        return betas_per_robot(self._beta, coming, z_prev, rates, valid, state)
 
     def _beta(self, stance: Stance, z_prev: NDArray, rates: NDArray, valid: NDArray,
               memory: NDArray) -> tuple[NDArray, NDArray]:
-        memory = memory.copy()
         seen = int(memory[self._count])
         if seen < IDENTIFIED_IMPACTS:  # identify the robot again, from this impact too
             row = slice(seen * _IMPACT_SIZE, (seen + 1) * _IMPACT_SIZE)
