@@ -312,3 +312,20 @@ def test_receding_search_walks_an_episode_knowing_the_robot_and_as_the_predictiv
         study.main(["--horizon", "0"])
     with pytest.raises(SystemExit):
         study.main(["--knows", "impacts", "--horizon", "2"])
+
+
+def test_predictive_reference_runs_a_condition_beside_the_reference_and_resumes(tmp_path, capsys):
+    """One nominal episode: both methods walk it; the JSON row is kept and a second call skips
+    it; an unknown condition is refused by name."""
+    study = _experiment("predictive_reference")
+    assert study.condition("param_noise0.01", "hzd").param_noise == 0.01
+    assert study.condition("L4-0.5%", "full").mismatch == "L4-0.5%"
+    out = tmp_path / "rows.json"
+    assert study.main(["--conditions", "nominal", "--episodes", "1", "--json", str(out)]) == 0
+    rows = json.loads(out.read_text())
+    assert rows["nominal"]["predictive"]["successes"] == rows["nominal"]["reference"]["successes"] == 1
+    assert "| nominal | 100 % [21, 100] | 100 % [21, 100] |" in capsys.readouterr().out
+    assert study.main(["--conditions", "nominal", "--json", str(out)]) == 0  # resumed: nothing run
+    assert "nominal:" not in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        study.main(["--conditions", "torso_mass+7%"])
