@@ -120,11 +120,16 @@ def _fixed_point(gait: Gait, x: NDArray, iterations: int = 40, h: float = 1e-5) 
 def own_phase_jacobians(gait: Gait, stance: Stance, z_prev: NDArray, beta: NDArray,
                         h: float = 1e-5) -> tuple[NDArray, NDArray]:
     """A_v, F_v (Eq. 29, 39) of the robot's own phase map at (z_{v-1}*, beta_v*), by central
-    differences of h units (the paper's box, BETA_UNIT)."""
+    differences of h units (the paper's box, BETA_UNIT). Raises RuntimeError if a perturbed step
+    fails."""
     x = np.concatenate([z_prev, beta])
     steps = np.concatenate([Z_UNIT, np.full(6, BETA_UNIT)]) * h
     pts = np.concatenate([x + np.diag(steps), x - np.diag(steps)])
     r = phase_map(gait, stance, pts[:, :3], pts[:, 3:])
+    failed = [f for f in r.failure if f is not None]
+    if failed:
+        raise RuntimeError(f"the own orbit's A_{int(stance)}, F_{int(stance)}: {len(failed)} of {len(pts)} "
+                           f"perturbed steps failed ({failed[0]})")
     d = ((r.z[:9] - r.z[9:]) / (2 * steps[:, None])).T
     return d[:, :3], d[:, 3:]
 
@@ -148,7 +153,8 @@ class OwnOrbitLaw:
 
 def own_orbit_law(gait: Gait, orbit: OwnOrbit, beta_weight: float = 0.01) -> OwnOrbitLaw:
     """The periodic LQR (``event_design.periodic_lqr``, beta per 0.01 rad at the price
-    ``beta_weight``) of the robot ``gait.params`` around its own orbit ``orbit``."""
+    ``beta_weight``) of the robot ``gait.params`` around its own orbit ``orbit``. Raises
+    ValueError for an orbit not found, RuntimeError where its phase maps can't be differentiated."""
     if not orbit.converged:
         raise ValueError(f"own_orbit_law needs a converged orbit; this one failed: {orbit.reason}")
     A1, F1 = own_phase_jacobians(gait, Stance.LEFT, orbit.z2, orbit.beta1)

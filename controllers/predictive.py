@@ -73,7 +73,8 @@ def cross_entropy_update(mean: NDArray, spread: NDArray, elite: NDArray, beta_sc
 class PlanningModel:
     """What the planner knows of a robot: its model and the gait's constraints on it, its own
     orbit's targets (the section state at the end of each phase) and the LQR around that orbit
-    (None where the robot has no own orbit: beta* = 0 toward the linearised one)."""
+    (None where the robot has no own orbit, or none whose phase maps can be differentiated:
+    beta* = 0 toward the linearised one)."""
 
     model: BipedModel
     gait: Gait
@@ -85,7 +86,11 @@ class PlanningModel:
         gait = replace(nominal, params=params)
         orbit = own_orbit(nominal, params)
         if orbit.converged:
-            return cls(gait.model, gait, {Stance.LEFT: orbit.z1, Stance.RIGHT: orbit.z2}, own_orbit_law(gait, orbit))
+            try:
+                law = own_orbit_law(gait, orbit)
+                return cls(gait.model, gait, {Stance.LEFT: orbit.z1, Stance.RIGHT: orbit.z2}, law)
+            except RuntimeError:  # its phase maps can't be differentiated there: as if it had none
+                pass
         shift = sensitivity.orbit_shift(relative_error(params, nominal.params, sensitivity.fields))
         return cls(gait.model, gait, {s: nominal.z_star(s) + shift[s] for s in shift}, None)
 

@@ -65,3 +65,12 @@ def test_no_orbit_is_a_result_with_a_reason_and_bad_input_is_refused(gait):
         own_orbit_law(gait, orbit)
     with pytest.raises(ValueError, match="stages must be >= 1"):
         own_orbit(gait, gait.params, stages=0)
+
+
+def test_a_law_on_an_orbit_whose_steps_fail_is_refused_by_name(gait):
+    """An "orbit" whose perturbed steps fall back (a theta rate of 0.05 rad/s at the section):
+    the law raises RuntimeError naming the phase and the failure, never NaN gains."""
+    z = np.array([0.045, 0.05, 0.6])
+    orbit = OwnOrbit(True, "", 0, z, z, np.zeros(6), np.zeros(6))
+    with pytest.raises(RuntimeError, match=r"the own orbit's A_1, F_1: \d+ of 18 perturbed steps failed"):
+        own_orbit_law(gait, orbit)

@@ -147,3 +147,19 @@ def test_the_predictive_reference_refuses_bad_input(env, predictive):
         predictive.predict(obs, np.zeros(18))
     with pytest.raises(ValueError, match="horizon must be >= 1"):
         type(predictive.predictive)(predictive.gait, predictive.identifying.sensitivity, None, 0.3, horizon=0)
+
+
+def test_a_robot_whose_own_orbit_cannot_be_differentiated_is_planned_toward_its_linearised_one(
+        setting, predictive, monkeypatch):
+    import controllers.predictive as module
+
+    gait = setting[0]
+
+    def undifferentiable(*args, **kwargs):
+        raise RuntimeError("the own orbit's A_1, F_1: 1 of 18 perturbed steps failed (slip)")
+
+    monkeypatch.setattr(module, "own_orbit_law", undifferentiable)
+    robot = PlanningModel.of(gait, gait.params, predictive.identifying.sensitivity)
+    assert robot.law is None and not robot.own_orbit
+    np.testing.assert_allclose(robot.target[Stance.RIGHT], gait.z_star(Stance.RIGHT), atol=1e-9)
+    assert np.all(robot.law_plan(Stance.LEFT, gait.z_star(Stance.RIGHT), 3, 0.3) == 0.0)
