@@ -6,7 +6,7 @@ Once per step, at the impact that starts phase v, the parameter of the constrain
     beta_v = -K_v (z_{v-1} - z*_{v-1})                                  (Eq. 30)
 
 With ``A_v = dP_v/dz_{v-1}`` and ``F_v = dP_v/dbeta_v`` at the fixed point (Eq. 29, 39), the
-closed-loop Jacobian is ``A_e = (A_2 - F_2 K_2)(A_1 - F_1 K_1)`` (Eq. 40). Two gain designs:
+closed-loop Jacobian is ``A_e = (A_2 - F_2 K_2)(A_1 - F_1 K_1)`` (Eq. 40). The designs:
 
 * ``design="paper"``: Eq. 42 as printed, ``K_v = (1 - 1/m_v) F_v^+ A_v``. When F_v has full
   row rank, ``F_v F_v^+ = I`` and ``A_e = A / (m_1 m_2)`` exactly (Eq. 43). With a badly

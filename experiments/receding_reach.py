@@ -14,7 +14,7 @@ Its model of the robot (``--knows``):
   impact (``controllers.identified``), the post-impact state rebuilt from the observed z on that
   robot. What a policy that sees only the observation could ship.
 * ``impacts``: the same, identified again from all the impacts seen so far at each of the first
-  REIDENTIFIED impacts (``identification.identify_from_impacts``).
+  three impacts (``controllers.predictive.IDENTIFIED_IMPACTS``, ``identification.identify_from_impacts``).
 
 Each step, on the model, the search of ``controllers.predictive`` (module docstring there):
 the own-orbit LQR's beta if its H-step walk keeps the limits with a margin, else the last
