@@ -195,6 +195,8 @@ class PredictiveLaw:
               state: NDArray) -> tuple[NDArray, NDArray]:
         """beta (n, 6) for the phases ``coming`` (n,) of Stance values that start now, and the
         updated memory (n, state_size): :func:`~controllers.identified.betas_per_robot` of this law."""
+        # a batch's robots each keep their own model: the cache holds several per robot
+        self._cache_size = max(self._cache_size, 4 * len(z_prev))
         return betas_per_robot(self._beta, coming, z_prev, rates, valid, state)
 
     def _beta(self, stance: Stance, z_prev: NDArray, rates: NDArray, valid: NDArray,
@@ -222,10 +224,13 @@ class PredictiveLaw:
         return [Impact(Stance(int(r[0])), r[1:4], r[4:4 + N_Q], r[4 + N_Q:] > 0.5) for r in rows]
 
     def planning_model(self, dp: NDArray) -> PlanningModel:
-        """The planning model of the robot with the relative parameter error dp (11,), cached."""
+        """The planning model of the robot with the relative parameter error dp (11,), cached (the
+        least recently used goes first)."""
         key = np.asarray(dp, dtype=float).tobytes()
-        if key not in self._models:
-            if len(self._models) >= self._cache_size:
+        model = self._models.pop(key, None)
+        if model is None:
+            model = PlanningModel.of(self.gait, scaled_params(self.gait.params, dp), self.sensitivity)
+            while len(self._models) >= self._cache_size:
                 self._models.pop(next(iter(self._models)))
-            self._models[key] = PlanningModel.of(self.gait, scaled_params(self.gait.params, dp), self.sensitivity)
-        return self._models[key]
+        self._models[key] = model
+        return model

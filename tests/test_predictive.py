@@ -163,3 +163,27 @@ def test_a_robot_whose_own_orbit_cannot_be_differentiated_is_planned_toward_its_
     assert robot.law is None and not robot.own_orbit
     np.testing.assert_allclose(robot.target[Stance.RIGHT], gait.z_star(Stance.RIGHT), atol=1e-9)
     assert np.all(robot.law_plan(Stance.LEFT, gait.z_star(Stance.RIGHT), 3, 0.3) == 0.0)
+
+
+def test_the_planning_models_are_cached_least_recently_used_first_and_per_robot_of_a_batch(predictive,
+                                                                                          monkeypatch):
+    """A batch of n robots keeps at least 4 n models, so that walking a batch does not solve a
+    robot's own orbit again at every step; the least recently used model goes first."""
+    from controllers.predictive import PredictiveLaw
+
+    made = []
+    monkeypatch.setattr(PlanningModel, "of", classmethod(lambda cls, gait, params, sens: made.append(params) or
+                                                         object()))
+    law = PredictiveLaw(predictive.gait, predictive.identifying.sensitivity, None, 0.3, cache_size=2)
+    a, b, c = (np.full(11, x) * 1e-3 for x in (1.0, 2.0, 3.0))
+    first = law.planning_model(a)
+    law.planning_model(b)
+    assert law.planning_model(a) is first and len(made) == 2  # a was used last: b goes next
+    law.planning_model(c)
+    assert law.planning_model(a) is first and len(made) == 3
+    law.planning_model(b)
+    assert len(made) == 4
+    monkeypatch.setattr(law, "_beta", lambda stance, z, rates, valid, memory: (np.zeros(6), memory))
+    law.betas(np.full(3, int(Stance.LEFT)), np.zeros((3, 3)), np.zeros((3, 8)), np.ones((3, 8), bool),
+              np.zeros((3, law.state_size)))
+    assert law._cache_size == 12
