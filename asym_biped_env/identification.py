@@ -11,10 +11,11 @@ differ shows other rates from the same z: half a percent on one leg segment move
 :func:`identify_from_impact` finds the relative parameter error ``dp`` (per field of
 :data:`FIELDS`, ``p = p_gait (1 + dp)``) that explains the observed rates: the maximum a
 posteriori estimate under a Gaussian prior (:data:`PRIOR_SPREAD`) and rate noise
-(:data:`RATE_NOISE`), by Gauss-Newton with the Jacobian at each iterate. The rates are strongly
-nonlinear in dp and depend on z (between starts of the paper's box their change for one leg
-segment differs by 5-10 %): with one step linearised at the gait's robot, or a Jacobian taken at
-the gait's z* instead of the observed z, the reference walks far fewer half-percent leg errors.
+(:data:`RATE_NOISE`), by Gauss-Newton with the Jacobian at each iterate, each step halved until
+it lowers the objective. The rates are strongly nonlinear in dp and depend on z (between starts
+of the paper's box their change for one leg segment differs by 5-10 %): with one step
+linearised at the gait's robot, or a Jacobian taken at the gait's z* instead of the observed z,
+the reference walks far fewer half-percent leg errors.
 """
 
 from __future__ import annotations
@@ -71,8 +72,8 @@ def identify_from_impact(gait: Gait, stance: Stance | int, z: ArrayLike, rates: 
                          iterations: int = 3) -> NDArray:
     """(11,): the relative parameter error (see the module docstring) that explains ``rates``
     (8,), the joint rates observed just after the impact that ends phase ``stance`` at section
-    state ``z`` (3,). ``valid`` (8,) masks rates the observation clipped. Returns the last finite
-    iterate (zeros if the first fails)."""
+    state ``z`` (3,). ``valid`` (8,) masks rates the observation clipped. Returns the last
+    accepted iterate (:func:`identify_from_impacts`)."""
     return identify_from_impacts(gait, [Impact(Stance(stance), z, rates, valid)], prior, noise, iterations)
 
 
@@ -88,38 +89,77 @@ class Impact:
 
 
 def identify_from_impacts(gait: Gait, impacts: Sequence[Impact], prior: ArrayLike = PRIOR_SPREAD,
-                          noise: float = RATE_NOISE, iterations: int = 8) -> NDArray:
+                          noise: float = RATE_NOISE, iterations: int = 8, start: ArrayLike | None = None) -> NDArray:
     """(11,): the relative parameter error that explains the rates of every impact of
-    ``impacts`` at once (the MAP estimate of the module docstring, their residuals stacked).
-    The first Gauss-Newton iterates of a stack overshoot to the prior's bounds: with two impacts
-    the estimate settles after about 6. Returns the last finite iterate (zeros if the first fails)."""
+    ``impacts`` at once (the MAP estimate of the module docstring, their residuals stacked),
+    from ``start`` (default 0; say the estimate from fewer of these impacts). Each Gauss-Newton
+    step is halved until it lowers the MAP objective: where the observation clipped some rates,
+    full steps from dp = 0 overshoot to the prior's bounds. Returns the last accepted iterate
+    (``start`` if none is)."""
     if not impacts:
         raise ValueError("identify_from_impacts needs at least one impact")
-    z = [np.asarray(i.z, dtype=float).reshape(1, 3) for i in impacts]
-    rates = np.concatenate([np.asarray(i.rates, dtype=float).reshape(N_Q) for i in impacts])
-    use = np.concatenate([np.ones(N_Q, bool) if i.valid is None else np.asarray(i.valid, bool).reshape(N_Q)
-                          for i in impacts])
-    prior = np.asarray(prior, dtype=float)
-    weight = 1.0 / prior**2
-
-    def predicted(dp: NDArray) -> NDArray:
-        return np.concatenate([impact_rates(gait, i.stance, zi, dp)[0] for i, zi in zip(impacts, z)])
-
-    dp = np.zeros(len(FIELDS))
+    fit = _MapFit(gait, impacts, np.asarray(prior, dtype=float), noise)
+    dp = np.zeros(len(FIELDS)) if start is None else np.array(start, dtype=float).reshape(len(FIELDS))
+    try:
+        base = fit.predicted(dp)
+    except ValueError:  # the start's robot does not walk these impacts
+        return dp
+    value = fit.objective(dp, base)
     for _ in range(iterations):
         try:
-            base = predicted(dp)
-            J = np.stack([(predicted(dp + _JACOBIAN_STEP * e) - base) / _JACOBIAN_STEP for e in np.eye(len(FIELDS))],
-                         axis=1)
-        except ValueError:  # an iterate left the physical parameters
+            step = fit.gauss_newton_step(dp, base)
+        except ValueError:  # a difference left the physical parameters
             break
-        J, residual = J[use], (rates - base)[use]
-        # min |residual - J d|^2 / noise^2 + |dp + d|^2_weight (Gauss-Newton on the MAP objective)
-        normal = J.T @ J / noise**2 + np.diag(weight)
-        gradient = J.T @ residual / noise**2 - weight * dp
-        step = np.linalg.solve(normal, gradient)
-        candidate = np.clip(dp + step, -_MAX_PRIOR_SPREADS * prior, _MAX_PRIOR_SPREADS * prior)
-        if not np.all(np.isfinite(candidate)):
+        accepted = fit.halved_until_lower(dp, step, value)
+        if accepted is None:
             break
-        dp = candidate
+        dp, base, value = accepted
     return dp
+
+
+class _MapFit:
+    """The MAP objective of :func:`identify_from_impacts`:
+    |rates - predicted(dp)|^2 / noise^2 (the rates not clipped) + |dp|^2 / prior^2."""
+
+    def __init__(self, gait: Gait, impacts: Sequence[Impact], prior: NDArray, noise: float) -> None:
+        self.gait, self.impacts, self.noise = gait, impacts, noise
+        self.bound = _MAX_PRIOR_SPREADS * prior
+        self.weight = 1.0 / prior**2
+        self.z = [np.asarray(i.z, dtype=float).reshape(1, 3) for i in impacts]
+        self.rates = np.concatenate([np.asarray(i.rates, dtype=float).reshape(N_Q) for i in impacts])
+        self.use = np.concatenate([np.ones(N_Q, bool) if i.valid is None else np.asarray(i.valid, bool).reshape(N_Q)
+                                   for i in impacts])
+
+    def predicted(self, dp: NDArray) -> NDArray:
+        """The rates of every impact that the robot dp shows (raises ValueError off the physical
+        parameters)."""
+        return np.concatenate([impact_rates(self.gait, i.stance, zi, dp)[0] for i, zi in zip(self.impacts, self.z)])
+
+    def objective(self, dp: NDArray, predicted: NDArray) -> float:
+        residual = (self.rates - predicted)[self.use]
+        return float(residual @ residual / self.noise**2 + dp @ (self.weight * dp))
+
+    def gauss_newton_step(self, dp: NDArray, base: NDArray) -> NDArray:
+        """min |residual - J d|^2 / noise^2 + |dp + d|^2_weight, J by forward differences at dp."""
+        J = np.stack([(self.predicted(dp + _JACOBIAN_STEP * e) - base) / _JACOBIAN_STEP for e in np.eye(len(FIELDS))],
+                     axis=1)[self.use]
+        residual = (self.rates - base)[self.use]
+        normal = J.T @ J / self.noise**2 + np.diag(self.weight)
+        return np.linalg.solve(normal, J.T @ residual / self.noise**2 - self.weight * dp)
+
+    def halved_until_lower(self, dp: NDArray, step: NDArray, value: float,
+                           halvings: int = 12) -> tuple[NDArray, NDArray, float] | None:
+        """The first of dp + step, dp + step / 2, ... (within 3 prior spreads) that lowers the
+        objective, with its predicted rates and objective; None if none of them does."""
+        for _ in range(halvings):
+            candidate = np.clip(dp + step, -self.bound, self.bound)
+            try:
+                predicted = self.predicted(candidate)
+            except ValueError:  # off the physical parameters
+                predicted = None
+            if predicted is not None and np.all(np.isfinite(predicted)):
+                candidate_value = self.objective(candidate, predicted)
+                if candidate_value < value:
+                    return candidate, predicted, candidate_value
+            step = step / 2.0
+        return None

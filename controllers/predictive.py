@@ -6,8 +6,8 @@ chooses betas that break a limit a step or two later. This law searches instead.
 impact:
 
 1. it identifies the robot again from the joint rates after each impact seen so far, up to
-   IDENTIFIED_IMPACTS of them (:func:`~asym_biped_env.identification.identify_from_impacts`),
-   and rebuilds the post-impact state from the observed z on that robot;
+   IDENTIFIED_IMPACTS of them (:func:`~asym_biped_env.identification.identify_from_impacts`,
+   from the last impact's estimate), and rebuilds the post-impact state from the observed z on that robot;
 2. on that model it plans HORIZON steps of beta, toward the model's own orbit
    (:mod:`asym_biped_env.own_orbit`; where the model has none, toward its linearised orbit
    with beta* = 0), and takes the plan's first beta:
@@ -47,7 +47,8 @@ from asym_biped_env.published import PAPER_PERTURBATION
 from controllers.identified import betas_per_robot
 
 __all__ = ["PlanningModel", "PredictiveLaw", "choose_beta", "cross_entropy_plan", "cross_entropy_draws",
-           "cross_entropy_update", "HORIZON", "MARGIN", "IDENTIFIED_IMPACTS", "predictive_state_size"]
+           "cross_entropy_update", "HORIZON", "MARGIN", "IDENTIFIED_IMPACTS", "MemoryLayout",
+           "predictive_state_size"]
 
 MARGIN = 0.03  # of the limits' units (0.03 of mu, 3 N, 0.3 mm): what a planned step keeps
 HORIZON = 3  # steps planned ahead
@@ -166,10 +167,34 @@ def choose_beta(robot: PlanningModel, options: StepOptions, q_plus: NDArray, dq_
     return plan[0], plan, "search"
 
 
+@dataclass(frozen=True)
+class MemoryLayout:
+    """Where each part of one robot's memory lies: the impacts seen (ended stance, z, rates,
+    valid), their count, the robot identified from them, the last plan, whether there is one,
+    and the steps chosen."""
+
+    impacts: slice
+    count: int
+    dp: slice
+    plan: slice
+    has_plan: int
+    steps: int
+
+    @classmethod
+    def of(cls, horizon: int) -> MemoryLayout:
+        n_impacts = IDENTIFIED_IMPACTS * _IMPACT_SIZE
+        dp = slice(n_impacts + 1, n_impacts + 1 + len(FIELDS))
+        plan = slice(dp.stop, dp.stop + horizon * N_U)
+        return cls(slice(0, n_impacts), n_impacts, dp, plan, plan.stop, plan.stop + 1)
+
+    @property
+    def size(self) -> int:
+        return self.steps + 1
+
+
 def predictive_state_size(horizon: int = HORIZON) -> int:
-    """The length of one robot's memory: the impacts, their count, the robot identified from
-    them, the last plan, whether there is one, the steps chosen."""
-    return IDENTIFIED_IMPACTS * _IMPACT_SIZE + 1 + len(FIELDS) + horizon * N_U + 2
+    """The length of one robot's memory (:class:`MemoryLayout`)."""
+    return MemoryLayout.of(horizon).size
 
 
 class PredictiveLaw:
@@ -182,14 +207,10 @@ class PredictiveLaw:
         self.gait, self.sensitivity = gait, sensitivity
         self.options = options or StepOptions()
         self.beta_scale, self.horizon = float(beta_scale), int(horizon)
-        self.state_size = predictive_state_size(self.horizon)
+        self.layout = MemoryLayout.of(self.horizon)
+        self.state_size = self.layout.size
         self._models: dict[bytes, PlanningModel] = {}
         self._cache_size = cache_size
-        n_impacts = IDENTIFIED_IMPACTS * _IMPACT_SIZE
-        self._impacts, self._count = slice(0, n_impacts), n_impacts
-        self._dp = slice(n_impacts + 1, n_impacts + 1 + len(FIELDS))
-        self._plan = slice(self._dp.stop, self._dp.stop + self.horizon * N_U)
-        self._has_plan, self._steps = self._plan.stop, self._plan.stop + 1
 
     def betas(self, coming: NDArray, z_prev: NDArray, rates: NDArray, valid: NDArray,
               state: NDArray) -> tuple[NDArray, NDArray]:
@@ -201,26 +222,27 @@ class PredictiveLaw:
 
     def _beta(self, stance: Stance, z_prev: NDArray, rates: NDArray, valid: NDArray,
               memory: NDArray) -> tuple[NDArray, NDArray]:
-        seen = int(memory[self._count])
+        seen = int(memory[self.layout.count])
         if seen < IDENTIFIED_IMPACTS:  # identify the robot again, from this impact too
             row = slice(seen * _IMPACT_SIZE, (seen + 1) * _IMPACT_SIZE)
             memory[row] = np.concatenate([[int(stance.other)], z_prev, rates, np.asarray(valid, float)])
-            memory[self._count] = seen + 1
-            memory[self._dp] = identify_from_impacts(self.gait, self._stored_impacts(memory, seen + 1))
-        robot = self.planning_model(memory[self._dp])
+            memory[self.layout.count] = seen + 1
+            memory[self.layout.dp] = identify_from_impacts(self.gait, self._stored_impacts(memory, seen + 1),
+                                                           start=memory[self.layout.dp])  # from the last estimate
+        robot = self.planning_model(memory[self.layout.dp])
         q_plus, dq_plus = robot.post_impact(stance.other, z_prev)
-        steps = int(memory[self._steps])
-        last = memory[self._plan].reshape(self.horizon, N_U) if memory[self._has_plan] else None
+        steps = int(memory[self.layout.steps])
+        last = memory[self.layout.plan].reshape(self.horizon, N_U) if memory[self.layout.has_plan] else None
         rng = np.random.default_rng([steps, zlib.crc32(z_prev.tobytes())])
         beta, plan, _ = choose_beta(robot, self.options, q_plus, dq_plus, stance, z_prev, last, self.horizon,
                                     self.beta_scale, rng)
-        memory[self._has_plan] = plan is not None
-        memory[self._plan] = 0.0 if plan is None else plan.ravel()
-        memory[self._steps] = steps + 1
+        memory[self.layout.has_plan] = plan is not None
+        memory[self.layout.plan] = 0.0 if plan is None else plan.ravel()
+        memory[self.layout.steps] = steps + 1
         return beta, memory
 
     def _stored_impacts(self, memory: NDArray, seen: int) -> list[Impact]:
-        rows = memory[self._impacts].reshape(IDENTIFIED_IMPACTS, _IMPACT_SIZE)[:seen]
+        rows = memory[self.layout.impacts].reshape(IDENTIFIED_IMPACTS, _IMPACT_SIZE)[:seen]
         return [Impact(Stance(int(r[0])), r[1:4], r[4:4 + N_Q], r[4 + N_Q:] > 0.5) for r in rows]
 
     def planning_model(self, dp: NDArray) -> PlanningModel:

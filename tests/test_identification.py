@@ -3,6 +3,7 @@ uses both (``EventBasedController(design="identified")``)."""
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import replace
 
 import gymnasium as gym
@@ -14,6 +15,8 @@ from asym_biped_env import load_gait
 from asym_biped_env.event_design import integral_lqr, lqr_weights, periodic_lqr
 from asym_biped_env.identification import (
     FIELDS,
+    PRIOR_SPREAD,
+    RATE_NOISE,
     Impact,
     identify_from_impact,
     identify_from_impacts,
@@ -86,6 +89,31 @@ def test_identification_of_the_gaits_robot_is_zero_and_clipped_rates_are_ignored
                                identify_from_impact(gait, Stance.LEFT, z, rates, valid), atol=1e-12)
 
 
+def test_identification_with_two_rates_clipped_stays_near_the_robot(gait):
+    """A robot 1 % off in every field, seen at one impact with two of its eight rates clipped (as
+    half of the param_noise 0.01 starts show it): full Gauss-Newton steps from dp = 0 overshoot
+    to the prior's bounds (a leg-length difference of 4 %); the halved steps find the robot's
+    1.78 % within 0.05 % and only ever lower the MAP objective."""
+    true = np.array([0.0039, 0.0063, -0.0031, -0.0091, 0.0014, -0.0071, 0.0044, -0.0031, -0.0009, 0.0095, 0.0056])
+    z = gait.z_star(Stance.RIGHT) + np.array([0.006876, 0.005511, 0.044162])
+    valid = np.ones(8, bool)
+    valid[[3, 6]] = False
+    seen = Impact(Stance.RIGHT, z, impact_rates(gait, Stance.RIGHT, z, true)[0], valid)
+
+    def objective(dp):
+        residual = (seen.rates - impact_rates(gait, Stance.RIGHT, z, dp)[0])[valid]
+        return residual @ residual / RATE_NOISE**2 + np.sum((dp / PRIOR_SPREAD) ** 2)
+
+    def leg_difference(dp):
+        return dp[0] + dp[1] - dp[3] - dp[4]
+
+    values = [objective(identify_from_impacts(gait, [seen], iterations=k)) for k in range(4)]
+    assert all(b <= a for a, b in itertools.pairwise(values)), values
+    for iterations in (3, 8):
+        found = identify_from_impacts(gait, [seen], iterations=iterations)
+        assert abs(leg_difference(found) - leg_difference(true)) < 5e-4, (iterations, leg_difference(found))
+
+
 def test_identification_from_several_impacts_stacks_their_rates(gait):
     """Two impacts of one robot, one per phase and at other states: their joint estimate explains
     both impacts' rates better than either impact's own estimate does, and finds the changed
@@ -109,6 +137,12 @@ def test_identification_from_several_impacts_stacks_their_rates(gait):
     assert abs(both[8] - true[8]) < 0.01
     with pytest.raises(ValueError, match="at least one impact"):
         identify_from_impacts(gait, [])
+    # from the first impact's estimate: no iterate is the start; the first iterate explains both
+    # impacts better than it
+    first = alone[0]
+    np.testing.assert_array_equal(identify_from_impacts(gait, seen, iterations=0, start=first), first)
+    assert misfit(identify_from_impacts(gait, seen, iterations=1, start=first)) < misfit(first)
+    np.testing.assert_allclose(identify_from_impacts(gait, seen, start=first)[[0, 4]], true[[0, 4]], atol=5e-4)
 
 
 def test_the_identifying_reference_reads_the_impact_an_observation_shows(identified):

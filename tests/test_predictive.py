@@ -12,7 +12,14 @@ from asym_biped_env.hybrid.section import post_impact_state, pre_impact_state
 from asym_biped_env.hybrid.walk import step_violations, walk_sequences
 from asym_biped_env.model import Stance
 from controllers import EventBasedController
-from controllers.predictive import MARGIN, PlanningModel, choose_beta, cross_entropy_plan, predictive_state_size
+from controllers.predictive import (
+    MARGIN,
+    MemoryLayout,
+    PlanningModel,
+    choose_beta,
+    cross_entropy_plan,
+    predictive_state_size,
+)
 
 
 @pytest.fixture(scope="module")
@@ -104,7 +111,7 @@ def test_the_predictive_reference_walks_a_robot_the_identifying_one_does_not(env
     np.testing.assert_array_equal(predictive.predict(obs)[0], actions[0])  # its observation decides it
     assert state.shape == (predictive_state_size(),) and predictive.state_size == state.size
     law = predictive.predictive
-    assert state[law._count] == 3 and state[law._steps] == 6  # identified at the first 3 impacts
+    assert state[law.layout.count] == 3 and state[law.layout.steps] == 6  # identified at the first 3 impacts
 
 
 def test_the_predictive_reference_walks_the_gaits_robot_as_the_lqr_does(predictive):
@@ -131,10 +138,22 @@ def test_the_predictive_reference_keeps_a_memory_per_robot(predictive):
     again, _ = predictive.predict(batch)
     np.testing.assert_array_equal(again, actions)
     _, state2 = predictive.predict(batch, state)
-    assert np.all(state2[:, predictive.predictive._count] == 2)  # the same impact twice: two impacts seen
+    assert np.all(state2[:, predictive.predictive.layout.count] == 2)  # the same impact twice: two impacts seen
     fresh, state3 = predictive.predict(batch, state2, episode_start=np.array([True, False]))
     np.testing.assert_array_equal(fresh[0], actions[0])
-    assert state3[0, predictive.predictive._count] == 1 and state3[1, predictive.predictive._count] == 3
+    assert state3[0, predictive.predictive.layout.count] == 1 and state3[1, predictive.predictive.layout.count] == 3
+
+
+@pytest.mark.parametrize("horizon", [1, 3, 4])
+def test_the_memory_layout_covers_one_robots_memory_once(horizon):
+    layout = MemoryLayout.of(horizon)
+    cells = np.zeros(layout.size, int)
+    for part in (layout.impacts, layout.dp, layout.plan):
+        cells[part] += 1
+    for index in (layout.count, layout.has_plan, layout.steps):
+        cells[index] += 1
+    assert np.all(cells == 1)
+    assert layout.plan.stop - layout.plan.start == horizon * 6 and predictive_state_size(horizon) == layout.size
 
 
 def test_the_predictive_reference_refuses_bad_input(env, predictive):
