@@ -98,16 +98,16 @@ def _episode(env, policy, seed, steps):
 
 
 def test_the_predictive_reference_walks_a_robot_the_identifying_one_does_not(env, predictive):
-    """param_noise 0.01, episode 12 (its leg-length difference moved 1.5 %): the identifying
-    reference slips in its first two steps; the predictive one walks it (measured: 50 steps),
-    here 6, searching where its law would break a limit."""
+    """param_noise 0.01, episode 15 (its leg-length difference moved 1.8 %, two of its first
+    impact's rates clipped): the identifying reference slips in its first two steps; the
+    predictive one walks it (measured: 50 steps), here 6."""
     identified = EventBasedController(predictive.gait, design="identified", jacobians=predictive.jacobians,
                                       beta_scale=predictive.beta_scale, options=env.unwrapped.config.step_options(),
                                       observation_scale=predictive.observation_scale).bind(env.unwrapped.config)
-    assert _episode(env, identified, 12, 6)[0] <= 2
-    walked, failure, state, actions = _episode(env, predictive, 12, 6)
+    assert _episode(env, identified, 15, 6)[0] <= 2
+    walked, failure, state, actions = _episode(env, predictive, 15, 6)
     assert (walked, failure) == (6, None)
-    obs, _ = env.reset(seed=12)
+    obs, _ = env.reset(seed=15)
     np.testing.assert_array_equal(predictive.predict(obs)[0], actions[0])  # its observation decides it
     assert state.shape == (predictive_state_size(),) and predictive.state_size == state.size
     law = predictive.predictive
