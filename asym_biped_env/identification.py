@@ -102,7 +102,7 @@ def identify_from_impacts(gait: Gait, impacts: Sequence[Impact], prior: ArrayLik
     dp = np.zeros(len(FIELDS)) if start is None else np.array(start, dtype=float).reshape(len(FIELDS))
     try:
         base = fit.predicted(dp)
-    except ValueError:  # the start's robot does not walk these impacts
+    except ValueError:  # the start is off the physical parameters
         return dp
     value = fit.objective(dp, base)
     for _ in range(iterations):

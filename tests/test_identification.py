@@ -137,7 +137,7 @@ def test_identification_from_several_impacts_stacks_their_rates(gait):
     assert abs(both[8] - true[8]) < 0.01
     with pytest.raises(ValueError, match="at least one impact"):
         identify_from_impacts(gait, [])
-    # from the first impact's estimate: no iterate is the start; the first iterate explains both
+    # from the first impact's estimate: zero iterates give the start back; the first explains both
     # impacts better than it
     first = alone[0]
     np.testing.assert_array_equal(identify_from_impacts(gait, seen, iterations=0, start=first), first)
