@@ -191,6 +191,10 @@ class MemoryLayout:
     def size(self) -> int:
         return self.steps + 1
 
+    def impact_row(self, k: int) -> slice:
+        """Where the k-th impact seen lies."""
+        return slice(self.impacts.start + k * _IMPACT_SIZE, self.impacts.start + (k + 1) * _IMPACT_SIZE)
+
 
 def predictive_state_size(horizon: int = HORIZON) -> int:
     """The length of one robot's memory (:class:`MemoryLayout`)."""
@@ -208,9 +212,12 @@ class PredictiveLaw:
         self.options = options or StepOptions()
         self.beta_scale, self.horizon = float(beta_scale), int(horizon)
         self.layout = MemoryLayout.of(self.horizon)
-        self.state_size = self.layout.size
         self._models: dict[bytes, PlanningModel] = {}
         self._cache_size = cache_size
+
+    @property
+    def state_size(self) -> int:
+        return self.layout.size
 
     def betas(self, coming: NDArray, z_prev: NDArray, rates: NDArray, valid: NDArray,
               state: NDArray) -> tuple[NDArray, NDArray]:
@@ -224,8 +231,8 @@ class PredictiveLaw:
               memory: NDArray) -> tuple[NDArray, NDArray]:
         seen = int(memory[self.layout.count])
         if seen < IDENTIFIED_IMPACTS:  # identify the robot again, from this impact too
-            row = slice(seen * _IMPACT_SIZE, (seen + 1) * _IMPACT_SIZE)
-            memory[row] = np.concatenate([[int(stance.other)], z_prev, rates, np.asarray(valid, float)])
+            memory[self.layout.impact_row(seen)] = np.concatenate([[int(stance.other)], z_prev, rates,
+                                                                   np.asarray(valid, float)])
             memory[self.layout.count] = seen + 1
             memory[self.layout.dp] = identify_from_impacts(self.gait, self._stored_impacts(memory, seen + 1),
                                                            start=memory[self.layout.dp])  # from the last estimate

@@ -153,6 +153,8 @@ def test_the_memory_layout_covers_one_robots_memory_once(horizon):
     for index in (layout.count, layout.has_plan, layout.steps):
         cells[index] += 1
     assert np.all(cells == 1)
+    rows = [layout.impact_row(k) for k in range(3)]
+    assert rows[0].start == layout.impacts.start and rows[-1].stop == layout.impacts.stop
     assert layout.plan.stop - layout.plan.start == horizon * 6 and predictive_state_size(horizon) == layout.size
 
 
