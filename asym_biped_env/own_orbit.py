@@ -56,15 +56,16 @@ class OwnOrbit:
 
 def own_orbit(nominal: Gait, plant: BipedParams, stages: int = 10) -> OwnOrbit:
     """The fixed point of the robot ``plant`` nearest to the gait's, continued from the gait's
-    robot through ``stages`` robots in between (each stage starts from the last's)."""
+    robot through ``stages`` robots in between (each stage starts from the last's orbit, with
+    the last's Jacobian)."""
     if stages < 1:
         raise ValueError(f"stages must be >= 1, found {stages}")
     x = np.concatenate([nominal.z_star(Stance.RIGHT), np.zeros(12)])
     a, b = asdict(nominal.params), asdict(plant)
-    result = OwnOrbit.failed("no stage", 0)
+    result, jacobian = OwnOrbit.failed("no stage", 0), None
     for k in range(1, stages + 1):
         blend = BipedParams(**{name: a[name] + k / stages * (b[name] - a[name]) for name in a})
-        result = _fixed_point(replace(nominal, params=blend), x)
+        result, jacobian = _fixed_point(replace(nominal, params=blend), x, jacobian)
         if not result.converged:
             return replace(result, reason=f"{result.reason} (stage {k} of {stages})")
         x = np.concatenate([result.z2, result.beta1, result.beta2])
@@ -88,33 +89,57 @@ def _residual(gait: Gait, x: NDArray) -> NDArray:
     return (_return_map(gait, x[None])[1][0] - x[:3]) / Z_UNIT
 
 
-def _fixed_point(gait: Gait, x: NDArray, iterations: int = 40, h: float = 1e-5) -> OwnOrbit:
-    """The fixed point nearest to x = [z_2, beta_1, beta_2]: damped Gauss-Newton steps of least
-    change, in units of the paper's box and of BETA_UNIT (halved until the residual falls)."""
-    scale = np.concatenate([Z_UNIT, np.full(12, BETA_UNIT)])
-    residual = _residual(gait, x)
+_SCALE = np.concatenate([Z_UNIT, np.full(12, BETA_UNIT)])  # the units of x = [z_2, beta_1, beta_2]
+
+
+def _residual_jacobian(gait: Gait, x: NDArray, h: float = 1e-5) -> NDArray | None:
+    """d (residual) / d (x / _SCALE) (3, 15) by central differences of h units; None if a step of
+    the differences failed."""
+    pts = np.concatenate([x + np.diag(h * _SCALE), x - np.diag(h * _SCALE)])
+    _, z2 = _return_map(gait, pts)
+    if not np.all(np.isfinite(z2)):
+        return None
+    J = ((z2[:15] - z2[15:]) / (2 * h)).T / Z_UNIT[:, None]  # d (P / unit) / d (x / scale)
+    J[:, :3] -= np.eye(3)  # minus z_2 itself, in the same units
+    return J
+
+
+def _lowering_step(gait: Gait, x: NDArray, delta: NDArray, residual: NDArray) -> tuple[NDArray, NDArray] | None:
+    """x - delta, halved until the residual falls, and its residual; None if 30 halvings don't."""
+    for _ in range(30):
+        trial = _residual(gait, x - delta)
+        if np.all(np.isfinite(trial)) and np.linalg.norm(trial) < np.linalg.norm(residual):
+            return x - delta, trial
+        delta = delta * 0.5
+    return None
+
+
+def _fixed_point(gait: Gait, x: NDArray, jacobian: NDArray | None = None,
+                 iterations: int = 40) -> tuple[OwnOrbit, NDArray | None]:
+    """The fixed point nearest to x = [z_2, beta_1, beta_2], and the Jacobian last used: damped
+    Gauss-Newton steps of least change, in units of the paper's box and of BETA_UNIT (halved
+    until the residual falls). ``jacobian`` (say a nearby robot's) serves while each of its steps
+    at least halves the residual; otherwise the Jacobian is taken again at the iterate."""
+    residual, J, fresh = _residual(gait, x), jacobian, False
     for it in range(iterations):
         if not np.all(np.isfinite(residual)):
-            return OwnOrbit.failed("the start does not walk a cycle", it)
+            return OwnOrbit.failed("the start does not walk a cycle", it), J
         if np.max(np.abs(residual)) < RESIDUAL_TOLERANCE:
             z1, _ = _return_map(gait, x[None])
-            return OwnOrbit(True, "", it, z1[0], x[:3].copy(), x[3:9].copy(), x[9:].copy())
-        pts = np.concatenate([x + np.diag(h * scale), x - np.diag(h * scale)])
-        _, z2 = _return_map(gait, pts)
-        if not np.all(np.isfinite(z2)):
-            return OwnOrbit.failed("a step of the differences failed", it)
-        J = ((z2[:15] - z2[15:]) / (2 * h)).T / Z_UNIT[:, None]  # d (P / unit) / d (x / scale)
-        J[:, :3] -= np.eye(3)  # minus z_2 itself, in the same units
-        delta = scale * (np.linalg.pinv(J) @ residual)
-        for _ in range(30):
-            trial = _residual(gait, x - delta)
-            if np.all(np.isfinite(trial)) and np.linalg.norm(trial) < np.linalg.norm(residual):
-                break
-            delta *= 0.5
-        else:
-            return OwnOrbit.failed("no step lowers the residual", it)
-        x, residual = x - delta, trial
-    return OwnOrbit.failed("no convergence", iterations)
+            return OwnOrbit(True, "", it, z1[0], x[:3].copy(), x[3:9].copy(), x[9:].copy()), J
+        if J is None:
+            J, fresh = _residual_jacobian(gait, x), True
+            if J is None:
+                return OwnOrbit.failed("a step of the differences failed", it), None
+        step = _lowering_step(gait, x, _SCALE * (np.linalg.pinv(J) @ residual), residual)
+        if step is None and fresh:
+            return OwnOrbit.failed("no step lowers the residual", it), J
+        if step is None or (not fresh and np.linalg.norm(step[1]) > 0.5 * np.linalg.norm(residual)):
+            J = None  # an older Jacobian that no longer serves: take it again at this iterate
+        if step is not None:
+            x, residual = step
+        fresh = False
+    return OwnOrbit.failed("no convergence", iterations), J
 
 
 def own_phase_jacobians(gait: Gait, stance: Stance, z_prev: NDArray, beta: NDArray,

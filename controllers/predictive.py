@@ -16,9 +16,11 @@ impact:
       env's limits with MARGIN (:func:`~asym_biped_env.hybrid.walk.step_violations`);
    b. else the last plan's tail, if it holds so and ends nearer the orbit than its first step;
    c. else a cross-entropy search over H-step sequences in the action box (from those two and,
-      if no sequence holds, from the best and from 0): the violations beyond -MARGIN weighed
-      100 x 10^(H-1-k) for step k (the first step's limits count most), plus the distance to
-      the orbit (boxes of the paper's perturbation) at the horizon and 0.3 x its mean.
+      if no sequence holds but one walks with the limits off, from the best and from 0): the
+      violations beyond -MARGIN weighed 100 x 10^(H-1-k) for step k (the first step's limits
+      count most), plus the distance to the orbit (boxes of the paper's perturbation) at the
+      horizon and 0.3 x its mean. Once a sequence holds, the search stops after PATIENCE
+      generations that barely lower its cost.
 
 Each robot's memory (the impacts seen, the last plan, the step count) is the SB3-style
 ``state`` of :meth:`EventBasedController.predict`. The search draws from a generator seeded by
@@ -37,7 +39,7 @@ from numpy.typing import NDArray
 from asym_biped_env.constraints.gait import Gait
 from asym_biped_env.hybrid.section import post_impact_state
 from asym_biped_env.hybrid.step import StepOptions
-from asym_biped_env.hybrid.walk import step_violations
+from asym_biped_env.hybrid.walk import FAILED_STEP, step_violations
 from asym_biped_env.identification import FIELDS, Impact, identify_from_impacts, relative_error, scaled_params
 from asym_biped_env.model.biped import N_Q, N_U, BipedModel, Stance
 from asym_biped_env.own_orbit import OwnOrbitLaw, own_orbit, own_orbit_law
@@ -53,6 +55,7 @@ __all__ = ["PlanningModel", "PredictiveLaw", "choose_beta", "cross_entropy_plan"
 MARGIN = 0.03  # of the limits' units (0.03 of mu, 3 N, 0.3 mm): what a planned step keeps
 HORIZON = 3  # steps planned ahead
 IDENTIFIED_IMPACTS = 3  # the impacts after which the robot is identified again
+PATIENCE = 5  # generations without a 1 % lower cost after which a search that holds stops
 _IMPACT_SIZE = 1 + 3 + 2 * N_Q  # ended stance, z, rates, valid
 
 
@@ -127,24 +130,30 @@ class PlanningModel:
 
 def cross_entropy_plan(robot: PlanningModel, options: StepOptions, q_plus: NDArray, dq_plus: NDArray,
                        stance: Stance, starts: Sequence[NDArray], beta_scale: float, rng: np.random.Generator,
-                       population: int = 128, generations: int = 30) -> tuple[NDArray, float, float]:
+                       population: int = 128, generations: int = 30,
+                       patience: int = PATIENCE) -> tuple[NDArray, float, float]:
     """The best H-step plan (H, 6) found from ``starts``, its worst violation and final distance:
-    ``generations`` of ``population``; if no plan holds with MARGIN, as many again from the best
-    and then from 0 at a wider spread."""
+    ``generations`` of ``population``, ended early once the best plan holds with MARGIN and
+    ``patience`` generations in a row lowered its cost by less than 1 %; if no plan holds with
+    MARGIN but some plan walks with the limits off, as many again from the best and then from 0
+    at a wider spread."""
     cost, worst, distance = robot.score(options, q_plus, dq_plus, stance, np.array(starts))
     i = int(np.argmin(cost))
     best = (cost[i], np.array(starts[i]), worst[i], distance[i, -1])
     mean, spread = best[1].copy(), np.full_like(best[1], 0.3 * beta_scale)
+    stalled = 0
     for generation in range(3 * generations):
-        if generation in (generations, 2 * generations):
-            if best[2] < -MARGIN:
-                break
+        restart = generation in (generations, 2 * generations)
+        if (best[2] < -MARGIN and (stalled >= patience or restart)) or (restart and best[2] >= FAILED_STEP):
+            break  # it holds, or no sequence found even walks with the limits off: no restart finds one
+        if restart:  # nothing holds yet: start again, wider
             mean = best[1].copy() if generation == generations else np.zeros_like(mean)
             spread = np.full_like(mean, 0.5 * beta_scale)
         plans = cross_entropy_draws(mean, spread, population, beta_scale, rng)
         plans[0] = best[1]
         cost, worst, distance = robot.score(options, q_plus, dq_plus, stance, plans)
         order = np.argsort(cost)
+        stalled = stalled + 1 if cost[order[0]] > 0.99 * best[0] else 0
         if cost[order[0]] < best[0]:
             best = (cost[order[0]], plans[order[0]].copy(), worst[order[0]], distance[order[0], -1])
         mean, spread = cross_entropy_update(mean, spread, plans[order[:population // 8]], beta_scale)

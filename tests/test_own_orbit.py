@@ -7,6 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+import asym_biped_env.own_orbit as own_orbit_module
 from asym_biped_env import load_gait
 from asym_biped_env.event_design import lqr_weights, periodic_lqr
 from asym_biped_env.model import Stance
@@ -52,6 +53,20 @@ def test_a_heavier_torso_has_a_fixed_point_of_its_own_return_map(gait):
     assert 0 < max(np.max(np.abs(orbit.beta1)), np.max(np.abs(orbit.beta2))) < 0.01  # rad
     assert np.abs(orbit.z2 - gait.z_star(Stance.RIGHT)).max() > 1e-4  # another orbit than the gait's
     assert own_orbit_law(robot, orbit).rho_closed < 1.0
+
+
+def test_the_continuation_carries_its_jacobian_from_stage_to_stage(gait, monkeypatch):
+    """L1 0.5 % longer over the default 10 stages: the Jacobian of one stage serves the next
+    (fewer Jacobians than stages), and the point found is still a fixed point of that robot's
+    return map."""
+    taken = []
+    jacobian = own_orbit_module._residual_jacobian
+    monkeypatch.setattr(own_orbit_module, "_residual_jacobian", lambda *a, **k: taken.append(1) or jacobian(*a, **k))
+    longer = replace(gait.params, L1=1.005 * gait.params.L1)
+    orbit = own_orbit(gait, longer)
+    assert orbit.converged and 1 <= len(taken) < 10
+    x = np.concatenate([orbit.z2, orbit.beta1, orbit.beta2])
+    assert np.max(np.abs(_residual(replace(gait, params=longer), x))) < RESIDUAL_TOLERANCE
 
 
 def test_no_orbit_is_a_result_with_a_reason_and_bad_input_is_refused(gait):

@@ -9,7 +9,7 @@ import pytest
 
 import asym_biped_env  # noqa: F401  (registers AsymBiped-v0)
 from asym_biped_env.hybrid.section import post_impact_state, pre_impact_state
-from asym_biped_env.hybrid.walk import step_violations, walk_sequences
+from asym_biped_env.hybrid.walk import FAILED_STEP, step_violations, walk_sequences
 from asym_biped_env.model import Stance
 from controllers import EventBasedController
 from controllers.predictive import (
@@ -82,6 +82,31 @@ def test_the_plan_takes_the_law_where_it_holds_and_searches_where_it_does_not(se
                                          population=8, generations=2)
     cost = own.score(options, q_plus, dq_plus, Stance.LEFT, np.array([*starts, found]))[0]
     assert cost[2] <= cost.min() + 1e-12 and worst < 0
+
+
+class _CountingModel(PlanningModel):
+    """A planning model that counts the batches it scores (one per generation of a search)."""
+
+    def score(self, *args, **kwargs):
+        object.__setattr__(self, "scored", getattr(self, "scored", 0) + 1)
+        return super().score(*args, **kwargs)
+
+
+def test_a_search_that_holds_stops_early_and_a_hopeless_one_does_not_restart(setting):
+    """From the gait's robot at z_2* the law's plan holds: with patience 2 the search scores its
+    starts and at most 3 generations (not 10). Walking backwards (the rates reversed) every step
+    fails even with the limits off: it stops after its 3 generations, without the 6 of its two
+    restarts, and returns a plan that fails (violation >= FAILED_STEP)."""
+    gait, options, scale, own, (q_plus, dq_plus) = setting
+    counting = _CountingModel(own.model, own.gait, own.target, own.law)
+    law = counting.law_plan(Stance.LEFT, gait.z_star(Stance.RIGHT), 2, scale)
+    _, worst, _ = cross_entropy_plan(counting, options, q_plus, dq_plus, Stance.LEFT, [law], scale,
+                                     np.random.default_rng(0), population=8, generations=10, patience=2)
+    assert worst < -MARGIN and counting.scored <= 1 + 3
+    backwards = _CountingModel(own.model, own.gait, own.target, own.law)
+    _, worst, _ = cross_entropy_plan(backwards, options, q_plus, -dq_plus, Stance.LEFT, [law], scale,
+                                     np.random.default_rng(0), population=8, generations=3)
+    assert worst >= FAILED_STEP and backwards.scored == 1 + 3
 
 
 def _episode(env, policy, seed, steps):

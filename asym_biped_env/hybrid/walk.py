@@ -33,7 +33,9 @@ from asym_biped_env.hybrid.step import (
 from asym_biped_env.model.biped import BipedModel
 from asym_biped_env.published import PAPER_PERTURBATION, PAPER_WALK_STEPS
 
-__all__ = ["WalkResult", "walk", "walk_sequences", "step_violations"]
+__all__ = ["WalkResult", "walk", "walk_sequences", "step_violations", "FAILED_STEP"]
+
+FAILED_STEP = 10.0  # step_violations: a step that fails even with the limits off is at least this
 
 Policy = Callable[[Stance, NDArray], NDArray]
 
@@ -127,7 +129,7 @@ def step_violations(model: BipedModel, gait: Gait, options: StepOptions, q_plus:
     (n, K, 6) walked from (q_plus, dq_plus) (1, 8) at the start of ``stance``, in units of the
     limits (n, K): the friction ratio over mu (during the step and of the impact's impulse), the
     normal force under ``options.min_normal_force`` per 100 N, the swing foot below the scuff
-    tolerance per cm, the trailing foot's lift-off speed under 0 per 0.1 m/s; 10 + K - k for a
+    tolerance per cm, the trailing foot's lift-off speed under 0 per 0.1 m/s; FAILED_STEP + K - k for a
     step k that fails even with those limits off (RELAXED: theta reversal, a missed impact, a
     non-positive impulse), and the same for the steps after it. A step the env accepts has a
     violation <= 0. Also the section states at each step's end (n, K, 3; NaN after a failure)."""
@@ -143,7 +145,7 @@ def step_violations(model: BipedModel, gait: Gait, options: StepOptions, q_plus:
                     -(r.min_clearance + options.scuff_tolerance) / 0.01,
                     cone - options.friction_coefficient, -lift / 0.1], axis=0)
         failed = ~held | ~np.isfinite(v)
-        violation[rows, k] = np.where(failed, 10.0 + k_steps - k, v)  # failing sooner counts worse
-        violation[rows[failed], k:] = 10.0 + k_steps - k
+        violation[rows, k] = np.where(failed, FAILED_STEP + k_steps - k, v)  # failing sooner counts worse
+        violation[rows[failed], k:] = FAILED_STEP + k_steps - k
         z[rows[held], k] = r.z[held]
     return violation, z
