@@ -145,7 +145,7 @@ def cross_entropy_plan(robot: PlanningModel, options: StepOptions, q_plus: NDArr
     for generation in range(3 * generations):
         restart = generation in (generations, 2 * generations)
         if (best[2] < -MARGIN and (stalled >= patience or restart)) or (restart and best[2] >= FAILED_STEP):
-            break  # it holds, or no sequence found even walks with the limits off: no restart finds one
+            break  # it holds; or no plan even walks with the limits off, which no traced restart mended
         if restart:  # nothing holds yet: start again, wider
             mean = best[1].copy() if generation == generations else np.zeros_like(mean)
             spread = np.full_like(mean, 0.5 * beta_scale)

@@ -22,7 +22,7 @@ plan's tail, else a cross-entropy search over H-step sequences. ``impacts`` is
 ``EventBasedController(design="predictive")`` itself, walked through ``predict``.
 
     python experiments/receding_reach.py --param-noise 0.01 --episodes 100 [--knows robot|identified]
-        [--horizon 3] [--gait GAIT] [--seeds S ...] [--json OUT]
+        [--horizon 3] [--gait GAIT] [--observation-clip C] [--seeds S ...] [--json OUT]
 """
 
 from __future__ import annotations
@@ -104,10 +104,11 @@ def _walk_predictive(env: gym.Env, policy: EventBasedController, seed: int, step
 
 
 def receding_reach(param_noise: float, seeds: Iterable[int], knows: str, horizon: int,
-                   gait: str | None = None) -> list[dict]:
+                   gait: str | None = None, observation_clip: float | None = None) -> list[dict]:
     """:func:`walk_episode` for each seeded param_noise episode of the evaluation (hzd, 1x box), on
-    ``gait`` (None: the default gait)."""
-    env = gym.make("AsymBiped-v0", observe_impact=True, param_noise=param_noise, gait=gait)
+    ``gait`` (None: the default gait), with the env's ``observation_clip`` (None: its default)."""
+    clip = {} if observation_clip is None else {"observation_clip": observation_clip}
+    env = gym.make("AsymBiped-v0", observe_impact=True, param_noise=param_noise, gait=gait, **clip)
     policy = EventBasedController.from_env(env, design="predictive" if knows == "impacts" else "identified")
     rows = []
     for seed in seeds:
@@ -138,6 +139,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--knows", choices=KNOWS, default="robot", help="the search's model of the robot")
     parser.add_argument("--horizon", type=int, default=3, help="steps planned ahead (default 3)")
     parser.add_argument("--gait", help="a gait file or shipped gait's name (default: the default gait)")
+    parser.add_argument("--observation-clip", type=float, metavar="C",
+                        help="the env's observation_clip (default: the env's, 10); large: no impact rate clipped")
     parser.add_argument("--json", help="write the rows to this JSON file")
     args = parser.parse_args(argv)
     if args.knows == "impacts" and args.horizon != HORIZON:
@@ -145,8 +148,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.horizon < 1 or args.episodes < 1 or not args.param_noise > 0:
         parser.error(f"--horizon and --episodes must be >= 1 and --param-noise > 0; found {args.horizon}, "
                      f"{args.episodes}, {args.param_noise}")
+    if args.observation_clip is not None and not args.observation_clip > 0:
+        parser.error(f"--observation-clip must be > 0, found {args.observation_clip}")
     seeds = args.seeds if args.seeds else range(args.episodes)
-    rows = receding_reach(args.param_noise, seeds, args.knows, args.horizon, args.gait)
+    rows = receding_reach(args.param_noise, seeds, args.knows, args.horizon, args.gait, args.observation_clip)
     print("\n".join(table(rows)))
     if args.json:
         with open(args.json, "w") as file:

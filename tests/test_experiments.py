@@ -312,6 +312,8 @@ def test_receding_search_walks_an_episode_knowing_the_robot_and_as_the_predictiv
         study.main(["--horizon", "0"])
     with pytest.raises(SystemExit):
         study.main(["--knows", "impacts", "--horizon", "2"])
+    with pytest.raises(SystemExit):
+        study.main(["--observation-clip", "0"])
 
 
 def test_predictive_reference_runs_a_condition_beside_the_reference_and_resumes(tmp_path, capsys):
