@@ -16,6 +16,11 @@ it lowers the objective. The rates are strongly nonlinear in dp and depend on z 
 of the paper's box their change for one leg segment differs by 5-10 %): with one step
 linearised at the gait's robot, or a Jacobian taken at the gait's z* instead of the observed z,
 the reference walks far fewer half-percent leg errors.
+
+Two directions of dp no impact shows: every length scaled alike, and every mass scaled alike
+(the touchdown and the impact map are homogeneous in both), so the prior alone sets them. The
+masses' common scale does not change the motion; the lengths' does, through gravity's time scale,
+which only the steps themselves show.
 """
 
 from __future__ import annotations

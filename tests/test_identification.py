@@ -56,6 +56,19 @@ def test_impact_rates_are_the_changed_robots_own_impact(gait):
     assert np.max(np.abs(expected - impact_rates(gait, Stance.RIGHT, z)[0])) > 1.0
 
 
+def test_impact_rates_cannot_see_every_length_or_every_mass_scaled_alike(gait):
+    """Dimensional analysis: the touchdown (foot height zero) and the impact map (Eq. 5) are
+    homogeneous in the lengths and in the masses, so scaling all six lengths, or all five masses,
+    alike leaves the rates after the impact unchanged (two directions no impact identifies),
+    while one segment 1 % longer moves them by rad/s."""
+    lengths = np.array([f in ("L1", "L2", "L3", "L4", "L5", "W") for f in FIELDS], float)
+    z = gait.z_star(Stance.RIGHT) + np.array([0.005, 0.02, -0.03])
+    rates = impact_rates(gait, Stance.RIGHT, z)
+    for uniform in (0.01 * lengths, 0.05 * (1.0 - lengths)):
+        np.testing.assert_allclose(impact_rates(gait, Stance.RIGHT, z, uniform), rates, rtol=0, atol=1e-9)
+    assert np.max(np.abs(impact_rates(gait, Stance.RIGHT, z, _relative("L1", 0.01)) - rates)) > 1.0
+
+
 def test_scaled_params_refuses_a_wrong_shape(gait):
     with pytest.raises(ValueError, match=r"relative_error must have shape \(11,\)"):
         scaled_params(gait.params, np.zeros(3))
