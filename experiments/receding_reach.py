@@ -31,6 +31,7 @@ import argparse
 import json
 import time
 from collections.abc import Iterable, Sequence
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -107,8 +108,10 @@ def receding_reach(param_noise: float, seeds: Iterable[int], knows: str, horizon
                    gait: str | None = None, observation_clip: float | None = None) -> list[dict]:
     """:func:`walk_episode` for each seeded param_noise episode of the evaluation (hzd, 1x box), on
     ``gait`` (None: the default gait), with the env's ``observation_clip`` (None: its default)."""
-    clip = {} if observation_clip is None else {"observation_clip": observation_clip}
-    env = gym.make("AsymBiped-v0", observe_impact=True, param_noise=param_noise, gait=gait, **clip)
+    kwargs: dict[str, Any] = {"observe_impact": True, "param_noise": param_noise, "gait": gait}
+    if observation_clip is not None:
+        kwargs["observation_clip"] = observation_clip
+    env = gym.make("AsymBiped-v0", **kwargs)
     policy = EventBasedController.from_env(env, design="predictive" if knows == "impacts" else "identified")
     rows = []
     for seed in seeds:
