@@ -132,12 +132,15 @@ def _fixed_point(gait: Gait, x: NDArray, jacobian: NDArray | None = None,
             if J is None:
                 return OwnOrbit.failed("a step of the differences failed", it), None
         step = _lowering_step(gait, x, _SCALE * (np.linalg.pinv(J) @ residual), residual)
-        if step is None and fresh:
-            return OwnOrbit.failed("no step lowers the residual", it), J
-        if step is None or (not fresh and np.linalg.norm(step[1]) > 0.5 * np.linalg.norm(residual)):
+        if step is None:
+            if fresh:
+                return OwnOrbit.failed("no step lowers the residual", it), J
             J = None  # an older Jacobian that no longer serves: take it again at this iterate
-        if step is not None:
-            x, residual = step
+            continue
+        halved = np.linalg.norm(step[1]) <= 0.5 * np.linalg.norm(residual)
+        x, residual = step
+        if not (fresh or halved):
+            J = None  # it served, but barely: take it again at the next iterate
         fresh = False
     return OwnOrbit.failed("no convergence", iterations), J
 
