@@ -175,12 +175,15 @@ class EventBasedController:
     def bind(self, config: EnvConfig) -> EventBasedController:
         """A copy (sharing the design) that reads observations of the env ``config``: its layout
         and clip. ``from_env`` and the evaluation do this. The identifying design needs
-        ``observe_impact=True``."""
+        ``observe_impact=True``; the predictive one identifies from the first impact alone in
+        full order."""
         if self.observe_impact and not config.observe_impact:
             raise ValueError(f"design={self.design!r} reads the joint rates after each impact: make the env with "
                              "observe_impact=True")
         bound = copy.copy(self)
         bound.layout, bound.observation_clip = ObservationLayout.of(config), float(config.observation_clip)
+        if self.predictive is not None:
+            bound.predictive = self.predictive.for_mode(config.mode)
         return bound
 
     @classmethod

@@ -7,7 +7,13 @@ impact:
 
 1. it identifies the robot again from the joint rates after each impact seen so far, up to
    IDENTIFIED_IMPACTS of them (:func:`~asym_biped_env.identification.identify_from_impacts`,
-   from the last impact's estimate), and rebuilds the post-impact state from the observed z on that robot;
+   from the last impact's estimate), and rebuilds the post-impact state from the observed z on that robot.
+   In full order it identifies from the first impact alone (``identified_impacts=1``, what
+   :meth:`EventBasedController.bind` sets for a full-order env): the identification's model is
+   the zero dynamics, where the outputs are zero at every impact, and only the first impact
+   (from the reset, on the zero dynamics) keeps to it. After it the inner loop's tracking error
+   moves the rates: fitted to three impacts, a 5 % lighter torso comes out 10 % lighter, with
+   the other masses 9-15 % and the lengths 1-2 % off;
 2. on that model it plans HORIZON steps of beta, toward the model's own orbit
    (:mod:`asym_biped_env.own_orbit`; where the model has none, toward its linearised orbit
    with beta* = 0), and takes the plan's first beta:
@@ -29,6 +35,7 @@ the step count and the observed z, so a decision depends on its observation alon
 
 from __future__ import annotations
 
+import copy
 import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
@@ -214,9 +221,13 @@ class PredictiveLaw:
     """The planner of the module docstring, with a memory per robot."""
 
     def __init__(self, gait: Gait, sensitivity: ParameterSensitivity, options: StepOptions | None,
-                 beta_scale: float, horizon: int = HORIZON, cache_size: int = 64) -> None:
+                 beta_scale: float, horizon: int = HORIZON, cache_size: int = 64,
+                 identified_impacts: int = IDENTIFIED_IMPACTS) -> None:
         if horizon < 1:
             raise ValueError(f"horizon must be >= 1, found {horizon}")
+        if not 1 <= identified_impacts <= IDENTIFIED_IMPACTS:
+            raise ValueError(f"identified_impacts must be in 1..{IDENTIFIED_IMPACTS}, found {identified_impacts}")
+        self.identified_impacts = int(identified_impacts)  # the impacts the robot is identified from
         self.gait, self.sensitivity = gait, sensitivity
         self.options = options or StepOptions()
         self.beta_scale, self.horizon = float(beta_scale), int(horizon)
@@ -227,6 +238,13 @@ class PredictiveLaw:
     @property
     def state_size(self) -> int:
         return self.layout.size
+
+    def for_mode(self, mode: str) -> PredictiveLaw:
+        """This law for an env of ``mode``: in ``"full"`` it identifies from the first impact alone
+        (module docstring); the planning models' cache is shared."""
+        law = copy.copy(self)
+        law.identified_impacts = 1 if mode == "full" else IDENTIFIED_IMPACTS
+        return law
 
     def betas(self, coming: NDArray, z_prev: NDArray, rates: NDArray, valid: NDArray,
               state: NDArray) -> tuple[NDArray, NDArray]:
@@ -239,7 +257,7 @@ class PredictiveLaw:
     def _beta(self, stance: Stance, z_prev: NDArray, rates: NDArray, valid: NDArray,
               memory: NDArray) -> tuple[NDArray, NDArray]:
         seen = int(memory[self.layout.count])
-        if seen < IDENTIFIED_IMPACTS:  # identify the robot again, from this impact too
+        if seen < self.identified_impacts:  # identify the robot again, from this impact too
             memory[self.layout.impact_row(seen)] = np.concatenate([[int(stance.other)], z_prev, rates,
                                                                    np.asarray(valid, float)])
             memory[self.layout.count] = seen + 1

@@ -1,11 +1,11 @@
 """Study: ``EventBasedController(design="predictive")`` on the model-error suite's conditions (issue 24).
 
 The planning reference steps 10-100 times slower than the linear designs where it searches, so
-``asym-biped evaluate --suite model_error --agent reference:predictive`` (18 conditions of 100
-episodes) takes hours. This runs it on the conditions named, through the evaluation's own
-rollout (``training.rollout.run_condition``, the same seeded episodes as the suite), beside the
-evaluation's reference, and writes a row per condition as it finishes (resumable: conditions
-already in ``--json`` are skipped).
+``asym-biped evaluate --suite model_error --agent reference:predictive`` (23 conditions in each
+mode, 100 episodes each) takes hours. This runs it on the conditions named, through the
+evaluation's own rollout (``training.rollout.run_condition``, the same seeded episodes as the
+suite), beside the evaluation's reference, and writes a row per condition as it finishes
+(resumable: conditions already in ``--json`` are skipped).
 
     python experiments/predictive_reference.py --conditions nominal torso_mass+5% L1+0.5% ...
         [--episodes 100] [--mode hzd] [--json OUT]

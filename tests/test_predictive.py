@@ -139,6 +139,24 @@ def test_the_predictive_reference_walks_a_robot_the_identifying_one_does_not(env
     assert state[law.layout.count] == 3 and state[law.layout.steps] == 6  # identified at the first 3 impacts
 
 
+@pytest.mark.slow
+@pytest.mark.ci_subset
+def test_in_full_order_the_predictive_reference_identifies_from_the_first_impact_alone(predictive):
+    """Full order, a 5 % lighter torso, episode 0: identified from every impact, the tracking
+    error after the first puts the torso 10 % lighter and slips in step 4 (measured); from the
+    first impact alone, the law walks it (measured: 50 steps), here 5."""
+    gait = predictive.gait
+    env = gym.make("AsymBiped-v0", observe_impact=True, mode="full", plant_params={"m3": 0.95 * gait.params.m3})
+    full = predictive.bind(env.unwrapped.config)
+    assert full.predictive.identified_impacts == 1 and predictive.predictive.identified_impacts == 3
+    walked, failure, state, _ = _episode(env, full, 0, 5)
+    assert (walked, failure) == (5, None)
+    layout = full.predictive.layout
+    assert state[layout.count] == 1 and state[layout.steps] == 5
+    with pytest.raises(ValueError, match=r"identified_impacts must be in 1\.\.3"):
+        type(predictive.predictive)(gait, predictive.identifying.sensitivity, None, 0.3, identified_impacts=0)
+
+
 def test_the_predictive_reference_walks_the_gaits_robot_as_the_lqr_does(predictive):
     """On the gait's robot it takes the own-orbit law at every step: its betas are the LQR's to
     2 % of the largest, and it walks."""
