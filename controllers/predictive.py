@@ -241,7 +241,8 @@ class PredictiveLaw:
 
     def for_mode(self, mode: str) -> PredictiveLaw:
         """This law for an env of ``mode``: in ``"full"`` it identifies from the first impact alone
-        (module docstring); the planning models' cache is shared."""
+        (module docstring), in ``"hzd"`` from IDENTIFIED_IMPACTS; the planning models' cache is
+        shared."""
         law = copy.copy(self)
         law.identified_impacts = 1 if mode == "full" else IDENTIFIED_IMPACTS
         return law
